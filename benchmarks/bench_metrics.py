@@ -1,0 +1,154 @@
+"""Benchmark of lmnet_lib.metrics, everything measured side by side in one run.
+
+    .venv/bin/python benchmarks/bench_metrics.py [--quick]
+
+1. Chamfer forward+backward at the training size (B=32, N=M=2048, float32,
+   2 threads): the straightforward torch.cdist version ("brute") against the
+   k-d tree and chunked backends. Each method runs in a fresh subprocess so
+   its extra peak memory can be read from the peak resident set size
+   (torch's CPU allocations are invisible to tracemalloc).
+2. EMD at 1024 points: exact (linear_sum_assignment) and auction time per
+   pair, and the auction's relative error against exact.
+3. evaluate() throughput in pairs per second with workers=1 and workers=2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+from lmnet_lib.metrics import chamfer_distance, emd, evaluate
+
+THREADS = 2
+
+
+def peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # Linux reports KiB
+
+
+def chamfer_child(backend: str, batch: int, n: int, repeats: int) -> dict:
+    """Runs inside a fresh process: time fwd+bwd and the peak RSS it adds."""
+    torch.set_num_threads(THREADS)
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(batch, n, 3, generator=g).requires_grad_(True)
+    y = torch.rand(batch, n, 3, generator=g).requires_grad_(True)
+    before = peak_rss_mib()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        loss = chamfer_distance(x, y, squared=True, reduction="sum", backend=backend).mean()
+        loss.backward()
+        times.append(time.perf_counter() - start)
+        x.grad = y.grad = None
+    return {"seconds": statistics.median(times), "extra_peak_mib": peak_rss_mib() - before, "loss": loss.item()}
+
+
+def run_chamfer_child(backend: str, batch: int, n: int, repeats: int) -> dict:
+    command = [sys.executable, __file__, "--child", backend, str(batch), str(n), str(repeats)]
+    out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def bench_chamfer(batch: int, n: int, repeats: int) -> None:
+    print(f"== Chamfer fwd+bwd, B={batch}, N=M={n}, float32, {THREADS} threads, median of {repeats} "
+          f"(each method in a fresh process) ==")
+    results = {b: run_chamfer_child(b, batch, n, repeats) for b in ("brute", "kdtree", "chunked")}
+    base = results["brute"]
+    print(f"{'backend':10s} {'time s':>9s} {'speed-up':>9s} {'extra peak MiB':>15s} {'memory ratio':>13s}")
+    for name, r in results.items():
+        ratio = r["extra_peak_mib"] / base["extra_peak_mib"] if base["extra_peak_mib"] > 0 else math.nan
+        print(f"{name:10s} {r['seconds']:9.3f} {base['seconds'] / r['seconds']:8.1f}x "
+              f"{r['extra_peak_mib']:15.1f} {ratio:13.3f}")
+    spread = max(abs(r["loss"] - base["loss"]) / abs(base["loss"]) for r in results.values())
+    print(f"largest relative difference of the loss between backends: {spread:.1e}")
+
+
+def surface_cloud(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Points on the surface of an anisotropic ellipsoid: a stand-in for a shape."""
+    directions = rng.standard_normal((n, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    return directions * np.array([0.5, 0.3, 0.15])
+
+
+def bench_emd(n: int, pairs_per_kind: int) -> None:
+    print(f"\n== EMD, {n} points, {pairs_per_kind} pairs per kind (time per pair, auction error vs exact) ==")
+    rng = np.random.default_rng(0)
+    kinds = {
+        "unrelated": lambda: (rng.random((n, 3)) - 0.5, surface_cloud(rng, n)),
+        "noisy copy": lambda: _noisy_copy(rng, n),
+    }
+    print(f"{'pairs':11s} {'exact ms':>9s} {'auction ms':>11s} {'rel. error %':>13s} {'bound (eps/exact) %':>20s}")
+    for kind, make in kinds.items():
+        exact_t, auction_t, errors, bounds = [], [], [], []
+        for _ in range(pairs_per_kind):
+            x, y = make()
+            start = time.perf_counter()
+            exact = emd(x, y, method="exact").item()
+            exact_t.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            auction = emd(x, y, method="auction").item()
+            auction_t.append(time.perf_counter() - start)
+            errors.append((auction - exact) / exact)
+            eps = np.linalg.norm(x[:, None] - y[None], axis=-1).max() / 1000   # the default eps
+            bounds.append(eps / exact)
+        print(f"{kind:11s} {1e3 * np.mean(exact_t):9.1f} {1e3 * np.mean(auction_t):11.1f} "
+              f"{100 * np.mean(errors):13.4f} {100 * np.mean(bounds):20.2f}")
+
+
+def _noisy_copy(rng: np.random.Generator, n: int):
+    gt = surface_cloud(rng, n)
+    pred = gt + 0.01 * rng.standard_normal(gt.shape)
+    return pred[rng.permutation(n)], gt
+
+
+def bench_evaluate(pairs: int) -> None:
+    print(f"\n== evaluate(): {pairs} prediction-like pairs (2048-point prediction, 1024-point GT, ICP, exact EMD) ==")
+    rng = np.random.default_rng(1)
+    gts, preds = [], []
+    angle = math.radians(5.0)
+    rotation = np.array([[math.cos(angle), -math.sin(angle), 0], [math.sin(angle), math.cos(angle), 0], [0, 0, 1]])
+    for _ in range(pairs):
+        gts.append(surface_cloud(rng, 1024))
+        preds.append((surface_cloud(rng, 2048) + 0.01 * rng.standard_normal((2048, 3))) @ rotation.T)
+    results = {}
+    for workers in (1, 2):
+        start = time.perf_counter()
+        results[workers] = evaluate(preds, gts, n_points=1024, workers=workers)
+        seconds = time.perf_counter() - start
+        print(f"workers={workers}: {pairs / seconds:6.1f} pairs/s ({seconds:.2f} s)")
+    same = all(np.array_equal(results[1][k], results[2][k]) for k in ("chamfer", "emd"))
+    print(f"identical results for workers=1 and 2: {same}; mean Chamfer x100 {results[1]['chamfer'].mean():.3f}, "
+          f"mean EMD x100 {results[1]['emd'].mean():.3f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smaller sizes, a few seconds")
+    parser.add_argument("--child", nargs=4, metavar=("BACKEND", "B", "N", "REPEATS"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        backend, batch, n, repeats = args.child
+        print(json.dumps(chamfer_child(backend, int(batch), int(n), int(repeats))))
+        return
+    torch.set_num_threads(THREADS)
+    if args.quick:
+        bench_chamfer(batch=8, n=1024, repeats=2)
+        bench_emd(n=512, pairs_per_kind=1)
+        bench_evaluate(pairs=8)
+    else:
+        bench_chamfer(batch=32, n=2048, repeats=3)
+        bench_emd(n=1024, pairs_per_kind=3)
+        bench_evaluate(pairs=40)
+
+
+if __name__ == "__main__":
+    main()

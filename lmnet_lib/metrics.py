@@ -1,0 +1,515 @@
+"""Chamfer distance, Earth Mover's Distance, ICP and the paper's evaluation protocol.
+
+Two different Chamfer distances appear in 3D-LMNet, and this module gives
+both through the keywords of one function:
+
+- Eq. 1 of the paper, the training loss of the auto-encoder: for every point
+  the **squared** distance to its nearest neighbour in the other cloud,
+  **summed** over the points, the two directions added:
+  ``chamfer_distance(x, y, squared=True, reduction="sum")`` (the default).
+- What the paper's tables report: the **Euclidean** (square-rooted) nearest
+  neighbour distance, **averaged** over the points in each direction, the two
+  directions added, times 100:
+  ``100 * chamfer_distance(x, y, squared=False, reduction="mean")``.
+
+EMD (Eq. 4) is the mean Euclidean distance between matched points under the
+best bijection between two clouds of the same size (``emd``). The tables
+compute both metrics after renormalising the clouds, subsampling the
+prediction to 1024 points and aligning it with ICP (``icp``): ``evaluate``
+runs that whole protocol for many pairs.
+
+Shapes: B batch elements, N points in ``x`` (or the source), M points in ``y``
+(or the target), 3 coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
+
+from lmnet_lib.geometry import normalize_unit_box
+from lmnet_lib.validation import check_points, check_positive_int, check_same_batch
+
+CHAMFER_BACKENDS = ("auto", "kdtree", "chunked", "brute")
+EMD_METHODS = ("exact", "auction")
+
+
+# ---------------------------------------------------------------------------
+# Small shared helpers
+# ---------------------------------------------------------------------------
+
+def _as_tensor(x, name: str) -> torch.Tensor:
+    """Turn a numpy array into a tensor; check the coordinates are floating point."""
+    if isinstance(x, np.ndarray) and x.dtype.kind == "f":
+        x = torch.from_numpy(np.ascontiguousarray(x))
+    if not isinstance(x, torch.Tensor) or not x.is_floating_point():
+        kind = x.dtype if isinstance(x, (np.ndarray, torch.Tensor)) else type(x).__name__
+        raise ValueError(f"{name}: expected a floating point numpy array or torch tensor of points, got {kind}")
+    return x
+
+
+def _check_cloud_pair(x, y, name_x: str = "x", name_y: str = "y") -> bool:
+    """Validate two clouds (N,3)/(M,3) or (B,N,3)/(B,M,3); return True if batched."""
+    check_points(x, name_x)
+    check_points(y, name_y)
+    check_same_batch(x, y, name_x, name_y)
+    return len(x.shape) == 3
+
+
+def _safe_sqrt(squared: torch.Tensor) -> torch.Tensor:
+    """sqrt with a zero gradient where the argument is 0.
+
+    d/ds sqrt(s) = 1 / (2 sqrt(s)) is infinite at s = 0 (two coincident
+    points), and 0 * inf = NaN would poison the whole backward pass. The
+    distance |a - b| has no gradient at a = b; we use the subgradient 0 there.
+    """
+    positive = squared > 0
+    ones = torch.ones_like(squared)
+    return torch.where(positive, torch.sqrt(torch.where(positive, squared, ones)), torch.zeros_like(squared))
+
+
+def _gather_points(points: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """points (B, M, 3), index (B, N) -> (B, N, 3) with out[b, i] = points[b, index[b, i]]."""
+    return torch.gather(points, 1, index.unsqueeze(-1).expand(-1, -1, points.shape[-1]))
+
+
+# ---------------------------------------------------------------------------
+# Chamfer distance (Eq. 1, and the variant the tables report)
+# ---------------------------------------------------------------------------
+
+def _nearest_kdtree(x: torch.Tensor, y: torch.Tensor, workers: int):
+    """Nearest neighbour indices in both directions with one k-d tree per cloud.
+
+    x (B, N, 3), y (B, M, 3) -> idx_xy (B, N) into y, idx_yx (B, M) into x.
+    Runs on the CPU in float64 (the trees are exact, not approximate). The
+    batch elements are shared among ``workers`` threads (scipy releases the
+    GIL while it builds and queries); a single cloud splits its queries.
+    """
+    xs = x.detach().to("cpu", torch.float64).numpy()
+    ys = y.detach().to("cpu", torch.float64).numpy()
+    idx_xy = np.empty(xs.shape[:2], dtype=np.int64)
+    idx_yx = np.empty(ys.shape[:2], dtype=np.int64)
+    batch = xs.shape[0]
+    query_workers = workers if batch == 1 else 1
+
+    def one(b):
+        idx_xy[b] = cKDTree(ys[b]).query(xs[b], k=1, workers=query_workers)[1]
+        idx_yx[b] = cKDTree(xs[b]).query(ys[b], k=1, workers=query_workers)[1]
+
+    if workers == 1 or batch == 1:
+        for b in range(batch):
+            one(b)
+    else:
+        with ThreadPoolExecutor(max_workers=min(workers, batch)) as pool:
+            list(pool.map(one, range(batch)))
+    return torch.from_numpy(idx_xy).to(x.device), torch.from_numpy(idx_yx).to(x.device)
+
+
+@torch.no_grad()
+def _nearest_chunked(x: torch.Tensor, y: torch.Tensor, chunk_size: int):
+    """Nearest neighbour indices in both directions from blocks of distances.
+
+    Only one (B, chunk, chunk) block of distances exists at a time; a running
+    minimum over the blocks is kept for each point of x and of y. Works on any
+    device (this is the CUDA path).
+    """
+    B, N, _ = x.shape
+    M = y.shape[1]
+    best_xy = torch.full((B, N), math.inf, dtype=x.dtype, device=x.device)
+    best_yx = torch.full((B, M), math.inf, dtype=x.dtype, device=x.device)
+    idx_xy = torch.zeros((B, N), dtype=torch.int64, device=x.device)
+    idx_yx = torch.zeros((B, M), dtype=torch.int64, device=x.device)
+    for i in range(0, N, chunk_size):
+        rows = slice(i, i + chunk_size)
+        for j in range(0, M, chunk_size):
+            cols = slice(j, j + chunk_size)
+            d = torch.cdist(x[:, rows], y[:, cols])      # (B, rows, cols) Euclidean
+            row_d, row_i = d.min(dim=2)                  # nearest y of this block, per x
+            better = row_d < best_xy[:, rows]
+            best_xy[:, rows] = torch.where(better, row_d, best_xy[:, rows])
+            idx_xy[:, rows] = torch.where(better, row_i + j, idx_xy[:, rows])
+            col_d, col_i = d.min(dim=1)                  # nearest x of this block, per y
+            better = col_d < best_yx[:, cols]
+            best_yx[:, cols] = torch.where(better, col_d, best_yx[:, cols])
+            idx_yx[:, cols] = torch.where(better, col_i + i, idx_yx[:, cols])
+    return idx_xy, idx_yx
+
+
+def _chamfer_brute(x: torch.Tensor, y: torch.Tensor, squared: bool):
+    """The straightforward definition: all B x N x M distances, then min.
+
+    Memory grows as B * N * M (2.5 GiB extra at B=32, N=M=2048 with its
+    backward pass): the reference for tests and benchmarks, not for training.
+    """
+    d = torch.cdist(x, y)                               # (B, N, M) Euclidean
+    if squared:
+        d = d * d
+    return d.min(dim=2).values, d.min(dim=1).values     # (B, N), (B, M)
+
+
+def chamfer_distance(
+    x,
+    y,
+    squared: bool = True,
+    reduction: str = "sum",
+    backend: str = "auto",
+    chunk_size: int = 512,
+    workers: int | None = None,
+) -> torch.Tensor:
+    """Chamfer distance between point clouds, per batch element.
+
+    d(X, Y) = R_x min_y |x - y|^p + R_y min_x |x - y|^p with p = 2 if
+    ``squared`` else 1, and R the sum or the mean over the points.
+
+    - ``squared=True, reduction="sum"`` (default) is the paper's Eq. 1, the
+      auto-encoder's training loss.
+    - ``squared=False, reduction="mean"`` is what the paper's tables report
+      (after multiplying by 100; see ``evaluate``).
+
+    x: (B, N, 3) or (N, 3) tensor (numpy arrays are accepted too).
+    y: (B, M, 3) or (M, 3), same dtype and device as x; M may differ from N.
+    Returns (B,) or, for unbatched input, a 0-d tensor, in x's dtype/device.
+
+    Differentiable in x and y. The nearest neighbours are found without
+    autograd and the distances are then recomputed from the matched points,
+    so the values and gradients equal those of the brute-force definition
+    (the gradient of a min is the gradient at its argmin). With
+    ``squared=False`` the gradient of a zero distance (coincident points) is
+    taken as 0 instead of NaN.
+
+    backend: how the nearest neighbours are found.
+      "kdtree"  scipy cKDTree per cloud, on the CPU, exact; the batch
+                elements are shared among ``workers`` threads (None means
+                ``torch.get_num_threads()``).
+      "chunked" torch distance blocks of chunk_size x chunk_size points with a
+                running minimum: memory O(B * chunk_size^2), any device. The
+                blocks use torch.cdist's fast matrix-product form, so of two
+                neighbours tied to within rounding it may pick either; the
+                distance is then recomputed exactly from the pair.
+      "brute"   torch.cdist of all pairs then min (the reference; memory
+                O(B * N * M)).
+      "auto"    "kdtree" for CPU tensors, "chunked" otherwise.
+    Exactly tied neighbours (duplicate points) may be resolved differently by
+    different backends: the value is the same, the gradient goes to one copy.
+    """
+    if not isinstance(squared, bool):
+        raise ValueError(f"squared: expected True or False, got {squared!r}")
+    if reduction not in ("sum", "mean"):
+        raise ValueError(f"reduction: expected 'sum' or 'mean', got {reduction!r}")
+    if backend not in CHAMFER_BACKENDS:
+        raise ValueError(f"backend: expected one of {CHAMFER_BACKENDS}, got {backend!r}")
+    chunk_size = check_positive_int(chunk_size, "chunk_size")
+    if workers is None:
+        workers = torch.get_num_threads()
+    workers = check_positive_int(workers, "workers")
+    x, y = _as_tensor(x, "x"), _as_tensor(y, "y")
+    batched = _check_cloud_pair(x, y)
+    if x.dtype != y.dtype or x.device != y.device:
+        raise ValueError(
+            f"x and y: expected the same dtype and device, got {x.dtype} on {x.device} and {y.dtype} on {y.device}"
+        )
+    if not batched:
+        x, y = x.unsqueeze(0), y.unsqueeze(0)
+    if backend == "auto":
+        backend = "kdtree" if x.device.type == "cpu" else "chunked"
+
+    if backend == "brute":
+        d_xy, d_yx = _chamfer_brute(x, y, squared)
+    else:
+        if backend == "kdtree":
+            idx_xy, idx_yx = _nearest_kdtree(x, y, workers)
+        else:
+            idx_xy, idx_yx = _nearest_chunked(x, y, chunk_size)
+        d_xy = ((x - _gather_points(y, idx_xy)) ** 2).sum(-1)   # (B, N) squared
+        d_yx = ((y - _gather_points(x, idx_yx)) ** 2).sum(-1)   # (B, M) squared
+        if not squared:
+            d_xy, d_yx = _safe_sqrt(d_xy), _safe_sqrt(d_yx)
+
+    reduce = torch.sum if reduction == "sum" else torch.mean
+    result = reduce(d_xy, dim=1) + reduce(d_yx, dim=1)          # (B,)
+    return result if batched else result[0]
+
+
+# ---------------------------------------------------------------------------
+# Earth Mover's Distance (Eq. 4)
+# ---------------------------------------------------------------------------
+
+def _auction_assignment(cost: np.ndarray, eps: float, scaling: float = 5.0) -> np.ndarray:
+    """Min-cost perfect matching by Bertsekas' auction with epsilon scaling.
+
+    cost (N, N) -> assignment (N,), row i matched with column assignment[i].
+
+    Rows ("persons") bid for columns ("objects"). An unassigned person i
+    bids for its best object j (value -cost[i, j] - price[j]) and raises the
+    price by (best value - second best value + eps); each object goes to its
+    highest bidder, whose previous owner becomes unassigned. All unassigned
+    persons bid at once (Jacobi version, vectorised with numpy). The auction
+    ends with every person within eps of its best value (eps-complementary
+    slackness), which bounds the total cost by optimal + N * eps. Starting
+    with a large eps and dividing it by ``scaling`` (keeping the prices)
+    avoids long price wars; only the last eps matters for the bound.
+    """
+    n = cost.shape[0]
+    if n == 1:
+        return np.zeros(1, dtype=np.int64)
+    benefit = -cost
+    prices = np.zeros(n)
+    current = max(float(cost.max()) / scaling, eps)
+    while True:
+        owner = np.full(n, -1, dtype=np.int64)      # object -> person
+        assigned = np.full(n, -1, dtype=np.int64)   # person -> object
+        unassigned = np.arange(n)
+        while unassigned.size:
+            values = benefit[unassigned] - prices            # (u, N)
+            rows = np.arange(unassigned.size)
+            best = values.argmax(axis=1)
+            best_value = values[rows, best]
+            values[rows, best] = -np.inf
+            second_value = values.max(axis=1)
+            bids = prices[best] + (best_value - second_value) + current
+            # Each object keeps its highest bid: sort by object, then bid descending.
+            order = np.lexsort((-bids, best))
+            first = np.ones(order.size, dtype=bool)
+            first[1:] = best[order[1:]] != best[order[:-1]]
+            winners = order[first]
+            objects, persons = best[winners], unassigned[winners]
+            previous = owner[objects]
+            assigned[previous[previous >= 0]] = -1
+            owner[objects] = persons
+            assigned[persons] = objects
+            prices[objects] = bids[winners]
+            unassigned = np.flatnonzero(assigned < 0)
+        if current <= eps:
+            return assigned
+        current = max(current / scaling, eps)
+
+
+def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment: bool = False):
+    """Earth Mover's Distance (Eq. 4) as the paper's tables report it: the MEAN
+    Euclidean distance between matched points under the best bijection.
+
+    d_EMD(X, Y) = min over bijections phi of (1/N) sum_x |x - phi(x)|_2
+    (Eq. 4 writes the sum; the tables divide by N and then multiply by 100.)
+
+    x, y: (N, 3) or (B, N, 3), numpy arrays or torch tensors, the SAME number
+    of points N (a bijection needs it).
+    Returns a torch tensor (B,), or 0-d for unbatched input: in x's dtype and
+    device for tensor input (differentiable: the matching is held fixed, the
+    distances are recomputed with autograd), float64 for numpy input.
+    With ``return_assignment=True`` returns (distance, assignment) where the
+    int64 numpy array assignment (B, N) or (N,) matches x[i] with y[assignment[i]].
+
+    method:
+      "exact"   scipy.optimize.linear_sum_assignment on the N x N Euclidean
+                cost matrix (shortest augmenting paths, Jonker-Volgenant
+                type): the optimal bijection.
+      "auction" Bertsekas' auction algorithm with epsilon scaling (the
+                released code used an approximate auction matching).
+                Bound: the total matched distance is at most the optimal
+                total + N * eps, so the returned mean is at most the exact
+                EMD + eps (and never below it). Default eps = (largest
+                pairwise distance) / 1000; the actual error is usually far
+                below the bound (benchmarks/bench_metrics.py measures it).
+    """
+    if method not in EMD_METHODS:
+        raise ValueError(f"method: expected one of {EMD_METHODS}, got {method!r}")
+    if eps is not None and not (isinstance(eps, (int, float)) and eps > 0 and math.isfinite(eps)):
+        raise ValueError(f"eps: expected a positive finite number, got {eps!r}")
+    x, y = _as_tensor(x, "x"), _as_tensor(y, "y")
+    batched = _check_cloud_pair(x, y)
+    if x.shape[-2] != y.shape[-2]:
+        raise ValueError(
+            f"x and y: EMD needs the same number of points N in both clouds, got shapes {tuple(x.shape)} and {tuple(y.shape)}"
+        )
+    if x.dtype != y.dtype or x.device != y.device:
+        raise ValueError(
+            f"x and y: expected the same dtype and device, got {x.dtype} on {x.device} and {y.dtype} on {y.device}"
+        )
+    if not batched:
+        x, y = x.unsqueeze(0), y.unsqueeze(0)
+
+    xs = x.detach().to("cpu", torch.float64).numpy()
+    ys = y.detach().to("cpu", torch.float64).numpy()
+    assignment = np.empty(xs.shape[:2], dtype=np.int64)
+    for b in range(xs.shape[0]):
+        cost = cdist(xs[b], ys[b])                         # (N, N) Euclidean
+        if method == "exact":
+            rows, cols = linear_sum_assignment(cost)
+            assignment[b, rows] = cols
+        else:
+            step = eps if eps is not None else max(float(cost.max()), 1e-12) / 1000.0
+            assignment[b] = _auction_assignment(cost, step)
+
+    matched = _gather_points(y, torch.from_numpy(assignment).to(y.device))
+    distance = _safe_sqrt(((x - matched) ** 2).sum(-1)).mean(dim=1)   # (B,)
+    if not batched:
+        distance, assignment = distance[0], assignment[0]
+    return (distance, assignment) if return_assignment else distance
+
+
+# ---------------------------------------------------------------------------
+# ICP (rigid, point to point)
+# ---------------------------------------------------------------------------
+
+def kabsch(source: np.ndarray, target: np.ndarray):
+    """Best rotation and translation taking source[i] onto target[i] (least squares).
+
+    source, target: (N, 3) corresponding points. Returns R (3, 3) with
+    det(R) = +1 and t (3,) minimising sum |R source[i] + t - target[i]|^2.
+    SVD of the cross-covariance H = U S V^T gives R = V U^T; when that is a
+    reflection (det = -1) the axis of the smallest singular value is flipped.
+    """
+    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
+    h = (source - source_mean).T @ (target - target_mean)   # (3, 3)
+    u, _, vt = np.linalg.svd(h)
+    r = vt.T @ u.T
+    if np.linalg.det(r) < 0:                                 # reflection: flip the last axis
+        vt[-1] *= -1
+        r = vt.T @ u.T
+    t = target_mean - r @ source_mean
+    return r, t
+
+
+def icp(source, target, max_iterations: int = 1000, tolerance: float = 1e-10):
+    """Rigid point-to-point ICP (Besl and McKay) aligning source onto target.
+
+    source: (N, 3) (in the paper's protocol: the prediction), target: (M, 3)
+    (the ground truth); numpy arrays or torch tensors.
+    Each iteration matches every source point with its nearest target point
+    (cKDTree) and applies the Kabsch rotation/translation of those pairs;
+    it stops when the mean nearest-neighbour distance changes by less than
+    ``tolerance`` or after ``max_iterations``.
+
+    Returns (aligned_source (N, 3) float64, transform (4, 4) float64) with
+    aligned_source = source @ R.T + t exactly what transform = [[R, t], [0, 1]]
+    does to homogeneous points.
+
+    The released evaluation estimated the transform taking the ground truth
+    onto the prediction and applied it to the prediction as ``pred @ R - t``,
+    which is not its inverse (``(pred - t) @ R`` would be). Here the
+    prediction is aligned onto the ground truth directly.
+    """
+    check_points(source, "source", batched=False)
+    check_points(target, "target", batched=False)
+    max_iterations = check_positive_int(max_iterations, "max_iterations")
+    if not (isinstance(tolerance, (int, float)) and tolerance >= 0):
+        raise ValueError(f"tolerance: expected a number >= 0, got {tolerance!r}")
+    src = _to_numpy(source)
+    dst = _to_numpy(target)
+    tree = cKDTree(dst)
+    rotation, translation = np.eye(3), np.zeros(3)
+    current = src
+    previous_error = math.inf
+    for _ in range(max_iterations):
+        distances, index = tree.query(current, k=1)
+        error = float(distances.mean())
+        if abs(previous_error - error) < tolerance:
+            break
+        previous_error = error
+        r, t = kabsch(current, dst[index])
+        rotation, translation = r @ rotation, r @ translation + t   # compose with what we had
+        current = src @ rotation.T + translation
+    transform = np.eye(4)
+    transform[:3, :3], transform[:3, 3] = rotation, translation
+    return src @ rotation.T + translation, transform
+
+
+def _to_numpy(points) -> np.ndarray:
+    if isinstance(points, torch.Tensor):
+        points = points.detach().cpu().numpy()
+    return np.asarray(points, dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------
+# The paper's evaluation protocol
+# ---------------------------------------------------------------------------
+
+def _as_cloud_list(clouds, name: str) -> list:
+    """A (P, N, 3) array/tensor or a sequence of (N_i, 3) clouds -> list of float64 arrays."""
+    if isinstance(clouds, (np.ndarray, torch.Tensor)):
+        if clouds.ndim != 3:
+            raise ValueError(f"{name}: expected a (P, N, 3) array or a sequence of (N, 3) clouds, got shape {tuple(clouds.shape)}")
+        clouds = list(clouds)
+    elif not isinstance(clouds, (list, tuple)):
+        raise ValueError(f"{name}: expected a (P, N, 3) array or a sequence of (N, 3) clouds, got {type(clouds).__name__}")
+    if len(clouds) == 0:
+        raise ValueError(f"{name}: expected at least one cloud, got an empty sequence")
+    result = []
+    for i, cloud in enumerate(clouds):
+        check_points(cloud, f"{name}[{i}]", batched=False)
+        result.append(_to_numpy(cloud))
+    return result
+
+
+def _subsample(points: np.ndarray, n_points: int, rng: np.random.Generator, name: str) -> np.ndarray:
+    """Keep n_points of points, chosen by a random permutation (the paper's protocol)."""
+    if len(points) < n_points:
+        raise ValueError(f"{name}: expected at least n_points={n_points} points, got shape {points.shape}")
+    if len(points) == n_points:
+        return points
+    return points[rng.permutation(len(points))[:n_points]]
+
+
+def _evaluate_pair(pred: np.ndarray, gt: np.ndarray, n_points: int, align: bool,
+                   seed: int, index: int, emd_method: str):
+    """One pair of the protocol; returns (chamfer x100, emd x100)."""
+    rng = np.random.default_rng([seed, index])          # per pair: independent of the worker count
+    pred = _subsample(normalize_unit_box(pred), n_points, rng, f"pred[{index}]")
+    gt = _subsample(normalize_unit_box(gt), n_points, rng, f"gt[{index}]")
+    if align:
+        pred, _ = icp(pred, gt)
+    pred_t, gt_t = torch.from_numpy(pred), torch.from_numpy(gt)
+    chamfer = chamfer_distance(pred_t, gt_t, squared=False, reduction="mean", backend="kdtree", workers=1)
+    earth = emd(pred_t, gt_t, method=emd_method)
+    return 100.0 * float(chamfer), 100.0 * float(earth)
+
+
+def evaluate(pred, gt, n_points: int = 1024, align: bool = True, seed: int = 0,
+             emd_method: str = "exact", workers: int = 2) -> dict:
+    """The paper's evaluation protocol for P (prediction, ground truth) pairs.
+
+    For each pair:
+    1. renormalise both clouds independently (bounding box centred at the
+       origin, longest side 1: ``geometry.normalize_unit_box``);
+    2. keep n_points of each cloud by a random permutation (the prediction,
+       2048 points, is cut to 1024; a ground truth of exactly n_points, as the
+       released 1024-point FPS clouds, is kept as is; fewer than n_points is
+       an error, since EMD needs a bijection);
+    3. if ``align``, ICP the prediction onto the ground truth (``icp``);
+    4. Chamfer as the tables report it (``squared=False, reduction="mean"``)
+       and EMD (mean matched distance, ``emd_method``), both times 100.
+
+    pred, gt: (P, N, 3) arrays/tensors or sequences of P clouds (N_i, 3).
+    seed: the random permutations of pair i come from the seed sequence
+    (seed, i), so results do not depend on ``workers``.
+    workers: threads evaluating pairs at once (the k-d tree queries and
+    linear_sum_assignment release the GIL); 1 runs in this thread.
+    Returns {"chamfer": (P,) float64, "emd": (P,) float64} numpy arrays.
+    """
+    n_points = check_positive_int(n_points, "n_points")
+    seed = check_positive_int(seed, "seed", minimum=0)
+    workers = check_positive_int(workers, "workers")
+    if not isinstance(align, bool):
+        raise ValueError(f"align: expected True or False, got {align!r}")
+    if emd_method not in EMD_METHODS:
+        raise ValueError(f"emd_method: expected one of {EMD_METHODS}, got {emd_method!r}")
+    preds, gts = _as_cloud_list(pred, "pred"), _as_cloud_list(gt, "gt")
+    if len(preds) != len(gts):
+        raise ValueError(f"pred and gt: expected the same number of clouds, got {len(preds)} and {len(gts)}")
+
+    def one(i):
+        return _evaluate_pair(preds[i], gts[i], n_points, align, seed, i, emd_method)
+
+    if workers == 1:
+        results = [one(i) for i in range(len(preds))]
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(one, range(len(preds))))
+    scores = np.asarray(results, dtype=np.float64).reshape(len(preds), 2)
+    return {"chamfer": scores[:, 0].copy(), "emd": scores[:, 1].copy()}
