@@ -1,0 +1,141 @@
+"""What the notebooks share: the course settings and the cached data and runs.
+
+Every notebook runs top to bottom on its own. It asks for what it needs
+(``ensure_dataset``, ``ensure_stage``...) and gets it from the cache folder
+(``lmnet_lib.paths.cache_dir``) when an earlier notebook already made it, or
+makes it now. Both paths print nothing and return the same objects, so a
+notebook shows the same outputs either way.
+
+Two modes, chosen in each notebook's first cell and passed in from there:
+
+- ``quick`` (default): the ``tiny`` synthetic set and short training, so all
+  notebooks together run in minutes on a 2-core laptop (and in CI);
+- ``full``: the ``small`` set and the course training schedule of
+  ``lmnet_lib.config.course_train_config`` (tens of minutes on a laptop,
+  minutes on a GPU). Set ``LMNET_COURSE_MODE=full`` before starting JupyterLab.
+
+Runs are cached under a folder named after a hash of every setting that
+shapes them, so changing a setting never reuses a stale checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from lmnet_lib.config import ModelConfig, TrainConfig, course_config, course_train_config
+from lmnet_lib.paths import cache_dir
+
+MODES = ("quick", "full")
+
+# Quick mode: the tiny set has 8 training models per category, so an AE epoch
+# is 2 batches and an image epoch 36; these counts give each stage well under
+# a minute on 2 cores.
+QUICK_EPOCHS = {"ae": 150, "baseline": 4, "lm-chamfer": 4, "lm-l2": 4, "lm-l1": 4, "plm": 30}
+
+
+@dataclass(frozen=True)
+class CourseSettings:
+    """Everything that decides what the notebooks generate and train.
+
+    mode: "quick" or "full". cache: the cache folder. preset: the synthetic
+    dataset preset. model: the network sizes. seed: the dataset seed.
+    """
+
+    mode: str
+    cache: Path
+    preset: str
+    model: ModelConfig
+    seed: int = 0
+
+    def train_config(self, stage: str, **changes) -> TrainConfig:
+        """The training settings of ``stage`` in this mode (``changes`` override)."""
+        config = course_train_config(stage)
+        if self.mode == "quick":
+            config = config.replace(epochs=QUICK_EPOCHS[stage])
+        return config.replace(**changes)
+
+
+def course_settings(mode: str = "quick", cache=None) -> CourseSettings:
+    """The settings for ``mode`` ("quick" or "full"); cache defaults to ``cache_dir()``."""
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+    return CourseSettings(
+        mode=mode,
+        cache=Path(cache) if cache is not None else cache_dir(),
+        preset="tiny" if mode == "quick" else "small",
+        model=course_config(),
+    )
+
+
+def dataset_dir(settings: CourseSettings) -> Path:
+    return settings.cache / "data" / f"shapenet-{settings.preset}-seed{settings.seed}"
+
+
+def ensure_dataset(settings: CourseSettings) -> Path:
+    """The synthetic ShapeNet-style dataset of this mode (generated if missing).
+
+    Generation resumes where it stopped and skips complete models, so calling
+    this again is cheap.
+    """
+    from lmnet_lib.synthetic import make_dataset
+
+    return make_dataset(dataset_dir(settings), preset=settings.preset, seed=settings.seed, progress=False)
+
+
+def _digest(data) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def runs_dir(settings: CourseSettings) -> Path:
+    """The runs folder of this mode: one sub-folder per stage, as ``lmnet_lib.train`` writes."""
+    key = {
+        "mode": settings.mode,
+        "preset": settings.preset,
+        "seed": settings.seed,
+        "model": settings.model.to_dict(),
+        "train": {stage: settings.train_config(stage).to_dict() for stage in QUICK_EPOCHS},
+    }
+    return settings.cache / "runs" / f"{settings.mode}-{_digest(key)}"
+
+
+def ensure_stage(stage: str, settings: CourseSettings, **changes) -> dict:
+    """Train ``stage`` unless its run is cached; return its history.
+
+    changes: TrainConfig overrides, e.g. ``lambda_div=0.0`` for Variant I of
+    ``plm``. The autoencoder is made first when a stage needs it.
+    """
+    from lmnet_lib.train import NEEDS_AE, run_name, train_stage
+
+    train_config = settings.train_config(stage, **changes)
+    out = runs_dir(settings)
+    history_path = out / run_name(stage, train_config) / "history.json"
+    if history_path.is_file():
+        return json.loads(history_path.read_text())
+    data = ensure_dataset(settings)
+    if stage in NEEDS_AE:
+        ensure_stage("ae", settings)
+    # A run interrupted earlier (a kernel restart) resumes exactly where it stopped.
+    resume = (out / run_name(stage, train_config) / "last.pt").is_file()
+    return train_stage(stage, data, out, settings.model, train_config, progress=False, resume=resume)
+
+
+def load_stage_model(stage: str, settings: CourseSettings, **changes):
+    """The best checkpoint of ``stage`` as a model in eval mode (trained if missing)."""
+    from lmnet_lib.train import load_model
+
+    history = ensure_stage(stage, settings, **changes)
+    return load_model(Path(runs_dir(settings)) / history["run"] / "best.pt")
+
+
+def describe(settings: CourseSettings) -> str:
+    """One line for the notebooks' first cell (no machine-specific paths)."""
+    model = dataclasses.asdict(settings.model)
+    return (
+        f"mode={settings.mode}, dataset preset={settings.preset}, model config={model['name']} "
+        f"({model['n_points']} points, {model['image_size']}x{model['image_size']} images, "
+        f"{model['latent_dim']}-d latent)"
+    )

@@ -1,0 +1,98 @@
+"""Structural tests of the course notebooks (no kernel started; nbval runs them).
+
+- every notebook is valid and named NN_snake_case.ipynb, numbered without gaps;
+- the README's syllabus lists each notebook on exactly one line;
+- every exercise has a solution cell followed by its check cell;
+- stored outputs are what nbval can compare: execution counts set, no stderr,
+  no machine-specific paths;
+- the released student copy holds no solution text and no hidden tests.
+"""
+
+import re
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from lmnet_lib import exercises
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+
+
+def read(path):
+    return nbformat.read(path, as_version=4)
+
+
+def test_there_are_notebooks():
+    assert len(NOTEBOOKS) >= 5, f"expected at least 5 notebooks, found {[p.name for p in NOTEBOOKS]}"
+
+
+def test_names_are_numbered_without_gaps():
+    for path in NOTEBOOKS:
+        assert re.match(r"^\d\d_[a-z0-9_]+\.ipynb$", path.name), f"{path.name}: not NN_snake_case.ipynb"
+    numbers = [int(p.name[:2]) for p in NOTEBOOKS]
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers))), f"gaps in the numbering: {numbers}"
+    assert numbers[0] in (0, 1)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_is_valid(path):
+    nbformat.validate(read(path))
+
+
+def test_readme_lists_each_notebook_once():
+    readme = (ROOT / "README.md").read_text()
+    for path in NOTEBOOKS:
+        lines = [line for line in readme.splitlines() if path.name in line and line.lstrip().startswith("|")]
+        assert len(lines) == 1, f"README.md: expected one syllabus line for {path.name}, found {len(lines)}"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_every_exercise_has_a_check(path):
+    nb = read(path)
+    solutions = [i for i, c in enumerate(nb.cells) if exercises.is_solution_cell(c)]
+    checks = [i for i, c in enumerate(nb.cells) if exercises.is_check_cell(c)]
+    if path.name.startswith("00_"):
+        return  # the introduction has no exercises
+    assert len(solutions) >= 2, f"{path.name}: expected at least two exercises, found {len(solutions)}"
+    ids = [exercises.nbgrader_meta(nb.cells[i])["grade_id"] for i in solutions + checks]
+    assert len(ids) == len(set(ids)), f"{path.name}: duplicate nbgrader grade_id in {ids}"
+    for index in solutions:
+        later = [c for c in checks if c > index]
+        assert later, f"{path.name}: the exercise in cell {index} has no check cell after it"
+        cell = nb.cells[index]
+        assert exercises.BEGIN_SOLUTION in cell.source and exercises.END_SOLUTION in cell.source
+    for index in checks:
+        meta = exercises.nbgrader_meta(nb.cells[index])
+        assert meta.get("points", 0) > 0, f"{path.name}: check cell {index} gives no points"
+        assert "check" in nb.cells[index].source, f"{path.name}: check cell {index} calls no check"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_stored_outputs_are_comparable(path):
+    for index, cell in enumerate(read(path).cells):
+        if cell.cell_type != "code":
+            continue
+        assert cell.execution_count is not None or not cell.outputs, f"{path.name} cell {index}: outputs without count"
+        for output in cell.outputs:
+            assert output.get("name") != "stderr", f"{path.name} cell {index}: stderr stored: {output.get('text')!r}"
+            assert output.get("output_type") != "error", f"{path.name} cell {index}: an error is stored"
+            text = str(output.get("text", "")) + str(output.get("data", {}).get("text/plain", ""))
+            assert not re.search(r"(/tmp/|/home/|/root/|/work/)", text), f"{path.name} cell {index}: a machine path"
+
+
+def test_released_copies_hold_no_solutions(tmp_path):
+    released = exercises.release(ROOT / "notebooks", tmp_path / "student")
+    assert [p.name for p in released] == [p.name for p in NOTEBOOKS]
+    for source_path, student_path in zip(NOTEBOOKS, released):
+        source, student = read(source_path), read(student_path)
+        student_text = "\n".join(c.source for c in student.cells)
+        assert "BEGIN SOLUTION" not in student_text and "HIDDEN TESTS" not in student_text
+        for cell in source.cells:
+            if exercises.is_solution_cell(cell):
+                solution = cell.source.split(exercises.BEGIN_SOLUTION)[1].split(exercises.END_SOLUTION)[0]
+                for line in solution.strip().splitlines():
+                    if len(line.strip()) > 12:
+                        assert line.strip() not in student_text, f"{source_path.name}: solution line left: {line!r}"
+        assert all(not c.get("outputs") for c in student.cells if c.cell_type == "code")

@@ -1,0 +1,181 @@
+"""Tests for lmnet_lib.shapes: procedural meshes, seeds, validation, and the built-in ambiguity."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from lmnet_lib import shapes
+from lmnet_lib.geometry import sample_surface
+from lmnet_lib.render import Renderer, silhouette
+
+SEEDS = (0, 1, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    with Renderer(size=137) as r:
+        yield r
+
+
+def iou(a, b) -> float:
+    a, b = silhouette(a), silhouette(b)
+    return float((a & b).sum() / (a | b).sum())
+
+
+def test_categories_have_their_shapenet_synsets():
+    required = {"chair": "03001627", "sofa": "04256520", "table": "04379243",
+                "airplane": "02691156", "lamp": "03636649"}
+    for name, synset in required.items():
+        assert shapes.CATEGORIES[name] == synset
+    assert len(shapes.CATEGORIES) >= 6
+    assert list(shapes.CATEGORIES)[0] == "chair"  # ordered: chair first
+
+
+@pytest.mark.parametrize("category", list(shapes.CATEGORIES))
+def test_meshes_are_valid_small_and_normalised(category):
+    for seed in SEEDS:
+        shape = shapes.make_shape(category, seed)
+        mesh = shape.mesh
+        assert shape.category == category and shape.synset == shapes.CATEGORIES[category] and shape.seed == seed
+        assert np.isfinite(mesh.vertices).all()
+        assert (mesh.area_faces > 0).all(), "degenerate faces"
+        assert 12 <= len(mesh.faces) <= 5000
+        lo, hi = mesh.bounds
+        np.testing.assert_allclose((lo + hi) / 2, 0.0, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(hi - lo), 1.0, rtol=1e-12)
+        colours = np.asarray(mesh.visual.face_colors)
+        assert colours.shape == (len(mesh.faces), 4) and colours.dtype == np.uint8
+        assert (colours[:, 3] == 255).all()
+        part_colours = {tuple(v) for k, v in shape.attributes.items() if k.endswith("_color")}
+        assert {tuple(c) for c in colours[:, :3]} <= part_colours
+
+
+@pytest.mark.parametrize("category", list(shapes.CATEGORIES))
+def test_same_seed_same_mesh_other_seed_other_mesh(category):
+    a, b = shapes.make_shape(category, 7), shapes.make_shape(category, 7)
+    assert a.attributes == b.attributes
+    np.testing.assert_array_equal(a.mesh.vertices, b.mesh.vertices)
+    np.testing.assert_array_equal(a.mesh.faces, b.mesh.faces)
+    np.testing.assert_array_equal(a.mesh.visual.face_colors, b.mesh.visual.face_colors)
+    others = [shapes.sample_attributes(category, s) for s in (8, 9, 10)]
+    assert all(o != a.attributes for o in others)
+
+
+def test_build_mesh_is_a_function_of_the_attributes():
+    attributes = shapes.sample_attributes("chair", 3)
+    first = shapes.build_mesh("chair", attributes)
+    again = shapes.build_mesh("chair", dict(attributes))
+    np.testing.assert_array_equal(first.vertices, again.vertices)
+    # changing one attribute changes the mesh, and only as asked: a longer back
+    taller = dict(attributes, back_height=attributes["back_height"] + 0.2)
+    changed = shapes.build_mesh("chair", taller)
+    assert first.extents[1] / first.extents[0] < changed.extents[1] / changed.extents[0]
+
+
+def test_attributes_are_json_friendly():
+    import json
+
+    attributes = shapes.sample_attributes("airplane", 0)
+    restored = json.loads(json.dumps(attributes))  # colours come back as lists
+    np.testing.assert_array_equal(shapes.build_mesh("airplane", restored).vertices,
+                                  shapes.build_mesh("airplane", attributes).vertices)
+
+
+def test_bad_category_and_attributes_raise_value_errors():
+    with pytest.raises(ValueError, match=r"'stool'.*chair"):
+        shapes.make_shape("stool", 0)
+    with pytest.raises(ValueError, match=r"'stool'.*sofa"):
+        shapes.sample_attributes("stool", 0)
+    good = shapes.sample_attributes("chair", 0)
+    with pytest.raises(ValueError, match=r"'rocking'.*four_legs.*swivel"):
+        shapes.build_mesh("chair", dict(good, base="rocking"))
+    missing = dict(good)
+    del missing["seat_width"]
+    with pytest.raises(ValueError, match="missing.*seat_width"):
+        shapes.build_mesh("chair", missing)
+    with pytest.raises(ValueError, match="unknown.*wheels"):
+        shapes.build_mesh("chair", dict(good, wheels=4))
+    with pytest.raises(ValueError, match="seat_height"):
+        shapes.build_mesh("chair", dict(good, seat_height=float("nan")))
+    with pytest.raises(ValueError, match="seat_height"):
+        shapes.build_mesh("chair", dict(good, seat_height=-0.1))
+    with pytest.raises(ValueError, match="seat_color"):
+        shapes.build_mesh("chair", dict(good, seat_color=(300, 0, 0)))
+    with pytest.raises(ValueError, match="attributes"):
+        shapes.build_mesh("chair", ["not", "a", "dict"])
+
+
+@pytest.mark.parametrize("category", ["chair", "sofa", "bench"])
+def test_seats_face_plus_x_with_the_back_at_minus_x(category):
+    """The highest part (the back rest) is at -X: azimuth 180 looks at the back."""
+    for seed in SEEDS:
+        attributes = shapes.sample_attributes(category, seed)
+        if category == "bench":
+            attributes["back"] = "solid"
+        mesh = shapes.build_mesh(category, attributes)
+        v = np.asarray(mesh.vertices)
+        top = v[v[:, 1] > v[:, 1].max() - 0.02]
+        assert top[:, 0].max() < 0.0
+
+
+def test_attribute_names_lists_styles_sizes_and_colours():
+    names = shapes.attribute_names("chair")
+    assert "to_floor" in names["styles"]["back"] and "swivel" in names["styles"]["base"]
+    assert set(shapes.sample_attributes("chair", 0)) == (
+        set(names["styles"]) | set(names["sizes"]) | set(names["colors"]))
+
+
+# --- the ambiguity the diversity loss is about --------------------------------
+
+# Two cameras at the ends of the 3D-R2N2 ranges: near and low, far and high.
+CAMERAS = ((25.0, 0.65), (30.0, 0.95))
+
+
+def _chair_pair(seed, attribute, a, b):
+    """Two chairs with a floor-length back, identical except for one attribute."""
+    attributes = shapes.sample_attributes("chair", seed)
+    attributes.update(back="to_floor", arms="none", base="four_legs")
+    return (shapes.build_mesh("chair", dict(attributes, **{attribute: a})),
+            shapes.build_mesh("chair", dict(attributes, **{attribute: b})))
+
+
+def _chamfer(m0, m1) -> float:
+    p, q = sample_surface(m0, 2048, seed=0), sample_surface(m1, 2048, seed=0)
+    return float(cKDTree(q).query(p)[0].mean() + cKDTree(p).query(q)[0].mean())
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_chair_base_is_hidden_from_behind_but_visible_from_the_front(renderer, seed):
+    m0, m1 = _chair_pair(seed, "base", "four_legs", "swivel")
+    for elevation, ratio in CAMERAS:
+        back = iou(renderer.render(m0, 180, elevation, ratio), renderer.render(m1, 180, elevation, ratio))
+        front = iou(renderer.render(m0, 0, elevation, ratio), renderer.render(m1, 0, elevation, ratio))
+        assert back >= 0.95, f"back view should not tell the bases apart (IoU {back:.3f})"
+        assert front <= 0.9, f"front view should tell the bases apart (IoU {front:.3f})"
+    assert _chamfer(m0, m1) > 0.02  # and the 3D shapes really differ
+
+
+def test_chair_armrests_are_hidden_from_behind_but_visible_from_the_front(renderer):
+    attributes = shapes.sample_attributes("chair", 5)
+    attributes.update(back="to_floor", base="four_legs", arm_width=0.09, arm_height=0.22)
+    m0 = shapes.build_mesh("chair", dict(attributes, arms="none"))
+    m1 = shapes.build_mesh("chair", dict(attributes, arms="panel"))
+    for elevation, ratio in CAMERAS:
+        back = iou(renderer.render(m0, 180, elevation, ratio), renderer.render(m1, 180, elevation, ratio))
+        front = iou(renderer.render(m0, 0, elevation, ratio), renderer.render(m1, 0, elevation, ratio))
+        assert back >= 0.95 and front <= 0.9, (back, front)
+    assert _chamfer(m0, m1) > 0.02
+
+
+def test_sofa_arms_are_hidden_from_behind_but_seen_from_the_front(renderer):
+    """Sofa arms lie inside the front silhouette too, but their colour shows."""
+    attributes = shapes.sample_attributes("sofa", 0)
+    attributes.update(frame_color=(180, 40, 40), cushion_color=(40, 90, 160))
+    m0 = shapes.build_mesh("sofa", dict(attributes, arms="none"))
+    m1 = shapes.build_mesh("sofa", dict(attributes, arms="box"))
+    for elevation, ratio in CAMERAS:
+        assert iou(renderer.render(m0, 180, elevation, ratio), renderer.render(m1, 180, elevation, ratio)) >= 0.95
+        f0, f1 = renderer.render(m0, 0, elevation, ratio), renderer.render(m1, 0, elevation, ratio)
+        changed = np.abs(f0[..., :3].astype(int) - f1[..., :3].astype(int)).max(axis=2) > 40
+        assert changed.mean() > 0.03, "the front view should show the arms"
+    assert _chamfer(m0, m1) > 0.01
