@@ -22,7 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from lmnet_lib.download import fetch, is_url, safe_extract
+from lmnet_lib.download import fetch, is_url, safe_extract, source_name
 from lmnet_lib.fileio import sha256_file, write_text_atomic
 from lmnet_lib.pix3d import PAPER_CATEGORIES, check_layout, find_root
 
@@ -41,7 +41,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def obtain(source: str, out: Path, sha256, progress: bool) -> Path:
     """The archive as a local file: downloaded (resumable) for a URL, in place for a path."""
     if is_url(source):
-        return fetch(source, out / "downloads", sha256=sha256, progress=progress)
+        return fetch(source, out / "downloads" / source_name(source), sha256=sha256, progress=progress)
     path = Path(source)
     if not path.is_file():
         raise FileNotFoundError(f"--source: {path} does not exist")

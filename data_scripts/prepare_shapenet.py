@@ -1,0 +1,126 @@
+"""Prepare the real 3D-LMNet training data: ShapeNet renderings, point clouds, splits.
+
+For users who have (or can download) the real files:
+
+- the 3D-R2N2 renderings ``ShapeNetRendering.tgz`` (about 12 GB),
+- the 3D-LMNet point clouds, an archive holding ``ShapeNet_pointclouds/...``,
+- the splits (``train_models.json`` / ``val_models.json``, or an archive
+  holding ``splits/...``; often inside the point cloud archive already).
+
+    python data_scripts/prepare_shapenet.py --out DIR \\
+        --renderings URL_OR_PATH --pointclouds URL_OR_PATH [--splits URL_OR_PATH ...] \\
+        [--sha256-renderings HEX] [--sha256-pointclouds HEX]
+
+URLs are downloaded into DIR/downloads with resume (run the command again
+after a broken download) and a progress bar; local archives are read in place.
+Checksums are verified when given. Archives are extracted safely
+(``lmnet_lib.download.safe_extract``) into DIR, each only once (a marker in
+DIR/.extracted remembers it). Finally the layout is checked
+(``lmnet_lib.data.check_layout``): counts are printed, every problem names its
+file, and the exit status is 1 when there are problems. With no sources given
+only the check runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from lmnet_lib.data import check_layout
+from lmnet_lib.download import check_sha256, fetch, is_url, safe_extract, source_name
+from lmnet_lib.fileio import write_text_atomic
+
+MAX_PROBLEMS_SHOWN = 50
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, help="dataset folder to create or complete")
+    parser.add_argument("--renderings", help="ShapeNetRendering.tgz: URL or local path")
+    parser.add_argument("--pointclouds", help="archive with ShapeNet_pointclouds/: URL or local path")
+    parser.add_argument("--splits", action="append", default=[],
+                        help="a *_models.json file or an archive with splits/ (repeatable)")
+    parser.add_argument("--sha256-renderings", help="expected SHA-256 of the renderings archive")
+    parser.add_argument("--sha256-pointclouds", help="expected SHA-256 of the point cloud archive")
+    parser.add_argument("--sha256-splits", action="append", default=[],
+                        help="expected SHA-256 of each --splits source, in the same order")
+    parser.add_argument("--n-views", type=int, default=24, help="renderings per model to expect (default: 24)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    if args.sha256_splits and len(args.sha256_splits) != len(args.splits):
+        parser.error(f"--sha256-splits: expected one digest per --splits source ({len(args.splits)}), "
+                     f"got {len(args.sha256_splits)}")
+    return args
+
+
+def obtain(source: str, out: Path, sha256: str | None, progress: bool) -> Path:
+    """A local file for ``source``: a URL is downloaded into out/downloads, a local path used in place."""
+    if is_url(source):
+        return fetch(source, out / "downloads" / source_name(source), sha256=sha256, progress=progress)
+    path = Path(source)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: file not found")
+    if sha256 is not None:
+        check_sha256(path, sha256)
+    return path
+
+
+def extract_once(archive: Path, out: Path) -> int:
+    """Extract ``archive`` into ``out`` unless a marker says this very file was extracted; return the member count."""
+    marker = out / ".extracted" / f"{archive.name}.json"
+    stat = archive.stat()
+    identity = {"archive": archive.name, "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+    if marker.is_file():
+        recorded = json.loads(marker.read_text(encoding="utf-8"))
+        if {k: recorded.get(k) for k in identity} == identity:
+            return recorded["members"]
+    members = len(safe_extract(archive, out))
+    write_text_atomic(marker, json.dumps({**identity, "members": members}, indent=1) + "\n")
+    return members
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = not args.no_progress
+    sources = []
+    if args.renderings:
+        sources.append(("renderings", args.renderings, args.sha256_renderings))
+    if args.pointclouds:
+        sources.append(("pointclouds", args.pointclouds, args.sha256_pointclouds))
+    digests = args.sha256_splits or [None] * len(args.splits)
+    sources += [("splits", source, digest) for source, digest in zip(args.splits, digests)]
+
+    for kind, source, digest in sources:
+        try:
+            if kind == "splits" and source_name(source).endswith(".json"):
+                path = fetch(source, out / "splits" / source_name(source), sha256=digest, progress=progress)
+                print(f"{kind}: {path}")
+                continue
+            archive = obtain(source, out, digest, progress)
+            members = extract_once(archive, out)
+            print(f"{kind}: {archive} -> {out} ({members} members)")
+        except (ValueError, OSError) as error:
+            print(f"error: {kind}: {error}", file=sys.stderr)
+            return 2
+
+    report = check_layout(out, n_views=args.n_views)
+    for name, count in report["counts"].items():
+        print(f"{name}: {count}")
+    problems = report["problems"]
+    if problems:
+        print(f"{len(problems)} problem(s):")
+        for problem in problems[:MAX_PROBLEMS_SHOWN]:
+            print(f"  {problem}")
+        if len(problems) > MAX_PROBLEMS_SHOWN:
+            print(f"  ... and {len(problems) - MAX_PROBLEMS_SHOWN} more")
+        return 1
+    print(f"layout OK: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

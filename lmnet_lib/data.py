@@ -1,0 +1,441 @@
+"""The ShapeNet renderings + point clouds dataset that 3D-LMNet trains on.
+
+The folder layout is the one of the real data (3D-R2N2 renderings, the
+3D-LMNet point clouds and splits); ``data_scripts/make_synthetic_shapenet.py``
+writes the same layout from procedural shapes::
+
+    ROOT/ShapeNetRendering/<synset>/<model_id>/rendering/00.png .. 23.png
+                                                         renderings.txt
+                                                         rendering_metadata.txt
+    ROOT/ShapeNet_pointclouds/<synset>/<model_id>/pointcloud_2048.npy
+                                                  pointcloud_1024.npy
+    ROOT/splits/train_models.json, val_models.json   {synset: ["synset/model_id", ...]}
+
+One dataset item is one (model, view) pair: the image of that view and the
+model's point cloud, which is in the object (canonical) frame and therefore
+the same for all 24 views. The azimuth of the view (column 0 of
+``rendering_metadata.txt``) is what the diversity loss of the probabilistic
+variant needs.
+
+Images: 137x137 RGBA PNGs with a transparent background. As in the reference
+code we crop ``img[4:-5, 4:-5]`` (137 -> 128); unlike it (it drops alpha, so
+the background becomes whatever colour the transparent pixels happen to have)
+we composite onto an explicit background colour, then resize to the network's
+input size with Pillow's bilinear filter (antialiased when shrinking).
+
+Bad data fails loudly: a missing file, a metadata file that is not one row of
+5 numbers per rendering, an unreadable image or a point cloud of the wrong
+shape raises an error naming the file. Nothing is skipped silently.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+from torch.utils.data import Dataset
+
+# The 13 ShapeNet categories of the 3D-R2N2 renderings (name -> synset id).
+SHAPENET_CATEGORIES = {
+    "airplane": "02691156",
+    "bench": "02828884",
+    "cabinet": "02933112",
+    "car": "02958343",
+    "chair": "03001627",
+    "lamp": "03636649",
+    "monitor": "03211117",
+    "rifle": "04090263",
+    "sofa": "04256520",
+    "speaker": "03691459",
+    "table": "04379243",
+    "telephone": "04401088",
+    "vessel": "04530566",
+}
+
+RENDERING_SIZE = 137  # the 3D-R2N2 images are 137x137
+CROP = (4, 5)  # the reference crops img[4:-5, 4:-5]: 137 -> 128
+CROPPED_SIZE = RENDERING_SIZE - sum(CROP)
+POINT_CLOUD_SIZES = (2048, 1024)
+METADATA_COLUMNS = ("azimuth", "elevation", "in_plane_rotation", "distance_ratio", "fov")
+
+
+# --------------------------------------------------------------------------- #
+# Paths of the layout
+# --------------------------------------------------------------------------- #
+
+
+def rendering_dir(root, synset: str, model_id: str) -> Path:
+    """ROOT/ShapeNetRendering/<synset>/<model_id>/rendering"""
+    return Path(root) / "ShapeNetRendering" / synset / model_id / "rendering"
+
+
+def point_cloud_path(root, synset: str, model_id: str, n_points: int) -> Path:
+    """ROOT/ShapeNet_pointclouds/<synset>/<model_id>/pointcloud_<n_points>.npy"""
+    return Path(root) / "ShapeNet_pointclouds" / synset / model_id / f"pointcloud_{n_points}.npy"
+
+
+def split_path(root, split: str) -> Path:
+    """ROOT/splits/<split>_models.json"""
+    return Path(root) / "splits" / f"{split}_models.json"
+
+
+# --------------------------------------------------------------------------- #
+# Readers for the single files
+# --------------------------------------------------------------------------- #
+
+
+def _read_text(path: Path) -> str:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: file not found")
+    try:
+        return path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: cannot read the text file ({error})") from None
+
+
+def _lines(text: str) -> list:
+    """Lines without the trailing blank ones (files end with a newline)."""
+    lines = [line.strip() for line in text.splitlines()]
+    while lines and not lines[-1]:
+        lines.pop()
+    return lines
+
+
+def read_renderings_list(path) -> list:
+    """The image file names in ``renderings.txt``, one per line (['00.png', ...])."""
+    names = _lines(_read_text(path))
+    for number, name in enumerate(names, start=1):
+        if not name or "/" in name or "\\" in name:
+            raise ValueError(f"{path}: line {number}: expected an image file name, got {name!r}")
+    if not names:
+        raise ValueError(f"{path}: expected one image file name per line, got an empty file")
+    return names
+
+
+def load_rendering_metadata(path, n_views: int | None = None) -> np.ndarray:
+    """Read ``rendering_metadata.txt``: (n_views, 5) float64.
+
+    Columns: azimuth (deg), elevation (deg), in-plane rotation, distance ratio,
+    field of view (deg). n_views: the number of rows expected (e.g. the length
+    of renderings.txt); None accepts any non-zero number.
+    """
+    rows = []
+    for number, line in enumerate(_lines(_read_text(path)), start=1):
+        fields = line.split()
+        try:
+            values = [float(f) for f in fields]
+        except ValueError:
+            values = None
+        if values is None or len(values) != 5 or not np.isfinite(values).all():
+            raise ValueError(f"{path}: line {number}: expected 5 numbers ({', '.join(METADATA_COLUMNS)}), got {line!r}")
+        rows.append(values)
+    if not rows:
+        raise ValueError(f"{path}: expected one line of 5 numbers per view, got an empty file")
+    if n_views is not None and len(rows) != n_views:
+        raise ValueError(f"{path}: expected {n_views} lines (one per rendering in renderings.txt), got {len(rows)}")
+    return np.asarray(rows, dtype=np.float64)
+
+
+def _check_background(background) -> np.ndarray:
+    values = np.asarray(background)
+    if values.shape != (3,) or not np.issubdtype(values.dtype, np.number) or (values < 0).any() or (values > 255).any():
+        raise ValueError(f"background: expected an (R, G, B) colour with values in 0..255, got {background!r}")
+    return values.astype(np.float32)
+
+
+def read_rgba(path) -> np.ndarray:
+    """A 3D-R2N2 rendering as (137, 137, 4) uint8 RGBA."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: image file not found")
+    try:
+        with Image.open(path) as image:
+            rgba = np.asarray(image.convert("RGBA"))
+    except Exception as error:  # Pillow raises several types for broken files
+        raise ValueError(f"{path}: cannot read the image ({type(error).__name__}: {error})") from None
+    if rgba.shape != (RENDERING_SIZE, RENDERING_SIZE, 4):
+        raise ValueError(f"{path}: expected a {RENDERING_SIZE}x{RENDERING_SIZE} image, got {rgba.shape[1]}x{rgba.shape[0]}")
+    return rgba
+
+
+def composite(rgba: np.ndarray, background=(255, 255, 255)) -> np.ndarray:
+    """Alpha-composite an (H, W, 4) uint8 image onto a colour: (H, W, 3) float32 in [0, 255]."""
+    bg = _check_background(background)
+    alpha = rgba[:, :, 3:4].astype(np.float32) / 255.0
+    return rgba[:, :, :3].astype(np.float32) * alpha + bg * (1.0 - alpha)
+
+
+def load_image(path, image_size: int = 128, background=(255, 255, 255)) -> torch.Tensor:
+    """One rendering as the network sees it: (3, image_size, image_size) float32 in [0, 1].
+
+    137x137 RGBA -> crop [4:-5, 4:-5] to 128x128 -> composite onto
+    ``background`` -> resize to ``image_size`` (Pillow bilinear, per channel
+    in float, so no rounding) -> channels first, divided by 255.
+    """
+    if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or image_size < 1:
+        raise ValueError(f"image_size: expected a positive integer, got {image_size!r}")
+    rgba = read_rgba(path)
+    top, bottom = CROP
+    rgb = composite(rgba[top:-bottom, top:-bottom], background)  # (128, 128, 3)
+    if image_size != CROPPED_SIZE:
+        size = (int(image_size), int(image_size))
+        rgb = np.stack(
+            [np.asarray(Image.fromarray(rgb[:, :, c], mode="F").resize(size, Image.BILINEAR)) for c in range(3)],
+            axis=-1,
+        )
+    rgb = np.clip(rgb / 255.0, 0.0, 1.0).astype(np.float32)
+    return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))
+
+
+def load_points(path, n_points: int) -> np.ndarray:
+    """A ground-truth point cloud file: (n_points, 3) float32."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: point cloud file not found")
+    try:
+        points = np.load(path, allow_pickle=False)
+    except Exception as error:
+        raise ValueError(f"{path}: cannot read the .npy point cloud ({type(error).__name__}: {error})") from None
+    if points.shape != (n_points, 3) or not np.issubdtype(points.dtype, np.floating):
+        raise ValueError(f"{path}: expected a float array of shape ({n_points}, 3), got {points.dtype} {points.shape}")
+    if not np.isfinite(points).all():
+        raise ValueError(f"{path}: expected finite coordinates, got NaN or inf")
+    return points.astype(np.float32)
+
+
+def load_split(root, split: str) -> dict:
+    """``splits/<split>_models.json`` as {synset: [model ids, sorted]}.
+
+    The file holds {synset: ["synset/model_id", ...]}; the synset prefix of
+    every entry is checked and removed.
+    """
+    path = split_path(root, split)
+    if not path.is_file():
+        present = sorted(p.name for p in path.parent.glob("*_models.json")) if path.parent.is_dir() else []
+        raise FileNotFoundError(f"{path}: split file not found (split={split!r}; present: {present or 'none'})")
+    try:
+        content = json.loads(_read_text(path))
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: not valid JSON ({error})") from None
+    if not isinstance(content, dict):
+        raise ValueError(f"{path}: expected a JSON object {{synset: [\"synset/model_id\", ...]}}, got {type(content).__name__}")
+    split_models = {}
+    for synset, entries in sorted(content.items()):
+        if not isinstance(entries, list):
+            raise ValueError(f"{path}: synset {synset!r}: expected a list of \"synset/model_id\" strings")
+        models = []
+        for entry in entries:
+            prefix, _, model_id = entry.partition("/") if isinstance(entry, str) else ("", "", "")
+            if prefix != synset or not model_id or "/" in model_id:
+                raise ValueError(f"{path}: synset {synset!r}: expected entries \"{synset}/<model_id>\", got {entry!r}")
+            models.append(model_id)
+        if len(set(models)) != len(models):
+            duplicates = sorted({m for m in models if models.count(m) > 1})
+            raise ValueError(f"{path}: synset {synset!r}: models listed twice: {duplicates[:5]}")
+        split_models[synset] = sorted(models)
+    return split_models
+
+
+def category_names(root) -> dict:
+    """{name: synset}: the 13 ShapeNet categories plus any a synthetic dataset's manifest.json declares."""
+    names = dict(SHAPENET_CATEGORIES)
+    manifest = Path(root) / "manifest.json"
+    if manifest.is_file():
+        try:
+            declared = json.loads(manifest.read_text(encoding="utf-8")).get("settings", {}).get("categories", {})
+        except (OSError, ValueError, AttributeError) as error:
+            raise ValueError(f"{manifest}: cannot read the categories ({error})") from None
+        names.update(declared)
+    return names
+
+
+def resolve_categories(categories, available: dict, names: dict, source: str) -> list:
+    """Sorted synsets for ``categories`` (names or synsets; None -> all in ``available``)."""
+    if categories is None:
+        return sorted(available)
+    if isinstance(categories, str):
+        categories = [categories]
+    if len(categories) == 0:
+        raise ValueError("categories: expected None (all) or at least one name or synset, got an empty list")
+    synsets = []
+    for category in categories:
+        synset = names.get(category, category)
+        if synset not in available:
+            known = ", ".join(f"{n} ({s})" for n, s in sorted(names.items()) if s in available)
+            raise ValueError(f"categories: {category!r} has no models in {source}; available: {known or sorted(available)}")
+        synsets.append(synset)
+    return sorted(set(synsets))
+
+
+# --------------------------------------------------------------------------- #
+# The dataset
+# --------------------------------------------------------------------------- #
+
+
+class ShapeNetDataset(Dataset):
+    """(image, point cloud) pairs, one item per (model, view), in sorted order.
+
+    root: the folder with ShapeNetRendering/, ShapeNet_pointclouds/, splits/.
+    split: "train" or "val" (any ``splits/<split>_models.json``).
+    categories: None (all in the split), or names ("chair") / synsets ("03001627").
+    image_size: side of the network input (128 in the paper, 64 in the course).
+    n_points: 2048 or 1024, which ground-truth file to read.
+    background: (R, G, B) 0..255 colour the transparent background becomes.
+    views: None for all views of each model, or a list of distinct view
+        indices (items come in sorted view order).
+
+    Item: dict(image=(3, H, W) float32 in [0, 1], points=(n_points, 3) float32,
+    azimuth=float radians, category=str name, synset=str, model_id=str, view=int).
+
+    The file lists and metadata are checked when the dataset is built, the image
+    and point cloud contents when an item is loaded.
+    """
+
+    def __init__(self, root, split: str = "train", categories=None, image_size: int = 128, n_points: int = 2048,
+                 background=(255, 255, 255), views=None):
+        self.root = Path(root)
+        if n_points not in POINT_CLOUD_SIZES:
+            raise ValueError(f"n_points: expected one of {POINT_CLOUD_SIZES}, got {n_points!r}")
+        if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or image_size < 1:
+            raise ValueError(f"image_size: expected a positive integer, got {image_size!r}")
+        _check_background(background)
+        self.split, self.image_size, self.n_points = split, int(image_size), int(n_points)
+        self.background = tuple(background)
+        if views is not None:
+            views = list(views)
+            if (not views or len(set(views)) != len(views)
+                    or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0 for v in views)):
+                raise ValueError(f"views: expected None or a list of distinct view indices >= 0, got {views!r}")
+            views = sorted(int(v) for v in views)
+        self.views = views
+
+        split_models = load_split(self.root, split)
+        names = category_names(self.root)
+        self.synset_to_name = {s: n for n, s in sorted(names.items(), reverse=True)}  # first name wins
+        synsets = resolve_categories(categories, split_models, names, str(split_path(self.root, split)))
+
+        # One record per model; one item per (record, view).
+        self.models = []
+        self.items = []
+        for synset in synsets:
+            for model_id in split_models[synset]:
+                record = self._model_record(synset, model_id)
+                for view in record["views"]:
+                    self.items.append((len(self.models), view))
+                self.models.append(record)
+
+    def _model_record(self, synset: str, model_id: str) -> dict:
+        folder = rendering_dir(self.root, synset, model_id)
+        if not folder.is_dir():
+            raise FileNotFoundError(f"{folder}: rendering folder not found for model {synset}/{model_id} of split {self.split!r}")
+        names = read_renderings_list(folder / "renderings.txt")
+        metadata = load_rendering_metadata(folder / "rendering_metadata.txt", n_views=len(names))
+        views = list(range(len(names))) if self.views is None else self.views
+        if views[-1] >= len(names):
+            raise ValueError(f"views: view {views[-1]} requested but {folder / 'renderings.txt'} lists {len(names)} views")
+        images = {v: folder / names[v] for v in views}
+        for image in images.values():
+            if not image.is_file():
+                raise FileNotFoundError(f"{image}: image file listed in renderings.txt not found")
+        points = point_cloud_path(self.root, synset, model_id, self.n_points)
+        if not points.is_file():
+            raise FileNotFoundError(f"{points}: point cloud file not found for model {synset}/{model_id}")
+        return {
+            "synset": synset,
+            "model_id": model_id,
+            "category": self.synset_to_name.get(synset, synset),
+            "views": views,
+            "images": images,
+            "azimuth": {v: float(np.radians(metadata[v, 0])) for v in views},
+            "points": points,
+        }
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> dict:
+        if not -len(self.items) <= index < len(self.items):
+            raise IndexError(f"index: expected 0 <= index < {len(self.items)}, got {index}")
+        model, view = self.items[index]
+        record = self.models[model]
+        return {
+            "image": load_image(record["images"][view], self.image_size, self.background),
+            "points": torch.from_numpy(load_points(record["points"], self.n_points)),
+            "azimuth": record["azimuth"][view],
+            "category": record["category"],
+            "synset": record["synset"],
+            "model_id": record["model_id"],
+            "view": view,
+        }
+
+    def __repr__(self) -> str:
+        return (f"ShapeNetDataset(root={str(self.root)!r}, split={self.split!r}, models={len(self.models)}, "
+                f"items={len(self.items)}, image_size={self.image_size}, n_points={self.n_points})")
+
+
+# --------------------------------------------------------------------------- #
+# Checking a whole folder (used by data_scripts/prepare_shapenet.py)
+# --------------------------------------------------------------------------- #
+
+
+def check_layout(root, splits=("train", "val"), n_views: int = 24, point_sizes=POINT_CLOUD_SIZES) -> dict:
+    """Check a dataset folder; return {"counts": {...}, "problems": [str, ...]}.
+
+    - every ShapeNetRendering/<synset>/<model>/rendering has renderings.txt
+      listing ``n_views`` images that exist, and a metadata line of 5 numbers
+      for each;
+    - every model of every split has renderings and point clouds of shape
+      (size, 3) for each size in ``point_sizes`` (only the .npy header is read).
+    Each problem names the file. The contents of images are not decoded.
+    """
+    root = Path(root)
+    problems, counts = [], {}
+    renderings = root / "ShapeNetRendering"
+    rendered = set()
+    if not renderings.is_dir():
+        problems.append(f"{renderings}: folder not found")
+    else:
+        for model_dir in sorted(p for p in renderings.glob("*/*") if p.is_dir()):
+            rendered.add((model_dir.parent.name, model_dir.name))
+            folder = model_dir / "rendering"
+            try:
+                names = read_renderings_list(folder / "renderings.txt")
+                if len(names) != n_views:
+                    raise ValueError(f"{folder / 'renderings.txt'}: expected {n_views} image names, got {len(names)}")
+                load_rendering_metadata(folder / "rendering_metadata.txt", n_views=len(names))
+                missing = [name for name in names if not (folder / name).is_file()]
+                if missing:
+                    raise FileNotFoundError(f"{folder / missing[0]}: image not found ({len(missing)} missing in {folder})")
+            except (ValueError, OSError) as error:
+                problems.append(str(error))
+    counts["rendered_models"] = len(rendered)
+    counts["rendered_synsets"] = len({s for s, _ in rendered})
+    for split in splits:
+        try:
+            split_models = load_split(root, split)
+        except (ValueError, OSError) as error:
+            problems.append(str(error))
+            continue
+        counts[f"{split}_models"] = sum(len(m) for m in split_models.values())
+        for synset, models in split_models.items():
+            for model_id in models:
+                if (synset, model_id) not in rendered:
+                    problems.append(f"{rendering_dir(root, synset, model_id)}: renderings not found for {split} model")
+                for size in point_sizes:
+                    path = point_cloud_path(root, synset, model_id, size)
+                    try:
+                        shape = np.load(path, mmap_mode="r", allow_pickle=False).shape if path.is_file() else None
+                    except Exception as error:
+                        problems.append(f"{path}: cannot read the .npy point cloud ({error})")
+                        continue
+                    if shape is None:
+                        problems.append(f"{path}: point cloud not found for {split} model")
+                    elif shape != (size, 3):
+                        problems.append(f"{path}: expected shape ({size}, 3), got {shape}")
+    pointclouds = root / "ShapeNet_pointclouds"
+    counts["point_cloud_models"] = sum(1 for p in pointclouds.glob("*/*") if p.is_dir()) if pointclouds.is_dir() else 0
+    return {"counts": counts, "problems": problems}

@@ -1,0 +1,25 @@
+"""Shared pytest fixtures.
+
+``tiny_dataset``: a very small synthetic ShapeNet folder (chair, sofa, table;
+2 models each, 24 views; one train and one val model per category), generated
+once per test session by ``lmnet_lib.synthetic.make_dataset`` in one process.
+Treat it as read-only: a test that changes files makes its own dataset.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+TINY_CATEGORIES = ("chair", "sofa", "table")
+TINY_MODELS_PER_CATEGORY = 2
+TINY_VIEWS = 24
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """Path of the session's tiny synthetic dataset (ShapeNetRendering/, ShapeNet_pointclouds/, splits/, ...)."""
+    from lmnet_lib.synthetic import make_dataset
+
+    out = tmp_path_factory.mktemp("tiny_dataset")
+    return make_dataset(out, categories=list(TINY_CATEGORIES), models_per_category=TINY_MODELS_PER_CATEGORY,
+                        views=TINY_VIEWS, seed=0, workers=1, progress=False)
