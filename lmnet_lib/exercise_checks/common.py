@@ -40,8 +40,10 @@ def check_array_close(got, expected, exercise: str, on_input: str, rtol: float =
         )
 
 
-def passed(exercise: str) -> str:
-    """The line a check prints when everything is right."""
-    message = f"{exercise}: all checks passed"
-    print(message)
-    return message
+def passed(exercise: str) -> None:
+    """Print the line a check shows when everything is right.
+
+    It returns None, so a check cell shows only this printed line (no
+    ``Out[...]`` value) in the instructor's and the student's copies alike.
+    """
+    print(f"{exercise}: all checks passed")
