@@ -89,10 +89,12 @@ def test_released_copies_hold_no_solutions(tmp_path):
         source, student = read(source_path), read(student_path)
         student_text = "\n".join(c.source for c in student.cells)
         assert "BEGIN SOLUTION" not in student_text and "HIDDEN TESTS" not in student_text
+        # Lines the notebook also shows outside its solutions (teaching code) may stay.
+        shown = "\n".join(c.source for c in source.cells if not exercises.is_solution_cell(c))
         for cell in source.cells:
             if exercises.is_solution_cell(cell):
                 solution = cell.source.split(exercises.BEGIN_SOLUTION)[1].split(exercises.END_SOLUTION)[0]
                 for line in solution.strip().splitlines():
-                    if len(line.strip()) > 12:
+                    if len(line.strip()) > 12 and line.strip() not in shown:
                         assert line.strip() not in student_text, f"{source_path.name}: solution line left: {line!r}"
         assert all(not c.get("outputs") for c in student.cells if c.cell_type == "code")
