@@ -1,0 +1,293 @@
+"""Model and training settings: one dataclass each, passed in explicitly.
+
+Two sizes of the *same* classes:
+
+- ``paper_config()``  the paper's network: 2048 points, 128x128 images, a
+  512-d latent, the released image encoder (PSGN's stack).
+- ``course_config()`` a narrower, smaller version (1024 points, 64x64 images,
+  a 128-d latent) that trains one stage in a minute or two on a 2-core laptop.
+
+``tiny_config()`` is smaller still, for the unit tests.
+
+Configurations are stored in checkpoints as plain dicts (``to_dict``) so a
+checkpoint loads with ``torch.load(..., weights_only=True)``.
+
+Parameter count (see ``lmnet_lib.models.parameter_counts(paper_config())``):
+E_I 20.96M + D_P 1.78M = 22.73M, the paper's "22.7M" (PSGN: 42.9M); E_P adds
+0.19M (22.92M with it), so the paper counted the network used at test time,
+E_I + D_P. The image encoder dominates: its convs hold 16.76M (the four 512-
+channel 3x3 convs 8.26M, the 5x5 stride-2 conv 6.55M) and its FC from
+4x4x512 = 8192 to 512 holds 4.19M; the decoder's 256 -> 2048*3 FC holds 1.57M.
+The supplementary table of the image encoder skips its rows 12-15 (it jumps
+from row 11 to 16); the released code has them: a 3x3 stride-2 conv to 512
+channels and three more 3x3 512-channel convs. Without them a 128x128 input
+would end at 8x8x512 and the FC alone would hold 16.8M. The table's 64x64
+maps and 128-d output describe a 64x64 input and a 128-d latent (the course
+setting), not the paper's 128x128 / 512.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+
+# The released image encoder (PSGN's 128x128 stack): (out channels, stride,
+# kernel) per conv, 'same' padding, ReLU, no BatchNorm.
+PAPER_IMAGE_ENCODER = (
+    (32, 1, 3), (32, 1, 3),
+    (64, 2, 3), (64, 1, 3), (64, 1, 3),
+    (128, 2, 3), (128, 1, 3), (128, 1, 3),
+    (256, 2, 3), (256, 1, 3), (256, 1, 3),
+    (512, 2, 3), (512, 1, 3), (512, 1, 3), (512, 1, 3),  # rows 12-15, missing from the table
+    (512, 2, 5),
+)
+
+# Same pattern, fewer channels, one stride-2 stage less (64x64 -> 4x4).
+COURSE_IMAGE_ENCODER = (
+    (16, 1, 3),
+    (32, 2, 3), (32, 1, 3),
+    (64, 2, 3), (64, 1, 3),
+    (128, 2, 3), (128, 1, 3),
+    (128, 2, 5),
+)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of the networks.
+
+    n_points: N, points predicted by the decoder (and fed to the point encoder).
+    image_size: H = W of the input images.
+    latent_dim: k, the size of the latent vector z.
+    point_encoder_widths: channels of E_P's 1x1 convs; the last equals k.
+    decoder_widths: D_P's hidden FC sizes (the output layer is N*3).
+    image_encoder_layers: E_I's convs as (channels, stride, kernel).
+    """
+
+    n_points: int = 2048
+    image_size: int = 128
+    latent_dim: int = 512
+    point_encoder_widths: tuple = (64, 128, 128, 256, 512)
+    decoder_widths: tuple = (256, 256)
+    image_encoder_layers: tuple = PAPER_IMAGE_ENCODER
+    name: str = "paper"
+
+    def __post_init__(self):
+        for key in ("n_points", "image_size", "latent_dim"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{key}: expected a positive integer, got {value!r}")
+        # Normalise lists (from JSON / checkpoints) to tuples so configs compare equal.
+        object.__setattr__(self, "point_encoder_widths", tuple(int(w) for w in self.point_encoder_widths))
+        object.__setattr__(self, "decoder_widths", tuple(int(w) for w in self.decoder_widths))
+        object.__setattr__(self, "image_encoder_layers", tuple(tuple(int(v) for v in layer) for layer in self.image_encoder_layers))
+        if not self.point_encoder_widths or self.point_encoder_widths[-1] != self.latent_dim:
+            raise ValueError(
+                f"point_encoder_widths: expected the last width to equal latent_dim={self.latent_dim}, "
+                f"got {self.point_encoder_widths}"
+            )
+        if not self.decoder_widths:
+            raise ValueError("decoder_widths: expected at least one hidden layer, got ()")
+        if not self.image_encoder_layers or any(len(layer) != 3 for layer in self.image_encoder_layers):
+            raise ValueError(
+                f"image_encoder_layers: expected (channels, stride, kernel) triples, got {self.image_encoder_layers}"
+            )
+        size = self.image_size
+        for channels, stride, kernel in self.image_encoder_layers:
+            if size % stride:
+                raise ValueError(
+                    f"image_size: {self.image_size} does not halve evenly through the image encoder's strides"
+                )
+            size //= stride
+        if size < 1:
+            raise ValueError(f"image_size: {self.image_size} is too small for the image encoder")
+
+    @property
+    def feature_map_size(self) -> int:
+        """Side of E_I's last feature map (4 for both paper and course)."""
+        size = self.image_size
+        for _, stride, _ in self.image_encoder_layers:
+            size //= stride
+        return size
+
+    def to_dict(self) -> dict:
+        """Plain dict (lists, ints, str) for JSON and weights_only checkpoints."""
+        data = dataclasses.asdict(self)
+        data["point_encoder_widths"] = list(self.point_encoder_widths)
+        data["decoder_widths"] = list(self.decoder_widths)
+        data["image_encoder_layers"] = [list(layer) for layer in self.image_encoder_layers]
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ModelConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"model config: unknown keys {sorted(unknown)}")
+        return cls(**data)
+
+
+def paper_config() -> ModelConfig:
+    """The paper's sizes: 2048 points, 128x128 input, 512-d latent."""
+    return ModelConfig()
+
+
+def course_config() -> ModelConfig:
+    """Course sizes: 1024 points, 64x64 input, 128-d latent, narrower layers."""
+    return ModelConfig(
+        n_points=1024,
+        image_size=64,
+        latent_dim=128,
+        point_encoder_widths=(32, 64, 64, 128, 128),
+        decoder_widths=(256, 256),
+        image_encoder_layers=COURSE_IMAGE_ENCODER,
+        name="course",
+    )
+
+
+def tiny_config() -> ModelConfig:
+    """Tests only: 1024 points (the smallest ground-truth file), 32x32 input, 32-d latent."""
+    return ModelConfig(
+        n_points=1024,
+        image_size=32,
+        latent_dim=32,
+        point_encoder_widths=(16, 32, 32),
+        decoder_widths=(64, 64),
+        image_encoder_layers=((8, 2, 3), (16, 2, 3), (32, 2, 3), (32, 2, 5)),
+        name="tiny",
+    )
+
+
+MODEL_CONFIGS = {"paper": paper_config, "course": course_config, "tiny": tiny_config}
+
+
+def model_config(name: str) -> ModelConfig:
+    """``paper``, ``course`` or ``tiny`` by name."""
+    if name not in MODEL_CONFIGS:
+        raise ValueError(f"config: expected one of {sorted(MODEL_CONFIGS)}, got {name!r}")
+    return MODEL_CONFIGS[name]()
+
+
+STAGES = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of one training stage.
+
+    lr, batch_size, epochs, seed: the optimiser (Adam) and the run.
+    lambda_div: lambda, weight of the diversity loss (plm; 0 = Variant I).
+    eta, delta, phi_o: the diversity loss (radians); wrap: wrapped azimuth difference.
+    categories: category names, None = all in the dataset.
+    train_views / val_views: view indices used per model (None = all 24); the
+      ae stage only needs the clouds, so it uses one view per model.
+    steps_per_epoch: cap on the batches of one epoch (None = the whole split).
+    val_max_items: cap on validation items (None = the whole split).
+    checkpoint_every: also write last.pt every this many steps (0 = per epoch only).
+    stop_after_steps: stop once this many steps are done in total (simulates an
+      interruption; the checkpoint written then resumes exactly).
+    num_workers: DataLoader workers (0 = load in the training process).
+    background: RGB the transparent renderings are composited onto.
+    """
+
+    lr: float = 5e-5
+    batch_size: int = 32
+    epochs: int = 50
+    seed: int = 1024
+    lambda_div: float = 5.5
+    eta: float = 0.2
+    delta: float = math.radians(20.0)
+    phi_o: float = math.pi
+    wrap: bool = True
+    categories: tuple | None = None
+    train_views: tuple | None = None
+    val_views: tuple | None = None
+    steps_per_epoch: int | None = None
+    val_max_items: int | None = None
+    checkpoint_every: int = 0
+    stop_after_steps: int | None = None
+    num_workers: int = 0
+    background: tuple = (255, 255, 255)
+
+    def __post_init__(self):
+        if not (isinstance(self.lr, (int, float)) and self.lr > 0):
+            raise ValueError(f"lr: expected a positive number, got {self.lr!r}")
+        for key in ("batch_size", "epochs"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{key}: expected a positive integer, got {value!r}")
+        if self.lambda_div < 0:
+            raise ValueError(f"lambda_div: expected >= 0, got {self.lambda_div}")
+        for key in ("categories", "train_views", "val_views"):
+            value = getattr(self, key)
+            if value is not None:
+                if isinstance(value, str):
+                    raise ValueError(f"{key}: expected a list, got the string {value!r}")
+                object.__setattr__(self, key, tuple(value))
+        object.__setattr__(self, "background", tuple(int(v) for v in self.background))
+        for key in ("steps_per_epoch", "val_max_items", "stop_after_steps"):
+            value = getattr(self, key)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ValueError(f"{key}: expected None or a positive integer, got {value!r}")
+
+    def replace(self, **changes) -> "TrainConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        data = dataclasses.asdict(self)
+        for key in ("categories", "train_views", "val_views", "background"):
+            if data[key] is not None:
+                data[key] = list(data[key])
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TrainConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"train config: unknown keys {sorted(unknown)}")
+        return cls(**data)
+
+
+def _check_stage(stage: str) -> None:
+    if stage not in STAGES:
+        raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
+
+
+def reference_train_config(stage: str) -> TrainConfig:
+    """The released code's settings (FACTS.md section 2 and 3).
+
+    AE: Adam lr 5e-4, batch 32. Latent matching (and the baseline, same
+    network): lr 5e-5, batch 32, 50 epochs. plm: L2 + 5.5 * L_div on chairs,
+    eta 0.2, delta 20 deg, phi_o 180 deg. Epoch counts for the AE are not
+    stated; we use 50 as well.
+    """
+    _check_stage(stage)
+    config = TrainConfig(lr=5e-4 if stage == "ae" else 5e-5)
+    if stage == "ae":
+        config = config.replace(train_views=(0,), val_views=(0,))
+    if stage == "plm":
+        config = config.replace(categories=("chair",))
+    return config
+
+
+def course_train_config(stage: str) -> TrainConfig:
+    """Settings that fit a course-scale stage into a few minutes on 2 cores.
+
+    Sized for the ``small`` synthetic preset (560 training models x 24 views =
+    13,440 images: 420 steps of 32 per epoch of an image stage, about 0.15 s
+    per step on 2 idle cores plus image decoding, so 2-4 minutes per image
+    stage and about 1.5 minutes for the AE). A 10x larger learning rate for the image stages (5e-4 instead of 5e-5) and
+    few epochs: the synthetic dataset is small and we see it only a few times,
+    so the paper's slow, 50-epoch schedule would leave the image encoder far
+    from converged. The AE keeps the paper's 5e-4 but runs more epochs
+    because one epoch is only one view per model (a handful of batches).
+    """
+    _check_stage(stage)
+    if stage == "ae":
+        return TrainConfig(lr=5e-4, epochs=25, train_views=(0,), val_views=(0,))
+    if stage == "plm":  # chairs only: 1/7 of the data, so more epochs for the same time
+        return TrainConfig(lr=5e-4, epochs=6, categories=("chair",))
+    return TrainConfig(lr=5e-4, epochs=2)

@@ -1,0 +1,123 @@
+"""Training losses of 3D-LMNet.
+
+- ``chamfer_loss``: reconstruction loss (ae, baseline, lm-chamfer).
+- ``latent_l1`` / ``latent_l2``: latent matching between z_I and z_P (Sec. 3.2).
+- ``diversity_loss``: the view-specific constraint on sigma (Eq. 3, Variant II).
+
+Reductions. The paper writes L1 = |z_I - z_P| and L2 = ||z_I - z_P||^2 per
+example. The released code averages over *both* the batch and the latent
+dimensions (``tf.reduce_mean``); we do the same by default
+(``reduction="mean"``), which keeps the loss scale independent of k.
+``reduction="sum"`` sums over the latent dimensions and averages over the
+batch (the paper's per-example formula); it is k times larger.
+
+Training Chamfer: squared nearest-neighbour distances, *mean* over the points
+in each direction, the two directions summed, mean over the batch. The
+released AE instead trained on PSGN's ``(fwd + bwd / 2) * 10000`` of
+square-rooted mean distances; we keep the symmetric, squared form (Eq. 1 up
+to the 1/N) because it is what Eq. 1 says and its scale does not depend on N.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .metrics import chamfer_distance
+
+
+def chamfer_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of the squared, point-averaged Chamfer distance.
+
+    pred: (B, N, 3), gt: (B, M, 3). Returns a 0-d tensor.
+    """
+    return chamfer_distance(pred, gt, squared=True, reduction="mean").mean()
+
+
+def _check_latents(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str) -> None:
+    if z_image.ndim != 2 or z_image.shape != z_points.shape:
+        raise ValueError(
+            f"z_image and z_points: expected the same shape (B, k), got {tuple(z_image.shape)} and {tuple(z_points.shape)}"
+        )
+    if reduction not in ("mean", "sum"):
+        raise ValueError(f"reduction: expected 'mean' or 'sum', got {reduction!r}")
+
+
+def latent_l1(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """|z_I - z_P|: (B, k), (B, k) -> 0-d tensor.
+
+    reduction="mean": mean over batch and latent dims (released code);
+    "sum": sum over latent dims, mean over the batch.
+    """
+    _check_latents(z_image, z_points, reduction)
+    error = (z_image - z_points).abs()
+    return error.mean() if reduction == "mean" else error.sum(dim=1).mean()
+
+
+def latent_l2(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """||z_I - z_P||^2 (squared Euclidean): (B, k), (B, k) -> 0-d tensor.
+
+    Reductions as in ``latent_l1``.
+    """
+    _check_latents(z_image, z_points, reduction)
+    error = (z_image - z_points) ** 2
+    return error.mean() if reduction == "mean" else error.sum(dim=1).mean()
+
+
+def azimuth_difference(azimuth, phi_o: float = math.pi, wrap: bool = True):
+    """phi - phi_o in radians; wrapped into (-pi, pi] when ``wrap``.
+
+    Azimuth is circular: 350 deg is 20 deg from 10 deg, not 340 deg. The
+    released code used the plain difference (``wrap=False``), which is
+    correct only when phi_o is far from 0 / 360 (as with phi_o = 180 deg and
+    azimuths in [0, 360)).
+    azimuth: tensor or float (radians). Returns the same type.
+    """
+    diff = azimuth - phi_o
+    if not wrap:
+        return diff
+    if isinstance(diff, torch.Tensor):
+        wrapped = torch.remainder(diff + math.pi, 2 * math.pi) - math.pi  # [-pi, pi)
+        return torch.where(wrapped == -math.pi, torch.full_like(wrapped, math.pi), wrapped)
+    wrapped = (diff + math.pi) % (2 * math.pi) - math.pi
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def target_sigma(azimuth, eta: float = 0.2, delta: float = math.radians(20.0), phi_o: float = math.pi, wrap: bool = True):
+    """The sigma the diversity loss pulls towards: eta * exp(-dphi^2 / delta^2).
+
+    azimuth: tensor (or float) of radians. Large (eta) at the most occluded
+    view phi_o, near 0 for informative views. For plots.
+    """
+    if delta <= 0:
+        raise ValueError(f"delta: expected a positive angle in radians, got {delta}")
+    diff = azimuth_difference(azimuth, phi_o, wrap)
+    if isinstance(diff, torch.Tensor):
+        return eta * torch.exp(-(diff ** 2) / delta ** 2)
+    return eta * math.exp(-(diff ** 2) / delta ** 2)
+
+
+def diversity_loss(
+    sigma: torch.Tensor,
+    azimuth: torch.Tensor,
+    eta: float = 0.2,
+    delta: float = math.radians(20.0),
+    phi_o: float = math.pi,
+    wrap: bool = True,
+) -> torch.Tensor:
+    """L_div = mean over batch of (mean_k(sigma) - eta * exp(-dphi^2 / delta^2))^2.
+
+    sigma: (B, k) predicted standard deviations; azimuth: (B,) radians of each
+    input view; dphi = azimuth - phi_o, wrapped into (-pi, pi] (``wrap=False``:
+    the released code's plain difference). Returns a 0-d tensor.
+    Like the released code, sigma is averaged over the latent dims first, so
+    the loss constrains the overall spread, not each dimension.
+    """
+    if sigma.ndim != 2:
+        raise ValueError(f"sigma: expected shape (B, k), got {tuple(sigma.shape)}")
+    azimuth = torch.as_tensor(azimuth, dtype=sigma.dtype, device=sigma.device)
+    if azimuth.shape != sigma.shape[:1]:
+        raise ValueError(f"azimuth: expected shape ({sigma.shape[0]},) to match sigma, got {tuple(azimuth.shape)}")
+    target = target_sigma(azimuth, eta, delta, phi_o, wrap)
+    return ((sigma.mean(dim=1) - target) ** 2).mean()

@@ -1,0 +1,192 @@
+"""The networks of 3D-LMNet (Mandikal et al., BMVC 2018, Fig. 2).
+
+- ``PointEncoder``  E_P: PointNet-style 1x1 convs + max-pool, cloud -> z_P.
+- ``PointDecoder``  D_P: fully connected layers, z -> cloud.
+- ``PointAutoEncoder``  E_P + D_P, Stage I.
+- ``ImageEncoder``  E_I: PSGN's conv stack + FC, image -> z_I (Variant I).
+- ``ProbabilisticImageEncoder``  the same trunk with a mean and a
+  log-variance head, z = mu + eps * sigma (Variant II).
+
+Sizes come from a ``lmnet_lib.config.ModelConfig``; ``parameter_counts``
+gives the parameters per module (paper size: E_I + D_P = 22.73M, the paper's
+22.7M; see ``lmnet_lib.config`` for the breakdown).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .config import ModelConfig
+from .validation import check_points
+
+
+class PointEncoder(nn.Module):
+    """E_P: (B, N, 3) points -> (B, k) latent z_P.
+
+    Every layer is a kernel-1 Conv1d (the same small MLP applied to each point
+    on its own) + BatchNorm + ReLU, the last one too, as in the released code,
+    so z_P >= 0. The max over the points makes z_P independent of their order.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        layers, channels = [], 3
+        for width in config.point_encoder_widths:
+            layers += [nn.Conv1d(channels, width, kernel_size=1), nn.BatchNorm1d(width), nn.ReLU()]
+            channels = width
+        self.layers = nn.Sequential(*layers)
+        self.latent_dim = config.latent_dim
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        check_points(points, "points", batched=True)
+        features = self.layers(points.transpose(1, 2))  # (B, k, N)
+        return features.amax(dim=2)  # max-pool over points -> (B, k)
+
+
+class PointDecoder(nn.Module):
+    """D_P: (B, k) latent -> (B, N, 3) points.
+
+    FC layers; BatchNorm + ReLU on the hidden layers only, the output layer is
+    linear (coordinates may be negative) and reshaped to N x 3.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        layers, size = [], config.latent_dim
+        for width in config.decoder_widths:
+            layers += [nn.Linear(size, width), nn.BatchNorm1d(width), nn.ReLU()]
+            size = width
+        layers.append(nn.Linear(size, config.n_points * 3))
+        self.layers = nn.Sequential(*layers)
+        self.n_points = config.n_points
+        self.latent_dim = config.latent_dim
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        if z.ndim != 2 or z.shape[1] != self.latent_dim:
+            raise ValueError(f"z: expected shape (B, {self.latent_dim}), got {tuple(z.shape)}")
+        return self.layers(z).view(z.shape[0], self.n_points, 3)
+
+
+class PointAutoEncoder(nn.Module):
+    """E_P + D_P: (B, N, 3) -> ((B, N, 3) reconstruction, (B, k) latent)."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.encoder = PointEncoder(config)
+        self.decoder = PointDecoder(config)
+
+    def forward(self, points: torch.Tensor):
+        z = self.encoder(points)
+        return self.decoder(z), z
+
+
+class ImageTrunk(nn.Module):
+    """E_I's convolutions: (B, 3, H, W) -> (B, C * h * w) flattened features.
+
+    3x3 (and a last 5x5) convs with 'same' padding (k // 2; for stride 2 this
+    halves an even size exactly like TensorFlow's 'same', which pads
+    asymmetrically) and ReLU, no BatchNorm, as in PSGN / the released code.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        layers, channels = [], 3
+        for out_channels, stride, kernel in config.image_encoder_layers:
+            layers += [nn.Conv2d(channels, out_channels, kernel, stride=stride, padding=kernel // 2), nn.ReLU()]
+            channels = out_channels
+        self.layers = nn.Sequential(*layers)
+        self.image_size = config.image_size
+        self.out_features = channels * config.feature_map_size ** 2
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        expected = (3, self.image_size, self.image_size)
+        if images.ndim != 4 or tuple(images.shape[1:]) != expected:
+            raise ValueError(f"images: expected shape (B, {', '.join(map(str, expected))}), got {tuple(images.shape)}")
+        return self.layers(images).flatten(1)
+
+
+class ImageEncoder(nn.Module):
+    """E_I: (B, 3, H, W) images in [0, 1] -> (B, k) latent z_I (linear FC)."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.trunk = ImageTrunk(config)
+        self.fc = nn.Linear(self.trunk.out_features, config.latent_dim)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.trunk(images))
+
+
+class ProbabilisticImageEncoder(nn.Module):
+    """Variant II: (B, 3, H, W) -> (z, mu, sigma), each (B, k).
+
+    Two linear heads on the same trunk predict mu and log(sigma^2);
+    sigma = exp(0.5 * logvar) and z = mu + eps * sigma with eps ~ N(0, 1)
+    (the reparameterisation trick: z stays differentiable in mu and sigma).
+    eps comes from ``generator`` if given (reproducible samples), else from
+    torch's global RNG; ``sample=False`` returns z = mu.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.trunk = ImageTrunk(config)
+        self.fc_mu = nn.Linear(self.trunk.out_features, config.latent_dim)
+        self.fc_logvar = nn.Linear(self.trunk.out_features, config.latent_dim)
+
+    @torch.no_grad()
+    def start_sigma_at(self, sigma: float) -> None:
+        """Start training with sigma about ``sigma`` for every image.
+
+        PyTorch's default init gives logvar ~ 0, i.e. sigma ~ 1, five times the
+        diversity loss's largest target (eta = 0.2). The plm stage starts the
+        log-variance head at log(eta^2) with 10x smaller weights, so a short
+        course run need not spend its steps shrinking sigma from 1.
+        """
+        if sigma <= 0:
+            raise ValueError(f"sigma: expected a positive number, got {sigma}")
+        self.fc_logvar.bias.fill_(2 * math.log(sigma))
+        self.fc_logvar.weight.mul_(0.1)
+
+    def forward(self, images: torch.Tensor, generator: torch.Generator | None = None, sample: bool = True):
+        features = self.trunk(images)
+        mu, logvar = self.fc_mu(features), self.fc_logvar(features)
+        sigma = torch.exp(0.5 * logvar)
+        if not sample:
+            return mu, mu, sigma
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
+        return mu + eps * sigma, mu, sigma
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of parameters (weights, biases, BatchNorm scale and shift)."""
+    return sum(p.numel() for p in module.parameters())
+
+
+def parameter_counts(config: ModelConfig, verbose: bool = False) -> dict:
+    """Parameters per module at the sizes of ``config``.
+
+    Returns {"PointEncoder", "PointDecoder", "ImageEncoder",
+    "ProbabilisticImageEncoder", "ImageEncoder.fc", "PointDecoder.output_fc",
+    "E_I + D_P" (what the paper's 22.7M counts), "E_P + D_P + E_I"}.
+    verbose: also print them, one per line.
+    """
+    point_encoder, decoder = PointEncoder(config), PointDecoder(config)
+    image_encoder, probabilistic = ImageEncoder(config), ProbabilisticImageEncoder(config)
+    counts = {
+        "PointEncoder": count_parameters(point_encoder),
+        "PointDecoder": count_parameters(decoder),
+        "PointDecoder.output_fc": count_parameters(decoder.layers[-1]),
+        "ImageEncoder": count_parameters(image_encoder),
+        "ImageEncoder.convs": count_parameters(image_encoder.trunk),
+        "ImageEncoder.fc": count_parameters(image_encoder.fc),
+        "ProbabilisticImageEncoder": count_parameters(probabilistic),
+    }
+    counts["E_I + D_P"] = counts["ImageEncoder"] + counts["PointDecoder"]
+    counts["E_P + D_P + E_I"] = counts["E_I + D_P"] + counts["PointEncoder"]
+    if verbose:
+        for name, value in counts.items():
+            print(f"{name:28s} {value:>12,d}  ({value / 1e6:.2f}M)")
+    return counts

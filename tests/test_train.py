@@ -1,0 +1,148 @@
+"""Training stages: frozen parts, exact resume, DDP, every stage end to end, errors."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from lmnet_lib.config import STAGES, TrainConfig, course_train_config, tiny_config
+from lmnet_lib.train import StageModel, load_checkpoint, load_model, main, predict, stage_loss, train_stage
+
+MODEL = tiny_config()
+
+
+def quick_config(stage, **changes):
+    """A few steps of a stage on the tiny dataset."""
+    config = course_train_config(stage).replace(epochs=1, steps_per_epoch=2, batch_size=4, val_max_items=4,
+                                                train_views=None, val_views=(0,), seed=3)
+    return config.replace(**changes)
+
+
+@pytest.fixture(scope="module")
+def ae_runs(tiny_dataset, tmp_path_factory):
+    """A runs folder holding a trained tiny autoencoder (runs/ae/best.pt)."""
+    runs = tmp_path_factory.mktemp("runs")
+    train_stage("ae", tiny_dataset, runs, MODEL, quick_config("ae", epochs=2), device="cpu", progress=False)
+    return runs
+
+
+def random_batch(batch=4):
+    generator = torch.Generator().manual_seed(0)
+    return {"image": torch.rand(batch, 3, MODEL.image_size, MODEL.image_size, generator=generator),
+            "points": torch.randn(batch, MODEL.n_points, 3, generator=generator),
+            "azimuth": torch.rand(batch, generator=generator) * 6.28}
+
+
+@pytest.mark.parametrize("stage", ["lm-chamfer", "lm-l1", "plm"])
+def test_frozen_parts_do_not_change_in_a_training_step(stage):
+    torch.manual_seed(0)
+    autoencoder = StageModel("ae", MODEL).train()
+    for _ in range(3):  # non-trivial BatchNorm running statistics
+        autoencoder(random_batch())
+    model = StageModel(stage, MODEL)
+    model.load_autoencoder(autoencoder.state_dict())
+    model.train()
+    frozen = {name: tensor.clone() for name, tensor in model.state_dict().items()
+              if name.startswith(("point_encoder.", "decoder."))}
+    trained = {name: tensor.clone() for name, tensor in model.state_dict().items() if name.startswith("image_encoder.")}
+    assert any("running_mean" in name for name in frozen) and any("num_batches_tracked" in name for name in frozen)
+    assert not model.point_encoder.training and not model.decoder.training and model.image_encoder.training
+    optimizer = torch.optim.Adam(model.trainable_parameters(), lr=1e-3)
+    batch = random_batch()
+    loss = stage_loss(stage, model(batch, generator=torch.Generator().manual_seed(1)), batch, course_train_config(stage))
+    loss.backward()
+    optimizer.step()
+    state = model.state_dict()
+    for name, before in frozen.items():
+        assert torch.equal(state[name], before), name
+        assert not state[name].requires_grad
+    assert any(not torch.equal(state[name], before) for name, before in trained.items())
+
+
+def assert_same_state(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+@pytest.mark.parametrize("stage", ["ae", "plm"])
+def test_resume_gives_the_same_weights_as_an_uninterrupted_run(stage, tiny_dataset, ae_runs, tmp_path):
+    config = quick_config(stage, epochs=2, steps_per_epoch=3, categories=None)
+    ae = ae_runs / "ae" / "best.pt"
+    full = train_stage(stage, tiny_dataset, tmp_path / "full", MODEL, config, device="cpu", progress=False, ae_checkpoint=ae)
+    # Interrupted mid-way through epoch 2 (after 4 of 6 steps), then resumed.
+    train_stage(stage, tiny_dataset, tmp_path / "split", MODEL, config.replace(stop_after_steps=4), device="cpu",
+                progress=False, ae_checkpoint=ae)
+    partial = load_checkpoint(tmp_path / "split" / stage / "last.pt")
+    assert (partial["epoch"], partial["batch"], partial["global_step"]) == (1, 1, 4)
+    resumed = train_stage(stage, tiny_dataset, tmp_path / "split", MODEL, config, device="cpu", progress=False,
+                          ae_checkpoint=ae, resume=True)
+    a, b = load_checkpoint(tmp_path / "full" / stage / "last.pt"), load_checkpoint(tmp_path / "split" / stage / "last.pt")
+    assert_same_state(a["model"], b["model"])
+    assert torch.equal(a["generator"], b["generator"])
+    for state_a, state_b in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
+        assert_same_state(state_a, state_b)
+    assert full["train_loss"] == resumed["train_loss"] and full["val_chamfer"] == resumed["val_chamfer"]
+    assert resumed["steps"] == 6
+
+
+def test_every_stage_end_to_end(tiny_dataset, ae_runs, capfd):
+    capfd.readouterr()
+    images = torch.stack([torch.rand(3, MODEL.image_size, MODEL.image_size) for _ in range(2)])
+    for stage in STAGES[1:]:
+        history = train_stage(stage, tiny_dataset, ae_runs, MODEL, quick_config(stage), device="cpu", progress=False)
+        assert history["epochs"] == [1] and history["steps"] == 2 and history["best_epoch"] == 1
+        assert history["val_chamfer"][0] > 0
+        model = load_model(history["checkpoint"])
+        assert model.stage == stage and model.config == MODEL
+        assert predict(model, images).shape == (2, MODEL.n_points, 3)
+        if stage == "plm":
+            samples = predict(model, images, n_samples=3, seed=0)
+            assert samples.shape == (2, 3, MODEL.n_points, 3)
+            assert torch.equal(samples, predict(model, images, n_samples=3, seed=0))
+            assert not torch.equal(samples[:, 0], samples[:, 1])
+    variant1 = train_stage("plm", tiny_dataset, ae_runs, MODEL, quick_config("plm", lambda_div=0.0), device="cpu",
+                           progress=False)
+    assert variant1["run"] == "plm-lambda0"
+    ae = load_model(ae_runs / "ae" / "best.pt")
+    assert predict(ae, torch.randn(MODEL.n_points, 3)).shape == (MODEL.n_points, 3)
+    captured = capfd.readouterr()
+    assert captured.out == "" and captured.err == ""  # progress=False prints nothing
+
+
+def test_existing_run_is_not_overwritten(tiny_dataset, ae_runs):
+    with pytest.raises(ValueError, match="resume"):
+        train_stage("ae", tiny_dataset, ae_runs, MODEL, quick_config("ae", epochs=2), device="cpu", progress=False)
+
+
+def test_missing_autoencoder_names_the_command(tiny_dataset, tmp_path, capsys):
+    with pytest.raises(FileNotFoundError, match="python -m lmnet_lib.train ae --data"):
+        train_stage("lm-l1", tiny_dataset, tmp_path, MODEL, quick_config("lm-l1"), device="cpu", progress=False)
+    code = main(["lm-l2", "--data", str(tiny_dataset), "--config", "tiny", "--out", str(tmp_path), "--device", "cpu",
+                 "--no-progress"])
+    assert code == 2
+    assert "python -m lmnet_lib.train ae --data" in capsys.readouterr().err
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="stage"):
+        StageModel("lm-l3", MODEL)
+    with pytest.raises(ValueError, match="lr"):
+        TrainConfig(lr=0)
+    with pytest.raises(ValueError, match="categories"):
+        TrainConfig(categories="chair")
+
+
+def test_two_process_ddp_on_cpu(tiny_dataset, tmp_path):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+               "-m", "lmnet_lib.train", "ae", "--data", str(tiny_dataset), "--config", "tiny", "--out", str(tmp_path),
+               "--epochs", "1", "--steps-per-epoch", "2", "--batch-size", "4", "--train-views", "all",
+               "--val-max-items", "4", "--device", "cpu", "--no-progress"]
+    result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-3000:]
+    state = load_checkpoint(tmp_path / "ae" / "best.pt")
+    assert state["global_step"] == 2 and state["history"]["epochs"] == [1]
+    assert sorted(p.name for p in (tmp_path / "ae").iterdir()) == ["best.pt", "history.json", "last.pt"]
