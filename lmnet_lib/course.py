@@ -31,10 +31,20 @@ from lmnet_lib.paths import cache_dir
 
 MODES = ("quick", "full")
 
-# Quick mode: the tiny set has 8 training models per category, so an AE epoch
-# is 2 batches and an image epoch 36; these counts give each stage well under
-# a minute on 2 cores.
-QUICK_EPOCHS = {"ae": 150, "baseline": 4, "lm-chamfer": 4, "lm-l2": 4, "lm-l1": 4, "plm": 30}
+# Quick mode: the tiny set has 56 training models (7 categories x 8). The AE
+# sees one view per model, so batches of 16 give 3 steps an epoch; an image
+# epoch is 42 steps of 32 (1344 images); plm trains on the 8 training chairs
+# (6 steps an epoch). These counts keep all training of the course to a few
+# minutes on 2 cores. They are far too short for the paper's effects to show
+# reliably: full mode (``LMNET_COURSE_MODE=full``) is for that.
+QUICK_CHANGES = {
+    "ae": {"epochs": 80, "batch_size": 16},
+    "baseline": {"epochs": 2},
+    "lm-chamfer": {"epochs": 2},
+    "lm-l2": {"epochs": 2},
+    "lm-l1": {"epochs": 2},
+    "plm": {"epochs": 12},
+}
 
 
 @dataclass(frozen=True)
@@ -55,7 +65,7 @@ class CourseSettings:
         """The training settings of ``stage`` in this mode (``changes`` override)."""
         config = course_train_config(stage)
         if self.mode == "quick":
-            config = config.replace(epochs=QUICK_EPOCHS[stage])
+            config = config.replace(**QUICK_CHANGES[stage])
         return config.replace(**changes)
 
 
@@ -97,7 +107,7 @@ def runs_dir(settings: CourseSettings) -> Path:
         "preset": settings.preset,
         "seed": settings.seed,
         "model": settings.model.to_dict(),
-        "train": {stage: settings.train_config(stage).to_dict() for stage in QUICK_EPOCHS},
+        "train": {stage: settings.train_config(stage).to_dict() for stage in QUICK_CHANGES},
     }
     return settings.cache / "runs" / f"{settings.mode}-{_digest(key)}"
 
@@ -139,3 +149,18 @@ def describe(settings: CourseSettings) -> str:
         f"({model['n_points']} points, {model['image_size']}x{model['image_size']} images, "
         f"{model['latent_dim']}-d latent)"
     )
+
+
+def ensure_pix3d(settings: CourseSettings) -> Path:
+    """The Pix3D-format synthetic set of this mode (generated if missing, silently).
+
+    ``lmnet_lib.pix3d_synthetic.make_synthetic_pix3d`` with chair, sofa and
+    table; a complete folder is checked and reused. Records per category:
+    8 in quick mode (about 20 s to make; the paper's filter keeps 4 per
+    category and every drop reason appears), 24 in full mode.
+    """
+    from lmnet_lib.pix3d_synthetic import make_synthetic_pix3d
+
+    per_category = {"quick": 8, "full": 24}[settings.mode]
+    out = settings.cache / "data" / f"pix3d-synthetic-{settings.mode}"
+    return make_synthetic_pix3d(out, per_category=per_category, seed=settings.seed, progress=False)

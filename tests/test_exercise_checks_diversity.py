@@ -1,0 +1,171 @@
+"""The checks of notebook 04's exercises: a right answer passes, typical wrong ones fail with a useful message."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lmnet_lib.exercise_checks import ExerciseError
+from lmnet_lib.exercise_checks import diversity
+
+
+# ---------------------------------------------------------------- exercise 1
+
+
+def target_reference(phi, eta, delta, phi_o):
+    difference = torch.remainder(phi - phi_o + math.pi, 2 * math.pi) - math.pi
+    return eta * torch.exp(-difference ** 2 / delta ** 2)
+
+
+def target_atan2(phi, eta, delta, phi_o):
+    """Another right answer: the wrapped difference via atan2."""
+    difference = torch.atan2(torch.sin(phi - phi_o), torch.cos(phi - phi_o))
+    return eta * torch.exp(-difference ** 2 / delta ** 2)
+
+
+def target_plain(phi, eta, delta, phi_o):
+    return eta * torch.exp(-(phi - phi_o) ** 2 / delta ** 2)
+
+
+def target_factor_two(phi, eta, delta, phi_o):
+    difference = torch.remainder(phi - phi_o + math.pi, 2 * math.pi) - math.pi
+    return eta * torch.exp(-difference ** 2 / (2 * delta ** 2))
+
+
+def target_no_eta(phi, eta, delta, phi_o):
+    return target_reference(phi, eta, delta, phi_o) / eta
+
+
+def target_numpy(phi, eta, delta, phi_o):
+    return target_reference(phi, eta, delta, phi_o).numpy()
+
+
+def target_unfinished(phi, eta, delta, phi_o):
+    raise NotImplementedError("Exercise: replace this line with your code")
+
+
+@pytest.mark.parametrize("right", [target_reference, target_atan2])
+def test_target_check_accepts_right_answers(right, capsys):
+    diversity.check_target_sigma(right)
+    assert capsys.readouterr().out == "Exercise 1 (target sigma): all checks passed\n"
+
+
+@pytest.mark.parametrize("wrong, message", [
+    (target_plain, "plain difference"),
+    (target_factor_two, "factor 2"),
+    (target_no_eta, "left out eta"),
+    (target_numpy, "expected a torch tensor"),
+])
+def test_target_check_explains_typical_mistakes(wrong, message):
+    with pytest.raises(ExerciseError, match=message) as error:
+        diversity.check_target_sigma(wrong)
+    assert "Exercise 1" in str(error.value) and "phi_o" in str(error.value)
+
+
+def test_target_check_lets_the_unfinished_stub_raise():
+    with pytest.raises(NotImplementedError):
+        diversity.check_target_sigma(target_unfinished)
+
+
+def test_target_check_reports_a_crash_with_its_input():
+    def crashes(phi, eta, delta, phi_o):
+        return phi.reshape(5, 5)
+
+    with pytest.raises(ExerciseError, match="raised RuntimeError"):
+        diversity.check_target_sigma(crashes)
+
+
+# ---------------------------------------------------------------- exercise 2
+
+
+def loss_reference(sigma, phi, eta, delta, phi_o):
+    return ((sigma.mean(dim=1) - target_reference(phi, eta, delta, phi_o)) ** 2).mean()
+
+
+def loss_per_dimension(sigma, phi, eta, delta, phi_o):
+    return ((sigma - target_reference(phi, eta, delta, phi_o)[:, None]) ** 2).mean()
+
+
+def loss_batch_sum(sigma, phi, eta, delta, phi_o):
+    return ((sigma.mean(dim=1) - target_reference(phi, eta, delta, phi_o)) ** 2).sum()
+
+
+def loss_plain(sigma, phi, eta, delta, phi_o):
+    return ((sigma.mean(dim=1) - target_plain(phi, eta, delta, phi_o)) ** 2).mean()
+
+
+def loss_detached(sigma, phi, eta, delta, phi_o):
+    return loss_reference(sigma.detach(), phi, eta, delta, phi_o)
+
+
+def test_loss_check_accepts_the_reference(capsys):
+    diversity.check_diversity_loss(loss_reference)
+    assert capsys.readouterr().out == "Exercise 2 (diversity loss): all checks passed\n"
+
+
+@pytest.mark.parametrize("wrong, message", [
+    (loss_per_dimension, "average sigma over the latent dimensions first"),
+    (loss_batch_sum, "summed over the batch"),
+    (loss_plain, "plain difference"),
+    (loss_detached, "no gradient"),
+])
+def test_loss_check_explains_typical_mistakes(wrong, message):
+    with pytest.raises(ExerciseError, match=message):
+        diversity.check_diversity_loss(wrong)
+
+
+# ---------------------------------------------------------------- exercise 3
+
+
+def mixture_reference(phi, phi_os, weights, eta, delta):
+    total = torch.zeros_like(phi)
+    for phi_o, weight in zip(phi_os, weights):
+        total = total + weight * target_reference(phi, 1.0, delta, phi_o)
+    return eta * total
+
+
+def mixture_plain(phi, phi_os, weights, eta, delta):
+    return eta * sum(w * torch.exp(-(phi - p) ** 2 / delta ** 2) for p, w in zip(phi_os, weights))
+
+
+def mixture_max(phi, phi_os, weights, eta, delta):
+    """A plausible but different rule: the largest bump instead of the sum."""
+    bumps = torch.stack([w * target_reference(phi, 1.0, delta, p) for p, w in zip(phi_os, weights)])
+    return eta * bumps.max(dim=0).values
+
+
+def mixture_ignores_weights(phi, phi_os, weights, eta, delta):
+    return mixture_reference(phi, phi_os, [1.0] * len(phi_os), eta, delta)
+
+
+def test_mixture_check_accepts_the_reference(capsys):
+    diversity.check_mixture_target(mixture_reference)
+    assert capsys.readouterr().out == "Exercise 3 (mixture target): all checks passed\n"
+
+
+def test_mixture_hand_values_are_the_formula():
+    """The hand-written values agree with an independent computation (and show the wrap)."""
+    cases = dict(diversity.mixture_cases())
+    assert cases[0.0] == pytest.approx(0.2)
+    assert cases[180.0] == pytest.approx(0.1)
+    assert cases[20.0] == pytest.approx(0.2 / math.e) and cases[340.0] == pytest.approx(0.2 / math.e)
+    assert cases[90.0] < 1e-8
+    phi = torch.tensor(np.radians(list(cases)), dtype=torch.float64)
+    got = mixture_reference(phi, (0.0, math.pi), (1.0, 0.5), 0.2, math.radians(20.0))
+    np.testing.assert_allclose(got.numpy(), list(cases.values()), rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("wrong, message", [
+    (mixture_plain, "wrap the difference"),
+    (mixture_ignores_weights, "expected 0.1 at index"),
+])
+def test_mixture_check_rejects_wrong_answers(wrong, message):
+    with pytest.raises(ExerciseError, match=message):
+        diversity.check_mixture_target(wrong)
+
+
+def test_mixture_check_rejects_the_max_rule():
+    """Taking the largest bump instead of the sum differs only where bumps overlap."""
+    with pytest.raises(ExerciseError, match="adds them up"):
+        diversity.check_mixture_target(mixture_max)
