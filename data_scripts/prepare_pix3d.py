@@ -18,12 +18,11 @@ every problem names its record; the exit status is 1 when there are problems
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from lmnet_lib.download import fetch, is_url, safe_extract, source_name
-from lmnet_lib.fileio import sha256_file, write_text_atomic
+from lmnet_lib.download import fetch, is_url, extract_once, source_name
+from lmnet_lib.fileio import sha256_file
 from lmnet_lib.pix3d import PAPER_CATEGORIES, check_layout, find_root
 
 MAX_PROBLEMS_SHOWN = 20
@@ -50,18 +49,6 @@ def obtain(source: str, out: Path, sha256, progress: bool) -> Path:
     return path
 
 
-def extract_once(archive: Path, out: Path) -> int:
-    """Extract ``archive`` into ``out`` unless a marker says this very file was extracted; return the member count."""
-    marker = out / ".extracted" / f"{archive.name}.json"
-    stat = archive.stat()
-    identity = {"archive": archive.name, "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
-    if marker.is_file():
-        recorded = json.loads(marker.read_text(encoding="utf-8"))
-        if {k: recorded.get(k) for k in identity} == identity:
-            return recorded["members"]
-    members = len(safe_extract(archive, out))
-    write_text_atomic(marker, json.dumps({**identity, "members": members}, indent=1) + "\n")
-    return members
 
 
 def main(argv=None) -> int:

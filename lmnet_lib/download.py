@@ -17,6 +17,7 @@ Two functions, used by both data preparation scripts:
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import posixpath
 import shutil
@@ -29,6 +30,8 @@ import zipfile
 from pathlib import Path
 
 from tqdm.auto import tqdm
+
+from lmnet_lib.fileio import write_text_atomic
 
 CHUNK_SIZE = 1 << 20  # 1 MiB per read/write
 
@@ -308,3 +311,23 @@ def safe_extract(archive, target) -> list:
     else:
         raise ValueError(f"archive: {archive} is neither a zip nor a tar archive")
     return [target / path for path, _, _, _ in plan]
+
+
+def extract_once(archive, out) -> int:
+    """Extract ``archive`` into ``out`` unless a marker says this very file was; return the member count.
+
+    The marker (``out/.extracted/<archive name>.json``) records the archive's
+    name, size and mtime, so a re-run skips an extraction already done, and a
+    changed archive is extracted again.
+    """
+    archive, out = Path(archive), Path(out)
+    marker = out / ".extracted" / f"{archive.name}.json"
+    info = archive.stat()
+    identity = {"archive": archive.name, "size": info.st_size, "mtime_ns": info.st_mtime_ns}
+    if marker.is_file():
+        recorded = json.loads(marker.read_text(encoding="utf-8"))
+        if {k: recorded.get(k) for k in identity} == identity:
+            return recorded["members"]
+    members = len(safe_extract(archive, out))
+    write_text_atomic(marker, json.dumps({**identity, "members": members}, indent=1) + "\n")
+    return members

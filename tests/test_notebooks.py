@@ -18,6 +18,8 @@ from lmnet_lib import exercises
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+# Folders that only exist on some machine (temporary, home, CI work dirs) must not show in stored outputs.
+MACHINE_PATH = re.compile("|".join(re.escape(f"/{folder}/") for folder in ("tmp", "home", "root", "work")))
 
 
 def read(path):
@@ -79,7 +81,7 @@ def test_stored_outputs_are_comparable(path):
             assert output.get("name") != "stderr", f"{path.name} cell {index}: stderr stored: {output.get('text')!r}"
             assert output.get("output_type") != "error", f"{path.name} cell {index}: an error is stored"
             text = str(output.get("text", "")) + str(output.get("data", {}).get("text/plain", ""))
-            assert not re.search(r"(/tmp/|/home/|/root/|/work/)", text), f"{path.name} cell {index}: a machine path"
+            assert not MACHINE_PATH.search(text), f"{path.name} cell {index}: a machine path"
 
 
 def test_released_copies_hold_no_solutions(tmp_path):

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from lmnet_lib.exercise_checks.common import ExerciseError, check_array_close, check_true, passed
+from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_array_close, check_true, passed
 from lmnet_lib.geometry import rotation_matrix
 from lmnet_lib.metrics import chamfer_distance, kabsch
 
@@ -68,14 +68,7 @@ def check_chamfer(chamfer) -> None:
     x, y = _chamfer_inputs()
     for squared, reduction in ((True, "sum"), (False, "mean"), (True, "mean"), (False, "sum")):
         on_input = f"x (40, 3), y (25, 3) with squared={squared}, reduction={reduction!r}"
-        try:
-            got = chamfer(x.clone(), y.clone(), squared=squared, reduction=reduction)
-        except NotImplementedError:
-            raise
-        except Exception as error:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-        if got is None:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
+        got = call_student(lambda: chamfer(x.clone(), y.clone(), squared=squared, reduction=reduction), exercise, on_input)
         check_true(isinstance(got, torch.Tensor) and got.ndim == 0, exercise,
                    f"on {on_input}, expected a 0-d torch tensor, got "
                    f"{type(got).__name__} of shape {tuple(getattr(got, 'shape', ()))}")
@@ -121,14 +114,7 @@ def check_kabsch(kabsch_fn) -> None:
     exercise = "Exercise 2 (kabsch)"
     for name, source, target in _kabsch_cases():
         on_input = name
-        try:
-            result = kabsch_fn(source.copy(), target.copy())
-        except NotImplementedError:
-            raise
-        except Exception as error:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-        if result is None:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
+        result = call_student(lambda: kabsch_fn(source.copy(), target.copy()), exercise, on_input)
         check_true(isinstance(result, tuple) and len(result) == 2, exercise,
                    f"on {on_input}, expected a tuple (R, t), got {type(result).__name__}")
         r, t = (np.asarray(part, dtype=np.float64) for part in result)

@@ -47,3 +47,20 @@ def passed(exercise: str) -> None:
     ``Out[...]`` value) in the instructor's and the student's copies alike.
     """
     print(f"{exercise}: all checks passed")
+
+
+def call_student(call, exercise: str, on_input: str):
+    """Run ``call()`` (the student's function on one input) and return its result.
+
+    NotImplementedError (the released stub) passes through unchanged; any other
+    exception, or a None result, becomes an ExerciseError naming the input.
+    """
+    try:
+        result = call()
+    except NotImplementedError:
+        raise
+    except Exception as error:
+        raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
+    if result is None:
+        raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
+    return result

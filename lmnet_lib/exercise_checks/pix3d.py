@@ -21,7 +21,7 @@ import numpy as np
 from PIL import Image
 
 from lmnet_lib import pix3d
-from lmnet_lib.exercise_checks.common import ExerciseError, check_true, passed
+from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_true, passed
 
 # --------------------------------------------------------------------------- #
 # Exercise 2: preprocessing
@@ -130,14 +130,7 @@ def check_preprocess(preprocess_image) -> None:
     for seed, (width, height, bbox, size) in enumerate(PREPROCESS_CASES):
         rgb, mask = _preprocess_input(width, height, bbox, seed)
         on_input = f"a {width}x{height} photo with bbox {list(bbox)} (crop {bbox[2] - bbox[0]}x{bbox[3] - bbox[1]}), size={size}"
-        try:
-            got = preprocess_image(rgb.copy(), mask.copy(), tuple(bbox), size)
-        except NotImplementedError:
-            raise
-        except Exception as error:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-        if got is None:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
+        got = call_student(lambda: preprocess_image(rgb.copy(), mask.copy(), tuple(bbox), size), exercise, on_input)
         got = np.asarray(got)
         check_true(got.shape == (size, size, 3), exercise,
                    f"on {on_input}, expected an image of shape ({size}, {size}, 3), got shape {got.shape}")
@@ -253,14 +246,7 @@ def check_category_means(category_table) -> None:
     rows = _rows()
     categories = pix3d.PAPER_CATEGORIES
     on_input = "8 records (5 chairs, 2 sofas, 1 table)"
-    try:
-        got = category_table([dict(r) for r in rows], categories)
-    except NotImplementedError:
-        raise
-    except Exception as error:
-        raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-    if got is None:
-        raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
+    got = call_student(lambda: category_table([dict(r) for r in rows], categories), exercise, on_input)
     expected = pix3d.category_means(rows, categories)
     for key in list(categories) + ["mean"]:
         check_true(isinstance(got, dict) and key in got, exercise, f"on {on_input}, expected a row {key!r} in the table, "

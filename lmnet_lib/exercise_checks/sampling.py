@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
-from lmnet_lib.exercise_checks.common import ExerciseError, check_array_close, check_true, passed
+from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_array_close, check_true, passed
 from lmnet_lib.geometry import farthest_point_sample_numpy
 from lmnet_lib.render import camera_position
 
@@ -149,14 +149,7 @@ def check_farthest_point_sample(farthest_point_sample) -> None:
     for seed, n, k, start in ((0, 300, 24, 0), (1, 500, 64, 137), (2, 50, 50, 49)):
         points = _fps_cloud(seed, n)
         on_input = f"a {n}-point cloud (seed {seed}), k={k}, start={start}"
-        try:
-            got = farthest_point_sample(points.copy(), k, start)
-        except NotImplementedError:
-            raise
-        except Exception as error:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-        if got is None:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
+        got = call_student(lambda: farthest_point_sample(points.copy(), k, start), exercise, on_input)
         got = np.asarray(got)
         expected = farthest_point_sample_numpy(points, k, start)
         check_true(got.shape == expected.shape, exercise,
