@@ -57,7 +57,7 @@ def call_student(call, exercise: str, on_input: str):
     """
     try:
         result = call()
-    except NotImplementedError:
+    except (NotImplementedError, ExerciseError):
         raise
     except Exception as error:
         raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error

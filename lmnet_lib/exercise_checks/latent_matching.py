@@ -21,24 +21,9 @@ import torch
 from torch import nn
 
 from lmnet_lib.config import course_config, paper_config, tiny_config
-from lmnet_lib.exercise_checks.common import ExerciseError, check_array_close, check_true, passed
+from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_array_close, check_true, passed
 from lmnet_lib.losses import latent_l1, latent_l2
 from lmnet_lib.models import ImageEncoder, count_parameters
-
-
-def _call(function, exercise: str, on_input: str, *args, **kwargs):
-    """Call the student's function; turn its errors into a message naming the input."""
-    try:
-        result = function(*args, **kwargs)
-    except NotImplementedError:
-        raise
-    except ExerciseError:
-        raise
-    except Exception as error:
-        raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-    if result is None:
-        raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
-    return result
 
 
 # ---------------------------------------------------------------- exercise 1
@@ -65,7 +50,7 @@ def check_parameter_count(image_encoder_parameters) -> None:
     for name, config in (("tiny_config()", tiny_config()), ("course_config()", course_config()),
                          ("paper_config()", paper_config())):
         on_input = name
-        got = _call(image_encoder_parameters, exercise, on_input, config)
+        got = call_student(lambda: image_encoder_parameters(config), exercise, on_input)
         check_true(isinstance(got, (int, np.integer)) and not isinstance(got, bool), exercise,
                    f"on {on_input}, expected an int, got {type(got).__name__} {got!r}")
         expected = count_parameters(ImageEncoder(config))
@@ -137,7 +122,7 @@ def check_latent_losses(l1_loss, l2_loss) -> None:
     for name, function, reference in (("l1", l1_loss, latent_l1), ("l2", l2_loss, latent_l2)):
         for reduction in ("mean", "sum"):
             on_input = f"{name}_loss on z_image, z_points of shape (5, 7) with reduction={reduction!r}"
-            got = _call(function, exercise, on_input, z_image.clone(), z_points.clone(), reduction=reduction)
+            got = call_student(lambda: function(z_image.clone(), z_points.clone(), reduction=reduction), exercise, on_input)
             check_true(isinstance(got, torch.Tensor) and got.ndim == 0, exercise,
                        f"on {on_input}, expected a 0-d torch tensor, got {type(got).__name__} "
                        f"of shape {tuple(getattr(got, 'shape', ()))}")
