@@ -33,6 +33,14 @@ import math
 from dataclasses import dataclass
 
 
+def _from_dict(cls, data: dict, what: str):
+    """Rebuild a config dataclass from its ``to_dict``; unknown keys are an error naming them."""
+    unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise ValueError(f"{what}: unknown keys {sorted(unknown)}")
+    return cls(**data)
+
+
 # The released image encoder (PSGN's 128x128 stack): (out channels, stride,
 # kernel) per conv, 'same' padding, ReLU, no BatchNorm.
 PAPER_IMAGE_ENCODER = (
@@ -122,11 +130,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "ModelConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - names
-        if unknown:
-            raise ValueError(f"model config: unknown keys {sorted(unknown)}")
-        return cls(**data)
+        return _from_dict(cls, data, "model config")
 
 
 def paper_config() -> ModelConfig:
@@ -244,14 +248,11 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - names
-        if unknown:
-            raise ValueError(f"train config: unknown keys {sorted(unknown)}")
-        return cls(**data)
+        return _from_dict(cls, data, "train config")
 
 
-def _check_stage(stage: str) -> None:
+def check_stage(stage: str) -> None:
+    """Raise ValueError unless ``stage`` is one of STAGES."""
     if stage not in STAGES:
         raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
 
@@ -264,7 +265,7 @@ def reference_train_config(stage: str) -> TrainConfig:
     eta 0.2, delta 20 deg, phi_o 180 deg. Epoch counts for the AE are not
     stated; we use 50 as well.
     """
-    _check_stage(stage)
+    check_stage(stage)
     config = TrainConfig(lr=5e-4 if stage == "ae" else 5e-5)
     if stage == "ae":
         config = config.replace(train_views=(0,), val_views=(0,))
@@ -285,7 +286,7 @@ def course_train_config(stage: str) -> TrainConfig:
     from converged. The AE keeps the paper's 5e-4 but runs more epochs
     because one epoch is only one view per model (a handful of batches).
     """
-    _check_stage(stage)
+    check_stage(stage)
     if stage == "ae":
         return TrainConfig(lr=5e-4, epochs=25, train_views=(0,), val_views=(0,))
     if stage == "plm":  # chairs only: 1/7 of the data, so more epochs for the same time

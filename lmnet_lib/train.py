@@ -54,7 +54,7 @@ import torch
 from torch import nn
 
 from . import losses
-from .config import STAGES, ModelConfig, TrainConfig, course_train_config, model_config, reference_train_config
+from .config import STAGES, ModelConfig, TrainConfig, check_stage, course_train_config, model_config, reference_train_config
 from .fileio import atomic_open, write_text_atomic
 from .geometry import normalize_unit_box
 from .metrics import chamfer_distance
@@ -63,10 +63,6 @@ from .models import ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImage
 IMAGE_STAGES = ("baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
 NEEDS_AE = ("lm-chamfer", "lm-l2", "lm-l1", "plm")
 
-
-def _check_stage(stage: str) -> None:
-    if stage not in STAGES:
-        raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
 
 
 def run_name(stage: str, train_config: TrainConfig) -> str:
@@ -95,7 +91,7 @@ class StageModel(nn.Module):
 
     def __init__(self, stage: str, config: ModelConfig):
         super().__init__()
-        _check_stage(stage)
+        check_stage(stage)
         self.stage = stage
         self.config = config
         self.decoder = PointDecoder(config)
@@ -355,7 +351,7 @@ def train_stage(
     "val_chamfer": [...], "best_epoch", "best_val_chamfer", "checkpoint" (best.pt),
     "last_checkpoint", "steps", "seconds"}.
     """
-    _check_stage(stage)
+    check_stage(stage)
     rank, world_size, local_rank = distributed_env()
     distributed = world_size > 1
     device = select_device(device)
