@@ -89,13 +89,25 @@ class ImageTrunk(nn.Module):
     3x3 (and a last 5x5) convs with 'same' padding (k // 2; for stride 2 this
     halves an even size exactly like TensorFlow's 'same', which pads
     asymmetrically) and ReLU, no BatchNorm, as in PSGN / the released code.
+
+    Initialisation matters in a plain ReLU stack without BatchNorm. PyTorch's
+    default (weights of variance 1/(3 fan_in), biases up to 1/sqrt(fan_in))
+    shrinks the image signal about 2.4x per layer while the biases stay, so
+    after 8 layers every image gives almost the same features (the spread
+    across images falls to ~2% of the mean) and the encoder starts out, and
+    long stays, predicting the mean latent. He (Kaiming) init keeps the
+    variance through ReLUs; biases start at zero, as tflearn's conv_2d did
+    in the released code.
     """
 
     def __init__(self, config: ModelConfig):
         super().__init__()
         layers, channels = [], 3
         for out_channels, stride, kernel in config.image_encoder_layers:
-            layers += [nn.Conv2d(channels, out_channels, kernel, stride=stride, padding=kernel // 2), nn.ReLU()]
+            conv = nn.Conv2d(channels, out_channels, kernel, stride=stride, padding=kernel // 2)
+            nn.init.kaiming_normal_(conv.weight, nonlinearity="relu")
+            nn.init.zeros_(conv.bias)
+            layers += [conv, nn.ReLU()]
             channels = out_channels
         self.layers = nn.Sequential(*layers)
         self.image_size = config.image_size

@@ -131,3 +131,26 @@ def test_sigma_can_start_near_eta():
     assert 0.15 < sigma.mean().item() < 0.27
     with pytest.raises(ValueError, match="sigma"):
         encoder.start_sigma_at(0.0)
+
+
+def _relative_spread(trunk, images):
+    with torch.no_grad():
+        features = trunk(images)
+    return float(features.std(dim=0).mean() / features.mean())
+
+
+def test_image_trunk_init_keeps_images_apart():
+    # A plain ReLU stack without BatchNorm: with PyTorch's default init the
+    # image signal fades layer by layer under the biases and every image gives
+    # nearly the same features; He init with zero biases keeps them apart.
+    generator = torch.Generator().manual_seed(0)
+    images = torch.rand(16, 3, 64, 64, generator=generator)
+    torch.manual_seed(0)
+    ours = ImageEncoder(course_config()).trunk
+    default = ImageEncoder(course_config()).trunk
+    for layer in default.layers:
+        if isinstance(layer, torch.nn.Conv2d):
+            layer.reset_parameters()
+    convs = [layer for layer in ours.layers if isinstance(layer, torch.nn.Conv2d)]
+    assert all(torch.count_nonzero(conv.bias) == 0 for conv in convs)
+    assert _relative_spread(ours, images) > 3 * _relative_spread(default, images)
