@@ -177,11 +177,16 @@ def model_config(name: str) -> ModelConfig:
 STAGES = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Settings of one training stage.
 
     lr, batch_size, epochs, seed: the optimiser (Adam) and the run.
+    lr_schedule: "constant" (the released code) or "cosine": the learning rate
+      falls from lr to 0 along half a cosine over all the steps of the run.
     lambda_div: lambda, weight of the diversity loss (plm; 0 = Variant I).
     eta, delta, phi_o: the diversity loss (radians); wrap: wrapped azimuth difference.
     categories: category names, None = all in the dataset.
@@ -197,6 +202,7 @@ class TrainConfig:
     """
 
     lr: float = 5e-5
+    lr_schedule: str = "constant"
     batch_size: int = 32
     epochs: int = 50
     seed: int = 1024
@@ -218,6 +224,8 @@ class TrainConfig:
     def __post_init__(self):
         if not (isinstance(self.lr, (int, float)) and self.lr > 0):
             raise ValueError(f"lr: expected a positive number, got {self.lr!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         for key in ("batch_size", "epochs"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -285,10 +293,20 @@ def course_train_config(stage: str) -> TrainConfig:
     so the paper's slow, 50-epoch schedule would leave the image encoder far
     from converged. The AE keeps the paper's 5e-4 but runs more epochs
     because one epoch is only one view per model (a handful of batches).
+
+    The four Table 1 image stages anneal that large rate (``lr_schedule=
+    "cosine"``): at a constant 5e-4 their last steps still jump around the
+    minimum, most of all LM-L1, whose gradient does not shrink near it (the
+    sign of each error). On the small preset, LM-L1 scored CD 8.28 / EMD 14.60
+    at a constant 5e-4 and 8.17 / 14.10 at a constant 2e-4.
     """
     check_stage(stage)
     if stage == "ae":
         return TrainConfig(lr=5e-4, epochs=25, train_views=(0,), val_views=(0,))
-    if stage == "plm":  # chairs only: 1/7 of the data, so more epochs for the same time
-        return TrainConfig(lr=5e-4, epochs=6, categories=("chair",))
-    return TrainConfig(lr=5e-4, epochs=2)
+    if stage == "plm":
+        # Chairs only: 1/7 of the data (60 steps per epoch). sigma learns its
+        # dependence on the view much more slowly than mu learns the shape:
+        # after 6 epochs it was still nearly flat over azimuth (back / front
+        # sample spread 1.2x), after 20 it peaks at phi_o (3.6x).
+        return TrainConfig(lr=5e-4, epochs=20, categories=("chair",))
+    return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=2)

@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import random
 import sys
@@ -368,9 +369,22 @@ def train_stage(
             torch.distributed.destroy_process_group()
 
 
+def learning_rate(train_config: TrainConfig, step: int, total_steps: int) -> float:
+    """The learning rate of step ``step`` (0-based) of a run of ``total_steps``.
+
+    "constant": lr. "cosine": lr * (1 + cos(pi * step / total_steps)) / 2,
+    from lr at the first step down towards 0 at the last.
+    """
+    if train_config.lr_schedule == "constant":
+        return train_config.lr
+    return train_config.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total_steps) / max(total_steps, 1)))
+
+
 def _comparable(train_config: dict) -> dict:
     """The settings a resumed run must share with the interrupted one."""
     free = ("epochs", "stop_after_steps", "checkpoint_every", "num_workers")
+    if train_config.get("lr_schedule") == "cosine":  # the epochs set the whole schedule
+        free = free[1:]
     return {key: value for key, value in train_config.items() if key not in free}
 
 
@@ -453,6 +467,10 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
 
     started = time.perf_counter()
     stopped = False
+    steps_per_epoch = len(epoch_batches(len(train_set), train_cfg.batch_size, train_cfg.seed, 0, rank, world_size))
+    if train_cfg.steps_per_epoch is not None:
+        steps_per_epoch = min(steps_per_epoch, train_cfg.steps_per_epoch)
+    total_steps = train_cfg.epochs * steps_per_epoch
     for epoch in range(start_epoch, train_cfg.epochs):
         batches = epoch_batches(len(train_set), train_cfg.batch_size, train_cfg.seed, epoch, rank, world_size)
         if train_cfg.steps_per_epoch is not None:
@@ -471,6 +489,8 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
                 raise FloatingPointError(f"{stage}: the loss became {float(loss)} at step {global_step}")
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            for group in optimizer.param_groups:  # a function of the step alone: --resume needs no extra state
+                group["lr"] = learning_rate(train_cfg, global_step, total_steps)
             optimizer.step()
             batch_index += 1
             global_step += 1
@@ -579,6 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--epochs", type=int)
     parser.add_argument("--batch-size", type=int)
     parser.add_argument("--lr", type=float)
+    parser.add_argument("--lr-schedule", choices=("constant", "cosine"), help="constant (released code) or cosine decay to 0")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--lambda", dest="lambda_div", type=float, help="diversity loss weight (plm; 0 = Variant I)")
     parser.add_argument("--categories", help="comma-separated category names, e.g. chair,sofa")
@@ -598,7 +619,7 @@ def config_from_args(args) -> tuple:
     model_cfg = model_config(args.config)
     settings = args.settings or ("paper" if args.config == "paper" else "course")
     train_cfg = reference_train_config(args.stage) if settings == "paper" else course_train_config(args.stage)
-    changes = {key: getattr(args, key) for key in ("epochs", "batch_size", "lr", "seed", "lambda_div", "steps_per_epoch",
+    changes = {key: getattr(args, key) for key in ("epochs", "batch_size", "lr", "lr_schedule", "seed", "lambda_div", "steps_per_epoch",
                                                      "checkpoint_every", "val_max_items", "num_workers")
                if getattr(args, key) is not None}
     if args.train_views:

@@ -8,7 +8,9 @@ import pytest
 import torch
 
 from lmnet_lib.config import STAGES, TrainConfig, course_train_config, tiny_config
-from lmnet_lib.train import StageModel, load_checkpoint, load_model, main, predict, stage_loss, train_stage
+import math
+
+from lmnet_lib.train import StageModel, learning_rate, load_checkpoint, load_model, main, predict, stage_loss, train_stage
 
 MODEL = tiny_config()
 
@@ -67,7 +69,7 @@ def assert_same_state(a, b):
         assert torch.equal(a[key], b[key]), key
 
 
-@pytest.mark.parametrize("stage", ["ae", "plm"])
+@pytest.mark.parametrize("stage", ["ae", "plm", "lm-l1"])  # lm-l1: the cosine schedule
 def test_resume_gives_the_same_weights_as_an_uninterrupted_run(stage, tiny_dataset, ae_runs, tmp_path):
     config = quick_config(stage, epochs=2, steps_per_epoch=3, categories=None)
     ae = ae_runs / "ae" / "best.pt"
@@ -133,6 +135,27 @@ def test_bad_settings_are_refused():
         TrainConfig(lr=0)
     with pytest.raises(ValueError, match="categories"):
         TrainConfig(categories="chair")
+    with pytest.raises(ValueError, match="lr_schedule"):
+        TrainConfig(lr_schedule="step")
+
+
+def test_cosine_schedule_by_hand():
+    assert course_train_config("lm-l1").lr_schedule == "cosine"
+    constant, cosine = TrainConfig(lr=1e-3), TrainConfig(lr=1e-3, lr_schedule="cosine")
+    assert [learning_rate(constant, step, 10) for step in (0, 5, 9)] == [1e-3, 1e-3, 1e-3]
+    assert learning_rate(cosine, 0, 10) == pytest.approx(1e-3)
+    assert learning_rate(cosine, 5, 10) == pytest.approx(0.5e-3)
+    assert learning_rate(cosine, 9, 10) == pytest.approx(1e-3 * 0.5 * (1 + math.cos(math.pi * 0.9)))
+
+
+def test_cosine_run_cannot_resume_with_other_epochs(tiny_dataset, ae_runs, tmp_path):
+    config = quick_config("lm-l1", epochs=2, steps_per_epoch=2)
+    ae = ae_runs / "ae" / "best.pt"
+    train_stage("lm-l1", tiny_dataset, tmp_path, MODEL, config.replace(stop_after_steps=1), device="cpu",
+                progress=False, ae_checkpoint=ae)
+    with pytest.raises(ValueError, match="epochs"):
+        train_stage("lm-l1", tiny_dataset, tmp_path, MODEL, config.replace(epochs=3), device="cpu", progress=False,
+                    ae_checkpoint=ae, resume=True)
 
 
 def test_two_process_ddp_on_cpu(tiny_dataset, tmp_path):
