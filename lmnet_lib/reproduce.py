@@ -63,7 +63,7 @@ PAPER_TABLE2 = {
 }
 PAPER_VARIANTS = {"Variant I": {"chamfer": 6.48, "emd": 8.10}, "Variant II": {"chamfer": 6.45, "emd": 8.04}}
 STAGE_ORDER = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm", "plm-lambda0")
-FRONT_BACK_HALF_WIDTH = math.radians(30.0)  # "front": within 30 deg of 0, "back": within 30 deg of phi_o
+FRONT_BACK_HALF_WIDTH = math.radians(30.0)  # "back": within 30 deg of phi_o, "front": within 30 deg of the opposite view
 
 
 def _settings(quick: bool) -> dict:
@@ -220,6 +220,61 @@ def azimuth_bins(azimuth: np.ndarray, values: np.ndarray, n_bins: int = 12) -> d
     means = [float(values[index == i].mean()) if (index == i).any() else None for i in range(n_bins)]
     counts = [int((index == i).sum()) for i in range(n_bins)]
     return {"centre_deg": centres, "mean": means, "count": counts}
+
+
+def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int = 0, workers: int = 2) -> dict:
+    """One Table 1 entry by the paper's protocol.
+
+    pred: (P, N, 3), gt: (P, M, 3); categories: optional list of P names.
+    Returns {"chamfer", "emd", "items"}: means over the P pairs of
+    ``metrics.evaluate`` (box normalisation, 1024 points, ICP, Chamfer and
+    exact EMD, x100), and with ``categories`` also "per_category":
+    {name: {"chamfer", "emd"}} from the same per-pair scores.
+    """
+    scores = evaluate(pred, gt, n_points=1024, align=True, seed=seed, emd_method="exact", workers=workers)
+    row = {"chamfer": float(scores["chamfer"].mean()), "emd": float(scores["emd"].mean()), "items": int(pred.shape[0])}
+    if categories is not None:
+        if len(categories) != pred.shape[0]:
+            raise ValueError(f"categories: expected {pred.shape[0]} names (one per prediction), got {len(categories)}")
+        names = np.asarray(categories)
+        row["per_category"] = {c: {"chamfer": float(scores["chamfer"][names == c].mean()),
+                                   "emd": float(scores["emd"][names == c].mean())} for c in sorted(set(categories))}
+    return row
+
+
+def latent_errors(z_image: torch.Tensor, z_points: torch.Tensor) -> dict:
+    """One Table 2 column: (P, k), (P, k) -> {"l1", "l2"}.
+
+    Means over images and latent dims (the released reduction), x100: the
+    paper's "scaled by 0.01".
+    """
+    diff = z_image - z_points
+    return {"l1": float(diff.abs().mean() * 100), "l2": float((diff ** 2).mean() * 100)}
+
+
+def back_front_masks(azimuth, phi_o: float = math.pi, half_width: float = FRONT_BACK_HALF_WIDTH):
+    """(P,) radians -> (back, front) boolean arrays.
+
+    back: within ``half_width`` of phi_o (the most occluded view); front:
+    within ``half_width`` of phi_o + 180 deg. Both wrap around the circle.
+    """
+    azimuth = np.asarray(azimuth, dtype=np.float64)
+    back = np.abs([azimuth_difference(a, phi_o) for a in azimuth]) <= half_width
+    front = np.abs([azimuth_difference(a, phi_o + math.pi) for a in azimuth]) <= half_width
+    return np.asarray(back, dtype=bool).reshape(-1), np.asarray(front, dtype=bool).reshape(-1)
+
+
+def back_front_ratio(values, azimuth, phi_o: float = math.pi):
+    """Mean of ``values`` (P,) over back views / mean over front views.
+
+    None when there are no back or no front views or the front mean is not
+    positive.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    back, front = back_front_masks(azimuth, phi_o)
+    if not back.any() or not front.any() or values[front].mean() <= 0:
+        return None
+    return float(values[back].mean() / values[front].mean())
 
 
 # ---------------------------------------------------------------- findings
@@ -445,14 +500,10 @@ def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", pro
         indices = eval_indices  # the AE ignores the image: same models, same clouds
         out = predict_split(model, val_all, indices)
         gt = torch.stack([gt_set[i]["points"] for i in indices]) if gt_set is not val_all else out["gt"]
-        scores = evaluate(out["pred"], gt, n_points=1024, align=True, seed=seed, emd_method="exact", workers=workers)
-        table1[name] = {"chamfer": float(scores["chamfer"].mean()), "emd": float(scores["emd"].mean()), "items": len(indices)}
-        categories = np.asarray(out["category"])
-        per_category[name] = {c: {"chamfer": float(scores["chamfer"][categories == c].mean()),
-                                  "emd": float(scores["emd"][categories == c].mean())} for c in sorted(set(out["category"]))}
+        table1[name] = table1_row(out["pred"], gt, categories=out["category"], seed=seed, workers=workers)
+        per_category[name] = table1[name].pop("per_category")
         if stage in ("lm-chamfer", "lm-l2", "lm-l1"):
-            diff = out["z"] - out["z_points"]
-            table2[name] = {"l1": float(diff.abs().mean() * 100), "l2": float((diff ** 2).mean() * 100)}
+            table2[name] = latent_errors(out["z"], out["z_points"])
         if stage != "ae":
             examples["pred"][name] = out["pred"][:2].numpy()
             examples["images"] = [val_all[i]["image"] for i in indices[:2]]
@@ -466,15 +517,7 @@ def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", pro
     phi_o = course_train_config("plm").phi_o
     azimuth = variant2["azimuth"].numpy().astype(np.float64)
     spread2, spread1 = mean_pairwise_chamfer(variant2["samples"]), mean_pairwise_chamfer(variant1["samples"])
-    distance_back = np.abs(np.asarray([azimuth_difference(a, phi_o) for a in azimuth]))
-    distance_front = np.abs(np.asarray([azimuth_difference(a, 0.0) for a in azimuth]))
-    back, front = distance_back <= FRONT_BACK_HALF_WIDTH, distance_front <= FRONT_BACK_HALF_WIDTH
-
-    def ratio(spread):
-        if not back.any() or not front.any() or spread[front].mean() <= 0:
-            return None
-        return float(spread[back].mean() / spread[front].mean())
-
+    back, front = back_front_masks(azimuth, phi_o)
     sigma_bins = azimuth_bins(azimuth, variant2["sigma"].numpy())
     variants = {}
     # The table protocol on the chairs' evaluation views (the views of Table 1).
@@ -482,9 +525,7 @@ def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", pro
     eval_chairs = [i for i, index in enumerate(chair_indices) if index in chosen] or list(range(len(chair_indices)))
     eval_chairs = eval_chairs[:settings["eval_max_items"]]
     for name, out in (("Variant I", variant1), ("Variant II", variant2)):
-        scores = evaluate(out["pred"][eval_chairs], out["gt"][eval_chairs], n_points=1024, align=True, seed=seed,
-                          emd_method="exact", workers=workers)
-        variants[name] = {"chamfer": float(scores["chamfer"].mean()), "emd": float(scores["emd"].mean()), "items": len(eval_chairs)}
+        variants[name] = table1_row(out["pred"][eval_chairs], out["gt"][eval_chairs], seed=seed, workers=workers)
     diversity = {
         "phi_o_deg": math.degrees(phi_o),
         "samples": settings["samples"],
@@ -493,8 +534,8 @@ def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", pro
         "target_sigma_by_bin": [target_sigma(math.radians(c), phi_o=phi_o) for c in sigma_bins["centre_deg"]],
         "spread_by_azimuth": azimuth_bins(azimuth, spread2),
         "spread_by_azimuth_variant1": azimuth_bins(azimuth, spread1),
-        "back_front_spread_ratio": ratio(spread2),
-        "back_front_spread_ratio_variant1": ratio(spread1),
+        "back_front_spread_ratio": back_front_ratio(spread2, azimuth, phi_o),
+        "back_front_spread_ratio_variant1": back_front_ratio(spread1, azimuth, phi_o),
         "back_views": int(back.sum()),
         "front_views": int(front.sum()),
         "variants": variants,

@@ -3,7 +3,13 @@
 import json
 import math
 
-from lmnet_lib.reproduce import PAPER_TABLE1, PAPER_TABLE2, compute_findings, main
+import numpy as np
+import pytest
+import torch
+
+from lmnet_lib.metrics import evaluate
+from lmnet_lib.reproduce import (PAPER_TABLE1, PAPER_TABLE2, back_front_masks, back_front_ratio, compute_findings,
+                                 latent_errors, main, table1_row)
 
 
 def test_quick_reproduction_writes_every_table(tiny_dataset, tmp_path):
@@ -59,3 +65,36 @@ def test_findings_that_fail_are_reported_as_not_held():
     assert by_text["The predicted sigma peaks near phi_o"]["held"] is True
     assert by_text["Sampled reconstructions spread at least 3x more for back views than for front views"]["held"] is None
     assert math.isfinite(float(near[0]["detail"].split()[2]))
+
+
+def test_table1_row_is_the_mean_of_evaluate_and_splits_by_category():
+    generator = torch.Generator().manual_seed(0)
+    gt = torch.rand(4, 1024, 3, generator=generator)
+    pred = gt + 0.02 * torch.randn(4, 1024, 3, generator=generator)
+    row = table1_row(pred, gt, categories=["chair", "sofa", "chair", "sofa"], workers=1)
+    scores = evaluate(pred, gt, n_points=1024, align=True, seed=0, emd_method="exact", workers=1)
+    assert row["items"] == 4
+    assert row["chamfer"] == pytest.approx(float(scores["chamfer"].mean()))
+    assert row["emd"] == pytest.approx(float(scores["emd"].mean()))
+    assert row["per_category"]["chair"]["chamfer"] == pytest.approx(float(scores["chamfer"][[0, 2]].mean()))
+    assert row["per_category"]["sofa"]["emd"] == pytest.approx(float(scores["emd"][[1, 3]].mean()))
+    with pytest.raises(ValueError, match="categories: expected 4 names"):
+        table1_row(pred, gt, categories=["chair"], workers=1)
+
+
+def test_latent_errors_by_hand():
+    z_image = torch.tensor([[1.0, 2.0], [0.0, 0.0]])
+    z_points = torch.tensor([[0.0, 0.0], [0.0, 1.0]])
+    errors = latent_errors(z_image, z_points)  # |diff| = 1, 2, 0, 1
+    assert errors["l1"] == pytest.approx(100 * 4 / 4)
+    assert errors["l2"] == pytest.approx(100 * 6 / 4)
+
+
+def test_back_and_front_views_wrap_around_the_circle():
+    azimuth = np.radians([0.0, 20.0, 350.0, 90.0, 160.0, 200.0, 215.0, 31.0])
+    back, front = back_front_masks(azimuth)
+    assert back.tolist() == [False, False, False, False, True, True, False, False]
+    assert front.tolist() == [True, True, True, False, False, False, False, False]
+    values = np.array([1.0, 1.0, 1.0, 7.0, 4.0, 2.0, 9.0, 9.0])
+    assert back_front_ratio(values, azimuth) == pytest.approx(3.0)
+    assert back_front_ratio(values[:4], azimuth[:4]) is None  # no back views
