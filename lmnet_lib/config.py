@@ -286,10 +286,11 @@ def course_train_config(stage: str) -> TrainConfig:
     """Settings that fit a course-scale stage into a few minutes on 2 cores.
 
     Sized for the ``small`` synthetic preset (560 training models x 24 views =
-    13,440 images: 420 steps of 32 per epoch of an image stage, about 0.15 s
-    per step on 2 idle cores plus image decoding, so 2-4 minutes per image
-    stage and about 1.5 minutes for the AE). A 10x larger learning rate for the image stages (5e-4 instead of 5e-5) and
-    few epochs: the synthetic dataset is small and we see it only a few times,
+    13,440 images: 420 steps of 32 per epoch of an image stage, about 0.17 s
+    per step on 2 idle cores plus image decoding, so 2.5-3 minutes per image
+    stage, under 2 minutes for the AE and about 5 for each plm variant).
+    A 10x larger learning rate for the image stages (5e-4 instead of 5e-5)
+    and few epochs: the synthetic dataset is small and we see it only a few times,
     so the paper's slow, 50-epoch schedule would leave the image encoder far
     from converged. The AE keeps the paper's 5e-4 but runs more epochs
     because one epoch is only one view per model (a handful of batches).
@@ -298,7 +299,8 @@ def course_train_config(stage: str) -> TrainConfig:
     "cosine"``): at a constant 5e-4 their last steps still jump around the
     minimum, most of all LM-L1, whose gradient does not shrink near it (the
     sign of each error). On the small preset, LM-L1 scored CD 8.28 / EMD 14.60
-    at a constant 5e-4 and 8.17 / 14.10 at a constant 2e-4.
+    at a constant 5e-4, 8.17 / 14.10 at a constant 2e-4 and 8.00 / 14.15 with
+    the cosine schedule from 5e-4.
     """
     check_stage(stage)
     if stage == "ae":
