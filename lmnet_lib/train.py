@@ -467,14 +467,14 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
 
     started = time.perf_counter()
     stopped = False
-    steps_per_epoch = len(epoch_batches(len(train_set), train_cfg.batch_size, train_cfg.seed, 0, rank, world_size))
-    if train_cfg.steps_per_epoch is not None:
-        steps_per_epoch = min(steps_per_epoch, train_cfg.steps_per_epoch)
-    total_steps = train_cfg.epochs * steps_per_epoch
-    for epoch in range(start_epoch, train_cfg.epochs):
+
+    def batches_of(epoch):
         batches = epoch_batches(len(train_set), train_cfg.batch_size, train_cfg.seed, epoch, rank, world_size)
-        if train_cfg.steps_per_epoch is not None:
-            batches = batches[:train_cfg.steps_per_epoch]
+        return batches if train_cfg.steps_per_epoch is None else batches[:train_cfg.steps_per_epoch]
+
+    total_steps = train_cfg.epochs * len(batches_of(0))  # every epoch has the same number of batches
+    for epoch in range(start_epoch, train_cfg.epochs):
+        batches = batches_of(epoch)
         first = start_batch if epoch == start_epoch else 0
         if first == 0:
             epoch_loss_sum, epoch_loss_count = 0.0, 0
