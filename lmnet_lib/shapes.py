@@ -25,18 +25,22 @@ and azimuth 180 puts the camera on the -X side, looking at the back: the
 paper's phi_o = 180 degrees for chairs.
 
 The ambiguity that the paper's diversity loss is about is built in. A chair
-(or sofa) whose back is ``"to_floor"`` (a solid panel as wide as the seat from
-the floor to the top; every sofa back is like that) hides everything in front
-of it when seen from behind: the armrests (always within the back's width and
-below its top) and the base. So two chairs that differ only in ``arms`` or
-``base`` have nearly the same image from azimuth 180 but clearly different
-images from the front and different 3D shapes (tests/test_shapes.py checks
-silhouette IoU >= 0.95 from behind, <= 0.9 from the front, at both ends of the
-3D-R2N2 elevation and distance ranges). Sofa armrests hide the same way from
-behind; from the front they lie inside the silhouette but show by colour.
-Open armrests also hide behind a chair's ``"solid"`` back (seat to top). A
-quarter of the sampled chairs have a ``"to_floor"`` back, another quarter a
-``"solid"`` one.
+(or sofa) whose back is ``"to_floor"`` (a solid panel slightly wider than the
+seat from the floor to the top; every sofa back is like that) hides
+everything in front of it when seen from behind: the armrests (within the
+back's width and below its top) and the base. So two chairs that differ only
+in ``arms`` or ``base`` give the same image from azimuth 180 -- the same RGBA
+pixels, not only the same silhouette -- but clearly different images from the
+front and different 3D shapes (tests/test_shapes.py: at most 0.2 % of the
+back-view pixels differ, at all four corners of the 3D-R2N2 elevation and
+distance ranges). Two rules make that hold in pixels: the hiding back reaches
+``HIDE_MARGIN`` beyond the hidden parts, so no face of theirs is coplanar with
+one of the back's and shows through it (z-fighting); and a sofa's arms are low
+enough and its back high enough that the highest, nearest 3D-R2N2 camera does
+not see the arms' front ends over the back. Sofa armrests lie inside the front
+silhouette but show by colour. Open armrests also hide behind a chair's
+``"solid"`` back (seat to top). A quarter of the sampled chairs have a
+``"to_floor"`` back, another quarter a ``"solid"`` one.
 """
 
 from __future__ import annotations
@@ -57,6 +61,11 @@ CATEGORIES = {
     "bench": "02828884",
     "monitor": "03211117",
 }
+
+# How far (metres) a back that hides parts from behind reaches beyond them:
+# hidden parts are inset, so no face of theirs is coplanar with the back's
+# faces and none shows through it in a rendering (z-fighting).
+HIDE_MARGIN = 0.01
 
 # Colours the parts are drawn from (RGB, 0-255), distinct enough to tell parts apart.
 PALETTE = (
@@ -184,11 +193,14 @@ def _chair(a: dict) -> list:
     # Back rest, at the -X edge of the seat.
     x0, x1 = -d / 2, -d / 2 + bt
     if a["back"] == "solid":
-        parts.append((_box((x0, h, -w / 2), (x1, top, w / 2)), back_c))
+        # Seat to top, HIDE_MARGIN behind and beside the seat: hides open arms.
+        parts.append((_box((x0 - HIDE_MARGIN, h, -w / 2 - HIDE_MARGIN), (x1, top, w / 2 + HIDE_MARGIN)), back_c))
     elif a["back"] == "to_floor":
-        # A panel from the floor to the top, as wide as the seat: from behind it
-        # hides the base and the armrests.
-        parts.append((_box((x0, 0, -w / 2), (x1, top, w / 2)), back_c))
+        # A panel from the floor to the top, HIDE_MARGIN wider than the seat and
+        # behind its rear face: from behind it hides the base and the armrests.
+        # Without the margin the seat's and the legs' rear faces would be
+        # coplanar with the panel's and show through it (z-fighting).
+        parts.append((_box((x0 - HIDE_MARGIN, 0, -w / 2 - HIDE_MARGIN), (x1, top, w / 2 + HIDE_MARGIN)), back_c))
     else:
         post = max(leg, 0.03)
         for z in (-w / 2 + post / 2, w / 2 - post / 2):
@@ -229,8 +241,9 @@ def _sofa(a: dict) -> list:
         for x in (-d / 2 + 0.04, d / 2 - 0.04):
             for z in (-w / 2 + 0.04, w / 2 - 0.04):
                 parts.append((_rod((x, 0, z), (x, floor, z), 0.025, sections=8), leg_c))
-    # The back: one block over the whole width, from the base to the top.
-    parts.append((_box((-d / 2, floor, -w / 2), (-d / 2 + bt, top, w / 2)), frame_c))
+    # The back: one block from the base to the top, HIDE_MARGIN wider than the
+    # seat and the arms so that no face of theirs is coplanar with its sides.
+    parts.append((_box((-d / 2, floor, -w / 2 - HIDE_MARGIN), (-d / 2 + bt, top, w / 2 + HIDE_MARGIN)), frame_c))
     inner = w / 2 - (aw if a["arms"] != "none" else 0.0)
     # Seat base and cushions between the arms.
     cushion = 0.12
@@ -422,8 +435,8 @@ _SPECS = {
         build=_chair),
     "sofa": _Spec(
         styles={"arms": ("none", "box", "rolled"), "legs": ("plinth", "short_legs"), "seats": ("one", "two", "three")},
-        sizes={"width": (1.5, 2.2), "depth": (0.8, 1.0), "seat_height": (0.40, 0.48), "back_height": (0.35, 0.50),
-               "arm_height": (0.12, 0.20), "arm_width": (0.12, 0.22), "back_thickness": (0.15, 0.25)},
+        sizes={"width": (1.5, 2.2), "depth": (0.8, 1.0), "seat_height": (0.40, 0.48), "back_height": (0.45, 0.60),
+               "arm_height": (0.10, 0.16), "arm_width": (0.12, 0.22), "back_thickness": (0.15, 0.25)},
         colors=("frame", "cushion", "leg"),
         build=_sofa),
     "table": _Spec(

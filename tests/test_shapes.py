@@ -177,5 +177,41 @@ def test_sofa_arms_are_hidden_from_behind_but_seen_from_the_front(renderer):
         assert iou(renderer.render(m0, 180, elevation, ratio), renderer.render(m1, 180, elevation, ratio)) >= 0.95
         f0, f1 = renderer.render(m0, 0, elevation, ratio), renderer.render(m1, 0, elevation, ratio)
         changed = np.abs(f0[..., :3].astype(int) - f1[..., :3].astype(int)).max(axis=2) > 40
-        assert changed.mean() > 0.03, "the front view should show the arms"
+        assert changed.mean() > 0.02, "the front view should show the arms"
     assert _chamfer(m0, m1) > 0.01
+
+
+# Pairs that differ only in an attribute advertised as hidden from behind:
+# (category, attribute, value a, value b, attributes that make it hidden).
+HIDDEN_PAIRS = (
+    ("chair", "base", "four_legs", "swivel", {"back": "to_floor"}),
+    ("chair", "arms", "none", "panel", {"back": "to_floor"}),
+    ("chair", "arms", "none", "open", {"back": "to_floor"}),
+    ("chair", "arms", "none", "open", {"back": "solid"}),
+    ("sofa", "arms", "none", "box", {}),
+    ("sofa", "arms", "none", "rolled", {}),
+)
+# All four corners of the 3D-R2N2 elevation x distance ranges.
+ALL_CAMERAS = ((25.0, 0.65), (25.0, 0.95), (30.0, 0.65), (30.0, 0.95))
+
+
+def _changed_pixels(a, b, levels=8) -> float:
+    """Share of pixels whose RGBA differs by more than ``levels`` in some channel."""
+    return float((np.abs(a.astype(int) - b.astype(int)).max(axis=2) > levels).mean())
+
+
+@pytest.mark.parametrize("case", HIDDEN_PAIRS, ids=lambda c: f"{c[0]}-{c[1]}-{c[3]}-{'-'.join(c[4].values()) or 'any'}")
+def test_hidden_attributes_give_the_same_back_view_pixels(renderer, case):
+    """Not only the silhouette: the RGBA pixels from behind are the same image
+    (no z-fighting, nothing poking through or over the back), while the
+    front views differ."""
+    category, attribute, a, b, hiding = case
+    for seed in (0, 1, 2):
+        attributes = dict(shapes.sample_attributes(category, seed), **hiding)
+        m0 = shapes.build_mesh(category, dict(attributes, **{attribute: a}))
+        m1 = shapes.build_mesh(category, dict(attributes, **{attribute: b}))
+        for elevation, ratio in ALL_CAMERAS:
+            back = _changed_pixels(renderer.render(m0, 180, elevation, ratio), renderer.render(m1, 180, elevation, ratio))
+            front = _changed_pixels(renderer.render(m0, 0, elevation, ratio), renderer.render(m1, 0, elevation, ratio))
+            assert back <= 0.002, f"seed {seed}, elevation {elevation}, ratio {ratio}: {back:.2%} of back-view pixels differ"
+            assert front >= 0.005, f"seed {seed}, elevation {elevation}, ratio {ratio}: only {front:.2%} of front-view pixels differ"
