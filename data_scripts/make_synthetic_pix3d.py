@@ -7,6 +7,9 @@ cameras, model.obj files in Pix3D's model frame and a pix3d.json with the
 real keys and types, including truncated and occluded records. Re-running the
 same command over a complete folder writes nothing; other settings into the
 same folder are refused unless --force. See lmnet_lib.pix3d_synthetic.
+
+Exit status: 0 on success, 2 for a usage or input error (a bad option, an
+--out that is a file, not writable or holds another set), in one line.
 """
 
 from __future__ import annotations
@@ -15,15 +18,16 @@ import argparse
 import sys
 import time
 
+from lmnet_lib.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
 from lmnet_lib.pix3d import PAPER_CATEGORIES
 from lmnet_lib.pix3d_synthetic import make_synthetic_pix3d
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--per-category", type=int, default=4, help="records per category (default: 4)")
-    parser.add_argument("--seed", type=int, default=0, help="global seed (default: 0)")
+    parser.add_argument("--per-category", type=positive_int, default=4, help="records per category (default: 4)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="global seed (default: 0)")
     parser.add_argument("--categories", default=",".join(PAPER_CATEGORIES),
                         help="comma-separated categories (default: chair,sofa,table)")
     parser.add_argument("--progress", action="store_true", help="print one line per record")
@@ -35,14 +39,14 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     start = time.perf_counter()
     try:
+        check_output_folder(args.out, "--out")
         out = make_synthetic_pix3d(args.out, per_category=args.per_category, seed=args.seed,
                                    categories=args.categories.split(","), progress=args.progress,
                                    force=args.force)
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    except (ValueError, OSError) as error:
+        return report(error)
     print(f"synthetic Pix3D ready in {out} ({time.perf_counter() - start:.1f} s); see {out / 'pix3d.json'}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -11,8 +11,13 @@ lmnet_lib.download.safe_extract (no absolute paths, no "..", no links out of
 DIR), once: a marker in DIR/.extracted remembers it. Then the layout is
 checked (lmnet_lib.pix3d.check_layout): pix3d.json parses, every record is
 well-formed, every referenced img, mask and model exists. Counts are printed;
-every problem names its record; the exit status is 1 when there are problems
-(2 when the download or extraction fails).
+every problem names its record.
+
+Exit status: 0 when the layout is complete, 1 when the check found problems
+(pix3d.json missing, not UTF-8, not a list, empty, malformed records, missing
+files), 2 for a usage or input error (a bad option, an --out that is a file or
+not writable, a download that failed or was cut short, a checksum mismatch, an
+unsafe, damaged or oversized archive), each reported in one line.
 """
 
 from __future__ import annotations
@@ -21,18 +26,24 @@ import argparse
 import sys
 from pathlib import Path
 
-from lmnet_lib.download import fetch, is_url, extract_once, source_name
-from lmnet_lib.fileio import sha256_file
+from lmnet_lib.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, gibibytes, positive_float,
+                           report, sha256_hex)
+from lmnet_lib.download import DEFAULT_MAX_BYTES, DEFAULT_MAX_RATIO, check_sha256, extract_once, fetch, is_url, source_name
 from lmnet_lib.pix3d import PAPER_CATEGORIES, check_layout, find_root
 
 MAX_PROBLEMS_SHOWN = 20
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--source", default=None, help="URL or local path of pix3d.zip (omit to only check --out)")
     parser.add_argument("--out", required=True, help="folder to extract into")
-    parser.add_argument("--sha256", default=None, help="expected SHA-256 of the archive")
+    parser.add_argument("--sha256", default=None, type=sha256_hex, help="expected SHA-256 of the archive")
+    parser.add_argument("--max-extract-gib", type=gibibytes, default=DEFAULT_MAX_BYTES,
+                        help=f"refuse an archive that expands to more GiB (default: {DEFAULT_MAX_BYTES / 2**30:g})")
+    parser.add_argument("--max-expansion", type=positive_float, default=DEFAULT_MAX_RATIO,
+                        help=f"refuse an archive that expands to more than this many times its size "
+                             f"(default: {DEFAULT_MAX_RATIO:g})")
     parser.add_argument("--no-progress", action="store_true", help="no download progress bar")
     return parser.parse_args(argv)
 
@@ -44,8 +55,8 @@ def obtain(source: str, out: Path, sha256, progress: bool) -> Path:
     path = Path(source)
     if not path.is_file():
         raise FileNotFoundError(f"--source: {path} does not exist")
-    if sha256 is not None and sha256_file(path) != sha256.lower():
-        raise ValueError(f"--source: {path} has SHA-256 {sha256_file(path)}, expected {sha256.lower()}")
+    if sha256 is not None:
+        check_sha256(path, sha256)
     return path
 
 
@@ -53,38 +64,39 @@ def obtain(source: str, out: Path, sha256, progress: bool) -> Path:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out = check_output_folder(args.out, "--out")
+    except ValueError as error:
+        return report(error)
     if args.source:
         try:
             archive = obtain(args.source, out, args.sha256, not args.no_progress)
-            members = extract_once(archive, out)
-        except (ValueError, OSError) as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
+            members = extract_once(archive, out, max_bytes=args.max_extract_gib, max_ratio=args.max_expansion)
+        except (ValueError, OSError) as error:  # the source cannot be used: an input error (2)
+            return report(error)
         print(f"extracted {archive} -> {out} ({members} members)")
     try:
         root = find_root(out)
     except FileNotFoundError as error:
         print(f"1 problem(s):\n  {error}")
-        return 1
-    report = check_layout(root)
+        return EXIT_DATA
+    layout = check_layout(root)
     print(f"root: {root}")
-    print(f"records: {report['records']}")
-    for category, count in sorted(report["categories"].items()):
+    print(f"records: {layout['records']}")
+    for category, count in sorted(layout["categories"].items()):
         print(f"  {category}: {count}")
     print(f"kept by the paper's selection ({', '.join(PAPER_CATEGORIES)}; not truncated or occluded): "
-          f"{report['selected']}")
-    problems = report["problems"]
+          f"{layout['selected']}")
+    problems = layout["problems"]
     if problems:
         print(f"{len(problems)} problem(s):")
         for problem in problems[:MAX_PROBLEMS_SHOWN]:
             print(f"  {problem}")
         if len(problems) > MAX_PROBLEMS_SHOWN:
             print(f"  ... and {len(problems) - MAX_PROBLEMS_SHOWN} more")
-        return 1
+        return EXIT_DATA
     print(f"layout OK: {root}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -17,8 +17,13 @@ Checksums are verified when given. Archives are extracted safely
 (``lmnet_lib.download.safe_extract``) into DIR, each only once (a marker in
 DIR/.extracted remembers it). Finally the layout is checked
 (``lmnet_lib.data.check_layout``): counts are printed, every problem names its
-file, and the exit status is 1 when there are problems. With no sources given
-only the check runs.
+file. With no sources given only the check runs.
+
+Exit status: 0 when the layout is complete, 1 when the check found problems
+(an empty or missing split included), 2 for a usage or input error (a bad
+option, an --out that is a file or not writable, a download that failed or was
+cut short, a checksum mismatch, an unsafe, damaged or oversized archive), each
+reported in one line.
 """
 
 from __future__ import annotations
@@ -27,24 +32,31 @@ import argparse
 import sys
 from pathlib import Path
 
+from lmnet_lib.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, gibibytes, positive_float,
+                           positive_int, report, sha256_hex)
 from lmnet_lib.data import check_layout
-from lmnet_lib.download import check_sha256, fetch, is_url, extract_once, source_name
+from lmnet_lib.download import DEFAULT_MAX_BYTES, DEFAULT_MAX_RATIO, check_sha256, extract_once, fetch, is_url, source_name
 
 MAX_PROBLEMS_SHOWN = 50
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="dataset folder to create or complete")
     parser.add_argument("--renderings", help="ShapeNetRendering.tgz: URL or local path")
     parser.add_argument("--pointclouds", help="archive with ShapeNet_pointclouds/: URL or local path")
     parser.add_argument("--splits", action="append", default=[],
                         help="a *_models.json file or an archive with splits/ (repeatable)")
-    parser.add_argument("--sha256-renderings", help="expected SHA-256 of the renderings archive")
-    parser.add_argument("--sha256-pointclouds", help="expected SHA-256 of the point cloud archive")
-    parser.add_argument("--sha256-splits", action="append", default=[],
+    parser.add_argument("--sha256-renderings", type=sha256_hex, help="expected SHA-256 of the renderings archive")
+    parser.add_argument("--sha256-pointclouds", type=sha256_hex, help="expected SHA-256 of the point cloud archive")
+    parser.add_argument("--sha256-splits", action="append", default=[], type=sha256_hex,
                         help="expected SHA-256 of each --splits source, in the same order")
-    parser.add_argument("--n-views", type=int, default=24, help="renderings per model to expect (default: 24)")
+    parser.add_argument("--n-views", type=positive_int, default=24, help="renderings per model to expect (default: 24)")
+    parser.add_argument("--max-extract-gib", type=gibibytes, default=DEFAULT_MAX_BYTES,
+                        help=f"refuse an archive that expands to more GiB (default: {DEFAULT_MAX_BYTES / 2**30:g})")
+    parser.add_argument("--max-expansion", type=positive_float, default=DEFAULT_MAX_RATIO,
+                        help=f"refuse an archive that expands to more than this many times its size "
+                             f"(default: {DEFAULT_MAX_RATIO:g})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     if args.sha256_splits and len(args.sha256_splits) != len(args.splits):
@@ -69,8 +81,10 @@ def obtain(source: str, out: Path, sha256: str | None, progress: bool) -> Path:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out = check_output_folder(args.out, "--out")
+    except ValueError as error:
+        return report(error)
     progress = not args.no_progress
     sources = []
     if args.renderings:
@@ -87,25 +101,24 @@ def main(argv=None) -> int:
                 print(f"{kind}: {path}")
                 continue
             archive = obtain(source, out, digest, progress)
-            members = extract_once(archive, out)
+            members = extract_once(archive, out, max_bytes=args.max_extract_gib, max_ratio=args.max_expansion)
             print(f"{kind}: {archive} -> {out} ({members} members)")
-        except (ValueError, OSError) as error:
-            print(f"error: {kind}: {error}", file=sys.stderr)
-            return 2
+        except (ValueError, OSError) as error:  # the source cannot be used: an input error (2)
+            return report(error, prefix=f"{kind}: ")
 
-    report = check_layout(out, n_views=args.n_views)
-    for name, count in report["counts"].items():
+    layout = check_layout(out, n_views=args.n_views)
+    for name, count in layout["counts"].items():
         print(f"{name}: {count}")
-    problems = report["problems"]
+    problems = layout["problems"]
     if problems:
         print(f"{len(problems)} problem(s):")
         for problem in problems[:MAX_PROBLEMS_SHOWN]:
             print(f"  {problem}")
         if len(problems) > MAX_PROBLEMS_SHOWN:
             print(f"  ... and {len(problems) - MAX_PROBLEMS_SHOWN} more")
-        return 1
+        return EXIT_DATA
     print(f"layout OK: {out}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -19,7 +19,10 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from lmnet_lib.validation import check_points, check_positive_int
+from lmnet_lib.validation import check_points, check_positive_int, check_seed, to_numpy
+
+# QuickFPS needs at least 2**3 points (its smallest tree); fewer go to the exact loop.
+MIN_POINTS_FOR_BUCKET = 8
 
 
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -32,8 +35,8 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(
             f"mesh: expected a trimesh.Trimesh or a (vertices, faces) pair, got {type(mesh).__name__}"
         )
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
+    vertices = to_numpy(vertices, dtype=np.float64)  # tensors too, even with requires_grad
+    faces = to_numpy(faces)
     check_points(vertices, "mesh.vertices", batched=False)
     if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] == 0:
         raise ValueError(f"mesh.faces: expected shape (F, 3) with F >= 1, got {faces.shape}")
@@ -68,6 +71,7 @@ def sample_surface(mesh, n: int, seed: int, return_faces: bool = False):
     ``return_faces`` is True.
     """
     n = check_positive_int(n, "n")
+    seed = check_seed(seed)
     vertices, faces = _mesh_arrays(mesh)
     areas = triangle_areas(vertices, faces)
     total = areas.sum()
@@ -105,9 +109,12 @@ def farthest_point_sample(points, k: int, seed: int, method: str = "bucket") -> 
     farthest from all points chosen so far. The result is in selection order,
     so the first m indices are exactly FPS with m points from the same start.
 
-    points: (N, 3) numpy array or tensor. k: 1 <= k <= N.
+    points: (N, 3) numpy array or tensor (requires_grad is fine: only the
+    values are read). k: 1 <= k <= N, and at most the number of distinct
+    points (ValueError otherwise: FPS would have to repeat points).
     method: "bucket" (fpsample's QuickFPS, a KD-tree with buckets: exact FPS,
-    fast), "exact" (fpsample's vanilla C++ loop) or "numpy" (the plain loop).
+    fast; fewer than 8 points use "exact"), "exact" (fpsample's vanilla C++
+    loop) or "numpy" (the plain loop).
 
     The seed draws a start index. fpsample 1.0's QuickFPS reads that index in
     its own KD-tree order, so "bucket" starts from a different (but still
@@ -116,23 +123,30 @@ def farthest_point_sample(points, k: int, seed: int, method: str = "bucket") -> 
     numpy loop there.
     """
     check_points(points, "points", batched=False)
-    points = np.ascontiguousarray(np.asarray(points, dtype=np.float32 if method != "numpy" else np.float64))
+    if method not in ("bucket", "exact", "numpy"):
+        raise ValueError(f"method: expected 'bucket', 'exact' or 'numpy', got {method!r}")
+    points = np.ascontiguousarray(to_numpy(points, dtype=np.float32 if method != "numpy" else np.float64))
     n_points = len(points)
     k = check_positive_int(k, "k")
     if k > n_points:
         raise ValueError(f"k: expected at most the number of points ({n_points}), got {k}")
-    start = int(np.random.default_rng(seed).integers(n_points))
+    start = int(np.random.default_rng(check_seed(seed)).integers(n_points))
     if method == "numpy":
-        return farthest_point_sample_numpy(points, k, start)
-    if method == "bucket":
+        indices = farthest_point_sample_numpy(points, k, start)
+    elif method == "bucket" and n_points >= MIN_POINTS_FOR_BUCKET:
         # Tree height: about log2(N / 64) leaves of 2**h points, as QuickFPS suggests.
         height = int(np.clip(np.log2(max(n_points, 2)) - 6, 3, 9))
         indices = fpsample.bucket_fps_kdline_sampling(points, k, h=height, start_idx=start)
-    elif method == "exact":
+    else:  # "exact", and "bucket" on tiny clouds
         indices = fpsample.fps_sampling(points, k, start_idx=start)
-    else:
-        raise ValueError(f"method: expected 'bucket', 'exact' or 'numpy', got {method!r}")
-    return np.asarray(indices, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    # Exact FPS only picks a point equal to one already chosen when no other is
+    # left: then the cloud has fewer distinct points than k. Say so.
+    if len(np.unique(points[indices], axis=0)) < k:
+        distinct = len(np.unique(points, axis=0))
+        raise ValueError(f"k: expected at most the number of distinct points ({distinct} of {n_points} points "
+                         f"are distinct), got {k}; FPS would repeat points")
+    return indices
 
 
 def normalize_unit_box(points):
@@ -198,5 +212,5 @@ def covering_radius(points, sample) -> float:
     """
     check_points(points, "points", batched=False)
     check_points(sample, "sample", batched=False)
-    distances, _ = cKDTree(np.asarray(sample, dtype=np.float64)).query(np.asarray(points, dtype=np.float64))
+    distances, _ = cKDTree(to_numpy(sample, dtype=np.float64)).query(to_numpy(points, dtype=np.float64))
     return float(distances.max())

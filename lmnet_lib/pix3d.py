@@ -48,6 +48,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from lmnet_lib.cli import DataError
 from lmnet_lib.fileio import save_npy_atomic, write_text_atomic
 from lmnet_lib.geometry import farthest_point_sample, rotation_matrix, sample_surface
 from lmnet_lib.validation import check_points, check_positive_int
@@ -190,8 +191,8 @@ class Records(list):
         self.skipped = list(skipped)
 
 
-class RecordError(ValueError):
-    """A malformed record; the message names its index, its img and the field."""
+class RecordError(DataError):
+    """A malformed record (a ValueError); the message names its index, its img and the field."""
 
 
 def _fail(index: int, img, name: str, message: str):
@@ -305,16 +306,28 @@ def selection_reason(record: Pix3DRecord, categories, drop_flags=FILTER_FLAGS) -
 
 
 def read_json_list(path) -> list:
-    """The list of raw records in a pix3d.json file (ValueError naming the file)."""
+    """The list of raw records in a pix3d.json file.
+
+    Raises FileNotFoundError, or ``lmnet_lib.cli.DataError`` (a ValueError)
+    naming the file for text that is not UTF-8, not json, nested too deeply
+    to parse, not a list, or an empty list.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"pix3d.json: {path} does not exist")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as error:
+        raise DataError(f"{path}: not UTF-8 text (byte {error.object[error.start]:#04x} at offset {error.start}); "
+                        f"expected the json of the Pix3D release") from None
     except json.JSONDecodeError as error:
-        raise ValueError(f"{path}: not valid json ({error})") from None
+        raise DataError(f"{path}: not valid json ({error})") from None
+    except RecursionError:
+        raise DataError(f"{path}: nested too deeply to parse; expected a json list of flat records") from None
     if not isinstance(data, list):
-        raise ValueError(f"{path}: expected a json list of records, got {type(data).__name__}")
+        raise DataError(f"{path}: expected a json list of records, got {type(data).__name__}")
+    if not data:
+        raise DataError(f"{path}: holds no records (an empty list); expected a json list of records")
     return data
 
 
@@ -721,41 +734,51 @@ def predict_fn_from_checkpoint(path, device: str = "cpu") -> Callable:
 
 
 def main(argv=None) -> int:
-    """``python -m lmnet_lib.pix3d --root DIR --model NAME=CHECKPOINT ... --cache DIR --out DIR``."""
-    import argparse
+    """``python -m lmnet_lib.pix3d --root DIR --model NAME=CHECKPOINT ... --cache DIR --out DIR``.
 
-    parser = argparse.ArgumentParser(description="Evaluate trained models on Pix3D (the paper's Table 4).")
+    Exit status: 0 done, 1 a data problem (pix3d.json, a record, a
+    checkpoint), 2 a usage error; each reported in one line.
+    """
+    from lmnet_lib.cli import EXIT_OK, ArgumentParser, check_input_folder, check_output_folder, positive_int, report
+
+    parser = ArgumentParser(description="Evaluate trained models on Pix3D (the paper's Table 4).")
     parser.add_argument("--root", required=True, help="Pix3D folder (holds pix3d.json)")
     parser.add_argument("--model", action="append", required=True, metavar="NAME=CHECKPOINT",
                         help="a model to evaluate, e.g. Baseline=runs/baseline/best.pt (repeatable)")
     parser.add_argument("--cache", required=True, help="folder for the ground-truth clouds")
     parser.add_argument("--out", required=True, help="folder for pix3d_table.json and .md")
-    parser.add_argument("--size", type=int, default=None,
+    parser.add_argument("--size", type=positive_int, default=None,
                         help="input image size (default: the models' own, e.g. 128 paper, 64 course)")
     parser.add_argument("--categories", default=",".join(PAPER_CATEGORIES))
     parser.add_argument("--emd", default="exact", choices=("exact", "auction"))
-    parser.add_argument("--points", type=int, default=1024, help="points per cloud in the metrics (paper: 1024)")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--points", type=positive_int, default=1024, help="points per cloud in the metrics (paper: 1024)")
+    parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)
-    fns = {}
-    for item in args.model:
-        name, sep, path = item.partition("=")
-        if not sep or not name or not path:
-            parser.error(f"--model: expected NAME=CHECKPOINT, got {item!r}")
-        fns[name] = predict_fn_from_checkpoint(path, device=args.device)
-    sizes = {fn.image_size for fn in fns.values()}
-    if args.size is None and len(sizes) != 1:
-        parser.error(f"--size: the models take different image sizes {sorted(sizes)}; evaluate them separately")
-    size = args.size if args.size is not None else sizes.pop()
-    categories = tuple(args.categories.split(","))
-    records = load_records(args.root, categories=categories, strict=False)
-    table = evaluate_pix3d(records, args.root, fns, size=size, cache_dir=args.cache, n_points=args.points,
-                           emd_method=args.emd, workers=args.workers, categories=categories)
-    json_path, md_path = save_table(table, args.out)
+    try:
+        check_input_folder(args.root, "--root")
+        check_output_folder(args.cache, "--cache")
+        check_output_folder(args.out, "--out")
+        fns = {}
+        for item in args.model:
+            name, sep, path = item.partition("=")
+            if not sep or not name or not path:
+                parser.error(f"--model: expected NAME=CHECKPOINT, got {item!r}")
+            fns[name] = predict_fn_from_checkpoint(path, device=args.device)
+        sizes = {fn.image_size for fn in fns.values()}
+        if args.size is None and len(sizes) != 1:
+            parser.error(f"--size: the models take different image sizes {sorted(sizes)}; evaluate them separately")
+        size = args.size if args.size is not None else sizes.pop()
+        categories = tuple(args.categories.split(","))
+        records = load_records(args.root, categories=categories, strict=False)
+        table = evaluate_pix3d(records, args.root, fns, size=size, cache_dir=args.cache, n_points=args.points,
+                               emd_method=args.emd, workers=args.workers, categories=categories)
+        json_path, md_path = save_table(table, args.out)
+    except (ValueError, OSError) as error:  # one line; 1 for data problems, 2 for usage errors
+        return report(error)
     print(format_table_markdown(table), end="")
     print(f"wrote {json_path} and {md_path}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

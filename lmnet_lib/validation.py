@@ -11,6 +11,14 @@ import numpy as np
 import torch
 
 
+class NonFiniteError(ValueError, FloatingPointError):
+    """NaN or inf where finite numbers are expected.
+
+    A ValueError like every bad input, and a FloatingPointError, so a training
+    run whose prediction became NaN is reported as a run that diverged.
+    """
+
+
 def _shape(x) -> tuple:
     return tuple(x.shape)
 
@@ -23,7 +31,7 @@ def check_points(x, name: str, *, batched: bool | None = None, min_points: int =
     min_points: the smallest N accepted (empty clouds are always refused).
 
     Raises ValueError naming ``name`` for a wrong type, rank, last dimension,
-    an empty cloud or a non-finite coordinate.
+    an empty cloud, and NonFiniteError (a ValueError) for a non-finite coordinate.
     """
     if not isinstance(x, (np.ndarray, torch.Tensor)):
         raise ValueError(f"{name}: expected a numpy array or torch tensor of points, got {type(x).__name__}")
@@ -39,7 +47,7 @@ def check_points(x, name: str, *, batched: bool | None = None, min_points: int =
         raise ValueError(f"{name}: expected at least {max(1, min_points)} points, got shape {shape}")
     finite = torch.isfinite(x).all().item() if isinstance(x, torch.Tensor) else bool(np.isfinite(x).all())
     if not finite:
-        raise ValueError(f"{name}: expected finite coordinates, got NaN or inf in an array of shape {shape}")
+        raise NonFiniteError(f"{name}: expected finite coordinates, got NaN or inf in an array of shape {shape}")
     return shape
 
 
@@ -61,3 +69,17 @@ def check_positive_int(value, name: str, *, minimum: int = 1) -> int:
     if value < minimum:
         raise ValueError(f"{name}: expected an integer >= {minimum}, got {value}")
     return int(value)
+
+
+def check_seed(value, name: str = "seed") -> int:
+    """Check that ``value`` is a random seed (an integer >= 0) and return it as int."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(f"{name}: expected an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def to_numpy(x, dtype=None) -> np.ndarray:
+    """``x`` as a numpy array; a torch tensor is detached (requires_grad is fine) and moved to the CPU."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=dtype)
