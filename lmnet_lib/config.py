@@ -198,7 +198,8 @@ class TrainConfig:
     stop_after_steps: stop once this many steps are done in total (simulates an
       interruption; the checkpoint written then resumes exactly).
     num_workers: DataLoader workers (0 = load in the training process).
-    background: RGB the transparent renderings are composited onto.
+    background: RGB the transparent renderings are composited onto: black,
+      ``lmnet_lib.data.BACKGROUND``, the background of every test set too.
     """
 
     lr: float = 5e-5
@@ -219,26 +220,44 @@ class TrainConfig:
     checkpoint_every: int = 0
     stop_after_steps: int | None = None
     num_workers: int = 0
-    background: tuple = (255, 255, 255)
+    background: tuple = (0, 0, 0)
 
     def __post_init__(self):
-        if not (isinstance(self.lr, (int, float)) and self.lr > 0):
-            raise ValueError(f"lr: expected a positive number, got {self.lr!r}")
+        # Real, finite numbers: nan or inf would only show up as a broken run.
+        for key, low, expected in (("lr", None, "a positive finite number"), ("lambda_div", 0, "a finite number >= 0"),
+                                   ("eta", 0, "a finite number >= 0"), ("delta", None, "a finite number"),
+                                   ("phi_o", None, "a finite number")):
+            value = getattr(self, key)
+            if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+                    or (low is not None and value < low) or (key == "lr" and value <= 0)):
+                raise ValueError(f"{key}: expected {expected}, got {value!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
-        for key in ("batch_size", "epochs"):
+        for key, low in (("batch_size", 1), ("epochs", 1), ("seed", 0), ("checkpoint_every", 0), ("num_workers", 0)):
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{key}: expected a positive integer, got {value!r}")
-        if self.lambda_div < 0:
-            raise ValueError(f"lambda_div: expected >= 0, got {self.lambda_div}")
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{key}: expected {'a positive integer' if low else 'an integer >= 0'}, got {value!r}")
         for key in ("categories", "train_views", "val_views"):
             value = getattr(self, key)
             if value is not None:
                 if isinstance(value, str):
                     raise ValueError(f"{key}: expected a list, got the string {value!r}")
                 object.__setattr__(self, key, tuple(value))
-        object.__setattr__(self, "background", tuple(int(v) for v in self.background))
+        if self.categories is not None and (not self.categories or not all(
+                isinstance(c, str) and c for c in self.categories)):
+            raise ValueError(f"categories: expected None or a non-empty list of names, got {self.categories!r}")
+        for key in ("train_views", "val_views"):
+            views = getattr(self, key)
+            if views is not None and (not views or len(set(views)) != len(views) or any(
+                    isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in views)):
+                raise ValueError(f"{key}: expected None (all) or distinct view indices >= 0, got {views!r}")
+        try:
+            background = tuple(int(v) for v in self.background)
+        except (TypeError, ValueError):
+            background = ()
+        if len(background) != 3 or not all(0 <= v <= 255 for v in background):
+            raise ValueError(f"background: expected an (R, G, B) colour of integers 0..255, got {self.background!r}")
+        object.__setattr__(self, "background", background)
         for key in ("steps_per_epoch", "val_max_items", "stop_after_steps"):
             value = getattr(self, key)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
@@ -268,15 +287,16 @@ def check_stage(stage: str) -> None:
 def reference_train_config(stage: str) -> TrainConfig:
     """The released code's settings (FACTS.md section 2 and 3).
 
-    AE: Adam lr 5e-4, batch 32. Latent matching (and the baseline, same
-    network): lr 5e-5, batch 32, 50 epochs. plm: L2 + 5.5 * L_div on chairs,
-    eta 0.2, delta 20 deg, phi_o 180 deg. Epoch counts for the AE are not
-    stated; we use 50 as well.
+    AE: Adam lr 5e-4, batch 32, 500 epochs (the default of the released
+    ``train_ae.py``, which its shell script does not override; the paper does
+    not say). Latent matching (and the baseline, same network): lr 5e-5,
+    batch 32, 50 epochs. plm: L2 + 5.5 * L_div on chairs, eta 0.2, delta 20
+    deg, phi_o 180 deg. Validation on the whole val split, as released.
     """
     check_stage(stage)
     config = TrainConfig(lr=5e-4 if stage == "ae" else 5e-5)
     if stage == "ae":
-        config = config.replace(train_views=(0,), val_views=(0,))
+        config = config.replace(epochs=500, train_views=(0,), val_views=(0,))
     if stage == "plm":
         config = config.replace(categories=("chair",))
     return config

@@ -23,6 +23,16 @@ the background becomes whatever colour the transparent pixels happen to have)
 we composite onto an explicit background colour, then resize to the network's
 input size with Pillow's bilinear filter (antialiased when shrinking).
 
+The background is black (``BACKGROUND``) for training and for every test
+set. Black because that is what the released pipeline effectively sees (the
+transparent pixels of the 3D-R2N2 PNGs are stored as black, and it drops
+alpha) and what the Pix3D protocol produces (photo x mask): a network trained
+on one background and tested on another is tested on inputs it never saw.
+
+Images are fed in [0, 1]; the released code feeds them in 0-255 (no division
+by 255). With He-initialised convolutions the scale only changes the size of
+the first activations, and [0, 1] keeps them where the initialisation expects.
+
 Bad data fails loudly: a missing file, a metadata file that is not one row of
 5 numbers per rendering, an unreadable image or a point cloud of the wrong
 shape raises an error naming the file. Nothing is skipped silently.
@@ -37,6 +47,9 @@ import numpy as np
 import torch
 from PIL import Image
 from torch.utils.data import Dataset
+
+# The colour transparent pixels become (R, G, B, 0..255): black, see above.
+BACKGROUND = (0, 0, 0)
 
 # The 13 ShapeNet categories of the 3D-R2N2 renderings (name -> synset id).
 SHAPENET_CATEGORIES = {
@@ -162,14 +175,14 @@ def read_rgba(path) -> np.ndarray:
     return rgba
 
 
-def composite(rgba: np.ndarray, background=(255, 255, 255)) -> np.ndarray:
+def composite(rgba: np.ndarray, background=BACKGROUND) -> np.ndarray:
     """Alpha-composite an (H, W, 4) uint8 image onto a colour: (H, W, 3) float32 in [0, 255]."""
     bg = _check_background(background)
     alpha = rgba[:, :, 3:4].astype(np.float32) / 255.0
     return rgba[:, :, :3].astype(np.float32) * alpha + bg * (1.0 - alpha)
 
 
-def load_image(path, image_size: int = 128, background=(255, 255, 255)) -> torch.Tensor:
+def load_image(path, image_size: int = 128, background=BACKGROUND) -> torch.Tensor:
     """One rendering as the network sees it: (3, image_size, image_size) float32 in [0, 1].
 
     137x137 RGBA -> crop [4:-5, 4:-5] to 128x128 -> composite onto
@@ -211,31 +224,44 @@ def load_split(root, split: str) -> dict:
     """``splits/<split>_models.json`` as {synset: [model ids, sorted]}.
 
     The file holds {synset: ["synset/model_id", ...]}; the synset prefix of
-    every entry is checked and removed.
+    every entry is checked and removed. A split without models, or a synset
+    with an empty list, is refused: training would validate on nothing.
+    Errors are ``lmnet_lib.cli.DataError`` (a ValueError) / ``DataFileNotFound``
+    (a FileNotFoundError) naming the file.
     """
+    from .cli import DataError, DataFileNotFound
+
     path = split_path(root, split)
     if not path.is_file():
         present = sorted(p.name for p in path.parent.glob("*_models.json")) if path.parent.is_dir() else []
-        raise FileNotFoundError(f"{path}: split file not found (split={split!r}; present: {present or 'none'})")
+        raise DataFileNotFound(f"{path}: split file not found (split={split!r}; present: {present or 'none'})")
     try:
         content = json.loads(_read_text(path))
     except json.JSONDecodeError as error:
-        raise ValueError(f"{path}: not valid JSON ({error})") from None
+        raise DataError(f"{path}: not valid JSON ({error})") from None
+    except ValueError as error:  # not UTF-8
+        raise DataError(str(error)) from None
+    except RecursionError:
+        raise DataError(f"{path}: nested too deeply to parse; expected {{synset: [\"synset/model_id\", ...]}}") from None
     if not isinstance(content, dict):
-        raise ValueError(f"{path}: expected a JSON object {{synset: [\"synset/model_id\", ...]}}, got {type(content).__name__}")
+        raise DataError(f"{path}: expected a JSON object {{synset: [\"synset/model_id\", ...]}}, got {type(content).__name__}")
+    if not content:
+        raise DataError(f"{path}: holds no models (an empty object); expected {{synset: [\"synset/model_id\", ...]}}")
     split_models = {}
     for synset, entries in sorted(content.items()):
         if not isinstance(entries, list):
-            raise ValueError(f"{path}: synset {synset!r}: expected a list of \"synset/model_id\" strings")
+            raise DataError(f"{path}: synset {synset!r}: expected a list of \"synset/model_id\" strings")
+        if not entries:
+            raise DataError(f"{path}: synset {synset!r}: lists no models; expected at least one \"{synset}/<model_id>\"")
         models = []
         for entry in entries:
             prefix, _, model_id = entry.partition("/") if isinstance(entry, str) else ("", "", "")
             if prefix != synset or not model_id or "/" in model_id:
-                raise ValueError(f"{path}: synset {synset!r}: expected entries \"{synset}/<model_id>\", got {entry!r}")
+                raise DataError(f"{path}: synset {synset!r}: expected entries \"{synset}/<model_id>\", got {entry!r}")
             models.append(model_id)
         if len(set(models)) != len(models):
             duplicates = sorted({m for m in models if models.count(m) > 1})
-            raise ValueError(f"{path}: synset {synset!r}: models listed twice: {duplicates[:5]}")
+            raise DataError(f"{path}: synset {synset!r}: models listed twice: {duplicates[:5]}")
         split_models[synset] = sorted(models)
     return split_models
 
@@ -296,7 +322,7 @@ class ShapeNetDataset(Dataset):
     """
 
     def __init__(self, root, split: str = "train", categories=None, image_size: int = 128, n_points: int = 2048,
-                 background=(255, 255, 255), views=None):
+                 background=BACKGROUND, views=None):
         self.root = Path(root)
         if n_points not in POINT_CLOUD_SIZES:
             raise ValueError(f"n_points: expected one of {POINT_CLOUD_SIZES}, got {n_points!r}")
@@ -319,14 +345,25 @@ class ShapeNetDataset(Dataset):
         synsets = resolve_categories(categories, split_models, names, str(split_path(self.root, split)))
 
         # One record per model; one item per (record, view).
+        from .cli import DataError, DataFileNotFound
+
         self.models = []
         self.items = []
         for synset in synsets:
             for model_id in split_models[synset]:
-                record = self._model_record(synset, model_id)
+                try:
+                    record = self._model_record(synset, model_id)
+                except FileNotFoundError as error:  # a file of the layout is missing: a data problem
+                    raise DataFileNotFound(str(error)) from None
+                except ValueError as error:
+                    if str(error).startswith("views:"):  # more views asked for than the model has: the caller's
+                        raise
+                    raise DataError(str(error)) from None
                 for view in record["views"]:
                     self.items.append((len(self.models), view))
                 self.models.append(record)
+        if not self.items:  # never train or validate on nothing (a 0.000 score)
+            raise DataError(f"{split_path(self.root, split)}: no {split} models for categories {categories}")
 
     def _model_record(self, synset: str, model_id: str) -> dict:
         folder = rendering_dir(self.root, synset, model_id)
@@ -377,6 +414,119 @@ class ShapeNetDataset(Dataset):
                 f"items={len(self.items)}, image_size={self.image_size}, n_points={self.n_points})")
 
 
+class InMemoryShapeNet:
+    """A ``ShapeNetDataset`` decoded once and held in memory, for fast epochs.
+
+    Decoding a PNG (crop, composite, resize) costs about 1 ms; a course run
+    reads each image many times, so we decode every item once and keep it as
+    uint8 (3, H, W), and each model's cloud once. The items, their order and
+    their values are those of the dataset (images rounded to 0..255 levels).
+
+    images: (n_items, 3, H, W) uint8; points: (n_models, N, 3) float32;
+    item_model: (n_items,) index of each item's model; azimuth: (n_items,)
+    radians; categories: list of n_models names; ``models`` / ``items`` as in
+    the dataset. ``batch(indices)`` gives what a DataLoader over the dataset
+    would, in one step: {"image": (B, 3, H, W) float in [0, 1], "points":
+    (B, N, 3), "azimuth": (B,), "category": [B], "model_index": (B,)}.
+    """
+
+    def __init__(self, images, points, item_model, azimuth, models, items, source: str):
+        self.images, self.points = images, points
+        self.item_model, self.azimuth = item_model, azimuth
+        self.models, self.items, self.source = models, items, source
+        self.categories = [record["category"] for record in models]
+
+    @classmethod
+    def load(cls, dataset: "ShapeNetDataset", workers: int = 2) -> "InMemoryShapeNet":
+        """Decode every item of ``dataset`` (threads: Pillow releases the GIL)."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        def image(index):
+            model, view = dataset.items[index]
+            record = dataset.models[model]
+            rgb = load_image(record["images"][view], dataset.image_size, dataset.background)
+            return torch.round(rgb * 255).to(torch.uint8)
+
+        n = len(dataset.items)
+        images = torch.empty((n, 3, dataset.image_size, dataset.image_size), dtype=torch.uint8)
+        with ThreadPoolExecutor(max(1, workers)) as pool:
+            for index, decoded in enumerate(pool.map(image, range(n), chunksize=64)):
+                images[index] = decoded
+        points = torch.stack([torch.from_numpy(load_points(r["points"], dataset.n_points)) for r in dataset.models]) \
+            if dataset.models else torch.empty((0, dataset.n_points, 3))
+        item_model = torch.tensor([model for model, _ in dataset.items], dtype=torch.long)
+        azimuth = torch.tensor([dataset.models[m]["azimuth"][v] for m, v in dataset.items], dtype=torch.float32)
+        return cls(images, points, item_model, azimuth, dataset.models, list(dataset.items), repr(dataset))
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def select(self, categories=None, views=None) -> "InMemoryShapeNet":
+        """The items of some categories (names) and / or views, without decoding again."""
+        keep = [i for i, (model, view) in enumerate(self.items)
+                if (categories is None or self.models[model]["category"] in categories)
+                and (views is None or view in views)]
+        if not keep:
+            raise ValueError(f"select: no items of categories {categories} and views {views} in {self.source}")
+        index = torch.tensor(keep, dtype=torch.long)
+        return InMemoryShapeNet(self.images[index], self.points, self.item_model[index], self.azimuth[index],
+                                self.models, [self.items[i] for i in keep], self.source)
+
+    def batch(self, indices) -> dict:
+        index = torch.as_tensor(list(indices), dtype=torch.long)
+        models = self.item_model[index]
+        return {
+            "image": self.images[index].float() / 255.0,
+            "points": self.points[models],
+            "azimuth": self.azimuth[index],
+            "category": [self.categories[m] for m in models.tolist()],
+            "model_index": models,
+        }
+
+    def __getitem__(self, index: int) -> dict:
+        model, view = self.items[index]
+        item = {key: value[0] for key, value in self.batch([index]).items()}
+        item["azimuth"] = float(item["azimuth"])
+        item.update(model_index=model, view=view, synset=self.models[model]["synset"],
+                    model_id=self.models[model]["model_id"])
+        return item
+
+
+def stratified_items(dataset, max_items: int | None) -> list:
+    """At most ``max_items`` item indices spread over every category and model.
+
+    The items of a split come sorted by category, model and view, so the
+    first ``max_items`` would all be of the first category. Here the
+    categories take turns, each going through its models in order, and each
+    model contributes the view ``(7 * model) % n_views`` first (then the
+    next ones when every model of its category has given one), so every
+    category, then every model, is covered before any gets a second item.
+    Returns sorted indices; all of them when ``max_items`` is None or at
+    least the number of items.
+    """
+    n = len(dataset.items)
+    if max_items is None or max_items >= n:
+        return list(range(n))
+    per_model = {}
+    for index, (model, _) in enumerate(dataset.items):
+        per_model.setdefault(model, []).append(index)
+    for model, indices in per_model.items():  # rotate: the first pick per model is a different view
+        start = (7 * model) % len(indices)
+        per_model[model] = indices[start:] + indices[:start]
+    per_category = {}
+    for model in sorted(per_model):
+        per_category.setdefault(dataset.models[model]["category"], []).append(model)
+    queues = {c: [per_model[m][k] for k in range(max(len(per_model[m]) for m in models)) for m in models if k < len(per_model[m])]
+              for c, models in per_category.items()}
+    chosen, position = [], 0
+    while len(chosen) < max_items:
+        for queue in queues.values():
+            if position < len(queue) and len(chosen) < max_items:
+                chosen.append(queue[position])
+        position += 1
+    return sorted(chosen)
+
+
 # --------------------------------------------------------------------------- #
 # Checking a whole folder (used by data_scripts/prepare_shapenet.py)
 # --------------------------------------------------------------------------- #
@@ -389,11 +539,13 @@ def check_layout(root, splits=("train", "val"), n_views: int = 24, point_sizes=P
       listing ``n_views`` images that exist, and a metadata line of 5 numbers
       for each;
     - every model of every split has renderings and point clouds of shape
-      (size, 3) for each size in ``point_sizes`` (only the .npy header is read).
+      (size, 3) for each size in ``point_sizes`` (only the .npy header is read);
+    - no split is empty, and every synset of the train split has models in
+      the others (validation would leave it out silently).
     Each problem names the file. The contents of images are not decoded.
     """
     root = Path(root)
-    problems, counts = [], {}
+    problems, counts, loaded = [], {}, {}
     renderings = root / "ShapeNetRendering"
     rendered = set()
     if not renderings.is_dir():
@@ -420,6 +572,7 @@ def check_layout(root, splits=("train", "val"), n_views: int = 24, point_sizes=P
         except (ValueError, OSError) as error:
             problems.append(str(error))
             continue
+        loaded[split] = split_models
         counts[f"{split}_models"] = sum(len(m) for m in split_models.values())
         for synset, models in split_models.items():
             for model_id in models:
@@ -436,6 +589,11 @@ def check_layout(root, splits=("train", "val"), n_views: int = 24, point_sizes=P
                         problems.append(f"{path}: point cloud not found for {split} model")
                     elif shape != (size, 3):
                         problems.append(f"{path}: expected shape ({size}, 3), got {shape}")
+    for split, split_models in loaded.items():
+        missing = sorted(set(loaded.get("train", {})) - set(split_models))
+        if split != "train" and missing:
+            problems.append(f"{split_path(root, split)}: no {split} models for synset(s) {', '.join(missing)}, "
+                            f"which {split_path(root, 'train').name} has")
     pointclouds = root / "ShapeNet_pointclouds"
     counts["point_cloud_models"] = sum(1 for p in pointclouds.glob("*/*") if p.is_dir()) if pointclouds.is_dir() else 0
     return {"counts": counts, "problems": problems}

@@ -19,10 +19,14 @@ import numpy as np
 
 
 @contextlib.contextmanager
-def atomic_open(path, mode: str = "wb"):
+def atomic_open(path, mode: str = "wb", durable: bool = True):
     """Open a temporary file next to ``path``; on success rename it to ``path``.
 
     On any exception the temporary file is removed and ``path`` is untouched.
+    durable: fsync before the rename, so a power cut cannot leave ``path``
+    empty. Writers that verify their files by hash on the next run (the
+    synthetic dataset's per-model marker) may skip it: it is a fifth of the
+    time of writing a model.
     """
     if mode not in ("wb", "w"):
         raise ValueError(f"mode: expected 'wb' or 'w', got {mode!r}")
@@ -33,7 +37,8 @@ def atomic_open(path, mode: str = "wb"):
         with os.fdopen(fd, mode) as handle:
             yield handle
             handle.flush()
-            os.fsync(handle.fileno())
+            if durable:
+                os.fsync(handle.fileno())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -41,22 +46,22 @@ def atomic_open(path, mode: str = "wb"):
         raise
 
 
-def write_bytes_atomic(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
-    with atomic_open(path, "wb") as handle:
+def write_bytes_atomic(path, data: bytes, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (``durable``: see ``atomic_open``)."""
+    with atomic_open(path, "wb", durable=durable) as handle:
         handle.write(data)
 
 
-def write_text_atomic(path, text: str) -> None:
+def write_text_atomic(path, text: str, durable: bool = True) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
-    write_bytes_atomic(path, text.encode("utf-8"))
+    write_bytes_atomic(path, text.encode("utf-8"), durable=durable)
 
 
-def save_npy_atomic(path, array: np.ndarray) -> None:
+def save_npy_atomic(path, array: np.ndarray, durable: bool = True) -> None:
     """Save ``array`` in .npy format to ``path`` atomically."""
     buffer = io.BytesIO()
     np.save(buffer, np.asarray(array), allow_pickle=False)
-    write_bytes_atomic(path, buffer.getvalue())
+    write_bytes_atomic(path, buffer.getvalue(), durable=durable)
 
 
 def sha256_file(path, chunk_size: int = 1 << 20) -> str:

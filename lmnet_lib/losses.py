@@ -31,6 +31,16 @@ def chamfer_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     """Mean over the batch of the squared, point-averaged Chamfer distance.
 
     pred: (B, N, 3), gt: (B, M, 3). Returns a 0-d tensor.
+
+    The paper's Eq. 1 (squared nearest-neighbour distances; we average over
+    the points instead of summing, which only rescales the gradient). This is
+    the loss of our ae, baseline and lm-chamfer stages. The released code
+    differs: at HEAD its AE and LM-Chamfer stages train on PSGN's form with
+    square-rooted (Euclidean) distances, ``(forward + backward / 2) * 10000``
+    against the 2048-point ground truth; its first commit used squared
+    distances, as here. We keep the squared form because it is the paper's
+    equation and its gradient vanishes smoothly at a match (the Euclidean
+    form's gradient has length 1 however close the points are).
     """
     return chamfer_distance(pred, gt, squared=True, reduction="mean").mean()
 

@@ -251,11 +251,20 @@ class Renderer:
         ``mesh.visual.face_colors``. Angles in degrees, see ``camera_position``.
         Returns (size, size, 4) uint8 RGBA, alpha 0 on the background.
         """
-        position, fov = camera_position(azimuth, elevation, distance_ratio), _check_fov(fov)
+        return self.render_views(mesh, [(azimuth, elevation, distance_ratio, fov)])[0]
+
+    def render_views(self, mesh: trimesh.Trimesh, views) -> list:
+        """Render several views of one mesh: the same pixels as ``render`` per view.
+
+        views: (azimuth, elevation, distance_ratio, fov) per view, degrees.
+        The mesh is handed to VTK once (a third of the cost of a view), then
+        only the camera moves. Returns a list of (size, size, 4) uint8 RGBA.
+        """
+        cameras = [(camera_position(az, el, ratio), _check_fov(fov)) for az, el, ratio, fov in views]
         poly = _to_polydata(mesh)
         self._show(lambda p: p.add_mesh(poly, scalars="rgb", rgb=True, show_scalar_bar=False,
                                         smooth_shading=False, reset_camera=False, render=False))
-        return self._snapshot(position, fov)
+        return [self._snapshot(position, fov) for position, fov in cameras]
 
     def render_points(self, points: np.ndarray, azimuth: float, elevation: float, distance_ratio: float,
                       fov: float = VIEW_ANGLE, color=(70, 130, 180), point_size: float = 3.0) -> np.ndarray:

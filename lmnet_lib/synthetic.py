@@ -260,20 +260,22 @@ def write_model(out: Path, job: dict, renderer) -> dict:
     marker.unlink(missing_ok=True)  # the model is incomplete until the marker is back
     shape = make_shape(job["category"], job["seed"])
     rows = view_metadata(job)
-    for image, (azimuth, elevation, _, ratio, fov) in zip(paths["images"], rows):
-        rgba = renderer.render(shape.mesh, azimuth=azimuth, elevation=elevation, distance_ratio=ratio, fov=fov)
-        write_bytes_atomic(out / image, png_bytes(rgba))
-    write_text_atomic(out / paths["renderings"], "".join(Path(p).name + "\n" for p in paths["images"]))
-    write_text_atomic(out / paths["metadata"], metadata_text(rows))
+    # Not fsynced one by one (durable=False): the marker, written last, holds
+    # their hashes and a re-run checks every file against it.
+    views = [(azimuth, elevation, ratio, fov) for azimuth, elevation, _, ratio, fov in rows]
+    for image, rgba in zip(paths["images"], renderer.render_views(shape.mesh, views)):
+        write_bytes_atomic(out / image, png_bytes(rgba), durable=False)
+    write_text_atomic(out / paths["renderings"], "".join(Path(p).name + "\n" for p in paths["images"]), durable=False)
+    write_text_atomic(out / paths["metadata"], metadata_text(rows), durable=False)
     clouds = ground_truth_clouds(shape.mesh, seed=job["seed"], n_dense=N_DENSE, sizes=POINT_CLOUD_SIZES)
     for size, path in paths["points"].items():
-        save_npy_atomic(out / path, clouds[size].astype(np.float32))
+        save_npy_atomic(out / path, clouds[size].astype(np.float32), durable=False)
     obj, mtl = mesh_to_obj(shape.mesh)
-    write_text_atomic(out / paths["obj"], obj)
-    write_text_atomic(out / paths["mtl"], mtl)
+    write_text_atomic(out / paths["obj"], obj, durable=False)
+    write_text_atomic(out / paths["mtl"], mtl, durable=False)
     attributes = {"category": job["category"], "synset": job["synset"], "seed": job["seed"],
                   "attributes": _jsonable(shape.attributes)}
-    write_text_atomic(out / paths["attributes"], json.dumps(attributes, indent=1, sort_keys=True) + "\n")
+    write_text_atomic(out / paths["attributes"], json.dumps(attributes, indent=1, sort_keys=True) + "\n", durable=False)
     hashes = {path: sha256_file(out / path) for path in _files_of(paths)}
     write_text_atomic(marker, json.dumps({"model": job, "files": hashes}, indent=1, sort_keys=True) + "\n")
     return hashes

@@ -127,13 +127,16 @@ class StageModel(nn.Module):
                 raise ValueError(f"autoencoder checkpoint: has no '{name}' weights")
             getattr(self, name).load_state_dict(part)
 
-    def forward(self, batch: dict, generator: torch.Generator | None = None, sample: bool = True) -> dict:
+    def forward(self, batch: dict, generator: torch.Generator | None = None, sample: bool = True,
+                decode: bool = True) -> dict:
         """Run the stage's networks on a batch.
 
-        batch: {"image": (B, 3, H, W), "points": (B, N, 3), ...}.
-        Returns {"points": (B, N, 3) prediction, "z": (B, k) predicted latent,
-        and for plm "mu", "sigma" (B, k)}; z_P is added as "z_points" for the
-        latent stages. ``sample=False`` uses z = mu for plm.
+        batch: {"image": (B, 3, H, W), "points": (B, N, 3), optionally
+        "z_points": (B, k) z_P computed before (see ``latent_targets``)}.
+        Returns {"points": (B, N, 3) prediction (unless ``decode=False``),
+        "z": (B, k) predicted latent, and for plm "mu", "sigma" (B, k)}; z_P
+        is added as "z_points" for the latent stages. ``sample=False`` uses
+        z = mu for plm.
         """
         out = {}
         if self.stage == "ae":
@@ -143,11 +146,22 @@ class StageModel(nn.Module):
         else:
             z = self.image_encoder(batch["image"])
         out["z"] = z
-        out["points"] = self.decoder(z)
+        if decode:
+            out["points"] = self.decoder(z)
         if self.stage in NEEDS_AE:
-            with torch.no_grad():
-                out["z_points"] = self.point_encoder(batch["points"])
+            if "z_points" in batch:
+                out["z_points"] = batch["z_points"]
+            else:
+                with torch.no_grad():
+                    out["z_points"] = self.point_encoder(batch["points"])
         return out
+
+
+# Stages whose loss is on the decoded cloud; the others match latents only,
+# so training them needs neither the decoder's forward pass nor its output.
+DECODED_LOSS = ("ae", "baseline", "lm-chamfer")
+# Stages whose loss needs z_P of the frozen E_P: computed once per model.
+LATENT_LOSS = ("lm-l2", "lm-l1", "plm")
 
 
 def stage_loss(stage: str, out: dict, batch: dict, train_config: TrainConfig) -> torch.Tensor:
@@ -182,6 +196,41 @@ def make_dataset(data_root, split: str, model_cfg: ModelConfig, train_config: Tr
         background=tuple(train_config.background),
         views=None if views is None else list(views),
     )
+
+
+def in_memory(dataset, max_bytes: int = 2 * 1024 ** 3):
+    """The dataset decoded into memory (``InMemoryShapeNet``) when its images
+    fit in ``max_bytes`` as uint8, else the dataset itself (read from disk
+    batch by batch: the real ShapeNet renderings are ~40 GB decoded)."""
+    from .data import InMemoryShapeNet
+
+    if dataset is None or isinstance(dataset, InMemoryShapeNet):
+        return dataset
+    if len(dataset) * 3 * dataset.image_size ** 2 > max_bytes:
+        return dataset
+    return InMemoryShapeNet.load(dataset)
+
+
+def iterate_batches(dataset, batches: list, num_workers: int = 0):
+    """Collated batches of ``dataset`` for lists of item indices."""
+    if hasattr(dataset, "batch"):  # in memory: one indexing per batch
+        return (dataset.batch(indices) for indices in batches)
+    return _loader(dataset, batches, num_workers)
+
+
+@torch.no_grad()
+def latent_targets(point_encoder, dataset, device, batch_size: int = 64) -> torch.Tensor:
+    """z_P of every model of an in-memory dataset: (n_models, k).
+
+    The frozen E_P (eval mode) gives the same z_P for all 24 views of a
+    model, so the latent stages compute it once per model instead of once
+    per image and step.
+    """
+    was_training = point_encoder.training
+    point_encoder.eval()
+    parts = [point_encoder(dataset.points[i:i + batch_size].to(device)) for i in range(0, len(dataset.points), batch_size)]
+    point_encoder.train(was_training)
+    return torch.cat(parts)
 
 
 def epoch_batches(n_items: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1) -> list:
@@ -223,12 +272,19 @@ def validate(model: StageModel, dataset, device, batch_size: int = 32, max_items
 
     The table metric without ICP and without EMD (cheap): Euclidean NN
     distances, mean per direction, both directions summed. plm uses z = mu.
+    ``max_items``: a subset spread over every category and model of the
+    split (``data.stratified_items``), not the first items, which would all
+    be of one category; None = the whole split (the released code).
     """
+    from .data import stratified_items
+
     model.eval()
-    n = len(dataset) if max_items is None else min(max_items, len(dataset))
-    batches = [list(range(i, min(i + batch_size, n))) for i in range(0, n, batch_size)]
+    chosen = stratified_items(dataset, max_items)
+    if not chosen:
+        raise ValueError(f"validate: the validation set has no items ({dataset!r})")
+    batches = [chosen[i:i + batch_size] for i in range(0, len(chosen), batch_size)]
     total, count = 0.0, 0
-    for batch in _loader(dataset, batches, 0):
+    for batch in iterate_batches(dataset, batches):
         batch = _to_device(batch, device)
         pred = model(batch, sample=False)["points"]
         distance = chamfer_distance(normalize_unit_box(pred), normalize_unit_box(batch["points"]), squared=False, reduction="mean")
@@ -268,10 +324,27 @@ def save_checkpoint(path, state: dict) -> None:
 
 
 def load_checkpoint(path) -> dict:
+    """A checkpoint written by ``save_checkpoint``, on the CPU.
+
+    Raises ValueError for a missing file, ``lmnet_lib.cli.DataError`` (a
+    ValueError naming the path) for a file that does not load (truncated,
+    damaged) or is not one of our checkpoints.
+    """
+    from .cli import DataError
+
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"checkpoint: no file {path}")
-    return torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError, ... for a damaged file
+        reason = str(error).strip().split(". ")[0].splitlines()[0] if str(error).strip() else type(error).__name__
+        raise DataError(f"{path}: cannot load the checkpoint, it is truncated or damaged ({reason}); "
+                        f"delete it to train from the start") from None
+    if not isinstance(state, dict) or not {"stage", "model_config", "model"} <= state.keys():
+        raise DataError(f"{path}: not a checkpoint of lmnet_lib.train (expected a dict with 'stage', "
+                        f"'model_config' and 'model')")
+    return state
 
 
 def missing_ae_message(stage: str, ae_path: Path, data_root, out_dir) -> str:
@@ -338,6 +411,7 @@ def train_stage(
     progress: bool = True,
     ae_checkpoint=None,
     resume: bool = False,
+    datasets: dict | None = None,
 ) -> dict:
     """Train one stage; returns its history.
 
@@ -347,6 +421,10 @@ def train_stage(
     resume: continue from ``out_dir/<run_name>/last.pt`` (exactly); without it
       an existing run folder with a checkpoint is refused, never overwritten.
     progress: a tqdm bar with the running loss; False prints nothing.
+    datasets: optional {"train": ..., "val": ...} already built (for example
+      ``InMemoryShapeNet`` shared by several stages, decoded once); they are
+      narrowed to the stage's categories and views. Default: read from
+      ``data_root``, held in memory when they fit (``in_memory``).
 
     Returns {"stage", "run", "epochs": [...], "train_loss": [...],
     "val_chamfer": [...], "best_epoch", "best_val_chamfer", "checkpoint" (best.pt),
@@ -363,7 +441,7 @@ def train_stage(
     try:
         with deterministic(device.type == "cpu"):
             return _train(stage, Path(data_root), Path(out_dir), model_config, train_config, device,
-                          progress and rank == 0, ae_checkpoint, resume, rank, world_size)
+                          progress and rank == 0, ae_checkpoint, resume, rank, world_size, datasets)
     finally:
         if distributed and torch.distributed.is_initialized():
             torch.distributed.destroy_process_group()
@@ -388,7 +466,21 @@ def _comparable(train_config: dict) -> dict:
     return {key: value for key, value in train_config.items() if key not in free}
 
 
-def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae_checkpoint, resume, rank, world_size):
+def _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank):
+    """(train, val) of a stage: the given ones narrowed to its categories and
+    views, or read from ``data_root`` and held in memory when they fit."""
+    if stage_datasets is None:
+        train_set = in_memory(make_dataset(data_root, "train", model_cfg, train_cfg, train_cfg.train_views))
+        val_set = in_memory(make_dataset(data_root, "val", model_cfg, train_cfg, train_cfg.val_views)) if rank == 0 else None
+        return train_set, val_set
+    categories = None if train_cfg.categories is None else list(train_cfg.categories)
+    train_set = stage_datasets["train"].select(categories, train_cfg.train_views)
+    val_set = stage_datasets["val"].select(categories, train_cfg.val_views) if rank == 0 else None
+    return train_set, val_set
+
+
+def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae_checkpoint, resume, rank, world_size,
+           stage_datasets=None):
     run_dir = out_dir / run_name(stage, train_cfg)
     last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
     if stage in NEEDS_AE:
@@ -438,8 +530,10 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
         epoch_loss_sum, epoch_loss_count = state["epoch_loss_sum"], state["epoch_loss_count"]
         history = state["history"]
 
-    train_set = make_dataset(data_root, "train", model_cfg, train_cfg, train_cfg.train_views)
-    val_set = make_dataset(data_root, "val", model_cfg, train_cfg, train_cfg.val_views) if rank == 0 else None
+    train_set, val_set = _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank)
+    # z_P of the frozen E_P, once per model (in memory only; else per batch).
+    z_table = latent_targets(model.point_encoder, train_set, device) \
+        if stage in LATENT_LOSS and hasattr(train_set, "points") else None
     if len(train_set) == 0:
         raise ValueError(f"data_root: {data_root} has no training items for categories {train_cfg.categories}")
 
@@ -481,12 +575,16 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
         bar = _progress(len(batches), first, f"{stage} epoch {epoch + 1}/{train_cfg.epochs}", progress)
         model.train()
         batch_index = first
-        for batch in _loader(train_set, batches[first:], train_cfg.num_workers):
+        for batch in iterate_batches(train_set, batches[first:], train_cfg.num_workers):
+            if z_table is not None:
+                batch["z_points"] = z_table[batch["model_index"].to(device)]
             batch = _to_device(batch, device)
-            out = ddp_model(batch, generator=generator)
+            out = ddp_model(batch, generator=generator, decode=stage in DECODED_LOSS)
+            if "points" in out and not torch.isfinite(out["points"]).all():  # before the Chamfer refuses it
+                raise FloatingPointError(f"{stage}: the loss became nan at step {global_step} (non-finite prediction)")
             loss = stage_loss(stage, out, batch, train_cfg)
             if not torch.isfinite(loss):
-                raise FloatingPointError(f"{stage}: the loss became {float(loss)} at step {global_step}")
+                raise FloatingPointError(f"{stage}: the loss became {loss.item()} at step {global_step}")
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             for group in optimizer.param_groups:  # a function of the step alone: --resume needs no extra state
@@ -589,7 +687,11 @@ def _predict_once(model: StageModel, batch: dict) -> torch.Tensor:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m lmnet_lib.train", description="Train one stage of 3D-LMNet.")
+    from .cli import ArgumentParser  # usage errors in one line, exit status 2
+
+    parser = ArgumentParser(prog="python -m lmnet_lib.train", description="Train one stage of 3D-LMNet.",
+                            epilog="Exit status: 0 done, 1 a data problem (dataset, splits, checkpoint) or a loss "
+                                   "that became non-finite, 2 a usage error; each reported in one line.")
     parser.add_argument("stage", choices=STAGES)
     parser.add_argument("--data", required=True, help="dataset folder")
     parser.add_argument("--config", default="course", choices=("course", "paper", "tiny"))
@@ -616,6 +718,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args) -> tuple:
+    """(ModelConfig, TrainConfig) from the parsed options; UsageError naming the option for a bad value."""
+    from .cli import UsageError
+
     model_cfg = model_config(args.config)
     settings = args.settings or ("paper" if args.config == "paper" else "course")
     train_cfg = reference_train_config(args.stage) if settings == "paper" else course_train_config(args.stage)
@@ -623,24 +728,60 @@ def config_from_args(args) -> tuple:
                                                      "checkpoint_every", "val_max_items", "num_workers")
                if getattr(args, key) is not None}
     if args.train_views:
-        changes["train_views"] = None if args.train_views == "all" else tuple(int(v) for v in args.train_views.split(","))
+        try:
+            changes["train_views"] = None if args.train_views == "all" else tuple(int(v) for v in args.train_views.split(","))
+        except ValueError:
+            raise UsageError(f"--train-views: expected 'all' or comma-separated view indices such as 0,6,12, "
+                             f"got {args.train_views!r}") from None
     if args.categories:
         changes["categories"] = tuple(name.strip() for name in args.categories.split(",") if name.strip())
-    return model_cfg, train_cfg.replace(**changes)
+    try:
+        return model_cfg, train_cfg.replace(**changes)
+    except ValueError as error:  # TrainConfig names its field ("lr: ..."); name the option instead
+        field, _, expected = str(error).partition(": ")
+        if field not in changes:
+            raise UsageError(str(error)) from None
+        option = "--lambda" if field == "lambda_div" else "--" + field.replace("_", "-")
+        raise UsageError(f"{option}: {expected}") from None
 
 
 def main(argv=None) -> int:
+    """The command line; returns the exit status (0 done, 1 data problem or non-finite loss, 2 usage error)."""
+    import re
+
+    from .cli import EXIT_DATA, EXIT_OK, DataError, check_input_folder, check_output_folder, one_line, report
+    from .data import category_names, load_split, resolve_categories, split_path
+
     args = build_parser().parse_args(argv)
-    model_cfg, train_cfg = config_from_args(args)
     try:
+        model_cfg, train_cfg = config_from_args(args)
+        data = check_input_folder(args.data, "--data")
+        check_output_folder(args.out, "--out")
+        # Validation must cover every category the run trains on: an empty or
+        # partial val split would report a perfect (0.000) or partial score.
+        train_split, val_split = load_split(data, "train"), load_split(data, "val")
+        trained = resolve_categories(train_cfg.categories, train_split, category_names(data),
+                                     str(split_path(data, "train")))
+        unvalidated = [synset for synset in trained if synset not in val_split]
+        if unvalidated:
+            raise DataError(f"{split_path(data, 'val')}: no val models for synset(s) {', '.join(unvalidated)}, "
+                            f"which the run trains on; expected val models for every trained category")
         history = train_stage(args.stage, args.data, args.out, model_cfg, train_cfg, device=args.device,
                               progress=not args.no_progress, ae_checkpoint=args.ae_checkpoint, resume=args.resume)
-    except (FileNotFoundError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    except FloatingPointError as error:
+        # The training loop raises "<stage>: the loss became nan at step N"; a
+        # Chamfer stage can fail one step earlier, on the NaN prediction
+        # (validation.NonFiniteError), where the step is not known.
+        found = re.search(r"became (\S+) at step (\d+)", str(error))
+        where = f"at step {found.group(2)} ({found.group(1)})" if found else f"({one_line(error)})"
+        print(f"error: {args.stage}: loss became non-finite {where}; try a smaller --lr "
+              f"(this run: {train_cfg.lr:g}) or check the data", file=sys.stderr)
+        return EXIT_DATA
+    except (ValueError, OSError) as error:  # one line; 1 for data problems, 2 for usage errors
+        return report(error)
     if distributed_env()[0] == 0 and not args.no_progress:
         print(json.dumps({key: history[key] for key in ("run", "best_epoch", "best_val_chamfer", "checkpoint", "steps")}))
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -60,7 +60,7 @@ def test_items_of_the_tiny_dataset(tiny_dataset):
     assert set(item) == {"image", "points", "azimuth", "category", "synset", "model_id", "view"}
     assert item["image"].shape == (3, 64, 64) and item["image"].dtype == torch.float32
     assert 0.0 <= item["image"].min() and item["image"].max() <= 1.0
-    assert item["image"].min() < 0.9  # the object is visible on the white background
+    assert item["image"].max() > 0.1  # the object is visible on the black background
     assert item["points"].shape == (2048, 3) and item["points"].dtype == torch.float32
     assert item["category"] == "chair" and item["synset"] == SYNSET and item["view"] == 0
     assert len(item["model_id"]) == 32
@@ -259,3 +259,38 @@ def test_check_layout_reports_problems_by_file(tmp_path):
     assert len(report["problems"]) == 2
     assert str(folder / "05.png") in problems
     assert f"{cloud}: expected shape (1024, 3), got (10, 3)" in problems
+
+
+def test_training_and_test_images_share_one_black_background():
+    """ShapeNet training images and the Pix3D protocol (photo x mask, black
+    padding) see the same background, so a model is never tested on a
+    background it did not see."""
+    from lmnet_lib.config import TrainConfig, course_train_config
+    from lmnet_lib.data import BACKGROUND
+
+    assert BACKGROUND == (0, 0, 0)
+    assert TrainConfig().background == BACKGROUND
+    for stage in ("ae", "baseline", "lm-l1", "plm"):
+        assert course_train_config(stage).background == BACKGROUND
+
+
+def test_in_memory_dataset_gives_the_datasets_items(tiny_dataset):
+    """Decoded once and held as uint8: the same items, in the same order, the
+    images within half a grey level, the clouds and azimuths exactly."""
+    from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
+
+    dataset = ShapeNetDataset(tiny_dataset, "val", image_size=32, n_points=1024)
+    memory = InMemoryShapeNet.load(dataset, workers=2)
+    assert len(memory) == len(dataset) and memory.items == dataset.items
+    batch = memory.batch([0, 30, 71])
+    for row, index in enumerate([0, 30, 71]):
+        item = dataset[index]
+        assert (batch["image"][row] - item["image"]).abs().max() <= 0.5 / 255 + 1e-6
+        assert torch.equal(batch["points"][row], item["points"])
+        assert float(batch["azimuth"][row]) == pytest.approx(item["azimuth"], abs=1e-6)
+        assert batch["category"][row] == item["category"]
+    chairs = memory.select(["chair"], views=[0, 5])
+    assert [memory.models[m]["category"] for m, _ in chairs.items] == ["chair", "chair"]
+    assert [view for _, view in chairs.items] == [0, 5]
+    with pytest.raises(ValueError, match="no items of categories"):
+        memory.select(["airplane"])

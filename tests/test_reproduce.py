@@ -26,7 +26,11 @@ def test_quick_reproduction_writes_every_table(tiny_dataset, tmp_path):
     diversity = results["diversity"]
     assert set(diversity["variants"]) == {"Variant I", "Variant II"}
     assert len(diversity["sigma_by_azimuth"]["mean"]) == 12
-    assert results["findings"] and all(set(f) == {"finding", "held", "detail"} for f in results["findings"])
+    assert results["findings"] and all(set(f) == {"finding", "held", "detail", "margin_exceeds_spread"}
+                                       for f in results["findings"])
+    assert all(f["margin_exceeds_spread"] is None for f in results["findings"])  # one seed: no spread
+    assert set(diversity["variants_mu"]) == {"Variant I", "Variant II"}
+    assert results["meta"]["seeds"] == [0] and results["meta"]["seconds"]["total"] > 0
     markdown = (out / "results.md").read_text()
     assert "## Findings" in markdown and "paper 5.40" in markdown
     for figure in results["figures"]:
@@ -98,3 +102,100 @@ def test_back_and_front_views_wrap_around_the_circle():
     values = np.array([1.0, 1.0, 1.0, 7.0, 4.0, 2.0, 9.0, 9.0])
     assert back_front_ratio(values, azimuth) == pytest.approx(3.0)
     assert back_front_ratio(values[:4], azimuth[:4]) is None  # no back views
+
+
+def test_table1_mean_is_over_categories_of_the_per_category_means():
+    """The paper's mean row: 5.40 = 70.19 / 13, not the mean over images."""
+    generator = torch.Generator().manual_seed(1)
+    gt = torch.rand(4, 1024, 3, generator=generator)
+    pred = gt + torch.tensor([0.01, 0.01, 0.01, 0.05]).view(4, 1, 1) * torch.randn(4, 1024, 3, generator=generator)
+    row = table1_row(pred, gt, categories=["chair", "chair", "chair", "sofa"], workers=1)
+    chair, sofa = row["per_category"]["chair"], row["per_category"]["sofa"]
+    assert (chair["items"], sofa["items"]) == (3, 1)
+    assert row["chamfer"] == pytest.approx((chair["chamfer"] + sofa["chamfer"]) / 2)
+    assert row["emd"] == pytest.approx((chair["emd"] + sofa["emd"]) / 2)
+    assert row["chamfer_items"] == pytest.approx((3 * chair["chamfer"] + sofa["chamfer"]) / 4)
+    assert row["chamfer"] > row["chamfer_items"] + 0.1  # the one noisy sofa weighs half, not a quarter
+
+
+def test_variant_ii_is_scored_on_one_sampled_z_as_released():
+    """predict_split decodes plm from z = mu ("pred") and from one z = mu + eps
+    sigma ("pred_sampled", what the released metrics.py scores); same seed, same draw."""
+    from lmnet_lib.config import tiny_config
+    from lmnet_lib.data import InMemoryShapeNet
+    from lmnet_lib.reproduce import predict_split
+    from lmnet_lib.train import StageModel
+
+    torch.manual_seed(0)
+    model = StageModel("plm", tiny_config()).eval()
+    images = torch.randint(0, 256, (3, 3, 32, 32), dtype=torch.uint8)
+    models = [{"category": "chair", "synset": "03001627", "model_id": "m", "views": [0, 1, 2]}]
+    dataset = InMemoryShapeNet(images, torch.rand(1, 1024, 3), torch.zeros(3, dtype=torch.long),
+                               torch.tensor([0.0, 1.0, 3.0]), models, [(0, 0), (0, 1), (0, 2)], "test")
+    a = predict_split(model, dataset, [0, 1, 2], n_samples=2, seed=5)
+    b = predict_split(model, dataset, [0, 1, 2], n_samples=2, seed=5)
+    assert a["pred_sampled"].shape == a["pred"].shape == (3, 1024, 3) and a["samples"].shape == (3, 2, 1024, 3)
+    assert torch.equal(a["pred_sampled"], b["pred_sampled"]) and torch.equal(a["samples"], b["samples"])
+    assert not torch.allclose(a["pred_sampled"], a["pred"])  # sigma > 0: a sample is not the mean
+    c = predict_split(model, dataset, [0, 1, 2], n_samples=2, seed=6)
+    assert not torch.equal(a["pred_sampled"], c["pred_sampled"])
+
+
+def test_aggregate_seeds_reports_means_and_standard_deviations():
+    from lmnet_lib.reproduce import aggregate_seeds
+
+    def one(seed, shift):
+        results = fake_results({name: (v["chamfer"] + shift, v["emd"] + shift) for name, v in PAPER_TABLE1.items()},
+                               {name: (v["l1"], v["l2"] + shift) for name, v in PAPER_TABLE2.items()}, 180.0, 4.0 + shift)
+        results.update(per_category={}, icp_direction=None, training={"ae": {"seconds": 1.0}},
+                       meta={"seeds": [seed], "seconds": {"train ae": 2.0}})
+        results["diversity"].update(back_front_spread_ratio_variant1=1.0)
+        return results
+
+    aggregated = aggregate_seeds([one(0, 0.0), one(1, 0.2), one(2, 0.4)])
+    assert aggregated["table1"]["LM-L1"]["chamfer"] == pytest.approx(5.60)
+    assert aggregated["table1"]["LM-L1"]["chamfer_sd"] == pytest.approx(0.2)
+    assert aggregated["table2"]["LM-L2"]["l2_sd"] == pytest.approx(0.2)
+    assert aggregated["diversity"]["back_front_spread_ratio"] == pytest.approx(4.2)
+    assert aggregated["diversity"]["variants"]["Variant II"]["chamfer_sd"] == pytest.approx(0.0)
+    assert aggregated["meta"]["seeds"] == [0, 1, 2]
+    findings = compute_findings(aggregated)
+    by_text = {f["finding"].split(" (")[0]: f for f in findings}
+    # LM-L1 vs LM-Chamfer: margins 0.59 (CD) and 0.82 (EMD) against a seed sd of 0.2.
+    assert by_text["LM-L1 is better than LM-Chamfer in both Chamfer and EMD"]["margin_exceeds_spread"] is True
+    # Variant II vs I: margins 0.03 / 0.06 against sd 0 -> larger; the AE margin 0.94 vs 0.2 too.
+    assert "seed sd" in by_text["LM-L1 is better than LM-Chamfer in both Chamfer and EMD"]["detail"]
+
+
+def test_hidden_attribute_coverage_by_hand():
+    from lmnet_lib.reproduce import coverage_scores, hidden_attribute
+
+    assert hidden_attribute({"back": "to_floor", "arms": "panel"}) == ("base", ["four_legs", "swivel", "sled"])
+    assert hidden_attribute({"back": "solid", "arms": "open"}) == ("arms", ["none", "open"])
+    assert hidden_attribute({"back": "solid", "arms": "panel"}) is None
+    assert hidden_attribute({"back": "slatted", "arms": "none"}) is None
+    generator = torch.Generator().manual_seed(0)
+    alternatives = torch.rand(3, 256, 3, generator=generator)
+    alternatives[1] *= torch.tensor([1.0, 0.3, 1.0])  # three clearly different shapes
+    alternatives[2] = alternatives[2] ** 3
+    near = lambda i: alternatives[i] + 0.001 * torch.randn(256, 3, generator=generator)
+    spread = coverage_scores(torch.stack([near(0), near(1), near(2), near(1)]), alternatives, true_index=0)
+    assert spread["nearest"] == [0, 1, 2, 1] and spread["coverage"] == 1.0
+    assert spread["best_of_k"] < 1.0  # one sample is close to the true shape
+    single = coverage_scores(torch.stack([near(2), near(2)]), alternatives, true_index=0)
+    assert single["coverage"] == pytest.approx(1 / 3) and single["best_of_k"] > 5.0
+
+
+def test_alternative_clouds_rebuild_the_datasets_own_ground_truth(tiny_dataset):
+    """The alternative with the model's own value is its ground-truth cloud, point for point."""
+    from lmnet_lib.data import ShapeNetDataset
+    from lmnet_lib.reproduce import alternative_clouds, read_attributes
+
+    val = ShapeNetDataset(tiny_dataset, "val", categories=["chair"], image_size=32, n_points=1024)
+    model = val.models[0]
+    record = read_attributes(tiny_dataset, model["synset"], model["model_id"])
+    base = record["attributes"]["base"]
+    clouds = alternative_clouds(record, "base", [base, "sled" if base != "sled" else "swivel"], 1024)
+    assert clouds.shape == (2, 1024, 3)
+    torch.testing.assert_close(clouds[0], val[0]["points"])
+    assert not torch.allclose(clouds[1], clouds[0])

@@ -169,3 +169,34 @@ def test_two_process_ddp_on_cpu(tiny_dataset, tmp_path):
     state = load_checkpoint(tmp_path / "ae" / "best.pt")
     assert state["global_step"] == 2 and state["history"]["epochs"] == [1]
     assert sorted(p.name for p in (tmp_path / "ae").iterdir()) == ["best.pt", "history.json", "last.pt"]
+
+
+def test_validation_subset_covers_every_category_and_model(tiny_dataset):
+    """best.pt is chosen on a subset spread over the split, not on its first
+    items (which, sorted by synset, would all be of one category)."""
+    from lmnet_lib.config import tiny_config
+    from lmnet_lib.data import ShapeNetDataset, stratified_items
+    from lmnet_lib.geometry import normalize_unit_box
+    from lmnet_lib.metrics import chamfer_distance
+    from lmnet_lib.train import StageModel, validate
+
+    val = ShapeNetDataset(tiny_dataset, "val", image_size=32, n_points=1024)
+    categories = {record["category"] for record in val.models}
+    assert len(categories) == 3
+    first = {val.models[val.items[i][0]]["category"] for i in range(6)}
+    assert len(first) == 1  # what the old "first max_items" took
+    for max_items in (3, 6, 20):
+        chosen = stratified_items(val, max_items)
+        assert len(chosen) == max_items == len(set(chosen))
+        assert {val.models[val.items[i][0]]["category"] for i in chosen} == categories
+    assert stratified_items(val, None) == list(range(len(val)))
+    assert stratified_items(val, 10_000) == list(range(len(val)))
+    # validate scores exactly those items.
+    torch.manual_seed(0)
+    model = StageModel("baseline", tiny_config()).eval()
+    chosen = stratified_items(val, 3)
+    with torch.no_grad():
+        batch = {"image": torch.stack([val[i]["image"] for i in chosen]), "points": torch.stack([val[i]["points"] for i in chosen])}
+        expected = chamfer_distance(normalize_unit_box(model(batch)["points"]), normalize_unit_box(batch["points"]),
+                                    squared=False, reduction="mean").mean() * 100
+    assert validate(model, val, "cpu", batch_size=2, max_items=3) == pytest.approx(float(expected), rel=1e-5)

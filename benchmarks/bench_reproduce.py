@@ -1,0 +1,161 @@
+"""The parts of ``python -m lmnet_lib.reproduce``, before and after its speed-ups, side by side.
+
+    python benchmarks/bench_reproduce.py [--data DIR] [--models 14] [--steps 30] [--pairs 40]
+
+Each row times the same work done the old way and the new way in this one
+run, so the ratio holds on a busy machine too:
+
+- writing synthetic models: one ``Renderer.render`` per view and an fsync per
+  file (before) vs ``render_views`` (the mesh handed to VTK once per model)
+  and the per-model hash marker instead of per-file fsyncs (after);
+- reading training batches: ``ShapeNetDataset`` items through a DataLoader,
+  a PNG decoded per image per step (before) vs ``InMemoryShapeNet.batch``
+  over images decoded once (after);
+- a latent-matching step (lm-l1) and a plm step: z_P recomputed by the frozen
+  E_P and the cloud decoded at every step (before) vs z_P once per model and
+  no decoder pass, since the loss does not use it (after);
+- Table 1 scoring (``metrics.evaluate`` on prediction-like pairs, ICP and exact
+  EMD): pairs per second with 1 and 2 worker threads.
+
+--data: a synthetic dataset (made there with ``--models`` models per
+category if the folder is missing or empty); the default is a temporary one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lmnet_lib import synthetic
+from lmnet_lib.config import course_config, course_train_config
+from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
+from lmnet_lib.fileio import save_npy_atomic, write_bytes_atomic, write_text_atomic
+from lmnet_lib.geometry import ground_truth_clouds
+from lmnet_lib.metrics import evaluate
+from lmnet_lib.render import Renderer
+from lmnet_lib.shapes import make_shape
+from lmnet_lib.train import StageModel, _loader, latent_targets, stage_loss
+
+
+def write_model_before(out: Path, job: dict, renderer) -> None:
+    """The writer as it was: one render call per view, every file fsynced."""
+    paths = synthetic.model_paths(job["synset"], job["model_id"], job["views"])
+    shape = make_shape(job["category"], job["seed"])
+    rows = synthetic.view_metadata(job)
+    for image, (azimuth, elevation, _, ratio, fov) in zip(paths["images"], rows):
+        rgba = renderer.render(shape.mesh, azimuth=azimuth, elevation=elevation, distance_ratio=ratio, fov=fov)
+        write_bytes_atomic(out / image, synthetic.png_bytes(rgba))
+    write_text_atomic(out / paths["metadata"], synthetic.metadata_text(rows))
+    clouds = ground_truth_clouds(shape.mesh, seed=job["seed"])
+    for size, path in paths["points"].items():
+        save_npy_atomic(out / path, clouds[size])
+    obj, mtl = synthetic.mesh_to_obj(shape.mesh)
+    write_text_atomic(out / paths["obj"], obj)
+    write_text_atomic(out / paths["mtl"], mtl)
+
+
+def time_writers(jobs: list) -> tuple:
+    with tempfile.TemporaryDirectory() as before_dir, tempfile.TemporaryDirectory() as after_dir, Renderer(137) as renderer:
+        synthetic.write_model(Path(after_dir), jobs[0], renderer)  # warm-up (OpenGL context, caches)
+        start = time.perf_counter()
+        for job in jobs:
+            write_model_before(Path(before_dir), job, renderer)
+        before = time.perf_counter() - start
+        start = time.perf_counter()
+        for job in jobs:
+            synthetic.write_model(Path(after_dir), job, renderer)
+        after = time.perf_counter() - start
+    return before / len(jobs), after / len(jobs)
+
+
+def time_batches(dataset, memory, batches) -> tuple:
+    start = time.perf_counter()
+    for _ in _loader(dataset, batches, 0):
+        pass
+    before = time.perf_counter() - start
+    start = time.perf_counter()
+    for indices in batches:
+        memory.batch(indices)
+    after = time.perf_counter() - start
+    return before / len(batches), after / len(batches)
+
+
+def time_steps(stage: str, memory, batches, config) -> tuple:
+    """Seconds per step: E_P + decoder every step (before) vs z_P table, no decoder (after)."""
+    train_config = course_train_config(stage)
+    torch.manual_seed(0)
+    model = StageModel(stage, config).train()
+    optimizer = torch.optim.Adam(model.trainable_parameters(), lr=1e-4)
+    generator = torch.Generator().manual_seed(0)
+    z_table = latent_targets(model.point_encoder, memory, "cpu")
+    results = []
+    for cached in (False, True):
+        start = time.perf_counter()
+        for indices in batches:
+            batch = memory.batch(indices)
+            if cached:
+                batch["z_points"] = z_table[batch["model_index"]]
+            out = model(batch, generator=generator, decode=not cached)
+            loss = stage_loss(stage, out, batch, train_config)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        results.append((time.perf_counter() - start) / len(batches))
+    return tuple(results)
+
+
+def time_evaluate(memory, n_pairs: int) -> tuple:
+    generator = torch.Generator().manual_seed(0)
+    gt = memory.points[:n_pairs]
+    pred = gt + 0.03 * torch.randn(gt.shape, generator=generator)  # prediction-like: near the shape
+    rates = []
+    for workers in (1, 2):
+        start = time.perf_counter()
+        evaluate(pred, gt, n_points=1024, align=True, seed=0, emd_method="exact", workers=workers)
+        rates.append(n_pairs / (time.perf_counter() - start))
+    return tuple(rates)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", default=None)
+    parser.add_argument("--models", type=int, default=14, help="models per category of a generated dataset")
+    parser.add_argument("--steps", type=int, default=30, help="batches of 32 timed per row")
+    parser.add_argument("--pairs", type=int, default=40, help="pairs scored by evaluate()")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(2)
+    config = course_config()
+    with tempfile.TemporaryDirectory() as scratch:
+        data = Path(args.data) if args.data else Path(scratch) / "data"
+        if not (data.is_dir() and any(data.iterdir())):
+            synthetic.make_dataset(data, models_per_category=args.models, progress=False)
+        jobs = synthetic.plan_models(synthetic.resolve_settings("tiny"))[::5][:args.models]
+        rows = []
+        before, after = time_writers(jobs)
+        rows.append(("write one synthetic model (s)", before, after))
+        train = ShapeNetDataset(data, "train", image_size=config.image_size, n_points=config.n_points)
+        memory = InMemoryShapeNet.load(train)
+        order = np.random.default_rng(0).permutation(len(train))
+        batches = [order[i * 32:(i + 1) * 32].tolist() for i in range(min(args.steps, len(train) // 32))]
+        before, after = time_batches(train, memory, batches)
+        rows.append(("read one batch of 32 (s)", before, after))
+        chairs = memory.select(["chair"])
+        chair_order = np.random.default_rng(0).permutation(len(chairs))
+        chair_batches = [chair_order[i * 32:(i + 1) * 32].tolist() for i in range(min(args.steps, len(chairs) // 32))]
+        for stage, subset, stage_batches in (("lm-l1", memory, batches), ("plm", chairs, chair_batches)):
+            before, after = time_steps(stage, subset, stage_batches, config)
+            rows.append((f"{stage} step, data in memory (s)", before, after))
+        one, two = time_evaluate(memory, args.pairs)
+    print(f"{'part':36s} {'before':>10s} {'after':>10s} {'speed-up':>9s}")
+    for name, before, after in rows:
+        print(f"{name:36s} {before:10.4f} {after:10.4f} {before / after:8.1f}x")
+    print(f"{'evaluate() pairs/s, 1 -> 2 workers':36s} {one:10.1f} {two:10.1f} {two / one:8.1f}x")
+
+
+if __name__ == "__main__":
+    main()
