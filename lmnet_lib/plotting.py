@@ -8,12 +8,21 @@ azimuth passed here follows the course's camera convention (FACTS.md section
 drawn at azimuth 180 is seen from the same side as the 180-degree rendering.
 
 ``show_3d`` gives a view a student can rotate with the mouse in JupyterLab
-when pyvista's trame backend is installed (``pip install trame trame-vtk
-trame-vuetify ipywidgets``); otherwise, and always in CI, it draws the static
-matplotlib figure.
+(pyvista's trame backend, from the ``trame-pyvista[jupyter]`` package that
+``environment.txt`` installs). It draws the static matplotlib figure instead
+wherever nobody could rotate it: when the backend is not installed, when the
+kernel was not started by a Jupyter server (nbval, nbclient, nbconvert and
+``python`` itself start their own: those are what ``pytest --nbval`` and CI
+run), or when ``LMNET_STATIC_3D=1`` is set (CI sets it). So the notebooks'
+stored outputs are the static figure's, on every machine.
 """
 
 from __future__ import annotations
+
+import contextlib
+import importlib.util
+import os
+import sys
 
 import numpy as np
 
@@ -91,32 +100,101 @@ def show_images(images, titles=None, columns: int | None = None, panel: float = 
     return fig
 
 
+# The modules pyvista 0.49's rotatable notebook view needs: trame-pyvista holds
+# the backend (with trame and trame-vtk alone pyvista warns on stderr and falls
+# back to a static image), anywidget displays it (without it trame-pyvista
+# prints a FutureWarning).
+_INTERACTIVE_MODULES = ("trame_pyvista", "trame", "trame_vtk", "anywidget")
+STATIC_ENV = "LMNET_STATIC_3D"
+
+
 def interactive_backend_available() -> bool:
-    """True when pyvista can draw a rotatable view in JupyterLab (trame installed)."""
+    """True when pyvista can draw a rotatable view in JupyterLab (``trame-pyvista[jupyter]`` installed)."""
+    return all(importlib.util.find_spec(name) is not None for name in _INTERACTIVE_MODULES)
+
+
+def in_jupyter_server_kernel() -> bool:
+    """True in a kernel that a Jupyter server (JupyterLab, Notebook 7) started for an open notebook.
+
+    The server sets ``JPY_SESSION_NAME`` in the environment of the kernels it
+    starts for a session; nbval, nbclient and nbconvert start their kernels
+    without it, and have no front end that could show a rotatable view.
+    """
+    return "ipykernel" in sys.modules and bool(os.environ.get("JPY_SESSION_NAME"))
+
+
+def static_3d_forced() -> bool:
+    """True when ``LMNET_STATIC_3D`` asks for the static figure (any value but empty, ``0``, ``false``, ``no``)."""
+    return os.environ.get(STATIC_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
+def interactive_3d_default() -> bool:
+    """What ``show_3d(interactive=None)`` picks: the rotatable view only where a student can use it."""
+    return not static_3d_forced() and in_jupyter_server_kernel() and interactive_backend_available()
+
+
+@contextlib.contextmanager
+def _without_vtk_wasm():
+    """Keep trame-pyvista's Jupyter server from enabling trame-vtklocal (VTK.wasm).
+
+    When trame-vtklocal is importable (trame-pyvista 0.3 requires it), the
+    server pyvista starts for the first notebook view enables it, and that
+    downloads the VTK.wasm bundle from gitlab.kitware.com: tens of MB, and
+    offline a "Task exception was never retrieved" traceback on the cell's
+    stderr. The "trame" view ``show_3d`` uses (vtk.js in the browser or images
+    rendered by the kernel) never loads it, so the import is made to fail,
+    which trame-pyvista treats as "not installed", while the server starts.
+    Where trame-vtklocal is already imported nothing is changed.
+    """
+    name = "trame.widgets.vtklocal"
+    if name in sys.modules:
+        yield
+        return
+    sys.modules[name] = None  # `import` of a None entry raises ImportError
     try:
-        import trame  # noqa: F401
-        import trame_vtk  # noqa: F401
-    except ImportError:
-        return False
-    return True
+        yield
+    finally:
+        if name in sys.modules and sys.modules[name] is None:
+            del sys.modules[name]
 
 
 def show_3d(points, title: str = "", interactive: bool | None = None):
     """A point cloud to rotate with the mouse where the backend allows.
 
-    interactive: None picks the trame backend when it is installed; False
-    always draws the static two-view matplotlib figure (what CI sees).
+    interactive: None (the default) picks the rotatable trame view in a
+    JupyterLab kernel when ``trame-pyvista[jupyter]`` is installed and
+    ``LMNET_STATIC_3D`` is not set, and the static figure everywhere else
+    (nbval, CI, scripts); False always draws the static two-view matplotlib
+    figure; True always asks for the trame view.
+
+    Returns the matplotlib Figure for the static figure; the trame view is
+    displayed in the cell's output and None is returned.
     """
     points = _to_numpy(points)
     check_points(points, "points", batched=False)
     if interactive is None:
-        interactive = interactive_backend_available()
+        interactive = interactive_3d_default()
     if interactive:
+        if not interactive_backend_available():
+            missing = [name for name in _INTERACTIVE_MODULES if importlib.util.find_spec(name) is None]
+            raise ImportError(f"show_3d(interactive=True): the rotatable view needs "
+                              f"`pip install \"trame-pyvista[jupyter]\"` (missing: {', '.join(missing)})")
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            # As lmnet_lib.render: headless EGL before VTK makes a window, or VTK
+            # writes an X warning to stderr; the user's own value wins.
+            os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
         import pyvista as pv
 
         plotter = pv.Plotter(notebook=True)
         plotter.add_points(points, render_points_as_spheres=True, point_size=6, scalars=points[:, 1], show_scalar_bar=False)
-        plotter.camera_position = "xy"
-        plotter.camera.up = (0, 1, 0)
-        return plotter.show(jupyter_backend="trame")
+        # Start from the static figure's first view (DEFAULT_VIEWS[0]), Y up.
+        elevation, azimuth = np.radians(DEFAULT_VIEWS[0])
+        direction = (np.cos(elevation) * np.cos(azimuth), np.sin(elevation), np.cos(elevation) * np.sin(azimuth))
+        center = (points.min(axis=0) + points.max(axis=0)) / 2
+        plotter.camera_position = [tuple(center + 3.0 * np.asarray(direction)), tuple(center), (0.0, 1.0, 0.0)]
+        plotter.reset_camera()
+        plotter.camera.zoom(0.85)  # room for the toolbar trame draws over the top of the view
+        with _without_vtk_wasm():
+            plotter.show(jupyter_backend="trame")
+        return None
     return plot_clouds([points], titles=[title] if title else None)
