@@ -463,6 +463,8 @@ class InMemoryShapeNet:
 
     def select(self, categories=None, views=None) -> "InMemoryShapeNet":
         """The items of some categories (names) and / or views, without decoding again."""
+        if categories is None and views is None:
+            return self
         keep = [i for i, (model, view) in enumerate(self.items)
                 if (categories is None or self.models[model]["category"] in categories)
                 and (views is None or view in views)]

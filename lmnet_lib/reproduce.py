@@ -754,6 +754,40 @@ def load_splits(data_root: Path, model_cfg: ModelConfig) -> dict:
             for split in ("train", "val")}
 
 
+def table1_indices(val, settings: dict) -> list:
+    """The val items of Table 1: one view per model (rotating over the views), every model."""
+    indices = _per_category_subset(val, settings["eval_views"], settings["eval_max_models"])
+    return indices[:settings["eval_max_items"]]
+
+
+def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int = 2) -> dict:
+    """Table 1, Table 2 and the per-category table of the five Table 1 models.
+
+    load_stage: stage name -> trained StageModel (a run's best.pt, or a
+    shipped model). val: the val split (``InMemoryShapeNet`` or dataset).
+    Returns {"table1", "table2", "per_category", "indices", "examples",
+    "lm_l1_chairs": (pred, gt) of LM-L1 on the chairs}.
+    """
+    indices = table1_indices(val, settings)
+    table1, table2, per_category, examples = {}, {}, {}, {"pred": {}}
+    lm_l1_chairs = None
+    for name, stage in TABLE1_STAGES.items():
+        out = predict_split(load_stage(stage), val, indices)
+        table1[name] = table1_row(out["pred"], out["gt"], categories=out["category"], seed=seed, workers=workers)
+        per_category[name] = table1[name].pop("per_category")
+        if stage in ("lm-chamfer", "lm-l2", "lm-l1"):
+            table2[name] = latent_errors(out["z"], out["z_points"])
+        if stage == "lm-l1":
+            chairs = [i for i, c in enumerate(out["category"]) if c == "chair"]
+            lm_l1_chairs = (out["pred"][chairs], out["gt"][chairs])
+        if stage != "ae":
+            examples["pred"][name] = out["pred"][:2].numpy()
+            examples["images"] = [val[i]["image"] for i in indices[:2]]
+            examples["gt"] = out["gt"][:2].numpy()
+    return {"table1": table1, "table2": table2, "per_category": per_category, "indices": indices,
+            "examples": examples, "lm_l1_chairs": lm_l1_chairs}
+
+
 def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed: int, device: str,
              progress: bool, workers: int) -> dict:
     """Train every stage with one seed into ``out_dir/runs`` and evaluate; the results dict (not written)."""
@@ -774,24 +808,9 @@ def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed:
     # 2. Table 1, Table 2, per category.
     started = time.perf_counter()
     val_all = splits["val"]
-    eval_indices = _per_category_subset(val_all, settings["eval_views"], settings["eval_max_models"])
-    eval_indices = eval_indices[:settings["eval_max_items"]]
-    table1, table2, per_category, examples = {}, {}, {}, {"pred": {}}
-    lm_l1_chairs = None
-    for name, stage in TABLE1_STAGES.items():
-        model = load_model(runs / stage / "best.pt")
-        out = predict_split(model, val_all, eval_indices)
-        table1[name] = table1_row(out["pred"], out["gt"], categories=out["category"], seed=seed, workers=workers)
-        per_category[name] = table1[name].pop("per_category")
-        if stage in ("lm-chamfer", "lm-l2", "lm-l1"):
-            table2[name] = latent_errors(out["z"], out["z_points"])
-        if stage == "lm-l1":
-            chairs = [i for i, c in enumerate(out["category"]) if c == "chair"]
-            lm_l1_chairs = (out["pred"][chairs], out["gt"][chairs])
-        if stage != "ae":
-            examples["pred"][name] = out["pred"][:2].numpy()
-            examples["images"] = [val_all[i]["image"] for i in eval_indices[:2]]
-            examples["gt"] = out["gt"][:2].numpy()
+    table = evaluate_table1(lambda stage: load_model(runs / stage / "best.pt"), val_all, settings, seed, workers)
+    table1, table2, per_category, examples = table["table1"], table["table2"], table["per_category"], table["examples"]
+    eval_indices, lm_l1_chairs = table["indices"], table["lm_l1_chairs"]
     seconds["evaluate Table 1 and 2"] = time.perf_counter() - started
 
     # 3. Diversity on chairs: sigma and spread against azimuth, Variant I vs II, coverage.

@@ -9,13 +9,11 @@ import torch
 
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.reproduce import (PAPER_TABLE1, PAPER_TABLE2, back_front_masks, back_front_ratio, compute_findings,
-                                 latent_errors, main, table1_row)
+                                 latent_errors, table1_row)
 
 
-def test_quick_reproduction_writes_every_table(tiny_dataset, tmp_path):
-    out = tmp_path / "results"
-    assert main(["--data", str(tiny_dataset), "--out", str(out), "--quick", "--device", "cpu", "--no-progress",
-                 "--workers", "1"]) == 0
+def test_quick_reproduction_writes_every_table(quick_reproduction):
+    out = quick_reproduction
     results = json.loads((out / "results.json").read_text())
     assert set(results["table1"]) == {"AE", "Baseline", "LM-Chamfer", "LM-L2", "LM-L1"}
     for name, values in results["table1"].items():

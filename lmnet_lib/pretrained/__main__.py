@@ -1,0 +1,89 @@
+"""python -m lmnet_lib.pretrained build --results RESULTS --data DATA
+
+Writes the shipped models (float16) and manifest.json into lmnet_lib/pretrained/
+from a finished ``python -m lmnet_lib.reproduce --data DATA --out RESULTS`` run
+(seed 0), after checking that every Table 1 / Table 2 number measured with
+the float16 files is within TOLERANCE of the run's float32 one.
+Exit status: 0 done, 1 a missing or inconsistent run, 2 a usage error.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from . import HERE, TOLERANCE, PretrainedError, build, check_items, load, score_items
+
+
+def measure_on(data_root: Path, quick: bool):
+    """callable(folder) -> Table 1 and Table 2 of the shipped (float16) models of ``folder``."""
+    from ..reproduce import _settings, evaluate_table1, load_splits
+
+    settings = _settings(quick)
+    val = load_splits(data_root, settings["model_config"])["val"]
+
+    def measure(folder):
+        def load_stage(stage):
+            return load(stage, folder=folder)
+
+        table = evaluate_table1(load_stage, val, settings, seed=0)
+        items = check_items(val)
+        check = {"items": [{"synset": val.models[val.items[i][0]]["synset"], "model_id": val.models[val.items[i][0]]["model_id"],
+                            "view": val.items[i][1]} for i in items],
+                 "scores": score_items(load_stage, val, items)}
+        return {"table1": table["table1"], "table2": table["table2"], "check": check}
+
+    return measure
+
+
+def changes(a: dict, b: dict, where: str = "") -> list:
+    """[(absolute difference, "table1/LM-L1/chamfer"), ...] between the numbers of two equally shaped dicts."""
+    if isinstance(a, dict):
+        return [change for key in a if key in b for change in changes(a[key], b[key], f"{where}/{key}".lstrip("/"))]
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return [(abs(float(a) - float(b)), where)]
+    return []
+
+
+def largest_change(a: dict, b: dict) -> float:
+    """Largest absolute difference between the numbers of two equally shaped dicts."""
+    return max((change for change, _ in changes(a, b)), default=0.0)
+
+
+def main(argv=None) -> int:
+    from ..cli import ArgumentParser, report
+
+    parser = ArgumentParser(prog="python -m lmnet_lib.pretrained", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    build_parser = sub.add_parser("build", help="write the shipped models from a finished reproduction (seed 0)")
+    build_parser.add_argument("--results", required=True, help="the reproduction's --out folder (runs/ inside it)")
+    build_parser.add_argument("--data", required=True, help="the reproduction's --data folder")
+    build_parser.add_argument("--out", default=str(HERE), help="where to write (default: the package's pretrained/)")
+    build_parser.add_argument("--dtype", choices=("float16", "float32"), default="float16",
+                              help="weight storage (float16 unless it moves a reported number by more than TOLERANCE)")
+    args = parser.parse_args(argv)
+    try:
+        results_dir, data_root = Path(args.results), Path(args.data)
+        results_file = results_dir / "results.json"
+        if not results_file.is_file():
+            raise PretrainedError(f"--results: {results_file} not found; run python -m lmnet_lib.reproduce first")
+        results = json.loads(results_file.read_text(encoding="utf-8"))
+        if results["meta"].get("seeds", [0]) != [0]:
+            raise PretrainedError(f"--results: {results_file} is not a one-seed (seed 0) run")
+        manifest = build(results_dir, data_root, Path(args.out), measure=measure_on(data_root, results["meta"].get("quick", False)),
+                         dtype=getattr(torch, args.dtype))
+        change, where = max(changes({"table1": results["table1"], "table2": results["table2"]}, manifest["shipped_results"]))
+        if change > TOLERANCE:
+            raise PretrainedError(f"{args.dtype} storage changed {where} by {change:.3f} > {TOLERANCE}; use --dtype float32")
+    except (ValueError, OSError) as error:
+        return report(error)
+    print(f"wrote {len(manifest['files'])} models to {args.out} "
+          f"({sum(f['size'] for f in manifest['files'].values()) / 2**20:.1f} MiB); largest change of a reported number {change:.4f} ({args.dtype})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,119 @@
+"""The course's published models: build from a run, hash-checked loading, clear errors."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from lmnet_lib import pretrained
+from lmnet_lib.config import course_config
+from lmnet_lib.pretrained import PretrainedError
+from lmnet_lib.pretrained.__main__ import largest_change, main, measure_on
+from lmnet_lib.reproduce import _settings, evaluate_table1, load_splits
+from lmnet_lib.train import load_model
+
+
+@pytest.fixture(scope="module")
+def built(quick_reproduction, tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("pretrained")
+    assert main(["build", "--results", str(quick_reproduction), "--data", str(tiny_dataset), "--out", str(out)]) == 0
+    return out
+
+
+def test_build_writes_every_stage_with_hashes_and_the_runs_numbers(built, quick_reproduction, tiny_dataset):
+    manifest = json.loads((built / "manifest.json").read_text())
+    assert set(manifest["files"]) == set(pretrained.STAGES)
+    for stage, entry in manifest["files"].items():
+        path = built / entry["file"]
+        assert entry["size"] == path.stat().st_size and len(entry["sha256"]) == 64
+        state = torch.load(path, weights_only=True)
+        assert all(v.dtype == torch.float16 for v in state["model"].values() if v.is_floating_point())
+    results = json.loads((quick_reproduction / "results.json").read_text())
+    assert manifest["results"]["table1"] == results["table1"]
+    assert manifest["dataset"]["manifest_sha256"] is not None
+    assert set(manifest["train_configs"]) == set(pretrained.STAGES)
+    # float16 storage moves no reported number by more than the stated tolerance.
+    assert largest_change({"table1": results["table1"], "table2": results["table2"]},
+                          manifest["shipped_results"]) <= pretrained.TOLERANCE
+
+
+def test_loaded_models_match_the_float32_checkpoints(built, quick_reproduction):
+    for stage in ("ae", "lm-l1", "plm"):
+        shipped = pretrained.load(stage, folder=built)
+        original = load_model(quick_reproduction / "runs" / stage / "best.pt")
+        assert shipped.stage == original.stage and not shipped.training
+        for (name, a), (_, b) in zip(shipped.state_dict().items(), original.state_dict().items()):
+            if a.is_floating_point():
+                torch.testing.assert_close(a, b, atol=2e-3, rtol=2e-3, msg=name)
+
+
+def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_dataset):
+    """The manifest's float16 numbers again, from the files, on the same data."""
+    manifest = json.loads((built / "manifest.json").read_text())
+    again = measure_on(tiny_dataset, quick=True)(built)
+    assert largest_change(manifest["shipped_results"], again) <= 1e-6
+
+
+def test_missing_corrupt_and_foreign_files_are_named(built, tmp_path):
+    folder = tmp_path / "copy"
+    shutil.copytree(built, folder)
+    (folder / "lm-l1.pt").unlink()
+    with pytest.raises(PretrainedError, match=r"lm-l1\.pt: the shipped 'lm-l1' model is missing"):
+        pretrained.load("lm-l1", folder=folder)
+    data = bytearray((folder / "ae.pt").read_bytes())
+    data[-100] ^= 0xFF
+    (folder / "ae.pt").write_bytes(bytes(data))
+    with pytest.raises(PretrainedError, match=r"ae\.pt: corrupt"):
+        pretrained.load("ae", folder=folder)
+    with pytest.raises(PretrainedError, match="made for model config 'tiny', not 'course'"):
+        pretrained.load("plm", folder=folder, expected_config=course_config())
+    with pytest.raises(PretrainedError, match="stage: expected one of"):
+        pretrained.load("nope", folder=folder)
+    with pytest.raises(PretrainedError, match="no manifest"):
+        pretrained.load("ae", folder=tmp_path)
+
+
+def test_build_refuses_an_unfinished_run(tmp_path, tiny_dataset, capsys):
+    (tmp_path / "results").mkdir()
+    assert main(["build", "--results", str(tmp_path / "results"), "--data", str(tiny_dataset), "--out", str(tmp_path)]) == 1
+    assert "results.json not found" in capsys.readouterr().err
+
+
+SHIPPED_TOLERANCE = 0.01  # x100: the same code on another machine may round differently
+
+
+def test_the_shipped_models_reproduce_their_manifest(tmp_path):
+    """Regenerate the check items' val models from the dataset settings in the
+    manifest, load every shipped model, and score them again."""
+    from lmnet_lib import synthetic
+    from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
+    from lmnet_lib.fileio import write_text_atomic
+    from lmnet_lib.pretrained import score_items
+    from lmnet_lib.render import Renderer
+
+    if not (pretrained.HERE / "manifest.json").is_file():
+        pytest.skip("no shipped models yet: python -m lmnet_lib.pretrained build --results RESULTS --data DATA")
+    manifest = pretrained.read_manifest()
+    for stage in pretrained.STAGES:
+        pretrained.load(stage)  # every file: present, hash, config
+    check = manifest["shipped_results"]["check"]
+    jobs = {job["model_id"]: job for job in synthetic.plan_models(manifest["dataset"]["settings"])}
+    data = tmp_path / "data"
+    split = {}
+    with Renderer(synthetic.RENDERING_SIZE) as renderer:
+        for item in check["items"]:
+            if item["model_id"] not in split.get(item["synset"], []):
+                synthetic.write_model(data, jobs[item["model_id"]], renderer)
+                split.setdefault(item["synset"], []).append(item["model_id"])
+    write_text_atomic(data / "splits" / "val_models.json",
+                      json.dumps({s: [f"{s}/{m}" for m in ids] for s, ids in split.items()}))
+    config = manifest["model_config"]
+    val = InMemoryShapeNet.load(ShapeNetDataset(data, "val", image_size=config["image_size"], n_points=config["n_points"]))
+    where = {(val.models[m]["model_id"], v): i for i, (m, v) in enumerate(val.items)}
+    indices = [where[(item["model_id"], item["view"])] for item in check["items"]]
+    again = score_items(pretrained.load, val, indices)
+    for stage, scores in check["scores"].items():
+        for metric in ("chamfer", "emd"):
+            assert np.allclose(again[stage][metric], scores[metric], atol=SHIPPED_TOLERANCE), (stage, metric)
