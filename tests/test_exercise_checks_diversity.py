@@ -1,16 +1,110 @@
-"""The checks of notebook 04's exercises: a right answer passes, typical wrong ones fail with a useful message."""
+"""The checks of notebook 04's exercises.
+
+For each exercise: the notebook's own solution passes; a submission that
+calls the library's version fails (the library is unavailable inside the
+check); typical wrong answers fail with a message that says what went wrong.
+"""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
+from lmnet_lib import losses, models
 from lmnet_lib.exercise_checks import ExerciseError
 from lmnet_lib.exercise_checks import diversity
+from lmnet_lib.exercises import solution_namespace
+
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "04_diversity_loss.ipynb"
 
 
-# ---------------------------------------------------------------- exercise 1
+@pytest.fixture(scope="module")
+def solutions():
+    return solution_namespace(NOTEBOOK, *[f"04_diversity_loss_ex{k}_solution" for k in (1, 2, 3)])
+
+
+def test_the_notebooks_solutions_pass(solutions, capsys):
+    diversity.check_probabilistic_encoder(solutions["MyProbabilisticEncoder"])
+    diversity.check_diversity(solutions["my_target_sigma"], solutions["my_diversity_loss"])
+    diversity.check_mixture_target(solutions["my_mixture_target"])
+    assert capsys.readouterr().out.splitlines() == ["Exercise 1 (probabilistic encoder): all checks passed",
+                                                    "Exercise 2 (diversity loss): all checks passed",
+                                                    "Exercise 3 (mixture target): all checks passed"]
+
+
+@pytest.mark.parametrize("check, arguments", [
+    (diversity.check_probabilistic_encoder, (models.ProbabilisticImageEncoder,)),
+    (diversity.check_diversity, (lambda phi, eta, delta, phi_o: losses.target_sigma(phi, eta, delta, phi_o),
+                                 lambda *args: None)),
+    (diversity.check_diversity, (lambda phi, eta, delta, phi_o: eta * torch.exp(
+        -losses.azimuth_difference(phi, phi_o) ** 2 / delta ** 2), lambda *args: None)),
+    (diversity.check_mixture_target, (lambda phi, phi_os, weights, eta, delta: eta * sum(
+        w * losses.target_sigma(phi, 1.0, delta, p) for p, w in zip(phi_os, weights)),)),
+])
+def test_calling_the_library_fails(check, arguments):
+    with pytest.raises(ExerciseError, match="the library's version may not be called here"):
+        check(*arguments)
+    assert float(losses.target_sigma(math.pi)) == pytest.approx(0.2)  # restored
+
+
+def test_the_loss_must_use_its_own_target(capsys):
+    with pytest.raises(ExerciseError, match="may not be called here"):
+        diversity.check_diversity(target_reference, lambda sigma, phi, eta, delta, phi_o: losses.diversity_loss(
+            sigma, phi, eta, delta, phi_o))
+    diversity.check_diversity(target_reference, loss_reference)
+    assert capsys.readouterr().out == "Exercise 2 (diversity loss): all checks passed\n"
+
+
+# ---------------------------------------------------------------- exercise 1: the probabilistic encoder
+
+
+def make_encoder(sigma="half", eps="generator", names=("trunk", "fc_mu", "fc_logvar"), detach_sigma=False):
+    trunk_name, mu_name, logvar_name = names
+
+    class Encoder(nn.Module):
+        def __init__(self, config):
+            super().__init__()
+            setattr(self, trunk_name, models.ImageTrunk(config))
+            features = getattr(self, trunk_name).out_features
+            setattr(self, mu_name, nn.Linear(features, config.latent_dim))
+            setattr(self, logvar_name, nn.Linear(features, config.latent_dim))
+
+        def forward(self, images, generator=None, sample=True):
+            features = getattr(self, trunk_name)(images)
+            mu, logvar = getattr(self, mu_name)(features), getattr(self, logvar_name)(features)
+            s = {"half": torch.exp(0.5 * logvar), "full": torch.exp(logvar)}[sigma]
+            if detach_sigma:
+                s = s.detach()
+            if not sample:
+                return mu, mu, s
+            noise = (torch.randn(mu.shape, generator=generator, dtype=mu.dtype) if eps == "generator"
+                     else torch.randn(mu.shape, dtype=mu.dtype))
+            scale = torch.exp(logvar) if sigma == "variance-in-z" else s
+            return mu + noise * scale, mu, s
+
+    return Encoder
+
+
+def test_probabilistic_encoder_accepts_the_reference(capsys):
+    diversity.check_probabilistic_encoder(make_encoder())
+    assert capsys.readouterr().out.strip().endswith("all checks passed")
+
+
+@pytest.mark.parametrize("wrong, message", [
+    (make_encoder(sigma="full"), "your sigma is exp\\(logvar\\)"),
+    (make_encoder(eps="global"), "expected z\\[0, :3\\]"),
+    (make_encoder(names=("trunk", "mu", "logvar")), "checkpoints do not load"),
+    (make_encoder(detach_sigma=True), "did not reach fc_logvar"),
+])
+def test_probabilistic_encoder_rejects_wrong_answers(wrong, message):
+    with pytest.raises(ExerciseError, match=message):
+        diversity.check_probabilistic_encoder(wrong)
+
+
+# ---------------------------------------------------------------- exercise 2, part 1: the target
 
 
 def target_reference(phi, eta, delta, phi_o):
@@ -48,7 +142,7 @@ def target_unfinished(phi, eta, delta, phi_o):
 @pytest.mark.parametrize("right", [target_reference, target_atan2])
 def test_target_check_accepts_right_answers(right, capsys):
     diversity.check_target_sigma(right)
-    assert capsys.readouterr().out == "Exercise 1 (target sigma): all checks passed\n"
+    assert capsys.readouterr().out == "Exercise 2 (diversity loss: target sigma): all checks passed\n"
 
 
 @pytest.mark.parametrize("wrong, message", [
@@ -60,7 +154,7 @@ def test_target_check_accepts_right_answers(right, capsys):
 def test_target_check_explains_typical_mistakes(wrong, message):
     with pytest.raises(ExerciseError, match=message) as error:
         diversity.check_target_sigma(wrong)
-    assert "Exercise 1" in str(error.value) and "phi_o" in str(error.value)
+    assert "Exercise 2" in str(error.value) and "phi_o" in str(error.value)
 
 
 def test_target_check_lets_the_unfinished_stub_raise():
@@ -76,7 +170,7 @@ def test_target_check_reports_a_crash_with_its_input():
         diversity.check_target_sigma(crashes)
 
 
-# ---------------------------------------------------------------- exercise 2
+# ---------------------------------------------------------------- exercise 2, part 2: the loss
 
 
 def loss_reference(sigma, phi, eta, delta, phi_o):

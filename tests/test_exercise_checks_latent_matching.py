@@ -1,108 +1,36 @@
-"""The checks of notebook 03's exercises: a right answer passes, typical wrong ones fail with a useful message."""
+"""The checks of notebook 03's exercises.
+
+For each exercise: the notebook's own solution passes; a submission that
+calls the library's version fails (the library is unavailable inside the
+check); typical wrong answers fail with a message that says what went wrong.
+"""
+
+from pathlib import Path
 
 import pytest
+import torch
 
+from lmnet_lib import losses, train
 from lmnet_lib.exercise_checks import ExerciseError
 from lmnet_lib.exercise_checks import latent_matching
+from lmnet_lib.exercises import solution_namespace
+
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "03_latent_matching.ipynb"
 
 
-# ---------------------------------------------------------------- exercise 1: parameter count
+@pytest.fixture(scope="module")
+def solutions():
+    return solution_namespace(NOTEBOOK, "03_latent_matching_ex1_solution", "03_latent_matching_ex2_solution")
 
 
-def parameters_reference(config):
-    total, channels = 0, 3
-    for out_channels, _, kernel in config.image_encoder_layers:
-        total += kernel * kernel * channels * out_channels + out_channels
-        channels = out_channels
-    fc_in = channels * config.feature_map_size ** 2
-    return total + fc_in * config.latent_dim + config.latent_dim
+def test_the_notebooks_solutions_pass(solutions, capsys):
+    latent_matching.check_freeze(solutions["freeze"])
+    latent_matching.check_latent_matching_step(solutions["latent_matching_step"])
+    assert capsys.readouterr().out.splitlines() == ["Exercise 1 (freeze): all checks passed",
+                                                    "Exercise 2 (latent matching step): all checks passed"]
 
 
-def parameters_no_biases(config):
-    total, channels = 0, 3
-    for out_channels, _, kernel in config.image_encoder_layers:
-        total += kernel * kernel * channels * out_channels
-        channels = out_channels
-    return total + channels * config.feature_map_size ** 2 * config.latent_dim
-
-
-def parameters_convs_only(config):
-    total, channels = 0, 3
-    for out_channels, _, kernel in config.image_encoder_layers:
-        total += kernel * kernel * channels * out_channels + out_channels
-        channels = out_channels
-    return total
-
-
-def test_parameter_check_accepts_the_reference(capsys):
-    assert latent_matching.check_parameter_count(parameters_reference) is None
-    assert capsys.readouterr().out.strip().endswith("all checks passed")
-
-
-@pytest.mark.parametrize("wrong, message", [
-    (parameters_no_biases, "not the biases"),
-    (parameters_convs_only, "convolutions only"),
-    (lambda config: float(parameters_reference(config)), "expected an int"),
-    (lambda config: parameters_reference(config) + 1, "k\\*k\\*c_in\\*c_out"),
-    (lambda config: None, "returned None"),
-])
-def test_parameter_check_rejects_wrong_answers(wrong, message):
-    with pytest.raises(ExerciseError, match=message):
-        latent_matching.check_parameter_count(wrong)
-
-
-# ---------------------------------------------------------------- exercise 2: latent losses
-
-
-def l1_reference(z_image, z_points, reduction="mean"):
-    error = (z_image - z_points).abs()
-    return error.mean() if reduction == "mean" else error.sum(dim=1).mean()
-
-
-def l2_reference(z_image, z_points, reduction="mean"):
-    error = (z_image - z_points) ** 2
-    return error.mean() if reduction == "mean" else error.sum(dim=1).mean()
-
-
-def l2_norm_not_squared(z_image, z_points, reduction="mean"):
-    return (z_image - z_points).norm(dim=1).mean()
-
-
-def l1_without_abs(z_image, z_points, reduction="mean"):
-    error = z_image - z_points
-    return error.mean().abs() if reduction == "mean" else error.sum(dim=1).abs().mean()
-
-
-def l1_sums_batch(z_image, z_points, reduction="mean"):
-    error = (z_image - z_points).abs()
-    return error.mean() if reduction == "mean" else error.sum()
-
-
-def l1_detached(z_image, z_points, reduction="mean"):
-    return l1_reference(z_image, z_points, reduction).detach()
-
-
-def test_latent_check_accepts_the_reference(capsys):
-    assert latent_matching.check_latent_losses(l1_reference, l2_reference) is None
-    assert capsys.readouterr().out.strip().endswith("all checks passed")
-
-
-@pytest.mark.parametrize("l1, l2, message", [
-    (l1_reference, l2_norm_not_squared, "not squared"),
-    (l1_without_abs, l2_reference, "absolute value"),
-    (l1_sums_batch, l2_reference, "summed over the batch"),
-    (l2_reference, l2_reference, "L2 error"),
-    (lambda z_image, z_points, reduction="mean": l1_reference(z_image, z_points, "mean"), l2_reference, "reduction='mean'"),
-    (l1_detached, l2_reference, "no gradient"),
-    (lambda z_image, z_points, reduction="mean": l1_reference(z_image, z_points, reduction).reshape(1), l2_reference, "0-d"),
-    (lambda z_image, z_points, reduction="mean": None, l2_reference, "returned None"),
-])
-def test_latent_check_rejects_wrong_answers(l1, l2, message):
-    with pytest.raises(ExerciseError, match=message):
-        latent_matching.check_latent_losses(l1, l2)
-
-
-# ---------------------------------------------------------------- exercise 3: freeze
+# ---------------------------------------------------------------- exercise 1: freeze
 
 
 def freeze_reference(module):
@@ -164,12 +92,99 @@ def test_freeze_check_rejects_wrong_answers(wrong, message):
         latent_matching.check_freeze(wrong)
 
 
+# ---------------------------------------------------------------- exercise 2: the training step
+
+
+def step_reference(image_encoder, point_encoder, batch, optimizer):
+    point_encoder.eval()
+    with torch.no_grad():
+        z_points = point_encoder(batch["points"])
+    loss = (image_encoder(batch["image"]) - z_points).abs().mean()
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return loss.item()
+
+
+def step_with(loss_of, eval_mode=True, zero_grad=True, step=True, no_grad=True, returns="item"):
+    def run(image_encoder, point_encoder, batch, optimizer):
+        if eval_mode:
+            point_encoder.eval()
+        with torch.no_grad() if no_grad else torch.enable_grad():
+            z_points = point_encoder(batch["points"])
+        loss = loss_of(image_encoder(batch["image"]), z_points)
+        if zero_grad:
+            optimizer.zero_grad()
+        loss.backward()
+        if step:
+            optimizer.step()
+        return loss.item() if returns == "item" else loss
+    return run
+
+
+def l1(a, b):
+    return (a - b).abs().mean()
+
+
+def library_step(image_encoder, point_encoder, batch, optimizer):
+    point_encoder.eval()
+    with torch.no_grad():
+        z_points = point_encoder(batch["points"])
+    loss = losses.latent_l1(image_encoder(batch["image"]), z_points)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return loss.item()
+
+
+def stage_model_step(image_encoder, point_encoder, batch, optimizer):
+    model = train.StageModel("lm-l1", latent_matching.tiny_config())
+    return library_step(image_encoder, point_encoder, batch, optimizer) + 0 * len(list(model.parameters()))
+
+
+@pytest.mark.parametrize("solution", [step_reference, step_with(l1, returns="tensor")])
+def test_step_check_accepts_correct_solutions(solution, capsys):
+    latent_matching.check_latent_matching_step(solution)
+    assert capsys.readouterr().out.strip().endswith("all checks passed")
+
+
+@pytest.mark.parametrize("wrong", [library_step, stage_model_step])
+def test_step_calling_the_library_fails(wrong):
+    with pytest.raises(ExerciseError, match="the library's version may not be called here"):
+        latent_matching.check_latent_matching_step(wrong)
+    assert float(losses.latent_l1(torch.zeros(1, 2), torch.ones(1, 2))) == 1.0  # restored
+
+
+@pytest.mark.parametrize("wrong, message", [
+    (step_with(lambda a, b: ((a - b) ** 2).mean()), "squared \\(L2\\) error"),
+    (step_with(lambda a, b: (a - b).abs().sum(dim=1).mean()), "summed over the latent dimensions"),
+    (step_with(l1, eval_mode=False), "call point_encoder.eval\\(\\) in the step"),
+    (step_with(l1, zero_grad=False), "call optimizer.zero_grad\\(\\)"),
+    (step_with(l1, step=False), "call optimizer.step\\(\\)"),
+    (step_with(lambda a, b: (a - b).mean().abs()), "signed difference"),
+    (lambda *args: None, "returned None"),
+])
+def test_step_check_rejects_wrong_answers(wrong, message):
+    with pytest.raises(ExerciseError, match=message):
+        latent_matching.check_latent_matching_step(wrong)
+
+
+def test_step_that_updates_the_frozen_statistics_fails():
+    def sneaky(image_encoder, point_encoder, batch, optimizer):
+        loss = step_reference(image_encoder, point_encoder, batch, optimizer)
+        point_encoder.train()
+        with torch.no_grad():
+            point_encoder(batch["points"])  # moves E_P's running statistics
+        return loss
+
+    with pytest.raises(ExerciseError, match="entries of the frozen E_P changed"):
+        latent_matching.check_latent_matching_step(sneaky)
+
+
 def test_not_implemented_passes_through():
     def stub(*args, **kwargs):
         raise NotImplementedError
 
-    for check, arguments in ((latent_matching.check_parameter_count, (stub,)),
-                             (latent_matching.check_latent_losses, (stub, stub)),
-                             (latent_matching.check_freeze, (stub,))):
+    for check in (latent_matching.check_freeze, latent_matching.check_latent_matching_step):
         with pytest.raises(NotImplementedError):
-            check(*arguments)
+            check(stub)

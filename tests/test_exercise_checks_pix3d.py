@@ -1,15 +1,55 @@
-"""The checks of notebook 05's exercises: the reference solutions pass, wrong ones fail with a useful message."""
+"""The checks of notebook 05's exercises.
+
+For each exercise: the notebook's own solution passes; a submission that
+calls the library's version fails (the library is unavailable inside the
+check); typical wrong answers fail with a message that says what went wrong.
+"""
+
+from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from PIL import Image
 
-from lmnet_lib import pix3d
+from lmnet_lib import metrics, pix3d
 from lmnet_lib.exercise_checks import pix3d as checks
 from lmnet_lib.exercise_checks.common import ExerciseError
+from lmnet_lib.exercises import solution_namespace
+from lmnet_lib.geometry import normalize_unit_box
+
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "05_pix3d_evaluation.ipynb"
 
 
-# ----------------------------------------------------------------- Exercise 2 (preprocess)
+@pytest.fixture(scope="module")
+def solutions():
+    return solution_namespace(NOTEBOOK, "05_pix3d_evaluation_ex1_solution", "05_pix3d_evaluation_ex2_solution")
+
+
+def test_the_notebooks_solutions_pass(solutions, capsys):
+    checks.check_preprocess(solutions["preprocess_image"])
+    checks.check_table4(solutions["score_pair"], solutions["category_table"])
+    assert capsys.readouterr().out.splitlines() == ["Exercise 1 (preprocess): all checks passed",
+                                                    "Exercise 2 (Table 4): all checks passed"]
+
+
+def library_score(pred, gt, rng, align=True, n_points=1024):
+    scores = metrics.evaluate([pred], [gt], n_points=n_points, align=align, workers=1)
+    return float(scores["chamfer"][0]), float(scores["emd"][0])
+
+
+@pytest.mark.parametrize("check, arguments", [
+    (checks.check_preprocess, (checks.reference_preprocess,)),
+    (checks.check_table4, (library_score, lambda rows, categories: None)),
+    (checks.check_category_means, (pix3d.category_means,)),
+])
+def test_calling_the_library_fails(check, arguments):
+    with pytest.raises(ExerciseError, match="the library's version may not be called here"):
+        check(*arguments)
+    assert pix3d.category_means([{"category": "chair", "chamfer": 1.0, "emd": 2.0}], ("chair",))["mean"]["n"] == 1
+
+
+# ----------------------------------------------------------------- Exercise 1 (preprocess)
 
 
 def preprocess_image(rgb, mask, bbox, size, rounding=round, mask_first=True, pad="centre", fraction=93 / 128):
@@ -54,10 +94,17 @@ def test_reference_preprocess_is_lmnet_lib_preprocess_on_arrays():
     (lambda r, m, b, s: None, "returned None"),
 ])
 def test_preprocess_wrong_solutions_fail_with_a_hint(wrong, message):
-    with pytest.raises(ExerciseError, match="Exercise 2") as error:
+    with pytest.raises(ExerciseError, match="Exercise 1") as error:
         checks.check_preprocess(wrong)
     assert message in str(error.value)
     assert "bbox" in str(error.value)   # names the input
+
+
+def test_preprocess_white_photo_is_hand_computed(solutions):
+    # A white 20 x 10 photo at size 64: the longer side becomes round(46.5) = 46 (halves to even), the crop 46 x 23,
+    # at row (64 - 23) // 2 = 20 and column (64 - 46) // 2 = 9 (the notebook's hidden test).
+    white = solutions["preprocess_image"](np.full((10, 20, 3), 255, np.uint8), np.ones((10, 20), bool), (0, 0, 20, 10), 64)
+    assert (white[20:43, 9:55] == 255).all() and white.sum() == 255 * 3 * 46 * 23
 
 
 def test_preprocess_stub_raises_not_implemented():
@@ -67,58 +114,7 @@ def test_preprocess_stub_raises_not_implemented():
         checks.check_preprocess(stub)
 
 
-# ----------------------------------------------------------------- Exercise 1 (selection)
-
-
-def selection(raw, categories):
-    if raw["category"] not in categories:
-        return f"category {raw['category']!r} not selected"
-    for flag in ("truncated", "occluded", "slightly_occluded"):
-        if raw[flag]:
-            return flag
-    return None
-
-
-def test_selection_reference_passes(capsys):
-    checks.check_selection(selection)
-    assert "all checks passed" in capsys.readouterr().out
-
-
-def test_selection_cases_are_valid_records_covering_every_reason():
-    reasons = {pix3d.selection_reason(pix3d.parse_record(checks._raw_record(*case), 0), pix3d.PAPER_CATEGORIES)
-               for case in checks.SELECTION_CASES}
-    assert reasons == {None, "truncated", "occluded", "slightly_occluded",
-                       "category 'bed' not selected", "category 'desk' not selected"}
-
-
-def test_selection_flags_before_category_fails():
-    def flags_first(raw, categories):
-        for flag in ("truncated", "occluded", "slightly_occluded"):
-            if raw[flag]:
-                return flag
-        return selection(raw, categories)
-    with pytest.raises(ExerciseError, match="check the category first"):
-        checks.check_selection(flags_first)
-
-
-def test_selection_wrong_flag_order_fails():
-    def reversed_flags(raw, categories):
-        if raw["category"] not in categories:
-            return f"category {raw['category']!r} not selected"
-        for flag in ("slightly_occluded", "occluded", "truncated"):
-            if raw[flag]:
-                return flag
-        return None
-    with pytest.raises(ExerciseError, match="several flags are set"):
-        checks.check_selection(reversed_flags)
-
-
-def test_selection_keeping_everything_fails():
-    with pytest.raises(ExerciseError, match="you kept it"):
-        checks.check_selection(lambda raw, categories: None)
-
-
-# ----------------------------------------------------------------- Exercise 3
+# ----------------------------------------------------------------- Exercise 2 (Table 4): category means
 
 
 def category_table(rows, categories):
@@ -155,3 +151,43 @@ def test_category_means_missing_row_fails():
         return table
     with pytest.raises(ExerciseError, match="expected a row 'mean'"):
         checks.check_category_means(no_mean)
+
+
+# ----------------------------------------------------------------- Exercise 2 (Table 4): one pair
+
+
+def score_pair(pred, gt, rng, align=True, n_points=1024, normalise_first=True, scale=100.0, squared=False):
+    """The protocol for one pair, with switches for the usual mistakes."""
+    if normalise_first:
+        pred, gt = normalize_unit_box(pred), normalize_unit_box(gt)
+    if len(pred) > n_points:
+        pred = pred[rng.permutation(len(pred))[:n_points]]
+    if len(gt) > n_points:
+        gt = gt[rng.permutation(len(gt))[:n_points]]
+    if not normalise_first:
+        pred, gt = normalize_unit_box(pred), normalize_unit_box(gt)
+    if align:
+        pred = metrics.icp(pred, gt)[0]
+    p, g = torch.from_numpy(pred), torch.from_numpy(gt)
+    return (scale * float(metrics.chamfer_distance(p, g, squared=squared, reduction="mean")),
+            scale * float(metrics.emd(p, g)))
+
+
+def test_score_pair_reference_passes(capsys):
+    checks.check_table4(score_pair, category_table)
+    assert capsys.readouterr().out == "Exercise 2 (Table 4): all checks passed\n"
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"scale": 1.0}, "the tables report x100"),
+    ({"normalise_first": False}, "you normalised after subsampling"),
+    ({"squared": True}, "squared distances"),
+])
+def test_score_pair_wrong_solutions_fail_with_a_hint(options, message):
+    with pytest.raises(ExerciseError, match=message):
+        checks.check_score_pair(lambda *args, **kwargs: score_pair(*args, **{**kwargs, **options}))
+
+
+def test_score_pair_ignoring_align_fails():
+    with pytest.raises(ExerciseError, match="align=False"):
+        checks.check_score_pair(lambda pred, gt, rng, align=True, n_points=1024: score_pair(pred, gt, rng, True, n_points))

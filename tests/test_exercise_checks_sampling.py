@@ -1,12 +1,53 @@
-"""The checks of notebook 01's exercises: a right answer passes, typical wrong ones fail with a useful message."""
+"""The checks of notebook 01's exercises.
 
+For each exercise: the notebook's own solution passes; a submission that
+calls the library's version fails (the library is unavailable inside the
+check); typical wrong answers fail with a message that says what went wrong.
+"""
+
+from pathlib import Path
+
+import fpsample
 import numpy as np
 import pytest
 
+from lmnet_lib import geometry
 from lmnet_lib.exercise_checks import ExerciseError
 from lmnet_lib.exercise_checks import sampling
+from lmnet_lib.exercises import solution_namespace
 from lmnet_lib.geometry import farthest_point_sample_numpy
-from lmnet_lib.render import camera_position
+
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "01_point_sampling.ipynb"
+
+
+@pytest.fixture(scope="module")
+def solutions():
+    return solution_namespace(NOTEBOOK, "01_point_sampling_ex1_solution", "01_point_sampling_ex2_solution")
+
+
+def test_the_notebooks_solutions_pass(solutions, capsys):
+    sampling.check_sample_triangle(solutions["sample_triangle"])
+    sampling.check_farthest_point_sample(solutions["fps_numpy"])
+    assert capsys.readouterr().out.splitlines() == ["Exercise 1 (sample_triangle): all checks passed",
+                                                    "Exercise 2 (farthest_point_sample): all checks passed"]
+
+
+def library_triangle(a, b, c, n, seed):
+    return geometry.sample_surface((np.stack([a, b, c]), np.array([[0, 1, 2]])), n, seed=seed)
+
+
+@pytest.mark.parametrize("check, library_call", [
+    (sampling.check_sample_triangle, library_triangle),
+    (sampling.check_farthest_point_sample, lambda p, k, s: farthest_point_sample_numpy(p, k, s)),
+    (sampling.check_farthest_point_sample, lambda p, k, s: np.asarray(fpsample.fps_sampling(p.astype(np.float32), k, start_idx=s))),
+    (sampling.check_farthest_point_sample, lambda p, k, s: geometry.farthest_point_sample(p, k, seed=0, method="numpy")),
+])
+def test_calling_the_library_fails(check, library_call):
+    with pytest.raises(ExerciseError, match="the library's version may not be called here"):
+        check(library_call)
+    # and the library works again afterwards
+    assert farthest_point_sample_numpy(np.eye(3), 2, 0).tolist() == [0, 1]
+    assert len(library_triangle(np.zeros(3), np.eye(3)[0], np.eye(3)[1], 5, 0)) == 5
 
 
 def assert_passes(check, answer, capsys):
@@ -86,7 +127,14 @@ def test_sub_triangle_counts_are_equal_for_the_centroids():
 
 
 def fps_reference(points, k, start):
-    return farthest_point_sample_numpy(points, k, start)
+    """A right answer (the library's own is unavailable inside the check)."""
+    chosen = np.empty(k, dtype=np.int64)
+    chosen[0] = start
+    nearest = ((points - points[start]) ** 2).sum(1)
+    for i in range(1, k):
+        chosen[i] = np.argmax(nearest)
+        nearest = np.minimum(nearest, ((points - points[chosen[i]]) ** 2).sum(1))
+    return chosen
 
 
 def fps_distance_to_last(points, k, start):
@@ -111,36 +159,24 @@ def fps_sum_of_distances(points, k, start):
 
 def test_farthest_point_sample_check(capsys):
     assert_passes(sampling.check_farthest_point_sample, fps_reference, capsys)
-    with pytest.raises(ExerciseError, match="chosen twice"):
+    with pytest.raises(ExerciseError, match=r"the points x = 0, 1, 2.5, 4, 10 on a line.*expected the indices \[0, 4, 3, 2, 1\]"):
         sampling.check_farthest_point_sample(fps_distance_to_last)
     with pytest.raises(ExerciseError, match="at step"):
-        sampling.check_farthest_point_sample(fps_sum_of_distances)
+        sampling.check_farthest_point_sample(lambda p, k, s: fps_sum_of_distances(p, k, s) if len(p) > 5
+                                             else fps_reference(p, k, s))
+    with pytest.raises(ExerciseError, match="chosen twice"):
+        sampling.check_farthest_point_sample(lambda p, k, s: fps_distance_to_last(p, k, s) if len(p) > 5
+                                             else fps_reference(p, k, s))
     with pytest.raises(ExerciseError, match="first chosen index must be the start"):
-        sampling.check_farthest_point_sample(lambda p, k, s: fps_reference(p, k, 0 if s else 1))
+        sampling.check_farthest_point_sample(lambda p, k, s: fps_reference(p, k, 0 if s or len(p) == 5 else 1))
     with pytest.raises(ExerciseError, match="integer indices"):
         sampling.check_farthest_point_sample(lambda p, k, s: fps_reference(p, k, s).astype(float))
-
-
-def test_camera_position_check(capsys):
-    assert_passes(sampling.check_camera_position, camera_position, capsys)
-
-    def too_close(az, el, ratio):
-        return camera_position(az, el, ratio) / 1.75
-
-    def swapped(az, el, ratio):  # sin and cos of the azimuth swapped
-        x, y, z = camera_position(az, el, ratio)
-        return np.array([z, y, x])
-
-    with pytest.raises(ExerciseError, match="1.75 times too close"):
-        sampling.check_camera_position(too_close)
-    with pytest.raises(ExerciseError, match="on azimuth=0.0, elevation=0.0.*expected 1.75"):
-        sampling.check_camera_position(swapped)
 
 
 def test_not_implemented_propagates():
     def stub(*args):
         raise NotImplementedError("Exercise: replace this line with your code")
 
-    for check in (sampling.check_sample_triangle, sampling.check_farthest_point_sample, sampling.check_camera_position):
+    for check in (sampling.check_sample_triangle, sampling.check_farthest_point_sample):
         with pytest.raises(NotImplementedError):
             check(stub)

@@ -200,3 +200,12 @@ def test_validation_subset_covers_every_category_and_model(tiny_dataset):
         expected = chamfer_distance(normalize_unit_box(model(batch)["points"]), normalize_unit_box(batch["points"]),
                                     squared=False, reduction="mean").mean() * 100
     assert validate(model, val, "cpu", batch_size=2, max_items=3) == pytest.approx(float(expected), rel=1e-5)
+
+
+def test_reference_settings_are_the_released_codes():
+    """train_ae.py's default is 500 epochs (its shell script does not override it)."""
+    from lmnet_lib.config import reference_train_config
+
+    assert reference_train_config("ae").epochs == 500 and reference_train_config("ae").lr == 5e-4
+    assert reference_train_config("lm-l1").epochs == 50 and reference_train_config("lm-l1").lr == 5e-5
+    assert reference_train_config("lm-l1").val_max_items is None  # the released validation uses the whole split

@@ -1,24 +1,238 @@
 """Checks for the exercises of ``notebooks/02_autoencoder.ipynb``.
 
+- ``check_point_autoencoder``  E_P (PointNet: shared per-point MLP + max-pool)
+  and D_P (FC layers reshaped to N x 3), built by the student as nn.Modules;
 - ``check_chamfer``  Chamfer distance with ``torch.cdist``, in the form of the
   paper's Eq. 1 (sum of squared distances) and in the form of its tables (mean
   of Euclidean distances);
+- ``check_emd``      EMD through an assignment solver (the optimal bijection);
 - ``check_kabsch``   the best rotation and translation between corresponding
-  points, with the reflection fix (the inner step of ICP).
+  points, with the reflection fix (the inner step of ICP);
+- ``check_icp``      ICP around a Kabsch step (the student's own);
+- ``check_convert``  converting a reported Chamfer number between the metric
+  conventions of ``lmnet_lib.conventions``.
 
-Each check calls the student's function on small fixed inputs, compares with
-``lmnet_lib.metrics`` and raises ``ExerciseError`` with what was expected, on
-which input and what came back.
+Each check calls the student's code on small fixed inputs and raises
+``ExerciseError`` with what was expected, on which input and what came back.
+While the student's code runs, the library's versions (``models.PointEncoder``,
+``metrics.chamfer_distance``, ``metrics.emd``, ``metrics.kabsch``,
+``metrics.icp``, ``conventions.convert``...) raise ``ExerciseError``;
+expected values come from the library outside that guard and from cases
+worked out by hand.
 """
 
 from __future__ import annotations
 
+import copy
+import math
+
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
+from torch import nn
 
-from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_array_close, check_true, passed
+from lmnet_lib import conventions, losses, metrics, models
+from lmnet_lib.config import course_config, tiny_config
+from lmnet_lib.exercise_checks.common import (ExerciseError, call_student, check_array_close, check_close,
+                                              check_true, library_unavailable, passed, single_threaded)
 from lmnet_lib.geometry import rotation_matrix
-from lmnet_lib.metrics import chamfer_distance, kabsch
+
+AUTOENCODER_CLASSES = (models.PointEncoder, models.PointDecoder, models.PointAutoEncoder)
+CHAMFER_FUNCTIONS = (metrics.chamfer_distance, losses.chamfer_loss, metrics._chamfer_brute, metrics._nearest_kdtree,
+                     metrics._nearest_chunked, conventions.chamfer_terms, conventions.score)
+EMD_FUNCTIONS = (metrics.emd, metrics._auction_assignment, conventions.score)
+CONVENTION_FUNCTIONS = (conventions.convert,)
+
+
+# ---------------------------------------------------------------- exercise 1: E_P and D_P
+
+
+def _linear_layers(module: nn.Module) -> list:
+    return [m for m in module.modules() if isinstance(m, (nn.Conv1d, nn.Linear))]
+
+
+def _batch_norms(module: nn.Module) -> list:
+    return [m for m in module.modules() if isinstance(m, nn.BatchNorm1d)]
+
+
+def _make(cls, config, exercise: str, what: str):
+    module = call_student(lambda: cls(config), exercise, f"{cls.__name__}({config.name}_config())",
+                          blocked=AUTOENCODER_CLASSES)
+    check_true(isinstance(module, nn.Module), exercise,
+               f"{cls.__name__}({config.name}_config()) should build an nn.Module ({what}), got {type(module).__name__}")
+    library = [type(m).__name__ for m in module.modules() if isinstance(m, AUTOENCODER_CLASSES)]
+    check_true(not library, exercise,
+               f"your {cls.__name__} contains the library's {library[0] if library else ''}: build {what} from "
+               "nn.Conv1d / nn.Linear / nn.BatchNorm1d / nn.ReLU yourself")
+    return module
+
+
+def _randomise_batch_norms(module: nn.Module, seed: int) -> None:
+    """Non-trivial BatchNorm scale, shift and running statistics, so that eval mode is not the identity."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for bn in _batch_norms(module):
+            n = bn.num_features
+            if bn.affine:
+                bn.weight.copy_(0.5 + torch.rand(n, generator=generator))
+                bn.bias.copy_(0.2 * torch.randn(n, generator=generator))
+            if bn.track_running_stats:
+                bn.running_mean.copy_(0.3 * torch.randn(n, generator=generator))
+                bn.running_var.copy_(0.5 + torch.rand(n, generator=generator))
+
+
+def _copy_weights(student: nn.Module, reference: nn.Module, exercise: str, name: str) -> None:
+    """Copy the student's layers (in order) into the reference; say what does not fit."""
+    mine, theirs = _linear_layers(student), _linear_layers(reference)
+    check_true(len(mine) == len(theirs), exercise,
+               f"your {name} has {len(mine)} Conv1d/Linear layers, expected {len(theirs)} "
+               f"({[tuple(m.weight.shape) for m in theirs]})")
+    bns, ref_bns = _batch_norms(student), _batch_norms(reference)
+    check_true(len(bns) == len(ref_bns), exercise,
+               f"your {name} has {len(bns)} BatchNorm1d layers, expected {len(ref_bns)} (one after each "
+               + ("layer, the last one too)" if isinstance(reference, models.PointEncoder) else "hidden layer, none on the output)"))
+    with torch.no_grad():
+        for index, (a, b) in enumerate(zip(mine, theirs)):
+            if a.weight.numel() != b.weight.numel() or (a.bias is None) != (b.bias is None):
+                raise ExerciseError(
+                    f"{exercise}: layer {index} of your {name} has a weight of shape {tuple(a.weight.shape)}"
+                    f"{' and no bias' if a.bias is None else ''}, expected {tuple(b.weight.shape)} with a bias")
+            b.weight.copy_(a.weight.reshape(b.weight.shape))
+            if b.bias is not None:
+                b.bias.copy_(a.bias.reshape(b.bias.shape))
+        for index, (a, b) in enumerate(zip(bns, ref_bns)):
+            check_true(a.num_features == b.num_features and a.affine and a.track_running_stats, exercise,
+                       f"BatchNorm {index} of your {name}: expected BatchNorm1d({b.num_features}) with its default "
+                       f"affine scale/shift and running statistics, got {a}")
+            for key in ("weight", "bias", "running_mean", "running_var"):
+                getattr(b, key).copy_(getattr(a, key))
+
+
+def _forward(module, x, exercise, on_input, expected_shape):
+    got = call_student(lambda: module(x), exercise, on_input, blocked=AUTOENCODER_CLASSES)
+    check_true(isinstance(got, torch.Tensor), exercise, f"on {on_input}, expected a tensor, got {type(got).__name__}")
+    check_true(tuple(got.shape) == expected_shape, exercise,
+               f"on {on_input}, expected an output of shape {expected_shape}, got {tuple(got.shape)}")
+    return got
+
+
+def _count_hint(got: int, config, kind: str) -> str:
+    reference = models.PointEncoder(config) if kind == "encoder" else models.PointDecoder(config)
+    no_bn = sum(p.numel() for m in _linear_layers(reference) for p in m.parameters())
+    biases = sum(m.bias.numel() for m in _linear_layers(reference))
+    expected = models.count_parameters(reference)
+    if got == no_bn:
+        return "; that is the Conv1d/Linear layers alone: add a BatchNorm1d (scale and shift per channel) after each"
+    if got == expected - biases:
+        return "; that is without the biases of the Conv1d/Linear layers (keep them, as the released code does)"
+    if kind == "decoder" and got == expected + 2 * 3 * config.n_points:
+        return "; the output layer must be linear: no BatchNorm (nor ReLU) on it, coordinates can be negative"
+    return (f"; expected widths {config.point_encoder_widths} from 3 input coordinates" if kind == "encoder" else
+            f"; expected FC {config.latent_dim} -> " + " -> ".join(map(str, config.decoder_widths))
+            + f" -> {config.n_points} x 3, BatchNorm on the hidden layers")
+
+
+@single_threaded
+def check_point_autoencoder(encoder_class, decoder_class) -> None:
+    """Exercise 1: ``encoder_class(config)`` is E_P, ``decoder_class(config)`` is D_P.
+
+    E_P: (B, N, 3) -> (B, k). Checks: the parameter count of the released
+    layout (tiny and course configurations); the output shape for any N; z >= 0;
+    the same z for the points in any order; max-pooling (z equals the
+    coordinate-wise max of the features of the single points); and, with your
+    weights copied into the library's E_P, the same outputs in eval and
+    training mode. D_P: (B, k) -> (B, N, 3): the parameter count, the shape,
+    and the same outputs as the library's D_P with your weights.
+    The library's PointEncoder/PointDecoder/PointAutoEncoder are unavailable
+    while your classes are built and run.
+    """
+    exercise = "Exercise 1 (point autoencoder)"
+    for config in (tiny_config(), course_config()):
+        for cls, kind, reference_cls in ((encoder_class, "encoder", models.PointEncoder),
+                                          (decoder_class, "decoder", models.PointDecoder)):
+            module = _make(cls, config, exercise, "E_P" if kind == "encoder" else "D_P")
+            got = sum(p.numel() for p in module.parameters())
+            expected = models.count_parameters(reference_cls(config))
+            if got != expected:
+                raise ExerciseError(f"{exercise}: {cls.__name__}({config.name}_config()) has {got:,d} parameters, "
+                                    f"expected {expected:,d}" + _count_hint(got, config, kind))
+
+    config = tiny_config()
+    torch.manual_seed(0)
+    encoder = _make(encoder_class, config, exercise, "E_P")
+    _randomise_batch_norms(encoder, 1)
+    encoder.eval()
+    generator = torch.Generator().manual_seed(2)
+    x = torch.rand(4, 200, 3, generator=generator) * 2 - 1
+    k = config.latent_dim
+    on_input = f"a batch of 4 clouds of 200 points (tiny_config(): k = {k}), eval mode"
+    with torch.no_grad():
+        z = _forward(encoder, x.clone(), exercise, on_input, (4, k))
+        check_true(bool((z >= 0).all()), exercise,
+                   f"on {on_input}, z has negative entries (min {float(z.min()):.3g}): every layer, the last one "
+                   "too, ends in a ReLU before the pool, so z >= 0")
+        perm = torch.randperm(200, generator=generator)
+        z_perm = _forward(encoder, x[:, perm].clone(), exercise, on_input + " with the points shuffled", (4, k))
+        if not torch.allclose(z, z_perm, atol=1e-5):
+            raise ExerciseError(
+                f"{exercise}: on {on_input}, shuffling the points changed z by up to "
+                f"{float((z - z_perm).abs().max()):.3g}: apply the same MLP to every point (kernel-1 Conv1d over the "
+                "points axis) and pool with a symmetric function (the max over the points)")
+        singles = _forward(encoder, x[0].unsqueeze(1).clone(), exercise, "the 200 points of cloud 0, one per cloud",
+                           (200, k))
+        pooled = singles.amax(dim=0)
+        if not torch.allclose(z[0], pooled, atol=1e-5):
+            hint = ""
+            if torch.allclose(z[0], singles.mean(dim=0), atol=1e-5):
+                hint = ": your z is the MEAN of the per-point features; PointNet (and 3D-LMNet) max-pools"
+            elif torch.allclose(z[0], singles.sum(dim=0), atol=1e-4):
+                hint = ": your z is the SUM of the per-point features; PointNet (and 3D-LMNet) max-pools"
+            raise ExerciseError(
+                f"{exercise}: on cloud 0 of {on_input}, expected z = the coordinate-wise max over the points of "
+                f"E_P(one point) (max {float(pooled.max()):.4f}), got values up to {float(z[0].max()):.4f}, largest "
+                f"difference {float((z[0] - pooled).abs().max()):.3g}{hint}")
+    reference = models.PointEncoder(config)
+    _copy_weights(encoder, reference, exercise, "PointNetEncoder")
+    for mode in ("eval", "train"):
+        mine, theirs = copy.deepcopy(encoder), copy.deepcopy(reference)
+        getattr(mine, mode)(), getattr(theirs, mode)()
+        with torch.no_grad():
+            got = _forward(mine, x.clone(), exercise, f"a batch of 4 clouds of 200 points in {mode} mode", (4, k))
+            want = theirs(x.clone())
+        if not torch.allclose(got, want, atol=1e-5, rtol=1e-4):
+            raise ExerciseError(
+                f"{exercise}: with your weights copied into the library's E_P, on a batch of 4 clouds of 200 points in "
+                f"{mode} mode, expected z[0, :3] = {want[0, :3].tolist()}, got {got[0, :3].tolist()} (largest difference "
+                f"{float((got - want).abs().max()):.3g}): each layer is Conv1d(kernel 1) -> BatchNorm1d -> ReLU over "
+                "the points axis of a (B, 3, N) tensor, then the max over the points")
+
+    torch.manual_seed(0)
+    decoder = _make(decoder_class, config, exercise, "D_P")
+    _randomise_batch_norms(decoder, 3)
+    z_in = torch.randn(4, k, generator=generator)
+    reference = models.PointDecoder(config)
+    _copy_weights(decoder, reference, exercise, "PointNetDecoder")
+    for mode in ("eval", "train"):
+        mine, theirs = copy.deepcopy(decoder), copy.deepcopy(reference)
+        getattr(mine, mode)(), getattr(theirs, mode)()
+        on_input = f"z of shape (4, {k}) in {mode} mode"
+        with torch.no_grad():
+            got = _forward(mine, z_in.clone(), exercise, on_input, (4, config.n_points, 3))
+            want = theirs(z_in.clone())
+        if not torch.allclose(got, want, atol=1e-5, rtol=1e-4):
+            flat = theirs.layers(z_in.clone()) if mode == "eval" else None
+            hint = ""
+            if flat is not None and torch.allclose(got, flat.view(4, 3, config.n_points).transpose(1, 2), atol=1e-5):
+                hint = (": you reshaped the N*3 outputs as (B, 3, N) and transposed; reshape them as (B, N, 3), so that "
+                        "point i is outputs 3i, 3i+1, 3i+2")
+            raise ExerciseError(
+                f"{exercise}: with your weights copied into the library's D_P, on {on_input}, expected point 0 = "
+                f"{[round(v, 5) for v in want[0, 0].tolist()]}, got {[round(v, 5) for v in got[0, 0].tolist()]} "
+                f"(largest difference {float((got - want).abs().max()):.3g}){hint or ': hidden layers are Linear -> BatchNorm1d -> ReLU, the output layer is a plain Linear to N*3, reshaped to (B, N, 3)'}")
+    passed(exercise)
+
+
+# ---------------------------------------------------------------- exercise 2: Chamfer
 
 
 def _chamfer_inputs():
@@ -35,14 +249,14 @@ def _one_direction(x, y, squared, reduction):
     return float(d.sum() if reduction == "sum" else d.mean())
 
 
-def _diagnose(got: float, x, y, squared: bool, reduction: str) -> None:
+def _diagnose(got: float, x, y, squared: bool, reduction: str) -> str:
     """A hint when the answer equals a typical wrong variant."""
     hints = []
     for sq in (True, False):
         for red in ("sum", "mean"):
             if (sq, red) == (squared, reduction):
                 continue
-            if np.isclose(got, float(chamfer_distance(x, y, squared=sq, reduction=red)), rtol=1e-6):
+            if np.isclose(got, float(metrics.chamfer_distance(x, y, squared=sq, reduction=red)), rtol=1e-6):
                 hints.append(f"your value is the one for squared={sq}, reduction={red!r}")
     if np.isclose(got, _one_direction(x, y, squared, reduction), rtol=1e-6):
         hints.append("your value is only the x -> y direction; add the y -> x one")
@@ -57,36 +271,160 @@ def _diagnose(got: float, x, y, squared: bool, reduction: str) -> None:
     return ("; " + "; ".join(hints)) if hints else ""
 
 
-def check_chamfer(chamfer) -> None:
-    """Exercise 1: ``chamfer(x, y, squared, reduction) -> 0-d tensor`` for x (N, 3), y (M, 3).
+# Worked out by hand: x = {(0,0,0), (1,0,0)}, y = {(0,0,0.5)}. x -> y: 0.5 and sqrt(1.25); y -> x: 0.5.
+CHAMFER_GOLDEN = (
+    torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], dtype=torch.float64),
+    torch.tensor([[0.0, 0.0, 0.5]], dtype=torch.float64),
+    {(True, "sum"): 0.25 + 1.25 + 0.25, (True, "mean"): (0.25 + 1.25) / 2 + 0.25,
+     (False, "sum"): 0.5 + math.sqrt(1.25) + 0.5, (False, "mean"): (0.5 + math.sqrt(1.25)) / 2 + 0.5},
+)
 
-    Compared with ``lmnet_lib.metrics.chamfer_distance`` for the four
-    combinations of squared (True/False) and reduction ("sum"/"mean") on fixed
-    clouds of 40 and 25 points; the result must also be differentiable.
+
+@single_threaded
+def check_chamfer(chamfer) -> None:
+    """Exercise 2: ``chamfer(x, y, squared, reduction) -> 0-d tensor`` for x (N, 3), y (M, 3).
+
+    Checked on a pair worked out by hand, then compared with
+    ``lmnet_lib.metrics.chamfer_distance`` for the four combinations of
+    squared (True/False) and reduction ("sum"/"mean") on fixed clouds of 40
+    and 25 points; the result must also be differentiable. The library's
+    Chamfer functions are unavailable while yours runs.
     """
-    exercise = "Exercise 1 (chamfer)"
+    exercise = "Exercise 2 (chamfer)"
+    gx, gy, golden = CHAMFER_GOLDEN
     x, y = _chamfer_inputs()
     for squared, reduction in ((True, "sum"), (False, "mean"), (True, "mean"), (False, "sum")):
+        on_golden = f"x = [(0,0,0), (1,0,0)], y = [(0,0,0.5)] with squared={squared}, reduction={reduction!r}"
+        got = call_student(lambda: chamfer(gx.clone(), gy.clone(), squared=squared, reduction=reduction), exercise,
+                           on_golden, blocked=CHAMFER_FUNCTIONS)
+        check_true(isinstance(got, torch.Tensor) and got.ndim == 0, exercise,
+                   f"on {on_golden}, expected a 0-d torch tensor, got "
+                   f"{type(got).__name__} of shape {tuple(getattr(got, 'shape', ()))}")
+        check_close(got, golden[(squared, reduction)], exercise, on_golden, rel=1e-6,
+                    hint=_diagnose(float(got), gx, gy, squared, reduction))
         on_input = f"x (40, 3), y (25, 3) with squared={squared}, reduction={reduction!r}"
-        got = call_student(lambda: chamfer(x.clone(), y.clone(), squared=squared, reduction=reduction), exercise, on_input)
+        got = call_student(lambda: chamfer(x.clone(), y.clone(), squared=squared, reduction=reduction), exercise,
+                           on_input, blocked=CHAMFER_FUNCTIONS)
         check_true(isinstance(got, torch.Tensor) and got.ndim == 0, exercise,
                    f"on {on_input}, expected a 0-d torch tensor, got "
                    f"{type(got).__name__} of shape {tuple(getattr(got, 'shape', ()))}")
-        expected = chamfer_distance(x, y, squared=squared, reduction=reduction)
+        expected = metrics.chamfer_distance(x, y, squared=squared, reduction=reduction)
         if not np.isclose(float(got), float(expected), rtol=1e-6, atol=1e-9):
             raise ExerciseError(
                 f"{exercise}: on {on_input}, expected {float(expected):.6f}, got {float(got):.6f}"
                 + _diagnose(float(got), x, y, squared, reduction)
             )
     x_grad = x.clone().requires_grad_(True)
-    value = chamfer(x_grad, y, squared=True, reduction="sum")
+    value = call_student(lambda: chamfer(x_grad, y, squared=True, reduction="sum"), exercise,
+                         "x (40, 3) with requires_grad, y (25, 3)", blocked=CHAMFER_FUNCTIONS)
     check_true(value.requires_grad, exercise,
                "the result has no gradient: compute it with torch operations only (no .numpy(), .item() or .detach())")
-    value.backward()
+    with library_unavailable(exercise, *CHAMFER_FUNCTIONS):
+        value.backward()
     expected_grad = x.clone().requires_grad_(True)
-    chamfer_distance(expected_grad, y, squared=True, reduction="sum").backward()
+    metrics.chamfer_distance(expected_grad, y, squared=True, reduction="sum").backward()
     check_array_close(x_grad.grad, expected_grad.grad, exercise, "the gradient of Eq. 1 with respect to x", rtol=1e-6, atol=1e-9)
     passed(exercise)  # prints "<exercise>: all checks passed"
+
+
+# ---------------------------------------------------------------- exercise 3: EMD
+
+
+# Worked out by hand: x = {0, 1}, y = {0.9, 2} on the x axis. The bijections: (0-0.9, 1-2) costs 0.9 + 1 = 1.9,
+# (0-2, 1-0.9) costs 2 + 0.1 = 2.1, so EMD = 1.9 / 2 = 0.95. Each point's nearest neighbour alone gives
+# (0.9 + 0.1) / 2 = 0.5: not a bijection (0.9 is used twice).
+EMD_GOLDEN = (np.array([[0.0, 0, 0], [1.0, 0, 0]]), np.array([[0.9, 0, 0], [2.0, 0, 0]]), 0.95, 0.5)
+
+
+def _emd_variants(x: np.ndarray, y: np.ndarray) -> dict:
+    from scipy.optimize import linear_sum_assignment
+    from scipy.spatial.distance import cdist
+
+    cost = cdist(x, y)
+    rows, cols = linear_sum_assignment(cost)
+    rows_sq, cols_sq = linear_sum_assignment(cost ** 2)
+    return {
+        "the sum of the matched distances; the tables report the MEAN (divide by N)": float(cost[rows, cols].sum()),
+        "the mean of the SQUARED matched distances; take the Euclidean distances": float((cost[rows, cols] ** 2).mean()),
+        "the matching that minimises the squared distances; Eq. 4 minimises the sum of the Euclidean distances "
+        "(give the solver cdist(x, y), not its square)": float(cost[rows_sq, cols_sq].mean()),
+        "the mean distance of each point of x to its nearest point of y: that is half a Chamfer distance, not a "
+        "bijection; use scipy.optimize.linear_sum_assignment on the N x N cost matrix": float(cost.min(axis=1).mean()),
+    }
+
+
+def check_emd(emd_fn) -> None:
+    """Exercise 3: ``emd_fn(x, y) -> float``, the mean matched distance under the optimal bijection.
+
+    x, y: (N, 3) numpy arrays. Checked on a pair worked out by hand (where the
+    nearest neighbours are not a bijection), on random clouds against
+    ``lmnet_lib.metrics.emd`` (exact), and that clouds of different sizes
+    raise ValueError. The library's EMD is unavailable while yours runs.
+    """
+    exercise = "Exercise 3 (emd)"
+    gx, gy, expected, nearest = EMD_GOLDEN
+    on_input = "x = [0, 1], y = [0.9, 2] on the x axis"
+    got = call_student(lambda: emd_fn(gx.copy(), gy.copy()), exercise, on_input, blocked=EMD_FUNCTIONS)
+    hint = ""
+    if isinstance(got, (float, int, np.floating, np.ndarray, torch.Tensor)) and np.size(got) == 1:
+        if math.isclose(float(got), nearest, rel_tol=1e-9):
+            hint = ("; 0.5 is every point's nearest neighbour, but 0.9 cannot be matched twice: the bijection "
+                    "(0 -> 0.9, 1 -> 2) costs (0.9 + 1) / 2")
+        elif math.isclose(float(got), 1.9, rel_tol=1e-9):
+            hint = "; 1.9 is the total; the tables report the mean over the N points"
+    check_close(got, expected, exercise, on_input, rel=1e-9, hint=hint)
+    rng = np.random.default_rng(4)
+    for n, seed in ((12, 0), (80, 1)):
+        x = rng.normal(size=(n, 3))
+        y = rng.normal(size=(n, 3)) * np.array([1.0, 0.5, 2.0]) + 0.3
+        on_input = f"two random clouds of {n} points (seed {seed})"
+        got = call_student(lambda: emd_fn(x.copy(), y.copy()), exercise, on_input, blocked=EMD_FUNCTIONS)
+        want = float(metrics.emd(x, y, method="exact"))
+        hint = ""
+        if isinstance(got, (float, int, np.floating, np.ndarray, torch.Tensor)) and np.size(got) == 1:
+            for text, value in _emd_variants(x, y).items():
+                if math.isclose(float(got), value, rel_tol=1e-7):
+                    hint = f"; your value is {text}"
+                    break
+        check_close(got, want, exercise, on_input, rel=1e-7, hint=hint)
+    try:
+        with library_unavailable(exercise, *EMD_FUNCTIONS):
+            result = emd_fn(np.zeros((5, 3)), np.ones((6, 3)))
+    except ValueError:
+        pass
+    except (NotImplementedError, ExerciseError):
+        raise
+    except Exception as error:
+        raise ExerciseError(f"{exercise}: on clouds of 5 and 6 points, expected ValueError (a bijection needs the same "
+                            f"number of points), got {type(error).__name__}: {error}") from error
+    else:
+        raise ExerciseError(f"{exercise}: on clouds of 5 and 6 points, expected ValueError (a bijection needs the same "
+                            f"number of points), got the value {result!r}")
+    passed(exercise)
+
+
+# ---------------------------------------------------------------- exercise 4: Kabsch
+
+
+def _kabsch_reference(source: np.ndarray, target: np.ndarray):
+    """The checks' own Kabsch (SVD with the reflection fix); unavailable to the Kabsch exercise."""
+    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
+    u, _, vt = np.linalg.svd((source - source_mean).T @ (target - target_mean))
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return r, target_mean - r @ source_mean
+
+
+ICP_FUNCTIONS = (metrics.kabsch, metrics.icp, conventions.prepare, conventions._released_icp)
+KABSCH_FUNCTIONS = ICP_FUNCTIONS + (_kabsch_reference,)
+
+# Worked out by hand: the unit axes and the origin, turned 90 degrees about z and shifted by (1, 2, 3).
+KABSCH_GOLDEN = (
+    np.array([[0.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),
+    np.array([[1.0, 2, 3], [1.0, 3, 3], [0.0, 2, 3], [1.0, 2, 4]]),
+    np.array([[0.0, -1, 0], [1.0, 0, 0], [0, 0, 1.0]]),
+    np.array([1.0, 2.0, 3.0]),
+)
 
 
 def _kabsch_cases():
@@ -105,28 +443,46 @@ def _kabsch_cases():
     ]
 
 
-def check_kabsch(kabsch_fn) -> None:
-    """Exercise 2: ``kabsch(source, target) -> (R (3, 3), t (3,))`` minimising sum |R s_i + t - t_i|^2.
+def _rotation_and_translation(result, exercise: str, on_input: str):
+    check_true(isinstance(result, tuple) and len(result) == 2, exercise,
+               f"on {on_input}, expected a tuple (R, t), got {type(result).__name__}")
+    r, t = (np.asarray(part, dtype=np.float64) for part in result)
+    check_true(r.shape == (3, 3) and t.shape == (3,), exercise,
+               f"on {on_input}, expected R of shape (3, 3) and t of shape (3,), got {r.shape} and {t.shape}")
+    return r, t
 
-    Compared with ``lmnet_lib.metrics.kabsch`` on a rigid motion, a noisy one
-    and a mirrored target (which needs the reflection fix: det(R) must be +1).
+
+def check_kabsch(kabsch_fn) -> None:
+    """Exercise 4: ``kabsch(source, target) -> (R (3, 3), t (3,))`` minimising sum |R s_i + t - t_i|^2.
+
+    Checked on the unit axes turned by 90 degrees (worked out by hand), then
+    compared with ``lmnet_lib.metrics.kabsch`` on a rigid motion, a noisy one
+    and a mirrored target (which needs the reflection fix: det(R) must be
+    +1). The library's Kabsch and ICP are unavailable while yours runs.
     """
-    exercise = "Exercise 2 (kabsch)"
+    exercise = "Exercise 4 (kabsch)"
+    source, target, rotation, translation = KABSCH_GOLDEN
+    on_input = "the origin and the unit axes, turned 90 degrees about z and shifted by (1, 2, 3)"
+    r, t = _rotation_and_translation(
+        call_student(lambda: kabsch_fn(source.copy(), target.copy()), exercise, on_input, blocked=KABSCH_FUNCTIONS),
+        exercise, on_input)
+    if np.allclose(r, rotation.T, atol=1e-8):
+        raise ExerciseError(f"{exercise}: on {on_input}, your R is the transpose of the right one {rotation.tolist()}: "
+                            "with H = S^T T = U Sigma V^T, the rotation is R = V U^T")
+    check_array_close(r, rotation, exercise, f"{on_input} (R = [[0, -1, 0], [1, 0, 0], [0, 0, 1]])", atol=1e-8)
+    check_array_close(t, translation, exercise, f"{on_input} (t = (1, 2, 3))", atol=1e-8)
     for name, source, target in _kabsch_cases():
         on_input = name
-        result = call_student(lambda: kabsch_fn(source.copy(), target.copy()), exercise, on_input)
-        check_true(isinstance(result, tuple) and len(result) == 2, exercise,
-                   f"on {on_input}, expected a tuple (R, t), got {type(result).__name__}")
-        r, t = (np.asarray(part, dtype=np.float64) for part in result)
-        check_true(r.shape == (3, 3) and t.shape == (3,), exercise,
-                   f"on {on_input}, expected R of shape (3, 3) and t of shape (3,), got {r.shape} and {t.shape}")
+        result = call_student(lambda: kabsch_fn(source.copy(), target.copy()), exercise, on_input,
+                              blocked=KABSCH_FUNCTIONS)
+        r, t = _rotation_and_translation(result, exercise, on_input)
         check_true(np.allclose(r @ r.T, np.eye(3), atol=1e-8), exercise,
                    f"on {on_input}, R is not orthogonal (R R^T != I): build it from the SVD factors, R = V U^T")
         determinant = float(np.linalg.det(r))
         check_true(determinant > 0, exercise,
                    f"on {on_input}, det(R) = {determinant:.3f}: your R is a reflection, not a rotation. When "
                    "det(V U^T) < 0, flip the sign of the last row of V^T (the axis of the smallest singular value)")
-        expected_r, expected_t = kabsch(source, target)
+        expected_r, expected_t = metrics.kabsch(source, target)
         if np.allclose(r.T, expected_r, atol=1e-6) and not np.allclose(r, expected_r, atol=1e-6):
             raise ExerciseError(
                 f"{exercise}: on {on_input}, your R is the transpose of the right one: with H = S^T T "
@@ -136,3 +492,150 @@ def check_kabsch(kabsch_fn) -> None:
         check_array_close(t, expected_t, exercise, f"{on_input} (t; t = mean(target) - R mean(source))",
                           rtol=1e-6, atol=1e-6)
     passed(exercise)  # prints "<exercise>: all checks passed"
+
+
+# ---------------------------------------------------------------- exercise 5: ICP
+
+
+class _KabschSpy:
+    """A Kabsch step that counts its calls and checks what it is given."""
+
+    def __init__(self, step, n_source: int):
+        self.step, self.n_source, self.calls, self.bad = step, n_source, 0, None
+
+    def __call__(self, source, target):
+        self.calls += 1
+        source, target = np.asarray(source, dtype=np.float64), np.asarray(target, dtype=np.float64)
+        if self.bad is None and (source.shape != (self.n_source, 3) or target.shape != (self.n_source, 3)):
+            self.bad = (source.shape, target.shape)
+        return self.step(source, target)
+
+
+def _icp_cases():
+    """(name, source, target): a turned copy (exact answer), a noisy partial overlap (compared with the library)."""
+    rng = np.random.default_rng(7)
+    target = rng.normal(size=(150, 3)) * np.array([1.0, 0.5, 0.25])
+    motion = rotation_matrix("z", 12.0) @ rotation_matrix("x", 6.0)
+    shift = np.array([0.15, -0.1, 0.05])
+    source = (target - shift) @ motion          # target = source @ motion.T + shift
+    noisy = (target[:120] + rng.normal(size=(120, 3)) * 0.02 - shift) @ motion
+    return [
+        ("a copy of a 150-point cloud turned by 12 and 6 degrees and shifted", source, target, True),
+        ("a noisy copy of 120 of its points, turned and shifted the same way", noisy, target, False),
+    ]
+
+
+def _call_icp(icp_fn, source, target, step, exercise, on_input):
+    spy = _KabschSpy(step, len(source))
+    result = call_student(lambda: icp_fn(source.copy(), target.copy(), spy), exercise, on_input,
+                          blocked=ICP_FUNCTIONS)
+    check_true(isinstance(result, tuple) and len(result) == 3, exercise,
+               f"on {on_input}, expected a tuple (aligned (N, 3), R (3, 3), t (3,)), got {type(result).__name__}")
+    aligned, r, t = (np.asarray(part, dtype=np.float64) for part in result)
+    check_true(aligned.shape == source.shape and r.shape == (3, 3) and t.shape == (3,), exercise,
+               f"on {on_input}, expected aligned {source.shape}, R (3, 3), t (3,), got {aligned.shape}, {r.shape}, {t.shape}")
+    check_true(spy.calls > 0, exercise, f"on {on_input}, your icp never called kabsch_step: each iteration matches "
+               "every point with its nearest target point and calls kabsch_step(current, target[nearest])")
+    check_true(spy.bad is None, exercise,
+               f"on {on_input}, kabsch_step got arrays of shapes {spy.bad and spy.bad[0]} and {spy.bad and spy.bad[1]}, "
+               f"expected ({len(source)}, 3) twice: the current source points and, for each, its nearest target point")
+    check_true(np.allclose(aligned, source @ r.T + t, atol=1e-8), exercise,
+               f"on {on_input}, the returned aligned points are not source @ R.T + t (largest difference "
+               f"{np.abs(aligned - (source @ r.T + t)).max():.3g}): compose each step with the transform so far, "
+               "R <- R_step R and t <- R_step t + t_step")
+    return aligned, r, t, spy.calls
+
+
+def check_icp(icp_fn, kabsch_fn) -> None:
+    """Exercise 5: ``icp_fn(source, target, kabsch_step) -> (aligned, R, t)``.
+
+    Rigid point-to-point ICP of source (N, 3) onto target (M, 3) around the
+    given Kabsch step: aligned = source @ R.T + t. Run first with a correct
+    Kabsch step (the check's own), on a turned copy (ICP must find the motion
+    exactly) and a noisy partial copy (compared with ``lmnet_lib.metrics.icp``),
+    then with your ``kabsch`` from Exercise 4. The library's ICP and Kabsch are
+    unavailable while yours runs.
+    """
+    exercise = "Exercise 5 (icp)"
+    for name, source, target, exact in _icp_cases():
+        aligned, r, t, calls = _call_icp(icp_fn, source, target, _kabsch_reference, exercise, name)
+        check_true(np.allclose(r @ r.T, np.eye(3), atol=1e-8) and np.linalg.det(r) > 0, exercise,
+                   f"on {name}, R is not a rotation (det {np.linalg.det(r):.3f})")
+        expected, _ = metrics.icp(source, target)
+        error = float(cKDTree(target).query(aligned)[0].mean())
+        want = float(cKDTree(target).query(expected)[0].mean())
+        if exact and not np.allclose(aligned, target, atol=1e-6):
+            hint = ""
+            if calls == 1:
+                hint = ": it stopped after one Kabsch step; iterate (match again, solve again) until the mean distance stops changing"
+            raise ExerciseError(
+                f"{exercise}: on {name}, expected ICP to bring every point onto its original (mean distance 0), got a "
+                f"mean distance of {error:.4g} to the target after {calls} Kabsch step(s){hint}")
+        if not exact and not (error <= want + 1e-6 and np.allclose(aligned, expected, atol=1e-4)):
+            raise ExerciseError(
+                f"{exercise}: on {name}, expected a mean nearest-neighbour distance of {want:.5f} after ICP (the library's "
+                f"icp), got {error:.5f} after {calls} Kabsch step(s): match each CURRENT source point with its nearest "
+                "target point (not the other way round), iterate until the mean distance changes by less than "
+                "tolerance")
+    name, source, target, _ = _icp_cases()[0]
+    try:
+        aligned, *_ = _call_icp(icp_fn, source, target, kabsch_fn, exercise, name + ", with your kabsch")
+    except ExerciseError as error:
+        raise ExerciseError(f"{error} (your icp passed with a correct Kabsch step: check Exercise 4's kabsch)") from None
+    if not np.allclose(aligned, target, atol=1e-6):
+        raise ExerciseError(
+            f"{exercise}: on {name}, with your kabsch as the step ICP does not find the motion (mean distance "
+            f"{float(cKDTree(target).query(aligned)[0].mean()):.4g}), while it does with a correct step: fix Exercise 4 first")
+    passed(exercise)
+
+
+# ---------------------------------------------------------------- exercise 6: conventions
+
+
+def _convention_cases():
+    """(source, target, value, n_points, expected or None for ValueError, what it teaches)."""
+    return [
+        ("paper", "released", 5.40, None, 0.054, "the paper's tables are the released code's numbers x100"),
+        ("released", "paper", 0.0891, None, 8.91, "x100"),
+        ("paper", "paper", 7.0, None, 7.0, "a convention into itself"),
+        ("eq1", "loss", 1.5, 1024, 1.5 / 1024, "a sum over 1024 points is 1024 x the mean"),
+        ("loss", "eq1", 0.002, 2048, 0.002 * 2048, "mean -> sum multiplies by N"),
+        ("psgn", "psgn", 12.5, None, 12.5, "a convention into itself"),
+        ("eq1", "loss", 1.5, None, None, "mean vs sum needs the number of points"),
+        ("pix3d", "paper", 0.119, None, None, "Pix3D's evaluation has no ICP, 3D-LMNet's has: recompute"),
+        ("course", "paper", 5.40, None, None, "the ICP directions differ: recompute"),
+        ("psgn", "loss", 30.0, None, None, "PSGN weights the two directions 1 and 1/2: recompute"),
+        ("paper", "eq1", 5.40, None, None, "squared vs Euclidean distances, and the normalisation: recompute"),
+    ]
+
+
+def check_convert(convert_fn) -> None:
+    """Exercise 6: ``convert_fn(value, source, target, n_points=None) -> float``.
+
+    source, target: ``lmnet_lib.conventions.Convention`` objects. Checked on
+    conversions worked out by hand (paper <-> released, eq1 <-> loss with
+    n_points, a convention into itself) and on pairs that cannot be converted
+    (a different alignment, normalisation, squared or not, direction weights,
+    or a missing n_points), which must raise ValueError.
+    ``conventions.convert`` is unavailable while yours runs.
+    """
+    exercise = "Exercise 6 (convert)"
+    for source_name, target_name, value, n_points, expected, lesson in _convention_cases():
+        source, target = conventions.CONVENTIONS[source_name], conventions.CONVENTIONS[target_name]
+        on_input = f"convert({value}, {source_name!r}, {target_name!r}, n_points={n_points})"
+        if expected is None:
+            try:
+                with library_unavailable(exercise, *CONVENTION_FUNCTIONS):
+                    result = convert_fn(value, source, target, n_points=n_points)
+            except ValueError:
+                continue
+            except (NotImplementedError, ExerciseError):
+                raise
+            except Exception as error:
+                raise ExerciseError(f"{exercise}: on {on_input}, expected ValueError ({lesson}), got "
+                                    f"{type(error).__name__}: {error}") from error
+            raise ExerciseError(f"{exercise}: on {on_input}, expected ValueError ({lesson}), got the value {result!r}")
+        got = call_student(lambda: convert_fn(value, source, target, n_points=n_points), exercise, on_input,
+                           blocked=CONVENTION_FUNCTIONS)
+        check_close(got, expected, exercise, on_input, rel=1e-9, hint=f" ({lesson})")
+    passed(exercise)

@@ -1,11 +1,14 @@
 """Checks for the exercises of ``notebooks/04_diversity_loss.ipynb``.
 
-- ``check_target_sigma``   the target standard deviation
-  eta * exp(-dphi^2 / delta^2) with the *wrapped* azimuth difference dphi,
-  compared with ``lmnet_lib.losses.target_sigma``;
-- ``check_diversity_loss`` L_div = mean over the batch of
-  (mean_k(sigma) - target)^2, compared with ``lmnet_lib.losses.diversity_loss``
-  (value and gradient);
+- ``check_probabilistic_encoder``  Variant II's image encoder: a mean and a
+  log-variance head on the image trunk, sigma = exp(logvar / 2) and the
+  reparameterisation z = mu + eps * sigma (eps from the given generator; the
+  gradient reaches both heads);
+- ``check_diversity``  the target standard deviation
+  eta * exp(-dphi^2 / delta^2) with the *wrapped* azimuth difference dphi
+  (``check_target_sigma``), and L_div = mean over the batch of
+  (mean_k(sigma) - target)^2 built on it (``check_diversity_loss``, value and
+  gradient);
 - ``check_mixture_target`` (optional exercise) a mixture of Gaussian bumps
   for several occluded azimuths, compared with values computed by hand.
 
@@ -13,7 +16,9 @@ Each check calls the student's function on small fixed inputs and raises
 ``ExerciseError`` with what was expected, on which input and what came back;
 when the answer equals a typical mistake (the plain difference instead of the
 wrapped one, a factor 2 in the exponent, sigma not averaged over the latent
-dimensions first...) the message says so.
+dimensions first...) the message says so. While the student's code runs,
+the library's ``ProbabilisticImageEncoder``, ``losses.target_sigma``,
+``azimuth_difference`` and ``diversity_loss`` raise ``ExerciseError``.
 """
 
 from __future__ import annotations
@@ -22,9 +27,16 @@ import math
 
 import numpy as np
 import torch
+from torch import nn
 
-from lmnet_lib.exercise_checks.common import ExerciseError, check_array_close, check_true, passed
+from lmnet_lib import losses, models, train
+from lmnet_lib.config import tiny_config
+from lmnet_lib.exercise_checks.common import (ExerciseError, call_student, check_array_close, check_close,
+                                              check_true, library_unavailable, passed, single_threaded)
 from lmnet_lib.losses import diversity_loss, target_sigma
+
+DIVERSITY_FUNCTIONS = (losses.target_sigma, losses.azimuth_difference, losses.diversity_loss, train.stage_loss)
+ENCODER_CLASSES = (models.ProbabilisticImageEncoder, train.StageModel)
 
 # Azimuths (degrees) that cover the circle and both sides of the 0 / 360 seam.
 AZIMUTHS_DEG = (0.0, 5.0, 10.0, 30.0, 90.0, 170.0, 180.0, 190.0, 300.0, 340.0, 350.0, 359.5)
@@ -33,18 +45,11 @@ TARGET_CASES = ((0.2, 20.0, 180.0), (0.2, 20.0, 10.0), (0.5, 40.0, 350.0))
 
 
 def _call(function, exercise: str, on_input: str, *args):
-    """Call the student's function; turn its errors into a message that names the input."""
-    try:
-        return function(*args)
-    except NotImplementedError:
-        raise
-    except Exception as error:
-        raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
+    """Call the student's function with the library's versions unavailable; errors name the input."""
+    return call_student(lambda: function(*args), exercise, on_input, blocked=DIVERSITY_FUNCTIONS)
 
 
 def _check_tensor(got, shape: tuple, exercise: str, on_input: str) -> None:
-    if got is None:
-        raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
     check_true(isinstance(got, torch.Tensor), exercise,
                f"on {on_input}, expected a torch tensor, got {type(got).__name__}")
     check_true(tuple(got.shape) == shape, exercise,
@@ -72,15 +77,32 @@ def _target_hint(got, phi, eta, delta, phi_o) -> str:
     return ""
 
 
-def check_target_sigma(student_target_sigma) -> None:
-    """Exercise 1: ``target_sigma(phi, eta, delta, phi_o) -> tensor`` like phi.
+# Worked out by hand: eta = 0.2, delta = 20 deg. 20 deg from phi_o the target is 0.2 / e; at phi_o it is 0.2.
+# phi = 350 deg with phi_o = 10 deg is 20 deg away across the seam (the plain difference says 340 deg).
+TARGET_GOLDEN = (((200.0, 180.0), 0.2 / math.e), ((180.0, 180.0), 0.2), ((350.0, 10.0), 0.2 / math.e),
+                 ((10.0, 350.0), 0.2 / math.e), ((0.0, 180.0), 0.2 * math.exp(-81.0)))
+
+
+def check_target_sigma(student_target_sigma, exercise: str = "Exercise 2 (diversity loss: target sigma)",
+                       announce: bool = True) -> None:
+    """Part 1 of exercise 2: ``target_sigma(phi, eta, delta, phi_o) -> tensor`` like phi.
 
     phi: (P,) azimuths in radians; eta, delta, phi_o: floats (radians).
-    Compared with ``lmnet_lib.losses.target_sigma(..., wrap=True)`` on twelve
-    azimuths around the circle for the paper's setting (phi_o = 180 deg) and
-    two where the 0 / 360 seam matters (phi_o = 10 deg and 350 deg).
+    Checked on values worked out by hand (``TARGET_GOLDEN``), then compared
+    with ``lmnet_lib.losses.target_sigma(..., wrap=True)`` on twelve azimuths
+    around the circle for the paper's setting (phi_o = 180 deg) and two where
+    the 0 / 360 seam matters (phi_o = 10 deg and 350 deg).
     """
-    exercise = "Exercise 1 (target sigma)"
+    for (phi_deg, phi_o_deg), expected in TARGET_GOLDEN:
+        on_input = f"phi = [{phi_deg}] deg, eta = 0.2, delta = 20 deg, phi_o = {phi_o_deg} deg"
+        one = torch.tensor([math.radians(phi_deg)], dtype=torch.float64)
+        got = _call(student_target_sigma, exercise, on_input, one.clone(), 0.2, math.radians(20.0),
+                    math.radians(phi_o_deg))
+        _check_tensor(got, (1,), exercise, on_input)
+        hint = _target_hint(got, one, 0.2, math.radians(20.0), math.radians(phi_o_deg))
+        if not hint and abs(phi_deg - phi_o_deg) > 180:
+            hint = "; the difference must be wrapped: 350 deg and 10 deg are 20 deg apart"
+        check_close(got.detach().double()[0], expected, exercise, on_input, rel=1e-6, abs_=1e-12, hint=hint)
     phi = torch.tensor(np.radians(AZIMUTHS_DEG), dtype=torch.float64)
     for eta, delta_deg, phi_o_deg in TARGET_CASES:
         delta, phi_o = math.radians(delta_deg), math.radians(phi_o_deg)
@@ -93,7 +115,8 @@ def check_target_sigma(student_target_sigma) -> None:
             check_array_close(got.detach().double(), expected, exercise, on_input, rtol=1e-5, atol=1e-9)
         except ExerciseError as error:
             raise ExerciseError(str(error) + _target_hint(got, phi, eta, delta, phi_o)) from None
-    passed(exercise)
+    if announce:
+        passed(exercise)
 
 
 def _loss_inputs():
@@ -122,15 +145,28 @@ def _loss_hint(got: float, sigma, azimuth, eta, delta, phi_o) -> str:
     return ""
 
 
-def check_diversity_loss(student_diversity_loss) -> None:
-    """Exercise 2: ``diversity_loss(sigma, phi, eta, delta, phi_o) -> 0-d tensor``.
+def check_diversity_loss(student_diversity_loss, exercise: str = "Exercise 2 (diversity loss)",
+                         announce: bool = True) -> None:
+    """Part 2 of exercise 2: ``diversity_loss(sigma, phi, eta, delta, phi_o) -> 0-d tensor``.
 
     sigma: (B, k) predicted standard deviations; phi: (B,) radians.
-    Compared with ``lmnet_lib.losses.diversity_loss(..., wrap=True)`` on a
+    Checked on a case worked out by hand (rows of sigma with means 0.1 and 0
+    at 180 and 0 deg: targets 0.2 and almost 0, so L_div = 0.1^2 / 2), then
+    compared with ``lmnet_lib.losses.diversity_loss(..., wrap=True)`` on a
     fixed (5, 4) sigma, for phi_o = 180 deg and phi_o = 10 deg; the gradient
     with respect to sigma must match too (the loss trains the encoder).
     """
-    exercise = "Exercise 2 (diversity loss)"
+    golden_sigma = torch.tensor([[0.05, 0.15, 0.1], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    golden_phi = torch.tensor([math.pi, 0.0], dtype=torch.float64)
+    on_input = ("sigma = [[0.05, 0.15, 0.1], [0, 0, 0]], phi = [180, 0] deg, eta = 0.2, delta = 20 deg, "
+                "phi_o = 180 deg")
+    got = _call(student_diversity_loss, exercise, on_input, golden_sigma.clone(), golden_phi.clone(), 0.2,
+                math.radians(20.0), math.pi)
+    _check_tensor(got, (), exercise, on_input)
+    expected = ((0.1 - 0.2) ** 2 + (0.0 - 0.2 * math.exp(-81.0)) ** 2) / 2
+    hint = _loss_hint(float(got.detach()), golden_sigma, golden_phi, 0.2, math.radians(20.0), math.pi)
+    check_close(got.detach().double(), expected, exercise, on_input, rel=1e-6, abs_=1e-12,
+                hint=hint or " (row means of sigma 0.1 and 0, targets 0.2 and ~0: ((0.1 - 0.2)^2 + 0^2) / 2)")
     base_sigma, azimuth = _loss_inputs()
     for eta, delta_deg, phi_o_deg in ((0.2, 20.0, 180.0), (0.2, 20.0, 10.0)):
         delta, phi_o = math.radians(delta_deg), math.radians(phi_o_deg)
@@ -147,12 +183,14 @@ def check_diversity_loss(student_diversity_loss) -> None:
             raise ExerciseError(str(error) + _loss_hint(float(got.detach()), base_sigma, azimuth, eta, delta, phi_o)) from None
         check_true(got.requires_grad, exercise,
                    f"on {on_input}, your loss has no gradient with respect to sigma (did you use numpy or .item()?)")
-        got.backward()
+        with library_unavailable(exercise, *DIVERSITY_FUNCTIONS):
+            got.backward()
         expected.backward()
         check_true(sigma.grad is not None, exercise, f"on {on_input}, no gradient reached sigma")
         check_array_close(sigma.grad, reference_sigma.grad, exercise, f"{on_input} (the gradient d L_div / d sigma)",
                           rtol=1e-6, atol=1e-12)
-    passed(exercise)
+    if announce:
+        passed(exercise)
 
 
 def _bump(difference_deg: float, delta_deg: float) -> float:
@@ -179,6 +217,7 @@ def mixture_cases() -> list:
     ]
 
 
+@single_threaded
 def check_mixture_target(student_mixture_target) -> None:
     """Optional exercise 3: ``mixture_target(phi, phi_os, weights, eta, delta) -> tensor`` like phi.
 
@@ -188,7 +227,7 @@ def check_mixture_target(student_mixture_target) -> None:
     ones (150 and 210 deg: they add up), and against
     ``lmnet_lib.losses.target_sigma`` for a single bump of weight 1.
     """
-    exercise = "Exercise 3 (mixture target)"
+    exercise = "Exercise 3 (mixture target)"  # optional
     # Two overlapping bumps (150 and 210 deg): at 180 deg both are 30 deg away and add up.
     phi_mid = torch.tensor(np.radians([180.0, 150.0]), dtype=torch.float64)
     expected_mid = torch.tensor([0.2 * (_bump(30.0, 20.0) + _bump(30.0, 20.0)),
@@ -222,4 +261,123 @@ def check_mixture_target(student_mixture_target) -> None:
     _check_tensor(got, tuple(phi_all.shape), exercise, on_input)
     check_array_close(got.detach().double(), target_sigma(phi_all, 0.2, math.radians(20.0), math.pi), exercise,
                       on_input + " (one bump must equal Eq. 2's target)", rtol=1e-6, atol=1e-12)
+    passed(exercise)
+
+
+@single_threaded
+def check_diversity(student_target_sigma, student_diversity_loss) -> None:
+    """Exercise 2: the wrapped target sigma, then the diversity loss built on it.
+
+    Runs ``check_target_sigma`` and ``check_diversity_loss`` (see each);
+    the library's target, azimuth difference and loss are unavailable while
+    yours run, so your loss must use your own target.
+    """
+    check_target_sigma(student_target_sigma, "Exercise 2 (diversity loss: target sigma)", announce=False)
+    check_diversity_loss(student_diversity_loss, "Exercise 2 (diversity loss)", announce=False)
+    passed("Exercise 2 (diversity loss)")
+
+
+# ---------------------------------------------------------------- exercise 1: the probabilistic encoder
+
+
+def _encoder_outputs(result, exercise: str, on_input: str, shape: tuple):
+    check_true(isinstance(result, tuple) and len(result) == 3, exercise,
+               f"on {on_input}, expected a tuple (z, mu, sigma), got {type(result).__name__}")
+    for name, value in zip(("z", "mu", "sigma"), result):
+        check_true(isinstance(value, torch.Tensor) and tuple(value.shape) == shape, exercise,
+                   f"on {on_input}, expected {name} to be a tensor of shape {shape}, got "
+                   f"{type(value).__name__} {tuple(getattr(value, 'shape', ()))}")
+    return result
+
+
+@single_threaded
+def check_probabilistic_encoder(encoder_class) -> None:
+    """Exercise 1: ``encoder_class(config)``, Variant II's image encoder.
+
+    ``forward(images, generator=None, sample=True) -> (z, mu, sigma)``, each
+    (B, k). It must hold the image trunk as ``trunk`` (an
+    ``lmnet_lib.models.ImageTrunk``) and the two linear heads as ``fc_mu`` and
+    ``fc_logvar``, so that the course's checkpoints load into it (the check
+    loads the library's weights). Checked on tiny_config() and a batch of 3
+    images: mu and sigma = exp(logvar / 2) equal the library's with the same
+    weights; z = mu + eps * sigma with eps = torch.randn(mu.shape,
+    generator=generator); the same seed gives the same z and another seed
+    another z; ``sample=False`` gives z = mu; the gradient of z reaches both
+    heads. The library's ProbabilisticImageEncoder is unavailable while yours
+    is built and run.
+    """
+    exercise = "Exercise 1 (probabilistic encoder)"
+    config = tiny_config()
+    torch.manual_seed(0)
+    student = call_student(lambda: encoder_class(config), exercise, f"{encoder_class.__name__}(tiny_config())",
+                           blocked=ENCODER_CLASSES)
+    check_true(isinstance(student, nn.Module), exercise, f"{encoder_class.__name__}(config) should build an "
+               f"nn.Module, got {type(student).__name__}")
+    library = [type(m).__name__ for m in student.modules() if isinstance(m, models.ProbabilisticImageEncoder)]
+    check_true(not library, exercise, "your encoder contains the library's ProbabilisticImageEncoder: build the two "
+               "heads on an ImageTrunk yourself")
+    reference = models.ProbabilisticImageEncoder(config)
+    with torch.no_grad():
+        reference.fc_logvar.bias.normal_(-1.0, 0.5, generator=torch.Generator().manual_seed(5))
+    state = reference.state_dict()
+    mine = set(student.state_dict())
+    missing, unexpected = sorted(set(state) - mine), sorted(mine - set(state))
+    check_true(not missing and not unexpected, exercise,
+               f"the course's checkpoints do not load into your encoder: missing {missing[:4]}, unexpected "
+               f"{unexpected[:4]}. Name the parts trunk = ImageTrunk(config), fc_mu and fc_logvar = "
+               "nn.Linear(trunk.out_features, config.latent_dim)")
+    try:
+        student.load_state_dict(state)
+    except RuntimeError as error:
+        raise ExerciseError(f"{exercise}: the library's weights do not fit your encoder: {str(error)[:300]}") from None
+    images = torch.rand(3, 3, config.image_size, config.image_size, generator=torch.Generator().manual_seed(6))
+    k = config.latent_dim
+    on_input = f"3 images of tiny_config() ({config.image_size}x{config.image_size}, k = {k}), generator seed 0"
+    z, mu, sigma = _encoder_outputs(
+        call_student(lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)), exercise, on_input,
+                     blocked=ENCODER_CLASSES), exercise, on_input, (3, k))
+    with torch.no_grad():
+        want_z, want_mu, want_sigma = reference(images.clone(), generator=torch.Generator().manual_seed(0))
+        logvar = reference.fc_logvar(reference.trunk(images.clone()))
+    check_array_close(mu, want_mu, exercise, on_input + " (mu = fc_mu(trunk(images)))", rtol=1e-5, atol=1e-6)
+    if not torch.allclose(sigma.detach(), want_sigma, rtol=1e-5, atol=1e-7):
+        hint = ""
+        if torch.allclose(sigma.detach(), torch.exp(logvar), rtol=1e-5, atol=1e-7):
+            hint = ": your sigma is exp(logvar); the head predicts log(sigma^2), so sigma = exp(logvar / 2)"
+        elif torch.allclose(sigma.detach(), logvar, rtol=1e-5, atol=1e-7):
+            hint = ": your sigma is the head's output itself; it is log(sigma^2), so sigma = exp(logvar / 2)"
+        raise ExerciseError(f"{exercise}: on {on_input}, expected sigma[0, :3] = {want_sigma[0, :3].tolist()}, got "
+                            f"{sigma.detach()[0, :3].tolist()}{hint}")
+    eps = torch.randn(mu.shape, generator=torch.Generator().manual_seed(0), dtype=mu.dtype)
+    if not torch.allclose(z.detach(), want_z, rtol=1e-5, atol=1e-6):
+        hint = ": z = mu + eps * sigma with eps = torch.randn(mu.shape, generator=generator)"
+        if torch.allclose(z.detach(), want_mu + eps * torch.exp(logvar), rtol=1e-5, atol=1e-6):
+            hint = ": you multiplied eps by exp(logvar), the variance; multiply by sigma = exp(logvar / 2)"
+        raise ExerciseError(f"{exercise}: on {on_input}, expected z[0, :3] = {want_z[0, :3].tolist()}, got "
+                            f"{z.detach()[0, :3].tolist()}{hint}")
+    again = _encoder_outputs(call_student(lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)),
+                                          exercise, on_input, blocked=ENCODER_CLASSES), exercise, on_input, (3, k))[0]
+    check_true(torch.equal(again.detach(), z.detach()), exercise,
+               f"on {on_input}, two calls with generators seeded 0 gave different z: draw eps from the generator argument")
+    other = _encoder_outputs(call_student(lambda: student(images.clone(), generator=torch.Generator().manual_seed(1)),
+                                          exercise, "the same images, generator seed 1", blocked=ENCODER_CLASSES),
+                             exercise, "the same images, generator seed 1", (3, k))[0]
+    check_true(not torch.equal(other.detach(), z.detach()), exercise,
+               "generator seeds 0 and 1 gave the same z: z must be random (eps drawn from the generator)")
+    plain = _encoder_outputs(call_student(lambda: student(images.clone(), sample=False), exercise,
+                                          on_input + " with sample=False", blocked=ENCODER_CLASSES),
+                             exercise, on_input + " with sample=False", (3, k))
+    check_array_close(plain[0], want_mu, exercise, on_input + " with sample=False (z = mu, no noise)", rtol=1e-5, atol=1e-6)
+    student.zero_grad()
+    z, mu, sigma = _encoder_outputs(
+        call_student(lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)), exercise, on_input,
+                     blocked=ENCODER_CLASSES), exercise, on_input, (3, k))
+    check_true(z.requires_grad, exercise, f"on {on_input}, z has no gradient: compute it with torch operations")
+    with library_unavailable(exercise, *ENCODER_CLASSES):
+        z.pow(2).sum().backward()
+    for head in ("fc_mu", "fc_logvar"):
+        grad = getattr(student, head).weight.grad
+        check_true(grad is not None and float(grad.abs().sum()) > 0, exercise,
+                   f"the gradient of z did not reach {head}: z = mu + eps * sigma must be computed from both heads "
+                   "with torch operations (no .detach(), no torch.no_grad()), so that training moves both")
     passed(exercise)

@@ -1,148 +1,45 @@
 """Checks for the exercises of ``notebooks/03_latent_matching.ipynb``.
 
-- ``check_parameter_count``  E_I's parameters counted by hand from the layer
-  list of a ``ModelConfig`` (conv weights + biases, then the FC);
-- ``check_latent_losses``    the latent matching losses L1 = |z_I - z_P| and
-  L2 = ||z_I - z_P||^2 with both reductions ("mean": over the batch and the
-  latent dimensions, the released code; "sum": summed over the latent
-  dimensions, averaged over the batch, the paper's per-example formula);
-- ``check_freeze``           freezing a module properly: requires_grad False
-  *and* its BatchNorm kept in inference mode, even after ``model.train()``.
+- ``check_freeze``  freezing a module properly: requires_grad False *and*
+  its BatchNorm kept in inference mode, even after ``model.train()``;
+- ``check_latent_matching_step``  one training step of Stage II: the frozen
+  E_P gives the target z_P, E_I is trained on the L1 distance to it (the
+  released code's mean over the batch and the latent dimensions). An
+  overfit-one-batch check: the losses of the first steps must equal those of
+  the reference step, the loss must fall below a stated value within a
+  stated number of steps, and E_P's weights and BatchNorm statistics must
+  not move.
 
-Each check calls the student's function on small fixed inputs, compares with
-the library (``lmnet_lib.models``, ``lmnet_lib.losses``) and raises
-``ExerciseError`` saying what was expected, on which input and what came back.
+Each check calls the student's function on small fixed inputs and raises
+``ExerciseError`` saying what was expected, on which input and what came
+back. While the student's code runs, the library's latent losses
+(``losses.latent_l1`` / ``latent_l2``), ``train.stage_loss`` and
+``train.StageModel`` raise ``ExerciseError``.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import copy
+
 import torch
 from torch import nn
 
-from lmnet_lib.config import course_config, paper_config, tiny_config
-from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_array_close, check_true, passed
-from lmnet_lib.losses import latent_l1, latent_l2
-from lmnet_lib.models import ImageEncoder, count_parameters
+from lmnet_lib import losses, train
+from lmnet_lib.config import tiny_config
+from lmnet_lib.exercise_checks.common import (ExerciseError, call_student, check_true, library_unavailable, passed,
+                                              single_threaded)
+from lmnet_lib.models import ImageEncoder, PointEncoder
+
+STAGE_FUNCTIONS = (losses.latent_l1, losses.latent_l2, train.stage_loss, train.StageModel)
+
+# The overfit-one-batch check: from its start (about 0.26) the L1 loss must fall below this within this many steps
+# (the reference step gets to about 0.02).
+OVERFIT_STEPS = 25
+OVERFIT_BELOW = 0.08
+OVERFIT_LR = 1e-3
 
 
 # ---------------------------------------------------------------- exercise 1
-
-
-def _conv_parameters(config) -> tuple:
-    """(conv weights only, conv biases only) of E_I's trunk: for the hints."""
-    weights, biases, channels = 0, 0, 3
-    for out_channels, _, kernel in config.image_encoder_layers:
-        weights += kernel * kernel * channels * out_channels
-        biases += out_channels
-        channels = out_channels
-    return weights, biases
-
-
-def check_parameter_count(image_encoder_parameters) -> None:
-    """Exercise 1: ``image_encoder_parameters(config) -> int``, E_I's parameters.
-
-    Compared with ``count_parameters(ImageEncoder(config))`` for the tiny,
-    course and paper configurations (the paper's 20.96M is E_I's share of
-    the 22.7M).
-    """
-    exercise = "Exercise 1 (parameter count)"
-    for name, config in (("tiny_config()", tiny_config()), ("course_config()", course_config()),
-                         ("paper_config()", paper_config())):
-        on_input = name
-        got = call_student(lambda: image_encoder_parameters(config), exercise, on_input)
-        check_true(isinstance(got, (int, np.integer)) and not isinstance(got, bool), exercise,
-                   f"on {on_input}, expected an int, got {type(got).__name__} {got!r}")
-        expected = count_parameters(ImageEncoder(config))
-        if int(got) == expected:
-            continue
-        weights, biases = _conv_parameters(config)
-        fc_in = config.image_encoder_layers[-1][0] * config.feature_map_size ** 2
-        fc_weights, fc_biases = fc_in * config.latent_dim, config.latent_dim
-        hints = []
-        if int(got) == expected - biases - fc_biases:
-            hints.append("you counted the weights but not the biases (one per output channel / unit)")
-        elif int(got) == expected - biases:
-            hints.append("you forgot the conv biases (one per output channel)")
-        elif int(got) == expected - fc_biases:
-            hints.append("you forgot the FC's bias (latent_dim values)")
-        if int(got) == weights + biases:
-            hints.append("that is the convolutions only: add the FC from the last feature map "
-                         f"({config.feature_map_size}x{config.feature_map_size}x{config.image_encoder_layers[-1][0]}"
-                         f" = {fc_in} inputs) to latent_dim = {config.latent_dim}")
-        if int(got) == fc_weights + fc_biases:
-            hints.append("that is the FC only: add the convolutions")
-        hint = ("; " + "; ".join(hints)) if hints else (
-            "; a conv with kernel k from c_in to c_out channels holds k*k*c_in*c_out weights + c_out biases, "
-            "the input has 3 channels (RGB), and each conv's input channels are the previous conv's output channels")
-        raise ExerciseError(f"{exercise}: on {on_input}, expected {expected:,d} parameters, got {int(got):,d}{hint}")
-    passed(exercise)
-
-
-# ---------------------------------------------------------------- exercise 2
-
-
-def _latent_inputs():
-    """Fixed (B, k) = (5, 7) latents, float64, with differences of both signs."""
-    generator = torch.Generator().manual_seed(3)
-    z_points = torch.rand(5, 7, generator=generator, dtype=torch.float64)  # E_P ends in a ReLU: z_P >= 0
-    z_image = z_points + torch.randn(5, 7, generator=generator, dtype=torch.float64) * 0.3
-    return z_image, z_points
-
-
-def _latent_hints(got: float, name: str, reduction: str, z_image, z_points) -> str:
-    diff = z_image - z_points
-    candidates = {
-        "the L1 error |z_I - z_P|": {"mean": diff.abs().mean(), "sum": diff.abs().sum(dim=1).mean()},
-        "the L2 error (z_I - z_P)^2": {"mean": (diff ** 2).mean(), "sum": (diff ** 2).sum(dim=1).mean()},
-    }
-    hints = []
-    for label, values in candidates.items():
-        for red, value in values.items():
-            if np.isclose(got, float(value), rtol=1e-6) and not (label.startswith(f"the {name.upper()}") and red == reduction):
-                hints.append(f"your value is {label} with reduction={red!r}")
-    if np.isclose(got, float(diff.norm(dim=1).mean()), rtol=1e-6):
-        hints.append("your value is the Euclidean norm ||z_I - z_P|| (not squared): the L2 loss squares it")
-    if np.isclose(got, float(diff.abs().sum() if name == "l1" else (diff ** 2).sum()), rtol=1e-6):
-        hints.append("you summed over the batch too: average over the batch")
-    if np.isclose(got, float(diff.mean().abs()), rtol=1e-6) or np.isclose(got, float(diff.sum(dim=1).abs().mean()), rtol=1e-6):
-        hints.append("take the absolute value of each difference before averaging (positive and negative errors must not cancel)")
-    return ("; " + "; ".join(hints)) if hints else ""
-
-
-def check_latent_losses(l1_loss, l2_loss) -> None:
-    """Exercise 2: ``l1_loss(z_image, z_points, reduction)`` and ``l2_loss(...)`` -> 0-d tensors.
-
-    Compared with ``lmnet_lib.losses.latent_l1`` / ``latent_l2`` for
-    reduction "mean" and "sum" on fixed (5, 7) latents; both must be
-    differentiable in z_image (they are training losses).
-    """
-    exercise = "Exercise 2 (latent losses)"
-    z_image, z_points = _latent_inputs()
-    for name, function, reference in (("l1", l1_loss, latent_l1), ("l2", l2_loss, latent_l2)):
-        for reduction in ("mean", "sum"):
-            on_input = f"{name}_loss on z_image, z_points of shape (5, 7) with reduction={reduction!r}"
-            got = call_student(lambda: function(z_image.clone(), z_points.clone(), reduction=reduction), exercise, on_input)
-            check_true(isinstance(got, torch.Tensor) and got.ndim == 0, exercise,
-                       f"on {on_input}, expected a 0-d torch tensor, got {type(got).__name__} "
-                       f"of shape {tuple(getattr(got, 'shape', ()))}")
-            expected = reference(z_image, z_points, reduction=reduction)
-            if not np.isclose(float(got), float(expected), rtol=1e-6, atol=1e-12):
-                raise ExerciseError(f"{exercise}: on {on_input}, expected {float(expected):.6f}, got {float(got):.6f}"
-                                    + _latent_hints(float(got), name, reduction, z_image, z_points))
-        z = z_image.clone().requires_grad_(True)
-        value = function(z, z_points, reduction="mean")
-        check_true(isinstance(value, torch.Tensor) and value.requires_grad, exercise,
-                   f"{name}_loss has no gradient with respect to z_image: use torch operations only "
-                   "(no .numpy(), .item() or .detach())")
-        value.backward()
-        z_expected = z_image.clone().requires_grad_(True)
-        reference(z_expected, z_points, reduction="mean").backward()
-        check_array_close(z.grad, z_expected.grad, exercise, f"the gradient of {name}_loss with respect to z_image")
-    passed(exercise)
-
-
-# ---------------------------------------------------------------- exercise 3
 
 
 class _TwoPart(nn.Module):
@@ -162,8 +59,9 @@ def _snapshot(module: nn.Module) -> dict:
     return {name: value.detach().clone() for name, value in module.state_dict().items()}
 
 
+@single_threaded
 def check_freeze(freeze) -> None:
-    """Exercise 3: ``freeze(module)`` freezes ``module`` inside a larger model.
+    """Exercise 1: ``freeze(module)`` freezes ``module`` inside a larger model.
 
     On a small two-part model (Linear + BatchNorm each) the check freezes one
     part, calls ``model.train()``, runs two Adam steps on random data and
@@ -172,15 +70,16 @@ def check_freeze(freeze) -> None:
     it is in eval mode after ``model.train()`` and after the forward pass;
     the other part still trains (its weights and running statistics move).
     """
-    exercise = "Exercise 3 (freeze)"
+    exercise = "Exercise 1 (freeze)"
     torch.manual_seed(0)
     model = _TwoPart()
     before = _snapshot(model.frozen)
     before_trained = _snapshot(model.trained)
     on_input = "model.frozen, a Sequential(Linear, BatchNorm1d, ReLU, Linear)"
     try:
-        freeze(model.frozen)
-    except NotImplementedError:
+        with library_unavailable(exercise, *STAGE_FUNCTIONS):
+            freeze(model.frozen)
+    except (NotImplementedError, ExerciseError):
         raise
     except Exception as error:
         raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
@@ -225,4 +124,138 @@ def check_freeze(freeze) -> None:
     model.eval()
     check_true(not model.frozen.training and not model.trained.training, exercise,
                "model.eval() no longer puts the model into eval mode")
+    passed(exercise)
+
+
+
+# ---------------------------------------------------------------- exercise 2
+
+
+def _stage_two_setup():
+    """E_I, a 'trained' E_P (random weights, non-trivial BatchNorm statistics, frozen), one batch; tiny sizes."""
+    config = tiny_config()
+    torch.manual_seed(0)
+    image_encoder, point_encoder = ImageEncoder(config), PointEncoder(config)
+    generator = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for bn in (m for m in point_encoder.modules() if isinstance(m, nn.BatchNorm1d)):
+            bn.running_mean.copy_(0.3 * torch.randn(bn.num_features, generator=generator))
+            bn.running_var.copy_(0.5 + torch.rand(bn.num_features, generator=generator))
+    point_encoder.requires_grad_(False)
+    batch = {"image": torch.rand(4, 3, config.image_size, config.image_size, generator=generator),
+             "points": torch.rand(4, config.n_points, 3, generator=generator) * 2 - 1}
+    return image_encoder, point_encoder, batch
+
+
+def reference_step(image_encoder, point_encoder, batch, optimizer) -> float:
+    """The checks' Stage II step: z_P from E_P in eval mode without gradients, L1 (mean), one Adam step."""
+    point_encoder.eval()
+    with torch.no_grad():
+        z_points = point_encoder(batch["points"])
+    loss = (image_encoder(batch["image"]) - z_points).abs().mean()
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return loss.item()
+
+
+def _loss_value(value, exercise: str, on_input: str) -> float:
+    if isinstance(value, torch.Tensor):
+        check_true(value.numel() == 1, exercise, f"on {on_input}, expected the loss (a float), got a tensor of shape "
+                   f"{tuple(value.shape)}")
+        value = value.detach()
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ExerciseError(f"{exercise}: on {on_input}, expected the loss as a float, got {type(value).__name__}") from None
+
+
+def _first_loss_hint(got: float, image_encoder, point_encoder, batch) -> str:
+    """Name the typical mistake the first loss matches."""
+    with torch.no_grad():
+        z_image = image_encoder(batch["image"])
+        point_encoder.eval()
+        z_eval = point_encoder(batch["points"])
+        train_mode = copy.deepcopy(point_encoder).train()
+        z_train = train_mode(batch["points"])
+    diff = z_image - z_eval
+    variants = {
+        "the squared (L2) error; Stage II of 3D-LMNet-L1 uses |z_I - z_P|": (diff ** 2).mean(),
+        "the L1 error summed over the latent dimensions; the released code takes the mean over the batch AND the "
+        "latent dimensions": diff.abs().sum(dim=1).mean(),
+        "the L1 error summed over everything; take the mean": diff.abs().sum(),
+        "the L1 error against a z_P computed with E_P's BatchNorm in training mode (batch statistics): run the "
+        "frozen E_P in eval mode": (z_image - z_train).abs().mean(),
+        "the mean of the signed difference: take the absolute value of each difference first": diff.mean().abs(),
+    }
+    for text, value in variants.items():
+        if abs(got - float(value)) <= 1e-4 * max(1.0, abs(float(value))):
+            return f": your loss is {text}"
+    return ""
+
+
+@single_threaded
+def check_latent_matching_step(step) -> None:
+    """Exercise 2: ``step(image_encoder, point_encoder, batch, optimizer) -> float`` (the loss).
+
+    One Stage II training step: z_P = E_P(batch["points"]) from the frozen
+    point encoder (in eval mode, without gradients), z_I = E_I(batch["image"]),
+    the L1 loss mean |z_I - z_P| over the batch and the latent dimensions,
+    then zero_grad, backward and an optimiser step. On a tiny E_I and E_P
+    (tiny_config(), a batch of 4) with Adam (lr 1e-3) over E_I's parameters,
+    and E_P handed over in training mode (as a plain ``model.train()`` leaves
+    it), the check verifies: the losses of the first 3 steps equal the
+    reference step's; the loss falls below 0.08 within 25 steps (it starts
+    near 0.26); E_P's parameters and BatchNorm running statistics are
+    unchanged and got no gradient; E_I's weights moved.
+    """
+    exercise = "Exercise 2 (latent matching step)"
+    image_encoder, point_encoder, batch = _stage_two_setup()
+    reference_image, reference_point = copy.deepcopy(image_encoder), copy.deepcopy(point_encoder)
+    reference_optimizer = torch.optim.Adam(reference_image.parameters(), lr=OVERFIT_LR)
+    expected = [reference_step(reference_image, reference_point, batch, reference_optimizer) for _ in range(3)]
+
+    frozen_before = {name: value.clone() for name, value in point_encoder.state_dict().items()}
+    image_before = {name: value.clone() for name, value in image_encoder.state_dict().items()}
+    optimizer = torch.optim.Adam(image_encoder.parameters(), lr=OVERFIT_LR)
+    on_input = "tiny_config() encoders, a batch of 4 images (32x32) and clouds (1024 points), Adam lr 1e-3"
+    got = []
+    for index in range(OVERFIT_STEPS):
+        point_encoder.train()  # what model.train() does to every submodule at the start of an epoch
+        value = call_student(lambda: step(image_encoder, point_encoder, batch, optimizer), exercise,
+                             f"step {index + 1} on {on_input}", blocked=STAGE_FUNCTIONS)
+        got.append(_loss_value(value, exercise, f"step {index + 1} on {on_input}"))
+        state = point_encoder.state_dict()
+        changed = [name for name in frozen_before if not torch.equal(frozen_before[name], state[name])]
+        check_true(not changed, exercise,
+                   f"after step {index + 1} on {on_input}, these entries of the frozen E_P changed: {changed[:4]} "
+                   "(running_mean / running_var move when E_P runs in training mode: call point_encoder.eval() "
+                   "in the step, before computing z_P)")
+        if index == 0:
+            stale = [name for name, p in point_encoder.named_parameters() if p.grad is not None]
+            check_true(not stale, exercise, f"after step 1 on {on_input}, E_P's parameters {stale[:3]} have gradients: "
+                       "compute z_P under torch.no_grad() (E_P is frozen; only E_I learns)")
+            if abs(got[0] - expected[0]) > 1e-4 * max(1.0, abs(expected[0])):
+                fresh_image, fresh_point, _ = _stage_two_setup()
+                raise ExerciseError(
+                    f"{exercise}: on step 1 of {on_input}, expected the loss {expected[0]:.6f} (mean |z_I - z_P| over "
+                    f"the batch and the latent dimensions), got {got[0]:.6f}"
+                    + _first_loss_hint(got[0], fresh_image, fresh_point, batch))
+        elif index < 3 and abs(got[index] - expected[index]) > 1e-4 * max(1.0, abs(expected[index])):
+            hint = ""
+            if abs(got[index] - got[0]) < 1e-12:
+                hint = ": the loss did not change at all, so E_I did not learn: call optimizer.step() after backward()"
+            elif index >= 1:
+                hint = (": step 1 was right, so the update is wrong: call optimizer.zero_grad() before backward() "
+                        "(otherwise the gradients of all earlier steps add up), then optimizer.step() once")
+            raise ExerciseError(f"{exercise}: on step {index + 1} of {on_input}, expected the loss {expected[index]:.6f} "
+                                f"(the reference's steps 1-3: {[round(v, 6) for v in expected]}), got {got[index]:.6f}{hint}")
+    moved = [name for name in image_before if not torch.equal(image_before[name], image_encoder.state_dict()[name])]
+    check_true(len(moved) == len(image_before), exercise,
+               f"after {OVERFIT_STEPS} steps, only {len(moved)} of E_I's {len(image_before)} weights changed: "
+               "every parameter of E_I should learn")
+    best = min(got)
+    check_true(best < OVERFIT_BELOW, exercise,
+               f"overfitting one batch ({on_input}): expected the loss to fall below {OVERFIT_BELOW} within "
+               f"{OVERFIT_STEPS} steps (from {got[0]:.3f}; the reference gets to about 0.02), your lowest was {best:.4f}")
     passed(exercise)

@@ -1,14 +1,18 @@
 """Checks for the exercises of ``notebooks/05_pix3d_evaluation.ipynb``.
 
-- ``check_selection``       the paper's record filter (keep, or the reason to drop);
-- ``check_preprocess``      3D-LMNet's input image from a photo, its mask and
+- ``check_preprocess``  3D-LMNet's input image from a photo, its mask and
   its bbox: mask -> crop -> resize (longer side 93/128 of the size) -> centre pad;
-- ``check_category_means``  Table 4's per-category means and their mean.
+- ``check_table4``      Table 4 from scratch: the evaluation protocol for one
+  (prediction, ground truth) pair (``check_score_pair``: renormalise,
+  subsample, ICP or not, Chamfer and EMD x100) and the per-category table
+  (``check_category_means``: the mean of the category means).
 
 Each check calls the student's function on small fixed inputs, compares with
-``lmnet_lib.pix3d`` (``preprocess``, ``selection_reason``, ``category_means``)
-and raises ``ExerciseError`` with what was expected, on which input and what
-came back.
+``lmnet_lib.pix3d`` / ``lmnet_lib.metrics.evaluate`` (computed outside the
+guard) and with cases worked out by hand, and raises ``ExerciseError`` with
+what was expected, on which input and what came back. While the student's
+code runs, ``pix3d.preprocess``, ``metrics.evaluate``, ``pix3d.evaluate_pix3d``,
+``pix3d.category_means`` and ``conventions.score`` raise ``ExerciseError``.
 """
 
 from __future__ import annotations
@@ -20,11 +24,16 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from lmnet_lib import pix3d
+from lmnet_lib import conventions, metrics, pix3d
 from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_true, passed
+from lmnet_lib.geometry import normalize_unit_box, rotation_matrix
+
+PREPROCESS_FUNCTIONS = (pix3d.preprocess, pix3d._resized_shape)
+PROTOCOL_FUNCTIONS = (metrics.evaluate, metrics._evaluate_pair, pix3d.evaluate_pix3d, pix3d.category_means,
+                      conventions.score, conventions.prepare)
 
 # --------------------------------------------------------------------------- #
-# Exercise 2: preprocessing
+# Exercise 1: preprocessing
 # --------------------------------------------------------------------------- #
 
 # (image width, height, bbox, output size): a wide and a tall object, odd
@@ -119,18 +128,19 @@ def _diagnose_preprocess(got: np.ndarray, rgb, mask, bbox, size: int) -> str:
 
 
 def check_preprocess(preprocess_image) -> None:
-    """Exercise 2: ``preprocess_image(rgb, mask, bbox, size) -> (size, size, 3) uint8``.
+    """Exercise 1: ``preprocess_image(rgb, mask, bbox, size) -> (size, size, 3) uint8``.
 
     rgb (H, W, 3) uint8, mask (H, W) bool, bbox (x0, y0, x1, y1) with x1, y1
     exclusive. Compared pixel by pixel (up to 1 grey level) with
     ``lmnet_lib.pix3d.preprocess`` on random photos with elliptic masks: wide
     and tall crops, odd margins, sizes 37, 64 and 128.
     """
-    exercise = "Exercise 2 (preprocess)"
+    exercise = "Exercise 1 (preprocess)"
     for seed, (width, height, bbox, size) in enumerate(PREPROCESS_CASES):
         rgb, mask = _preprocess_input(width, height, bbox, seed)
         on_input = f"a {width}x{height} photo with bbox {list(bbox)} (crop {bbox[2] - bbox[0]}x{bbox[3] - bbox[1]}), size={size}"
-        got = call_student(lambda: preprocess_image(rgb.copy(), mask.copy(), tuple(bbox), size), exercise, on_input)
+        got = call_student(lambda: preprocess_image(rgb.copy(), mask.copy(), tuple(bbox), size), exercise, on_input,
+                           blocked=PREPROCESS_FUNCTIONS)
         got = np.asarray(got)
         check_true(got.shape == (size, size, 3), exercise,
                    f"on {on_input}, expected an image of shape ({size}, {size}, 3), got shape {got.shape}")
@@ -149,78 +159,7 @@ def check_preprocess(preprocess_image) -> None:
 
 
 # --------------------------------------------------------------------------- #
-# Exercise 1: the record filter
-# --------------------------------------------------------------------------- #
-
-def _raw_record(category: str, truncated: bool, occluded: bool, slightly_occluded: bool) -> dict:
-    """A complete, valid pix3d.json record (a chair of the synthetic set's kind)."""
-    return {
-        "img": f"img/{category}/0001.png", "category": category, "img_size": [400, 300],
-        "2d_keypoints": [[[100.0, 120.0], [-1.0, -1.0]]], "mask": f"mask/{category}/0001.png",
-        "img_source": "synthetic", "model": f"model/{category}/M/model.obj", "model_raw": None,
-        "model_source": "synthetic", "3d_keypoints": f"model/{category}/M/3d_keypoints.txt",
-        "voxel": f"model/{category}/M/voxel.mat", "rot_mat": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        "trans_mat": [0.0, 0.0, 2.5], "focal_length": 35.0, "cam_position": [0.0, 0.0, -2.5],
-        "inplane_rotation": 0.0, "truncated": truncated, "occluded": occluded,
-        "slightly_occluded": slightly_occluded, "bbox": [120, 60, 280, 250],
-    }
-
-
-SELECTION_CASES = (
-    ("chair", False, False, False),
-    ("sofa", False, False, False),
-    ("table", False, False, False),
-    ("bed", False, False, False),
-    ("desk", True, True, True),
-    ("chair", True, False, False),
-    ("sofa", False, True, False),
-    ("table", False, False, True),
-    ("chair", True, True, False),
-    ("sofa", False, True, True),
-    ("table", True, False, True),
-)
-
-
-def check_selection(selection) -> None:
-    """Exercise 1: ``selection(raw, categories) -> None`` (kept) or the reason (str) to drop it.
-
-    raw: one pix3d.json record (a dict). Compared with
-    ``lmnet_lib.pix3d.selection_reason`` on every combination of category and
-    flags: "category '<name>' not selected" first, then the first set flag
-    among truncated, occluded, slightly_occluded (in that order).
-    """
-    exercise = "Exercise 1 (selection)"
-    categories = pix3d.PAPER_CATEGORIES
-    for index, case in enumerate(SELECTION_CASES):
-        raw = _raw_record(*case)
-        category, truncated, occluded, slightly = case
-        on_input = (f"a {category!r} record with truncated={truncated}, occluded={occluded}, "
-                    f"slightly_occluded={slightly} and categories={categories}")
-        expected = pix3d.selection_reason(pix3d.parse_record(raw, index), categories)
-        try:
-            got = selection(dict(raw), categories)
-        except NotImplementedError:
-            raise
-        except Exception as error:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-        if got == expected:
-            continue
-        if expected is None:
-            raise ExerciseError(f"{exercise}: on {on_input}, the record should be kept (return None), you returned {got!r}")
-        if got is None:
-            raise ExerciseError(f"{exercise}: on {on_input}, the record should be dropped with reason {expected!r}, "
-                                "you kept it (returned None)")
-        hint = ""
-        if expected.startswith("category") and got in pix3d.FILTER_FLAGS:
-            hint = ": check the category first, then the flags"
-        elif got in pix3d.FILTER_FLAGS and expected in pix3d.FILTER_FLAGS:
-            hint = f": several flags are set; report the first of {pix3d.FILTER_FLAGS} that is true"
-        raise ExerciseError(f"{exercise}: on {on_input}, expected the reason {expected!r}, got {got!r}{hint}")
-    passed(exercise)
-
-
-# --------------------------------------------------------------------------- #
-# Exercise 3: the per-category table
+# Exercise 2: Table 4 from scratch
 # --------------------------------------------------------------------------- #
 
 def _rows() -> list:
@@ -235,18 +174,19 @@ def _rows() -> list:
     return [rows[i] for i in order]
 
 
-def check_category_means(category_table) -> None:
-    """Exercise 3: ``category_table(rows, categories) -> {cat: {"chamfer", "emd", "n"}, "mean": {...}}``.
+def check_category_means(category_table, exercise: str = "Exercise 2 (Table 4: category means)",
+                         announce: bool = True) -> None:
+    """Part 2 of exercise 2: ``category_table(rows, categories) -> {cat: {"chamfer", "emd", "n"}, "mean": {...}}``.
 
     rows: [{"category", "chamfer", "emd"}, ...]. Compared with
     ``lmnet_lib.pix3d.category_means``: each category's mean and count, and
     "mean" = the mean of the category means (not of all records).
     """
-    exercise = "Exercise 3 (category means)"
     rows = _rows()
     categories = pix3d.PAPER_CATEGORIES
     on_input = "8 records (5 chairs, 2 sofas, 1 table)"
-    got = call_student(lambda: category_table([dict(r) for r in rows], categories), exercise, on_input)
+    got = call_student(lambda: category_table([dict(r) for r in rows], categories), exercise, on_input,
+                       blocked=PROTOCOL_FUNCTIONS)
     expected = pix3d.category_means(rows, categories)
     for key in list(categories) + ["mean"]:
         check_true(isinstance(got, dict) and key in got, exercise, f"on {on_input}, expected a row {key!r} in the table, "
@@ -267,4 +207,117 @@ def check_category_means(category_table) -> None:
                         "means, so each category counts the same however many records it has")
             raise ExerciseError(f"{exercise}: on {on_input}, row {key!r}: expected {metric} = {want:.6f}, "
                                 f"got {value!r}{hint}")
-    passed(exercise)
+    if announce:
+        passed(exercise)
+
+
+# Worked out by hand (all on the x axis, already in the unit box): pred at -0.5, -0.1, 0.1, 0.5 and gt at
+# -0.5, -0.25, 0.25, 0.5. Each direction's nearest-neighbour distances are 0, 0.15, 0.15, 0 (mean 0.075), so
+# Chamfer = 100 (0.075 + 0.075) = 15; the sorted matching is the best bijection, EMD = 100 x 0.075 = 7.5.
+# ICP leaves this symmetric pair where it is.
+SCORE_GOLDEN = (np.array([[-0.5, 0, 0], [-0.1, 0, 0], [0.1, 0, 0], [0.5, 0, 0]]),
+                np.array([[-0.5, 0, 0], [-0.25, 0, 0], [0.25, 0, 0], [0.5, 0, 0]]), 4, 15.0, 7.5)
+
+
+def _protocol_pair(seed: int):
+    """A prediction-like pair: gt (256 points) and a turned, shifted, rescaled noisy copy with 300 points."""
+    rng = np.random.default_rng(seed)
+    gt = rng.normal(size=(256, 3)) * np.array([0.5, 0.3, 0.2])
+    extra = gt[rng.integers(0, 256, size=44)] + rng.normal(size=(44, 3)) * 0.05
+    pred = np.concatenate([gt, extra]) + rng.normal(size=(300, 3)) * 0.03
+    pred = (pred @ rotation_matrix("y", 8.0).T) * 1.7 + np.array([0.4, -0.2, 0.1])
+    return pred, gt
+
+
+def _score_variants(pred, gt, seed, align, n_points) -> dict:
+    """What typical mistakes give, for the hints."""
+    def finish(p, g, aligned_gt=False, squared=False, scale=100.0):
+        if align:
+            if aligned_gt:
+                g = metrics.icp(g, p)[0]
+            else:
+                p = metrics.icp(p, g)[0]
+        cd = metrics.chamfer_distance(p, g, squared=squared, reduction="mean")
+        return scale * float(cd), scale * float(metrics.emd(p, g))
+
+    def cut(cloud, rng):
+        return cloud[rng.permutation(len(cloud))[:n_points]] if len(cloud) > n_points else cloud
+
+    rng = np.random.default_rng([seed, 0])
+    p_norm, g_norm = normalize_unit_box(pred), normalize_unit_box(gt)
+    p_cut, g_cut = cut(p_norm, rng), cut(g_norm, rng)
+    rng = np.random.default_rng([seed, 0])
+    late_p, late_g = cut(pred, rng), cut(gt, rng)
+    return {
+        "your scores are not multiplied by 100 (the tables report x100)": finish(p_cut, g_cut, scale=1.0),
+        "you normalised after subsampling: renormalise the full clouds first, then cut the prediction to n_points":
+            finish(normalize_unit_box(late_p), normalize_unit_box(late_g)),
+        "your Chamfer uses squared distances; the tables use Euclidean ones (squared=False)":
+            finish(p_cut, g_cut, squared=True),
+        "your ICP moved the ground truth onto the prediction; the course moves the prediction onto the ground truth":
+            finish(p_cut, g_cut, aligned_gt=True),
+        "you did not renormalise the clouds (bounding box centred, longest side 1)": finish(late_p, late_g),
+    }
+
+
+def check_score_pair(score_pair, exercise: str = "Exercise 2 (Table 4: score one pair)", announce: bool = True) -> None:
+    """Part 1 of exercise 2: ``score_pair(pred, gt, rng, align=True, n_points=1024) -> (chamfer, emd)``.
+
+    The protocol of ``lmnet_lib.metrics.evaluate`` for one pair: renormalise
+    both clouds (bounding box centred, longest side 1), cut each cloud larger
+    than n_points to n_points with ``cloud[rng.permutation(len(cloud))[:n_points]]``
+    (the prediction first), ICP the prediction onto the ground truth if
+    ``align``, then the tables' Chamfer (Euclidean, mean per direction,
+    summed) and the exact EMD, both x100. Checked on a pair worked out by
+    hand (Chamfer 15, EMD 7.5) and on prediction-like pairs against
+    ``evaluate`` with and without ICP (3D-LMNet's protocol and Pix3D's own).
+    """
+    pred, gt, n, chamfer, earth = SCORE_GOLDEN
+    for align in (True, False):
+        on_input = f"pred x = [-0.5, -0.1, 0.1, 0.5], gt x = [-0.5, -0.25, 0.25, 0.5], n_points=4, align={align}"
+        got = call_student(lambda: score_pair(pred.copy(), gt.copy(), np.random.default_rng(0), align=align,
+                                              n_points=n), exercise, on_input, blocked=PROTOCOL_FUNCTIONS)
+        values = _pair(got, exercise, on_input)
+        if not (math.isclose(values[0], chamfer, rel_tol=1e-6) and math.isclose(values[1], earth, rel_tol=1e-6)):
+            hint = ""
+            if math.isclose(values[0], chamfer / 100, rel_tol=1e-6):
+                hint = "; the tables report x100"
+            elif math.isclose(values[0], 100 * 0.0225, rel_tol=1e-6):
+                hint = "; 2.25 is the Chamfer of squared distances: take Euclidean ones"
+            raise ExerciseError(f"{exercise}: on {on_input}, expected (Chamfer, EMD) = ({chamfer}, {earth}): every "
+                                f"nearest-neighbour distance is 0 or 0.15, got ({values[0]:.6g}, {values[1]:.6g}){hint}")
+    for seed, align in ((0, True), (1, False)):
+        pred, gt = _protocol_pair(seed)
+        on_input = (f"a prediction of 300 points and a ground truth of 256 (seed {seed}), rng = "
+                    f"np.random.default_rng([{seed}, 0]), align={align}, n_points=256")
+        got = call_student(lambda: score_pair(pred.copy(), gt.copy(), np.random.default_rng([seed, 0]), align=align,
+                                              n_points=256), exercise, on_input, blocked=PROTOCOL_FUNCTIONS)
+        values = _pair(got, exercise, on_input)
+        expected = metrics.evaluate([pred], [gt], n_points=256, align=align, seed=seed, workers=1)
+        want = (float(expected["chamfer"][0]), float(expected["emd"][0]))
+        if not all(math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-9) for a, b in zip(values, want)):
+            hint = ""
+            for text, variant in _score_variants(pred, gt, seed, align, 256).items():
+                if all(math.isclose(a, b, rel_tol=1e-6) for a, b in zip(values, variant)):
+                    hint = f": {text}"
+                    break
+            raise ExerciseError(f"{exercise}: on {on_input}, expected (Chamfer, EMD) = ({want[0]:.4f}, {want[1]:.4f}) "
+                                f"x100, got ({values[0]:.4f}, {values[1]:.4f}){hint}")
+    if announce:
+        passed(exercise)
+
+
+def _pair(got, exercise: str, on_input: str) -> tuple:
+    check_true(isinstance(got, (tuple, list)) and len(got) == 2, exercise,
+               f"on {on_input}, expected a pair (chamfer, emd), got {type(got).__name__}")
+    try:
+        return tuple(float(np.asarray(v.detach() if hasattr(v, "detach") else v)) for v in got)
+    except (TypeError, ValueError):
+        raise ExerciseError(f"{exercise}: on {on_input}, expected two numbers, got {got!r}") from None
+
+
+def check_table4(score_pair, category_table) -> None:
+    """Exercise 2: Table 4 from scratch: ``check_score_pair`` then ``check_category_means``."""
+    check_score_pair(score_pair, announce=False)
+    check_category_means(category_table, announce=False)
+    passed("Exercise 2 (Table 4)")

@@ -2,11 +2,15 @@
 
 - ``check_sample_triangle``  uniform points inside one triangle (barycentric
   coordinates with the reflection trick);
-- ``check_farthest_point_sample``  greedy farthest point sampling in numpy;
-- ``check_camera_position``  the 3D-R2N2 camera centre.
+- ``check_farthest_point_sample``  greedy farthest point sampling in numpy.
 
 Each check calls the student's function on small fixed inputs and raises
 ``ExerciseError`` with what was expected, on which input and what came back.
+While the student's function runs, the library's samplers
+(``geometry.sample_surface``, ``geometry.farthest_point_sample[_numpy]`` and
+fpsample's functions) raise ``ExerciseError``: the check cannot be passed by
+calling them. Expected FPS orders come from the library (outside the guard)
+and from a case worked out by hand (``FPS_GOLDEN``).
 """
 
 from __future__ import annotations
@@ -14,9 +18,25 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
-from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_array_close, check_true, passed
+from lmnet_lib import geometry
+from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_true, passed
 from lmnet_lib.geometry import farthest_point_sample_numpy
-from lmnet_lib.render import camera_position
+
+try:  # the C++ FPS the library wraps: unavailable too while the student's function runs
+    import fpsample as _fpsample
+except ImportError:  # pragma: no cover - fpsample is a course requirement
+    _fpsample = None
+
+SAMPLERS = (geometry.sample_surface,)
+FPS_FUNCTIONS = (geometry.farthest_point_sample_numpy, geometry.farthest_point_sample) + tuple(
+    getattr(_fpsample, name, None) for name in ("fps_sampling", "fps_npdu_sampling", "fps_npdu_kdtree_sampling",
+                                                "bucket_fps_kdtree_sampling", "bucket_fps_kdline_sampling")
+    if _fpsample is not None)
+
+# Worked out by hand: five points on the x axis at 0, 1, 2.5, 4 and 10, FPS from index 0.
+# Step 1: the farthest from 0 is 10 (index 4). Step 2: distances to {0, 10} are 1, 2.5, 4 -> index 3.
+# Step 3: distances to {0, 4, 10} are 1 and 1.5 -> index 2. Step 4: index 1.
+FPS_GOLDEN = (np.array([[0.0, 0, 0], [1.0, 0, 0], [2.5, 0, 0], [4.0, 0, 0], [10.0, 0, 0]]), 5, 0, [0, 4, 3, 2, 1])
 
 # A skewed triangle in 3-D, so that a solution that only works in the plane or
 # for a right triangle fails.
@@ -64,16 +84,8 @@ def sub_triangle_counts(u: np.ndarray, v: np.ndarray, m: int = SUBDIVISIONS) -> 
 
 
 def _call_points(sample_triangle, a, b, c, n, seed, exercise):
-    try:
-        points = sample_triangle(a.copy(), b.copy(), c.copy(), n, seed)
-    except NotImplementedError:
-        raise
-    except Exception as error:
-        raise ExerciseError(
-            f"{exercise}: sample_triangle(a, b, c, n={n}, seed={seed}) raised {type(error).__name__}: {error}"
-        ) from error
-    if points is None:
-        raise ExerciseError(f"{exercise}: sample_triangle(a, b, c, n={n}, seed={seed}) returned None (forgot `return`?)")
+    points = call_student(lambda: sample_triangle(a.copy(), b.copy(), c.copy(), n, seed), exercise,
+                          f"sample_triangle(a, b, c, n={n}, seed={seed})", blocked=SAMPLERS)
     points = np.asarray(points, dtype=np.float64)
     check_true(points.shape == (n, 3), exercise,
                f"sample_triangle(a, b, c, n={n}, seed={seed}): expected an array of shape ({n}, 3), got shape {points.shape}")
@@ -141,15 +153,27 @@ def _fps_cloud(seed: int, n: int) -> np.ndarray:
 def check_farthest_point_sample(farthest_point_sample) -> None:
     """Exercise 2: ``farthest_point_sample(points, k, start) -> (k,) int indices``.
 
-    Compared with ``lmnet_lib.geometry.farthest_point_sample_numpy`` from the
-    same start on fixed clouds: the indices must agree in order (FPS is
+    First a case worked out by hand (five points on a line), then fixed
+    random clouds compared with ``lmnet_lib.geometry.farthest_point_sample_numpy``
+    from the same start: the indices must agree in order (FPS is
     deterministic once the start is fixed, and the test clouds have no ties).
+    The library's FPS functions are unavailable while yours runs.
     """
     exercise = "Exercise 2 (farthest_point_sample)"
+    line, k, start, order = FPS_GOLDEN
+    on_input = "the points x = 0, 1, 2.5, 4, 10 on a line, k=5, start=0"
+    got = np.asarray(call_student(lambda: farthest_point_sample(line.copy(), k, start), exercise, on_input,
+                                  blocked=FPS_FUNCTIONS))
+    if got.shape != (k,) or [int(i) for i in got] != order:
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected the indices {order} (10 is farthest from 0; then 4 is farthest "
+            f"from both 0 and 10; then 2.5; then 1), got {got.tolist()}"
+        )
     for seed, n, k, start in ((0, 300, 24, 0), (1, 500, 64, 137), (2, 50, 50, 49)):
         points = _fps_cloud(seed, n)
         on_input = f"a {n}-point cloud (seed {seed}), k={k}, start={start}"
-        got = call_student(lambda: farthest_point_sample(points.copy(), k, start), exercise, on_input)
+        got = call_student(lambda: farthest_point_sample(points.copy(), k, start), exercise, on_input,
+                           blocked=FPS_FUNCTIONS)
         got = np.asarray(got)
         expected = farthest_point_sample_numpy(points, k, start)
         check_true(got.shape == expected.shape, exercise,
@@ -174,25 +198,4 @@ def check_farthest_point_sample(farthest_point_sample) -> None:
                 f"(distance {distance[got[i]]:.4f}). Each step takes the argmax over points of the distance to the "
                 "NEAREST chosen point (a running minimum), not to the last one or to the sum"
             )
-    passed(exercise)  # prints "<exercise>: all checks passed"
-
-
-def check_camera_position(camera) -> None:
-    """Exercise 3: ``camera(azimuth, elevation, distance_ratio) -> (3,)`` in degrees.
-
-    Compared with ``lmnet_lib.render.camera_position`` on a few views.
-    """
-    exercise = "Exercise 3 (camera position)"
-    for azimuth, elevation, ratio in ((0.0, 0.0, 1.0), (90.0, 0.0, 1.0), (180.0, 27.5, 0.8), (312.4, 25.3, 0.65)):
-        on_input = f"azimuth={azimuth}, elevation={elevation}, distance_ratio={ratio}"
-        try:
-            got = camera(azimuth, elevation, ratio)
-        except NotImplementedError:
-            raise
-        except Exception as error:
-            raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-        expected = camera_position(azimuth, elevation, ratio)
-        if got is not None and np.shape(got) == (3,) and np.allclose(np.asarray(got, dtype=float) * 1.75, expected, atol=1e-9):
-            raise ExerciseError(f"{exercise}: on {on_input}, your camera is 1.75 times too close: d = 1.75 x distance_ratio")
-        check_array_close(got, expected, exercise, on_input, rtol=1e-7, atol=1e-9)
     passed(exercise)  # prints "<exercise>: all checks passed"
