@@ -178,6 +178,8 @@ STAGES = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
 
 
 LR_SCHEDULES = ("constant", "cosine")
+PRECISIONS = ("float32", "bfloat16", "auto")
+CHECKPOINT_SELECTIONS = ("best_val_chamfer", "last")
 
 
 @dataclass(frozen=True)
@@ -198,6 +200,13 @@ class TrainConfig:
     stop_after_steps: stop once this many steps are done in total (simulates an
       interruption; the checkpoint written then resumes exactly).
     num_workers: DataLoader workers (0 = load in the training process).
+    precision: the image encoder's arithmetic while training: "float32",
+      "bfloat16" (autocast; the weights and the optimiser stay float32), or
+      "auto": bfloat16 where the hardware does it natively (a CUDA GPU with
+      bf16, a CPU with AMX or AVX512-BF16), float32 elsewhere, where
+      emulated bf16 would be slower. Evaluation always runs in float32.
+    select_checkpoint: which epoch best.pt keeps: "best_val_chamfer" (the
+      released code) or "last".
     background: RGB the transparent renderings are composited onto: black,
       ``lmnet_lib.data.BACKGROUND``, the background of every test set too.
     """
@@ -221,6 +230,8 @@ class TrainConfig:
     stop_after_steps: int | None = None
     num_workers: int = 0
     background: tuple = (0, 0, 0)
+    precision: str = "float32"
+    select_checkpoint: str = "best_val_chamfer"
 
     def __post_init__(self):
         # Real, finite numbers: nan or inf would only show up as a broken run.
@@ -233,6 +244,10 @@ class TrainConfig:
                 raise ValueError(f"{key}: expected {expected}, got {value!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision: expected one of {PRECISIONS}, got {self.precision!r}")
+        if self.select_checkpoint not in CHECKPOINT_SELECTIONS:
+            raise ValueError(f"select_checkpoint: expected one of {CHECKPOINT_SELECTIONS}, got {self.select_checkpoint!r}")
         for key, low in (("batch_size", 1), ("epochs", 1), ("seed", 0), ("checkpoint_every", 0), ("num_workers", 0)):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -303,32 +318,36 @@ def reference_train_config(stage: str) -> TrainConfig:
 
 
 def course_train_config(stage: str) -> TrainConfig:
-    """Settings that fit a course-scale stage into a few minutes on 2 cores.
+    """Settings that fit the whole course-scale reproduction into ten minutes on 2 cores.
 
-    Sized for the ``small`` synthetic preset (560 training models x 24 views =
-    13,440 images: 420 steps of 32 per epoch of an image stage, about 0.17 s
-    per step on 2 idle cores plus image decoding, so 2.5-3 minutes per image
-    stage, under 2 minutes for the AE and about 5 for each plm variant).
-    A 10x larger learning rate for the image stages (5e-4 instead of 5e-5)
-    and few epochs: the synthetic dataset is small and we see it only a few times,
-    so the paper's slow, 50-epoch schedule would leave the image encoder far
-    from converged. The AE keeps the paper's 5e-4 but runs more epochs
-    because one epoch is only one view per model (a handful of batches).
+    Sized for the ``small`` synthetic preset (560 training models x 24 views
+    = 13,440 images: 420 steps of 32 per epoch of an image stage). A 10x
+    larger learning rate than the paper's for the image stages (5e-4 instead
+    of 5e-5) and few epochs: the synthetic dataset is small and we see it
+    only a few times, so the paper's slow, 50-epoch schedule would leave the
+    image encoder far from converged. The AE keeps the paper's 5e-4 but runs
+    more epochs, because one epoch is only one view per model (17 batches).
 
-    The four Table 1 image stages anneal that large rate (``lr_schedule=
-    "cosine"``): at a constant 5e-4 their last steps still jump around the
-    minimum, most of all LM-L1, whose gradient does not shrink near it (the
-    sign of each error). On the small preset, LM-L1 scored CD 8.28 / EMD 14.60
-    at a constant 5e-4, 8.17 / 14.10 at a constant 2e-4 and 8.00 / 14.15 with
-    the cosine schedule from 5e-4.
+    The AE and the four Table 1 image stages anneal their rate
+    (``lr_schedule="cosine"``): at a constant rate their last steps still
+    jump around the minimum, most of all LM-L1, whose gradient does not
+    shrink near it (the sign of each error), and the AE, which otherwise
+    ended no better than the end-to-end baseline's decoder.
+
+    The image stages train the image encoder in bfloat16 where the hardware
+    does it natively (``precision="auto"``): about twice as fast on a CPU
+    with AMX, the same validation Chamfer to 0.03 on LM-L1.
     """
     check_stage(stage)
     if stage == "ae":
-        return TrainConfig(lr=5e-4, epochs=25, train_views=(0,), val_views=(0,))
+        return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=20, train_views=(0,), val_views=(0,))
     if stage == "plm":
         # Chairs only: 1/7 of the data (60 steps per epoch). sigma learns its
         # dependence on the view much more slowly than mu learns the shape:
-        # after 6 epochs it was still nearly flat over azimuth (back / front
-        # sample spread 1.2x), after 20 it peaks at phi_o (3.6x).
-        return TrainConfig(lr=5e-4, epochs=20, categories=("chair",))
-    return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=2)
+        # after 6 epochs it is still nearly flat over azimuth, after 20 it
+        # peaks at phi_o. The validation Chamfer (of z = mu) does not see
+        # sigma and was best at epoch 5, when sigma was still flat (back /
+        # front sample spread 1.01 against 3.26 at epoch 20), so the plm
+        # variants keep their last epoch, both alike.
+        return TrainConfig(lr=5e-4, epochs=20, categories=("chair",), precision="auto", select_checkpoint="last")
+    return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=2, precision="auto")

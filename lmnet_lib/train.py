@@ -128,7 +128,7 @@ class StageModel(nn.Module):
             getattr(self, name).load_state_dict(part)
 
     def forward(self, batch: dict, generator: torch.Generator | None = None, sample: bool = True,
-                decode: bool = True) -> dict:
+                decode: bool = True, image_dtype: torch.dtype | None = None) -> dict:
         """Run the stage's networks on a batch.
 
         batch: {"image": (B, 3, H, W), "points": (B, N, 3), optionally
@@ -136,15 +136,23 @@ class StageModel(nn.Module):
         Returns {"points": (B, N, 3) prediction (unless ``decode=False``),
         "z": (B, k) predicted latent, and for plm "mu", "sigma" (B, k)}; z_P
         is added as "z_points" for the latent stages. ``sample=False`` uses
-        z = mu for plm.
+        z = mu for plm. ``image_dtype``: run the image encoder under autocast
+        in that dtype (bfloat16 while training, see TrainConfig.precision);
+        its outputs come back as float32.
         """
         out = {}
         if self.stage == "ae":
             z = self.point_encoder(batch["points"])
-        elif self.stage == "plm":
-            z, out["mu"], out["sigma"] = self.image_encoder(batch["image"], generator=generator, sample=sample)
         else:
-            z = self.image_encoder(batch["image"])
+            images = batch["image"]
+            with torch.autocast(images.device.type, dtype=image_dtype or torch.bfloat16, enabled=image_dtype is not None):
+                if self.stage == "plm":
+                    z, mu, sigma = self.image_encoder(images, generator=generator, sample=sample)
+                else:
+                    z = self.image_encoder(images)
+            if self.stage == "plm":
+                out["mu"], out["sigma"] = mu.float(), sigma.float()
+            z = z.float()
         out["z"] = z
         if decode:
             out["points"] = self.decoder(z)
@@ -447,6 +455,18 @@ def train_stage(
             torch.distributed.destroy_process_group()
 
 
+def training_dtype(train_config: TrainConfig, device: torch.device):
+    """The image encoder's autocast dtype while training (None: float32); see TrainConfig.precision."""
+    if train_config.precision == "float32":
+        return None
+    if train_config.precision == "bfloat16":
+        return torch.bfloat16
+    if device.type == "cuda":
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else None
+    native = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    return torch.bfloat16 if native else None
+
+
 def learning_rate(train_config: TrainConfig, step: int, total_steps: int) -> float:
     """The learning rate of step ``step`` (0-based) of a run of ``total_steps``.
 
@@ -561,6 +581,7 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
 
     started = time.perf_counter()
     stopped = False
+    image_dtype = training_dtype(train_cfg, device)
 
     def batches_of(epoch):
         batches = epoch_batches(len(train_set), train_cfg.batch_size, train_cfg.seed, epoch, rank, world_size)
@@ -579,7 +600,7 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
             if z_table is not None:
                 batch["z_points"] = z_table[batch["model_index"].to(device)]
             batch = _to_device(batch, device)
-            out = ddp_model(batch, generator=generator, decode=stage in DECODED_LOSS)
+            out = ddp_model(batch, generator=generator, decode=stage in DECODED_LOSS, image_dtype=image_dtype)
             if "points" in out and not torch.isfinite(out["points"]).all():  # before the Chamfer refuses it
                 raise FloatingPointError(f"{stage}: the loss became nan at step {global_step} (non-finite prediction)")
             loss = stage_loss(stage, out, batch, train_cfg)
@@ -614,7 +635,8 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
             history["train_loss"].append(epoch_loss_sum / max(epoch_loss_count, 1))
             history["val_chamfer"].append(val_chamfer)
             history["steps"] = global_step
-            improved = history["best_val_chamfer"] is None or val_chamfer < history["best_val_chamfer"]
+            improved = (train_cfg.select_checkpoint == "last" or history["best_val_chamfer"] is None
+                        or val_chamfer < history["best_val_chamfer"])
             if improved:
                 history["best_epoch"], history["best_val_chamfer"] = epoch + 1, val_chamfer
             epoch_loss_sum, epoch_loss_count = 0.0, 0

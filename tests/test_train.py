@@ -209,3 +209,34 @@ def test_reference_settings_are_the_released_codes():
     assert reference_train_config("ae").epochs == 500 and reference_train_config("ae").lr == 5e-4
     assert reference_train_config("lm-l1").epochs == 50 and reference_train_config("lm-l1").lr == 5e-5
     assert reference_train_config("lm-l1").val_max_items is None  # the released validation uses the whole split
+
+
+def test_precision_and_checkpoint_selection_settings():
+    """bfloat16 only where the hardware does it natively ("auto"), float32 on request;
+    the plm variants keep their last epoch, the others their best validation Chamfer."""
+    from lmnet_lib.train import training_dtype
+
+    cpu = torch.device("cpu")
+    assert training_dtype(TrainConfig(precision="float32"), cpu) is None
+    assert training_dtype(TrainConfig(precision="bfloat16"), cpu) is torch.bfloat16
+    native = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    assert training_dtype(TrainConfig(precision="auto"), cpu) is (torch.bfloat16 if native else None)
+    with pytest.raises(ValueError, match="precision: expected one of"):
+        TrainConfig(precision="half")
+    with pytest.raises(ValueError, match="select_checkpoint: expected one of"):
+        TrainConfig(select_checkpoint="best")
+    assert course_train_config("plm").select_checkpoint == "last"
+    assert course_train_config("lm-l1").select_checkpoint == "best_val_chamfer"
+    # Under autocast the image encoder's outputs still come back as float32.
+    model = StageModel("plm", tiny_config()).train()
+    batch = {"image": torch.rand(2, 3, 32, 32), "points": torch.rand(2, 1024, 3)}
+    out = model(batch, generator=torch.Generator().manual_seed(0), image_dtype=torch.bfloat16)
+    assert out["z"].dtype == out["mu"].dtype == out["sigma"].dtype == out["points"].dtype == torch.float32
+
+
+def test_last_epoch_selection_keeps_the_last_epoch(tiny_dataset, tmp_path):
+    config = TrainConfig(lr=1e-3, epochs=2, batch_size=4, steps_per_epoch=2, categories=("chair",),
+                         select_checkpoint="last")
+    history = train_stage("baseline", tiny_dataset, tmp_path, tiny_config(), config, device="cpu", progress=False)
+    assert history["best_epoch"] == 2
+    assert load_checkpoint(tmp_path / "baseline" / "best.pt")["epoch"] == 2
