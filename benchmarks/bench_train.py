@@ -6,7 +6,7 @@ Random inputs (images in [0, 1], Gaussian clouds), batch 32, one warm-up step
 and then the mean of ``--steps`` timed steps (forward, loss, backward, Adam).
 Also times the paper-size AE step with a torch.cdist Chamfer (all pairwise
 distances, then min; the ``brute`` backend) next to ours (k-d tree nearest
-neighbours, then distances recomputed for autograd). FACTS.md measured 4.5 s
+neighbours, then distances recomputed for autograd). The cdist step measured 4.5 s
 for the cdist version of that step on 2 cores; the target for ours is < 2 s.
 """
 
@@ -86,7 +86,7 @@ def main(argv=None):
     ours = results["ae"]["paper"]
     cdist = seconds_per_step("ae", configs["paper"], args.batch_size, args.steps, loss_fn=cdist_chamfer_loss)
     print(f"\npaper-size AE step: ours (k-d tree Chamfer) {ours:.3f} s, torch.cdist Chamfer {cdist:.3f} s, "
-          f"ratio cdist/ours {cdist / ours:.1f}x (target: ours < 2 s; FACTS.md: cdist step 4.5 s)")
+          f"ratio cdist/ours {cdist / ours:.1f}x (target: ours < 2 s; the cdist step took 4.5 s on this kind of machine)")
 
 
 if __name__ == "__main__":

@@ -300,7 +300,7 @@ def check_stage(stage: str) -> None:
 
 
 def reference_train_config(stage: str) -> TrainConfig:
-    """The released code's settings (FACTS.md section 2 and 3).
+    """The released code's settings (val-iisc/3d-lmnet: train_ae.py, train_lm.py, train_plm.py).
 
     AE: Adam lr 5e-4, batch 32, 500 epochs (the default of the released
     ``train_ae.py``, which its shell script does not override; the paper does

@@ -152,7 +152,7 @@ def farthest_point_sample(points, k: int, seed: int, method: str = "bucket") -> 
 def normalize_unit_box(points):
     """Centre the axis-aligned bounding box at the origin, scale its longest side to 1.
 
-    This is the evaluation's renormalisation (FACTS.md section 1), applied to
+    This is the evaluation's renormalisation (the released metrics.py), applied to
     each cloud independently. points: (N, 3) or (B, N, 3), numpy or torch;
     returns the same type and shape. A cloud whose box has no extent (all
     points equal) cannot be scaled and raises ValueError.

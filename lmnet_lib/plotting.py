@@ -3,8 +3,9 @@
 Point clouds are in ShapeNet's frame (Y up). matplotlib's 3-D axes put Z up,
 so we plot (x, -z, y), a proper rotation (a plain swap to (x, z, y) would
 mirror the picture): the object stands upright on the page. The viewing
-azimuth passed here follows the course's camera convention (FACTS.md section
-4: the camera at azimuth phi sits at (cos phi, ., sin phi) in x-z), so a cloud
+azimuth passed here follows the course's camera convention (the 3D-R2N2
+renderings', ``lmnet_lib.render.camera_position``: the camera at azimuth phi
+sits at (cos phi, ., sin phi) in x-z), so a cloud
 drawn at azimuth 180 is seen from the same side as the 180-degree rendering.
 
 ``show_3d`` gives a view a student can rotate with the mouse in JupyterLab
