@@ -256,6 +256,15 @@ KERNEL_IDLE_JS = """
 const s = document.querySelector('.jp-Notebook-ExecutionIndicator');
 return s !== null && s.getAttribute('data-status') === 'idle';
 """
+# A modal JupyterLab dialog (e.g. "Select Kernel", which a fresh install can show
+# even for a notebook with a kernelspec): press its default button, return its text.
+ACCEPT_DIALOG_JS = """
+const d = document.querySelector('.jp-Dialog');
+if (!d) return null;
+const button = d.querySelector('.jp-Dialog-button.jp-mod-accept') || d.querySelector('.jp-Dialog-button');
+if (button) button.click();
+return d.innerText;
+"""
 # The first cell's prompt: "[ ]:" until it runs, then "[*]:" and "[1]:".
 FIRST_PROMPT_JS = "const p = document.querySelector('.jp-CodeCell .jp-InputPrompt'); return p ? p.innerText : '';"
 
@@ -267,23 +276,26 @@ def run_first_cell(driver, remaining) -> None:
     is connected to it, and a Shift+Enter then only moves to the next cell; so
     press it again (on the first cell) until the prompt shows it ran.
     """
-    from selenium.common.exceptions import StaleElementReferenceException, TimeoutException
+    from selenium.common.exceptions import (ElementClickInterceptedException, StaleElementReferenceException,
+                                            TimeoutException)
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
     from selenium.webdriver.support import expected_conditions as EC
     from selenium.webdriver.support.ui import WebDriverWait
 
     while True:
+        driver.execute_script(ACCEPT_DIALOG_JS)
         WebDriverWait(driver, remaining()).until(lambda d: d.execute_script(KERNEL_IDLE_JS))
         try:
             editor = WebDriverWait(driver, remaining()).until(
                 EC.element_to_be_clickable((By.CSS_SELECTOR, ".jp-CodeCell .cm-content")))
             editor.click()
             editor.send_keys(Keys.SHIFT, Keys.ENTER)
-        except StaleElementReferenceException:
+        except (StaleElementReferenceException, ElementClickInterceptedException):
             if remaining() <= 1.0:
                 raise
-            continue  # the notebook re-rendered under us: find the cell again
+            time.sleep(0.5)
+            continue  # the notebook re-rendered under us, or a dialog came up: again
         try:
             WebDriverWait(driver, min(10.0, remaining())).until(
                 lambda d: any(ch in d.execute_script(FIRST_PROMPT_JS) for ch in "*0123456789"))
