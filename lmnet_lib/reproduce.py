@@ -603,7 +603,7 @@ def results_markdown(results: dict) -> str:
                   f"(back: within 30 deg of phi_o, front: within 30 deg of the opposite view; Variant I: "
                   f"{_fmt(diversity['back_front_spread_ratio_variant1'])}).", ""]
         if coverage:
-            lines += [f"Hidden-attribute coverage: {coverage['images']} images of {coverage['models']} val chairs whose "
+            lines += [f"Hidden-attribute coverage: {int(coverage['images'])} images of {int(coverage['models'])} val chairs whose "
                       f"{' or '.join(coverage['attributes'])} is hidden from behind; the share of the alternatives (the same chair "
                       f"with each value of the hidden attribute) that some of the K samples is nearest to. One answer gives "
                       f"{coverage['single_answer']:.2f}.", "",
