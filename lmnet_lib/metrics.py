@@ -470,6 +470,16 @@ def _evaluate_pair(pred: np.ndarray, gt: np.ndarray, n_points: int, align: bool,
     return 100.0 * float(chamfer), 100.0 * float(earth)
 
 
+def table_chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """The tables' Chamfer without ICP: (P, N, 3), (P, M, 3) -> (P,) x100.
+
+    Both clouds box-normalised, Euclidean nearest-neighbour distances, mean
+    per direction, the two directions summed (``evaluate`` adds the
+    subsampling and ICP).
+    """
+    return chamfer_distance(normalize_unit_box(a), normalize_unit_box(b), squared=False, reduction="mean") * 100
+
+
 def evaluate(pred, gt, n_points: int = 1024, align: bool = True, seed: int = 0,
              emd_method: str = "exact", workers: int = 2) -> dict:
     """The paper's evaluation protocol for P (prediction, ground truth) pairs.

@@ -58,9 +58,9 @@ import torch
 
 from .config import ModelConfig, course_config, course_train_config, tiny_config
 from .fileio import write_text_atomic
-from .geometry import ground_truth_clouds, normalize_unit_box
+from .geometry import ground_truth_clouds
 from .losses import azimuth_difference, target_sigma
-from .metrics import chamfer_distance, evaluate
+from .metrics import evaluate, table_chamfer
 from .train import load_model, run_name, train_stage
 
 TABLE1_STAGES = {"AE": "ae", "Baseline": "baseline", "LM-Chamfer": "lm-chamfer", "LM-L2": "lm-l2", "LM-L1": "lm-l1"}
@@ -220,16 +220,6 @@ def predict_split(model, dataset, indices, n_samples: int = 0, seed: int = 0) ->
                 parts["samples"].append(torch.stack(draws[1:], dim=1))
     result = {key: torch.cat(value) if value and isinstance(value[0], torch.Tensor) else value for key, value in parts.items()}
     return result
-
-
-def table_chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """The tables' Chamfer without ICP: (P, N, 3), (P, M, 3) -> (P,) x100.
-
-    Both clouds box-normalised, Euclidean nearest-neighbour distances, mean
-    per direction, the two directions summed (``metrics.evaluate`` adds the
-    subsampling and ICP).
-    """
-    return chamfer_distance(normalize_unit_box(a), normalize_unit_box(b), squared=False, reduction="mean") * 100
 
 
 def mean_pairwise_chamfer(samples: torch.Tensor) -> np.ndarray:

@@ -57,8 +57,7 @@ from torch import nn
 from . import losses
 from .config import STAGES, ModelConfig, TrainConfig, check_stage, course_train_config, model_config, reference_train_config
 from .fileio import atomic_open, write_text_atomic
-from .geometry import normalize_unit_box
-from .metrics import chamfer_distance
+from .metrics import table_chamfer
 from .models import ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder
 
 IMAGE_STAGES = ("baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
@@ -294,9 +293,8 @@ def validate(model: StageModel, dataset, device, batch_size: int = 32, max_items
     total, count = 0.0, 0
     for batch in iterate_batches(dataset, batches):
         batch = _to_device(batch, device)
-        pred = model(batch, sample=False)["points"]
-        distance = chamfer_distance(normalize_unit_box(pred), normalize_unit_box(batch["points"]), squared=False, reduction="mean")
-        total += float(distance.sum()) * 100
+        distance = table_chamfer(model(batch, sample=False)["points"], batch["points"])
+        total += float(distance.sum())
         count += distance.shape[0]
     return total / max(count, 1)
 
