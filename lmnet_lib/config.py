@@ -191,11 +191,16 @@ class TrainConfig:
       falls from lr to 0 along half a cosine over all the steps of the run.
     lambda_div: lambda, weight of the diversity loss (plm; 0 = Variant I).
     eta, delta, phi_o: the diversity loss (radians); wrap: wrapped azimuth difference.
+    sigma_init: plm starts with sigma about this for every image (the logvar
+      head's bias); None: eta, the largest sigma the diversity loss asks for.
     categories: category names, None = all in the dataset.
     train_views / val_views: view indices used per model (None = all 24); the
       ae stage only needs the clouds, so it uses one view per model.
     steps_per_epoch: cap on the batches of one epoch (None = the whole split).
     val_max_items: cap on validation items (None = the whole split).
+    val_every: validate after every this many epochs, and after the last one;
+      the other epochs record a validation Chamfer of None. Only with
+      select_checkpoint="last", which does not need a score every epoch.
     checkpoint_every: also write last.pt every this many steps (0 = per epoch only).
     stop_after_steps: stop once this many steps are done in total (simulates an
       interruption; the checkpoint written then resumes exactly).
@@ -221,11 +226,13 @@ class TrainConfig:
     delta: float = math.radians(20.0)
     phi_o: float = math.pi
     wrap: bool = True
+    sigma_init: float | None = None
     categories: tuple | None = None
     train_views: tuple | None = None
     val_views: tuple | None = None
     steps_per_epoch: int | None = None
     val_max_items: int | None = None
+    val_every: int = 1
     checkpoint_every: int = 0
     stop_after_steps: int | None = None
     num_workers: int = 0
@@ -242,13 +249,20 @@ class TrainConfig:
             if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
                     or (low is not None and value < low) or (key == "lr" and value <= 0)):
                 raise ValueError(f"{key}: expected {expected}, got {value!r}")
+        if self.sigma_init is not None and (isinstance(self.sigma_init, bool) or not isinstance(self.sigma_init, (int, float))
+                                            or not math.isfinite(self.sigma_init) or self.sigma_init <= 0):
+            raise ValueError(f"sigma_init: expected None or a positive finite number, got {self.sigma_init!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision: expected one of {PRECISIONS}, got {self.precision!r}")
         if self.select_checkpoint not in CHECKPOINT_SELECTIONS:
             raise ValueError(f"select_checkpoint: expected one of {CHECKPOINT_SELECTIONS}, got {self.select_checkpoint!r}")
-        for key, low in (("batch_size", 1), ("epochs", 1), ("seed", 0), ("checkpoint_every", 0), ("num_workers", 0)):
+        if self.val_every != 1 and self.select_checkpoint != "last":
+            raise ValueError(f"val_every: expected 1 with select_checkpoint={self.select_checkpoint!r} (choosing the best "
+                             f"epoch needs every epoch's score), got {self.val_every!r}")
+        for key, low in (("batch_size", 1), ("epochs", 1), ("seed", 0), ("checkpoint_every", 0), ("num_workers", 0),
+                         ("val_every", 1)):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{key}: expected {'a positive integer' if low else 'an integer >= 0'}, got {value!r}")
@@ -349,5 +363,7 @@ def course_train_config(stage: str) -> TrainConfig:
         # sigma and was best at epoch 5, when sigma was still flat (back /
         # front sample spread 1.01 against 3.26 at epoch 20), so the plm
         # variants keep their last epoch, both alike.
-        return TrainConfig(lr=5e-4, epochs=20, categories=("chair",), precision="auto", select_checkpoint="last")
+        # Validated every 5 epochs (and after the last): the curve, not a choice.
+        return TrainConfig(lr=5e-4, epochs=20, categories=("chair",), precision="auto", select_checkpoint="last",
+                           val_every=5)
     return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=2, precision="auto")

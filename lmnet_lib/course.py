@@ -96,6 +96,34 @@ def ensure_dataset(settings: CourseSettings) -> Path:
     return make_dataset(dataset_dir(settings), preset=settings.preset, seed=settings.seed, progress=False)
 
 
+# The shipped models (``lmnet_lib.pretrained``) were trained on the small set of
+# dataset seed 0, and the tiny set of seed 0 holds the same first 10 shapes of
+# each category, some of them in that training split. So the notebooks score
+# the shipped models on a set of their own: dataset seed 1, whose shapes all
+# differ from seed 0's (each shape's seed is a hash of the dataset seed), every
+# model in its val split. tests/test_pretrained.py checks that none of its
+# shapes is in any training split of the shipped models or of either mode.
+HELDOUT_SEED = 1
+
+
+HELDOUT_GENERATION = {"preset": "tiny", "seed": HELDOUT_SEED, "val_fraction": 1.0}
+
+
+def heldout_dir(settings: CourseSettings) -> Path:
+    return settings.cache / "data" / f"shapenet-heldout-seed{HELDOUT_SEED}"
+
+
+def ensure_heldout(settings: CourseSettings) -> Path:
+    """The held-out set the notebooks score the shipped models on (made if missing).
+
+    The tiny preset (10 models per category, 24 views each) with dataset seed
+    ``HELDOUT_SEED`` and every model in the val split; the same in both modes.
+    """
+    from lmnet_lib.synthetic import make_dataset
+
+    return make_dataset(heldout_dir(settings), progress=False, **HELDOUT_GENERATION)
+
+
 def _digest(data) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:12]
 

@@ -441,7 +441,38 @@ def _resized_shape(height: int, width: int, longer: int) -> tuple:
     return max(1, round(height * ratio)), max(1, round(width * ratio))
 
 
-def preprocess(record, root, size: int = 128) -> np.ndarray:
+def resize_bilinear_no_antialias(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(H, W, C) uint8 -> (height, width, C) uint8, as the released code's
+    ``cv2.resize(..., interpolation=INTER_LINEAR)``.
+
+    Each output pixel centre maps to ``(j + 0.5) * W / width - 0.5`` in the
+    input (clamped to the border) and is the bilinear blend of its 4
+    neighbours. Pillow's BILINEAR (what ``preprocess`` uses) instead widens
+    its filter when it shrinks, averaging every input pixel under the output
+    pixel (antialiasing); OpenCV's samples only 4 pixels whatever the scale,
+    so on a shrink by 2x or more it skips pixels and thin stripes alias. On a
+    smooth photo the two differ by a few grey levels; on noise, by a lot.
+    """
+    image = np.asarray(image)
+    in_h, in_w = image.shape[:2]
+
+    def taps(n_out, n_in):
+        centre = (np.arange(n_out) + 0.5) * (n_in / n_out) - 0.5
+        centre = np.clip(centre, 0, n_in - 1)
+        low = np.floor(centre).astype(int)
+        high = np.minimum(low + 1, n_in - 1)
+        return low, high, centre - low
+
+    y0, y1, fy = taps(height, in_h)
+    x0, x1, fx = taps(width, in_w)
+    img = image.astype(np.float64)
+    top = img[y0][:, x0] * (1 - fx)[None, :, None] + img[y0][:, x1] * fx[None, :, None]
+    bottom = img[y1][:, x0] * (1 - fx)[None, :, None] + img[y1][:, x1] * fx[None, :, None]
+    out = top * (1 - fy)[:, None, None] + bottom * fy[:, None, None]
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def preprocess(record, root, size: int = 128, resize: str = "pillow") -> np.ndarray:
     """3D-LMNet's Pix3D input image, (size, size, 3) uint8.
 
     1. RGB x (mask != 0): the background becomes black;
@@ -452,11 +483,16 @@ def preprocess(record, root, size: int = 128) -> np.ndarray:
        goes to the bottom/right, as the reference's copyMakeBorder).
 
     The reference rounds the new size down (``int()``); we round to nearest.
+    resize: "pillow" (Pillow's antialiased bilinear, the default) or
+    "released" (``resize_bilinear_no_antialias``, the released code's
+    cv2.resize).
     Raises ValueError naming the record and the file for an image whose size
     is not ``img_size``, a mask of another size, an empty mask, or a bbox
     outside the image or with no mask pixel inside.
     """
     size = check_positive_int(size, "size", minimum=8)
+    if resize not in ("pillow", "released"):
+        raise ValueError(f"resize: expected 'pillow' or 'released', got {resize!r}")
     root = Path(root)
     name = f"record {record.index} (img {record.img!r})"
     image_path, mask_path = root / record.img, root / record.mask
@@ -479,7 +515,10 @@ def preprocess(record, root, size: int = 128) -> np.ndarray:
         raise ValueError(f"{name}: bbox {list(record.bbox)} holds no pixel of the mask {mask_path}")
     crop = (rgb * mask[:, :, None])[y0:y1, x0:x1]
     new_h, new_w = _resized_shape(*crop.shape[:2], round(size * OBJECT_FRACTION))
-    resized = np.asarray(Image.fromarray(crop).resize((new_w, new_h), Image.BILINEAR))
+    if resize == "pillow":
+        resized = np.asarray(Image.fromarray(crop).resize((new_w, new_h), Image.BILINEAR))
+    else:
+        resized = resize_bilinear_no_antialias(crop, new_w, new_h)
     out = np.zeros((size, size, 3), dtype=np.uint8)
     top, left = (size - new_h) // 2, (size - new_w) // 2
     out[top:top + new_h, left:left + new_w] = resized

@@ -55,12 +55,19 @@ def _draw_cloud(ax, points: np.ndarray, elevation: float, azimuth: float, size: 
     ax.set_axis_off()
 
 
-def plot_clouds(clouds, titles=None, views=DEFAULT_VIEWS, size: float = 1.5, colors=None, panel: float = 2.2):
+HEIGHT_NOTE = "point colour: height (ShapeNet's up axis Y), dark = low, yellow = high"
+
+
+def plot_clouds(clouds, titles=None, views=DEFAULT_VIEWS, size: float = 1.5, colors=None, panel: float = 2.2,
+                color_note: str | None = None):
     """A grid of point clouds: one column per cloud, one row per view.
 
     clouds: a list of (N, 3) arrays or tensors (or one (B, N, 3) array).
-    titles: one per cloud. views: (elevation, azimuth) pairs in degrees.
-    Returns the matplotlib Figure.
+    titles: one per cloud. views: (elevation, azimuth) pairs in degrees;
+    each row is labelled with its view. colors: one matplotlib colour per
+    cloud, or None to colour each point by its height. color_note: what the
+    colours mean, written under the grid (default: the height note, or
+    nothing with ``colors``). Returns the matplotlib Figure.
     """
     clouds = [_to_numpy(c) for c in clouds]
     for i, cloud in enumerate(clouds):
@@ -75,7 +82,13 @@ def plot_clouds(clouds, titles=None, views=DEFAULT_VIEWS, size: float = 1.5, col
             _draw_cloud(ax, cloud, elevation, azimuth, size, color)
             if row == 0 and titles is not None:
                 ax.set_title(titles[col], fontsize=9)
-    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.92, wspace=0, hspace=0)
+            if col == 0:
+                ax.text2D(0.0, 0.02, f"view: elev {elevation:.0f}\N{DEGREE SIGN}, azim {azimuth:.0f}\N{DEGREE SIGN}",
+                          transform=ax.transAxes, fontsize=7, color="0.35")
+    note = color_note if color_note is not None else (HEIGHT_NOTE if colors is None else "")
+    if note:
+        fig.text(0.5, 0.005, note, ha="center", va="bottom", fontsize=7, color="0.35")
+    fig.subplots_adjust(left=0, right=1, bottom=0.04 if note else 0, top=0.92, wspace=0, hspace=0)
     return fig
 
 
@@ -199,3 +212,67 @@ def show_3d(points, title: str = "", interactive: bool | None = None):
             plotter.show(jupyter_backend="trame")
         return None
     return plot_clouds([points], titles=[title] if title else None)
+
+
+def pipeline_figure():
+    """The paper's Fig. 2 as a diagram: the two training stages and inference.
+
+    Stage I trains the point-cloud autoencoder E_P, D_P on Chamfer (Eq. 1);
+    Stage II freezes it and trains the image encoder E_I so that E_I(image)
+    matches z_P = E_P(X_P) (L1 / L2 latent loss, or Chamfer through D_P);
+    at inference an image goes through E_I and D_P only. Returns the Figure.
+    """
+    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
+
+    fig, ax = plt.subplots(figsize=(11, 4.6))
+    ax.set_xlim(0, 11)
+    ax.set_ylim(0, 4.6)
+    ax.set_axis_off()
+
+    def box(x, y, text, colour, width=1.5, height=0.62):
+        ax.add_patch(FancyBboxPatch((x - width / 2, y - height / 2), width, height, boxstyle="round,pad=0.04",
+                                    facecolor=colour, edgecolor="0.3"))
+        ax.text(x, y, text, ha="center", va="center", fontsize=9)
+
+    def arrow(x0, y0, x1, y1, text="", style="-|>", colour="0.2"):
+        ax.add_patch(FancyArrowPatch((x0, y0), (x1, y1), arrowstyle=style, mutation_scale=12, color=colour, lw=1.2))
+        if text:
+            ax.text((x0 + x1) / 2, (y0 + y1) / 2 + 0.13, text, ha="center", va="bottom", fontsize=8, color=colour)
+
+    trained, frozen, data = "#cfe3f7", "#e4e4e4", "#fdf1d0"
+    rows = {"I": 3.85, "II": 2.3, "inf": 0.75}
+    for key, label in (("I", "Stage I: point-cloud autoencoder"), ("II", "Stage II: latent matching"),
+                       ("inf", "Inference")):
+        ax.text(0.05, rows[key] + 0.5, label, fontsize=10, fontweight="bold", va="bottom")
+    y = rows["I"]
+    box(1.0, y, "GT cloud $X_P$", data)
+    box(3.2, y, "$E_P$ (PointNet)", trained)
+    box(5.4, y, "$z_P$", data, width=0.8)
+    box(7.6, y, "$D_P$ (MLP)", trained)
+    box(9.8, y, "$\\hat X_P$", data, width=0.9)
+    for x0, x1 in ((1.75, 2.45), (3.95, 5.0), (5.8, 6.85), (8.35, 9.35)):
+        arrow(x0, y, x1, y)
+    ax.text(9.8, y - 0.55, "loss: Chamfer($\\hat X_P$, $X_P$)", ha="center", fontsize=8)
+    y = rows["II"]
+    box(1.0, y, "image $I$", data)
+    box(3.2, y, "$E_I$ (CNN)", trained)
+    box(5.4, y, "$z_I$", data, width=0.8)
+    box(7.6, y + 0.0, "$E_P$, $D_P$ frozen", frozen, width=1.8)
+    for x0, x1 in ((1.75, 2.45), (3.95, 5.0)):
+        arrow(x0, y, x1, y)
+    arrow(7.6, rows["I"] - 0.35, 7.6, y + 0.35, "", colour="0.5")
+    arrow(5.8, y, 6.7, y, "", style="<|-|>", colour="#b03030")
+    ax.text(5.4, y - 0.58, "loss: $\\|z_I - z_P\\|_1$ or $\\|z_I - z_P\\|_2^2$  (LM-Chamfer: Chamfer($D_P(z_I)$, $X_P$))",
+            ha="left", fontsize=8, color="#b03030")
+    ax.text(9.8, y, "Variant II: $z_I = \\mu + \\epsilon\\sigma$,\n$\\sigma$ pulled towards a\nview-dependent target",
+            ha="center", va="center", fontsize=8)
+    y = rows["inf"]
+    box(1.0, y, "image $I$", data)
+    box(3.2, y, "$E_I$", trained)
+    box(5.4, y, "$z_I$", data, width=0.8)
+    box(7.6, y, "$D_P$", frozen)
+    box(9.8, y, "point cloud", data, width=1.3)
+    for x0, x1 in ((1.75, 2.45), (3.95, 5.0), (5.8, 6.85), (8.35, 9.15)):
+        arrow(x0, y, x1, y)
+    ax.text(10.95, 0.05, "blue: trained in that stage, grey: frozen, yellow: data", ha="right", fontsize=8, color="0.35")
+    return fig

@@ -638,7 +638,8 @@ def write_figures(results: dict, diversity_data: dict, out_dir: Path) -> list:
     names = []
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, history in results["training"].items():
-        ax.plot(history["epochs"], history["val_chamfer"], marker="o", label=name)
+        scored = [(e, v) for e, v in zip(history["epochs"], history["val_chamfer"]) if v is not None]  # plm: every 5th
+        ax.plot([e for e, _ in scored], [v for _, v in scored], marker="o", label=name)
     ax.set_xlabel("epoch")
     ax.set_ylabel("val Chamfer x100 (no ICP)")
     ax.legend(fontsize=8)
@@ -778,6 +779,58 @@ def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int
             "examples": examples, "lm_l1_chairs": lm_l1_chairs}
 
 
+def evaluate_diversity(load_stage, val, data_root, settings: dict, seed: int = 0, workers: int = 2) -> tuple:
+    """The diversity experiment of Variant II ("plm") and Variant I ("plm-lambda0") on the chairs of ``val``.
+
+    load_stage: stage name -> trained StageModel. data_root: the dataset
+    folder (the shapes' hidden attributes, for the coverage). Returns
+    (diversity, data): the dict results.json keeps (sigma and sample spread
+    per azimuth bin, the back / front spread ratio, both variants scored on
+    the chairs' Table 1 views, the hidden-attribute coverage) and the
+    per-image arrays {"azimuth", "sigma", "spread", "spread_variant1"}.
+    """
+    chairs = val.select(["chair"])
+    chair_indices = _subset(chairs, settings["diversity_views"], settings["diversity_max_models"])
+    variant2 = predict_split(load_stage("plm"), chairs, chair_indices, n_samples=settings["samples"], seed=seed)
+    variant1 = predict_split(load_stage("plm-lambda0"), chairs, chair_indices, n_samples=settings["samples"], seed=seed)
+    phi_o = course_train_config("plm").phi_o
+    azimuth = variant2["azimuth"].numpy().astype(np.float64)
+    spread2, spread1 = mean_pairwise_chamfer(variant2["samples"]), mean_pairwise_chamfer(variant1["samples"])
+    back, front = back_front_masks(azimuth, phi_o)
+    sigma_bins = azimuth_bins(azimuth, variant2["sigma"].numpy())
+    # The table protocol on the chairs' evaluation views (the views of Table 1):
+    # one sampled z each (the released evaluation), and z = mu.
+    chosen = set(_per_category_subset(chairs, "rotate", None))
+    eval_chairs = [i for i, index in enumerate(chair_indices) if index in chosen] or list(range(len(chair_indices)))
+    eval_chairs = eval_chairs[:settings["eval_max_items"]]
+    variants, variants_mu = {}, {}
+    for name, out in (("Variant I", variant1), ("Variant II", variant2)):
+        variants[name] = table1_row(out["pred_sampled"][eval_chairs], out["gt"][eval_chairs], seed=seed, workers=workers)
+        variants_mu[name] = table1_row(out["pred"][eval_chairs], out["gt"][eval_chairs], seed=seed, workers=workers)
+    coverage = hidden_attribute_coverage(data_root, chairs, chair_indices,
+                                         {"Variant II": variant2["samples"], "Variant I": variant1["samples"]}, azimuth, phi_o)
+    diversity = {
+        "phi_o_deg": math.degrees(phi_o),
+        "samples": settings["samples"],
+        "images": len(chair_indices),
+        "sigma_by_azimuth": sigma_bins,
+        "target_sigma_by_bin": [target_sigma(math.radians(c), phi_o=phi_o) for c in sigma_bins["centre_deg"]],
+        "spread_by_azimuth": azimuth_bins(azimuth, spread2),
+        "spread_by_azimuth_variant1": azimuth_bins(azimuth, spread1),
+        "back_front_spread_ratio": back_front_ratio(spread2, azimuth, phi_o),
+        "back_front_spread_ratio_variant1": back_front_ratio(spread1, azimuth, phi_o),
+        "back_views": int(back.sum()),
+        "front_views": int(front.sum()),
+        "variants": variants,
+        "variants_mu": variants_mu,
+        "paper_variants": PAPER_VARIANTS,
+        "coverage": coverage,
+    }
+    data = {"azimuth": azimuth, "sigma": variant2["sigma"].numpy(), "spread": spread2, "spread_variant1": spread1,
+            "samples": variant2["samples"], "samples_variant1": variant1["samples"], "indices": chair_indices}
+    return diversity, data
+
+
 def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed: int, device: str,
              progress: bool, workers: int) -> dict:
     """Train every stage with one seed into ``out_dir/runs`` and evaluate; the results dict (not written)."""
@@ -805,46 +858,9 @@ def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed:
 
     # 3. Diversity on chairs: sigma and spread against azimuth, Variant I vs II, coverage.
     started = time.perf_counter()
-    chairs = val_all.select(["chair"])
-    chair_indices = _subset(chairs, settings["diversity_views"], settings["diversity_max_models"])
-    variant2 = predict_split(load_model(runs / "plm" / "best.pt"), chairs, chair_indices, n_samples=settings["samples"], seed=seed)
-    variant1 = predict_split(load_model(runs / "plm-lambda0" / "best.pt"), chairs, chair_indices, n_samples=settings["samples"], seed=seed)
-    phi_o = course_train_config("plm").phi_o
-    azimuth = variant2["azimuth"].numpy().astype(np.float64)
-    spread2, spread1 = mean_pairwise_chamfer(variant2["samples"]), mean_pairwise_chamfer(variant1["samples"])
-    back, front = back_front_masks(azimuth, phi_o)
-    sigma_bins = azimuth_bins(azimuth, variant2["sigma"].numpy())
-    # The table protocol on the chairs' evaluation views (the views of Table 1):
-    # one sampled z each (the released evaluation), and z = mu.
-    chosen = set(_per_category_subset(chairs, "rotate", None))
-    eval_chairs = [i for i, index in enumerate(chair_indices) if index in chosen] or list(range(len(chair_indices)))
-    eval_chairs = eval_chairs[:settings["eval_max_items"]]
-    variants, variants_mu = {}, {}
-    for name, out in (("Variant I", variant1), ("Variant II", variant2)):
-        variants[name] = table1_row(out["pred_sampled"][eval_chairs], out["gt"][eval_chairs], seed=seed, workers=workers)
-        variants_mu[name] = table1_row(out["pred"][eval_chairs], out["gt"][eval_chairs], seed=seed, workers=workers)
-    seconds["evaluate diversity"] = time.perf_counter() - started
-    started = time.perf_counter()
-    coverage = hidden_attribute_coverage(data_root, chairs, chair_indices,
-                                         {"Variant II": variant2["samples"], "Variant I": variant1["samples"]}, azimuth, phi_o)
-    seconds["evaluate coverage"] = time.perf_counter() - started
-    diversity = {
-        "phi_o_deg": math.degrees(phi_o),
-        "samples": settings["samples"],
-        "images": len(chair_indices),
-        "sigma_by_azimuth": sigma_bins,
-        "target_sigma_by_bin": [target_sigma(math.radians(c), phi_o=phi_o) for c in sigma_bins["centre_deg"]],
-        "spread_by_azimuth": azimuth_bins(azimuth, spread2),
-        "spread_by_azimuth_variant1": azimuth_bins(azimuth, spread1),
-        "back_front_spread_ratio": back_front_ratio(spread2, azimuth, phi_o),
-        "back_front_spread_ratio_variant1": back_front_ratio(spread1, azimuth, phi_o),
-        "back_views": int(back.sum()),
-        "front_views": int(front.sum()),
-        "variants": variants,
-        "variants_mu": variants_mu,
-        "paper_variants": PAPER_VARIANTS,
-        "coverage": coverage,
-    }
+    diversity, diversity_data = evaluate_diversity(lambda stage: load_model(runs / stage / "best.pt"), val_all, data_root,
+                                                   settings, seed, workers)
+    seconds["evaluate diversity and coverage"] = time.perf_counter() - started
     started = time.perf_counter()
     icp = icp_direction_effect(*lm_l1_chairs, seed=seed) if lm_l1_chairs and len(lm_l1_chairs[0]) else None
     seconds["evaluate ICP direction"] = time.perf_counter() - started
@@ -862,8 +878,7 @@ def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed:
                  "model_config": model_cfg.name, "eval_items": len(eval_indices), "seeds": [seed], "seconds": seconds},
     }
     results["_examples"] = examples
-    results["_diversity_data"] = {"azimuth": azimuth, "sigma": variant2["sigma"].numpy(), "spread": spread2,
-                                  "spread_variant1": spread1}
+    results["_diversity_data"] = diversity_data
     return results
 
 

@@ -513,8 +513,8 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
     np.random.seed(train_cfg.seed % 2**32)
     random.seed(train_cfg.seed)
     model = StageModel(stage, model_cfg)
-    if stage == "plm" and train_cfg.eta > 0:
-        model.image_encoder.start_sigma_at(train_cfg.eta)
+    if stage == "plm" and (train_cfg.sigma_init is not None or train_cfg.eta > 0):
+        model.image_encoder.start_sigma_at(train_cfg.eta if train_cfg.sigma_init is None else train_cfg.sigma_init)
     if stage in NEEDS_AE:
         ae_state = load_checkpoint(ae_path)
         ae_model_cfg = ModelConfig.from_dict(ae_state["model_config"])
@@ -550,8 +550,10 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
 
     train_set, val_set = _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank)
     # z_P of the frozen E_P, once per model (in memory only; else per batch).
+    # LM-Chamfer's loss does not use z_P, but without the table its forward
+    # pass would run E_P on every batch for nothing.
     z_table = latent_targets(model.point_encoder, train_set, device) \
-        if stage in LATENT_LOSS and hasattr(train_set, "points") else None
+        if stage in NEEDS_AE and hasattr(train_set, "points") else None
     if len(train_set) == 0:
         raise ValueError(f"data_root: {data_root} has no training items for categories {train_cfg.categories}")
 
@@ -628,7 +630,8 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
         if stopped:
             break
         if rank == 0:
-            val_chamfer = validate(model, val_set, device, train_cfg.batch_size, train_cfg.val_max_items)
+            scored = (epoch + 1) % train_cfg.val_every == 0 or epoch + 1 == train_cfg.epochs
+            val_chamfer = validate(model, val_set, device, train_cfg.batch_size, train_cfg.val_max_items) if scored else None
             history["epochs"].append(epoch + 1)
             history["train_loss"].append(epoch_loss_sum / max(epoch_loss_count, 1))
             history["val_chamfer"].append(val_chamfer)
@@ -642,8 +645,9 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
             if improved:  # the weights and settings; the optimiser state is only needed in last.pt
                 save_checkpoint(best_path, {key: value for key, value in state.items() if key != "optimizer"})
             if progress:
+                score = "not validated" if val_chamfer is None else f"val chamfer x100 {val_chamfer:.3f}"
                 print(f"{stage} epoch {epoch + 1}: train loss {history['train_loss'][-1]:.5g}, "
-                      f"val chamfer x100 {val_chamfer:.3f}{' (best)' if improved else ''}", file=sys.stderr)
+                      f"{score}{' (best)' if improved else ''}", file=sys.stderr)
         if world_size > 1:
             torch.distributed.barrier()
     history["steps"] = global_step

@@ -52,8 +52,9 @@ def test_calling_the_library_fails(check, arguments):
 # ----------------------------------------------------------------- Exercise 1 (preprocess)
 
 
-def preprocess_image(rgb, mask, bbox, size, rounding=round, mask_first=True, pad="centre", fraction=93 / 128):
-    """The notebook's solution, with switches for the usual mistakes."""
+def preprocess_image(rgb, mask, bbox, size, rounding=round, mask_first=True, pad="centre", fraction=93 / 128,
+                     resize="pillow"):
+    """The notebook's solution, with switches for the usual mistakes (and the released code's resize)."""
     x0, y0, x1, y1 = bbox
     image = rgb * mask[:, :, None] if mask_first else rgb
     crop = image[y0:y1, x0:x1]
@@ -61,7 +62,12 @@ def preprocess_image(rgb, mask, bbox, size, rounding=round, mask_first=True, pad
     longer = round(size * fraction)
     ratio = longer / max(height, width)
     new_h, new_w = max(1, rounding(height * ratio)), max(1, rounding(width * ratio))
-    resized = np.asarray(Image.fromarray(crop).resize((new_w, new_h), Image.BILINEAR))
+    if resize == "pillow":
+        resized = np.asarray(Image.fromarray(crop).resize((new_w, new_h), Image.BILINEAR))
+    elif resize == "released":  # cv2.resize(crop, (new_w, new_h)) in the released code: no antialiasing
+        resized = pix3d.resize_bilinear_no_antialias(crop, new_w, new_h)
+    else:  # nearest neighbour: neither
+        resized = np.asarray(Image.fromarray(crop).resize((new_w, new_h), Image.NEAREST))
     out = np.zeros((size, size, 3), dtype=np.uint8)
     if pad == "centre":
         top, left = (size - new_h) // 2, (size - new_w) // 2
@@ -74,6 +80,29 @@ def preprocess_image(rgb, mask, bbox, size, rounding=round, mask_first=True, pad
 def test_preprocess_reference_passes(capsys):
     checks.check_preprocess(preprocess_image)
     assert "all checks passed" in capsys.readouterr().out
+
+
+def test_preprocess_accepts_the_released_resize_too(capsys):
+    """The released code resizes with cv2.resize (bilinear, no antialiasing): accepted, within 2 grey levels."""
+    checks.check_preprocess(lambda r, m, b, s: preprocess_image(r, m, b, s, resize="released"))
+    assert "all checks passed" in capsys.readouterr().out
+    # The two resizes really differ on these inputs (noise, shrunk): accepting one is not accepting anything.
+    rgb, mask = checks._preprocess_input(90, 60, (10, 12, 81, 47), 0)
+    pillow = checks.reference_preprocess(rgb, mask, (10, 12, 81, 47), 64).astype(int)
+    released = checks.reference_preprocess(rgb, mask, (10, 12, 81, 47), 64, "released").astype(int)
+    assert np.abs(pillow - released).max() > 20
+    with pytest.raises(ExerciseError, match="from the released cv2.resize"):
+        checks.check_preprocess(lambda r, m, b, s: preprocess_image(r, m, b, s, resize="nearest"))
+
+
+def test_released_resize_samples_four_neighbours_at_half_pixel_centres():
+    image = np.arange(16, dtype=np.uint8).reshape(4, 4, 1) * 10
+    half = pix3d.resize_bilinear_no_antialias(image, 2, 2)
+    # Output pixel (0, 0) maps to input (0.5, 0.5): the mean of rows 0-1 x columns 0-1.
+    assert half[0, 0, 0] == round((0 + 10 + 40 + 50) / 4)
+    assert pix3d.resize_bilinear_no_antialias(image, 4, 4).tolist() == image.tolist()  # same size: unchanged
+    up = pix3d.resize_bilinear_no_antialias(image, 8, 8)
+    assert up[0, 0, 0] == 0 and up[-1, -1, 0] == 150   # clamped at the borders
 
 
 def test_reference_preprocess_is_lmnet_lib_preprocess_on_arrays():

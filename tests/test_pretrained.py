@@ -18,7 +18,9 @@ from lmnet_lib.train import load_model
 @pytest.fixture(scope="module")
 def built(quick_reproduction, tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("pretrained")
-    assert main(["build", "--results", str(quick_reproduction), "--data", str(tiny_dataset), "--out", str(out)]) == 0
+    # --heldout: the tiny set stands in for the held-out set here (the machinery, not the numbers).
+    assert main(["build", "--results", str(quick_reproduction), "--data", str(tiny_dataset), "--out", str(out),
+                 "--heldout", str(tiny_dataset)]) == 0
     return out
 
 
@@ -52,7 +54,7 @@ def test_loaded_models_match_the_float32_checkpoints(built, quick_reproduction):
 def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_dataset):
     """The manifest's float16 numbers again, from the files, on the same data."""
     manifest = json.loads((built / "manifest.json").read_text())
-    again = measure_on(tiny_dataset, quick=True)(built)
+    again = measure_on(tiny_dataset, quick=True, heldout_root=tiny_dataset)(built)
     assert largest_change(manifest["shipped_results"], again) <= 1e-6
 
 
@@ -117,3 +119,39 @@ def test_the_shipped_models_reproduce_their_manifest(tmp_path):
     for stage, scores in check["scores"].items():
         for metric in ("chamfer", "emd"):
             assert np.allclose(again[stage][metric], scores[metric], atol=SHIPPED_TOLERANCE), (stage, metric)
+
+
+def _training_shapes(settings: dict) -> tuple:
+    """(model ids, shape seeds) of the train split of a synthetic dataset with these settings."""
+    from lmnet_lib import synthetic
+
+    jobs = {job["model_id"]: job for job in synthetic.plan_models(settings)}
+    train = [entry.split("/")[1] for members in synthetic.dataset_splits(settings)["train"].values() for entry in members]
+    return set(train), {jobs[m]["seed"] for m in train}
+
+
+def test_the_heldout_set_shares_no_shape_with_any_training_split():
+    """The notebooks score the shipped models on the held-out set only: none
+    of its shapes is in the shipped models' training split, nor in the
+    training split of either course mode (what a student's own runs train on)."""
+    from lmnet_lib import course, pix3d_synthetic, synthetic
+
+    heldout = synthetic.resolve_settings(**course.HELDOUT_GENERATION)
+    jobs = synthetic.plan_models(heldout)
+    held_ids, held_seeds = {job["model_id"] for job in jobs}, {job["seed"] for job in jobs}
+    splits = synthetic.dataset_splits(heldout)
+    assert sum(len(m) for m in splits["val"].values()) == len(jobs) == 70 and not splits["train"]
+    trained = [synthetic.resolve_settings(course.course_settings(mode).preset, seed=course.course_settings(mode).seed)
+               for mode in course.MODES]
+    if (pretrained.HERE / "manifest.json").is_file():
+        trained.append(pretrained.read_manifest()["dataset"]["settings"])
+    else:
+        trained.append(synthetic.resolve_settings("small", seed=0))  # what the shipped models are built from
+    for settings in trained:
+        ids, seeds = _training_shapes(settings)
+        assert ids and not ids & held_ids and not seeds & held_seeds, settings
+        # The synthetic Pix3D of notebook 05 draws its shapes from seeds of its own, too.
+        for per_category in (8, 24):
+            pix3d_seeds = {pix3d_synthetic.shape_seed(0, category, index)
+                           for category in pix3d_synthetic.PAPER_CATEGORIES for index in range(per_category)}
+            assert not pix3d_seeds & seeds

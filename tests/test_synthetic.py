@@ -190,6 +190,21 @@ def test_different_settings_are_refused_unless_forced(tmp_path):
     assert check_layout(out, n_views=3)["problems"] == []
 
 
+def test_a_held_out_set_puts_every_model_in_val(tmp_path):
+    out = small(tmp_path / "held", models_per_category=3, val_fraction=1.0)
+    splits = load_split(out, "val"), json.loads((out / "splits" / "train_models.json").read_text())
+    assert sum(len(ids) for ids in splits[0].values()) == 3 and splits[1] == {}
+    assert json.loads((out / "manifest.json").read_text())["settings"]["val_fraction"] == 1.0
+    # The default fraction is not recorded: folders made before the setting existed still match.
+    default = small(tmp_path / "default")
+    assert "val_fraction" not in json.loads((default / "manifest.json").read_text())["settings"]
+    with pytest.raises(ValueError, match=r"made with val_fraction=None, but val_fraction=1.0 was asked for"):
+        small(tmp_path / "default", val_fraction=1.0)
+    for bad in (0, 1.5, True, "all"):
+        with pytest.raises(ValueError, match="val_fraction: expected a number in"):
+            small(tmp_path / "bad", val_fraction=bad)
+
+
 def test_a_foreign_folder_is_refused(tmp_path):
     (tmp_path / "real" / "ShapeNetRendering").mkdir(parents=True)
     with pytest.raises(ValueError, match="ShapeNetRendering but no manifest.json"):

@@ -240,3 +240,19 @@ def test_last_epoch_selection_keeps_the_last_epoch(tiny_dataset, tmp_path):
     history = train_stage("baseline", tiny_dataset, tmp_path, tiny_config(), config, device="cpu", progress=False)
     assert history["best_epoch"] == 2
     assert load_checkpoint(tmp_path / "baseline" / "best.pt")["epoch"] == 2
+
+
+def test_val_every_scores_every_kth_and_the_last_epoch(tiny_dataset, tmp_path):
+    config = TrainConfig(lr=1e-3, epochs=5, batch_size=4, steps_per_epoch=1, categories=("chair",),
+                         select_checkpoint="last", val_every=2)
+    history = train_stage("baseline", tiny_dataset, tmp_path, tiny_config(), config, device="cpu", progress=False)
+    scored = [v is not None for v in history["val_chamfer"]]
+    assert history["epochs"] == [1, 2, 3, 4, 5] and scored == [False, True, False, True, True]
+    assert history["best_epoch"] == 5 and history["best_val_chamfer"] == history["val_chamfer"][-1]
+    # Choosing the best epoch needs a score every epoch.
+    with pytest.raises(ValueError, match="val_every: expected 1 with select_checkpoint='best_val_chamfer'"):
+        TrainConfig(val_every=2)
+    with pytest.raises(ValueError, match="val_every: expected a positive integer"):
+        TrainConfig(val_every=0, select_checkpoint="last")
+    with pytest.raises(ValueError, match="sigma_init: expected None or a positive"):
+        TrainConfig(sigma_init=0.0)

@@ -70,7 +70,7 @@ def _record(index: int, width: int, height: int, bbox) -> pix3d.Pix3DRecord:
     )
 
 
-def reference_preprocess(rgb: np.ndarray, mask: np.ndarray, bbox, size: int) -> np.ndarray:
+def reference_preprocess(rgb: np.ndarray, mask: np.ndarray, bbox, size: int, resize: str = "pillow") -> np.ndarray:
     """``lmnet_lib.pix3d.preprocess`` on arrays: writes them as PNG files in a temporary folder."""
     height, width = mask.shape
     record = _record(0, width, height, bbox)
@@ -80,7 +80,7 @@ def reference_preprocess(rgb: np.ndarray, mask: np.ndarray, bbox, size: int) -> 
         (root / "mask").mkdir()
         Image.fromarray(rgb).save(root / record.img)
         Image.fromarray(mask.astype(np.uint8) * 255).save(root / record.mask)
-        return pix3d.preprocess(record, root, size)
+        return pix3d.preprocess(record, root, size, resize=resize)
 
 
 def _object_box(image: np.ndarray):
@@ -131,9 +131,12 @@ def check_preprocess(preprocess_image) -> None:
     """Exercise 1: ``preprocess_image(rgb, mask, bbox, size) -> (size, size, 3) uint8``.
 
     rgb (H, W, 3) uint8, mask (H, W) bool, bbox (x0, y0, x1, y1) with x1, y1
-    exclusive. Compared pixel by pixel (up to 1 grey level) with
-    ``lmnet_lib.pix3d.preprocess`` on random photos with elliptic masks: wide
-    and tall crops, odd margins, sizes 37, 64 and 128.
+    exclusive. Compared pixel by pixel with ``lmnet_lib.pix3d.preprocess`` on
+    random photos with elliptic masks: wide and tall crops, odd margins, sizes
+    37, 64 and 128. Either resize is accepted:
+    Pillow's antialiased BILINEAR (up to 1 grey level), or the released code's
+    ``cv2.resize`` without antialiasing (``pix3d.resize_bilinear_no_antialias``;
+    up to 2 levels: OpenCV blends in fixed point).
     """
     exercise = "Exercise 1 (preprocess)"
     for seed, (width, height, bbox, size) in enumerate(PREPROCESS_CASES):
@@ -148,11 +151,13 @@ def check_preprocess(preprocess_image) -> None:
                    f"on {on_input}, expected dtype uint8 (like the photo), got {got.dtype}")
         expected = reference_preprocess(rgb, mask, bbox, size)
         difference = np.abs(got.astype(np.int64) - expected.astype(np.int64))
-        if difference.max() > 1:
+        released = np.abs(got.astype(np.int64) - reference_preprocess(rgb, mask, bbox, size, "released").astype(np.int64))
+        if difference.max() > 1 and released.max() > 2:  # neither Pillow's resize nor the released cv2 one
             row, col, _ = np.unravel_index(int(np.argmax(difference)), difference.shape)
             raise ExerciseError(
                 f"{exercise}: on {on_input}, pixel (row {row}, column {col}) should be {expected[row, col].tolist()}, "
-                f"yours is {got[row, col].tolist()} ({int((difference.max(axis=2) > 1).sum())} pixels differ). Hint: "
+                f"yours is {got[row, col].tolist()} ({int((difference.max(axis=2) > 1).sum())} pixels differ from Pillow's "
+                f"BILINEAR resize, {int((released.max(axis=2) > 2).sum())} from the released cv2.resize). Hint: "
                 + _diagnose_preprocess(got, rgb, mask, bbox, size)
             )
     passed(exercise)

@@ -137,6 +137,55 @@ def score_items(load_stage, val, indices: list, seed: int = 0) -> dict:
     return scores
 
 
+def heldout_split(heldout_root, config: ModelConfig | None = None):
+    """The held-out set (``lmnet_lib.course.ensure_heldout``) decoded into memory.
+
+    config: the models' sizes (default: the shipped models' config).
+    """
+    from ..data import InMemoryShapeNet, ShapeNetDataset
+
+    if config is None:
+        config = ModelConfig.from_dict(read_manifest()["model_config"])
+    return InMemoryShapeNet.load(ShapeNetDataset(heldout_root, "val", image_size=config.image_size, n_points=config.n_points))
+
+
+def _settings(quick: bool = False) -> dict:
+    from ..reproduce import _settings as reproduce_settings
+
+    # Full: every model of the split, one rotating view each; 5 samples per
+    # image. Quick (tests of the machinery): a few items.
+    return reproduce_settings(quick)
+
+
+def heldout_table1(heldout, load_stage=None, workers: int = 2, quick: bool = False) -> dict:
+    """Table 1, Table 2 and the per-category table of the five Table 1 models on ``heldout``.
+
+    heldout: ``heldout_split(...)``. load_stage: stage -> model (default:
+    the shipped models). The notebooks' protocol and what ``build`` records
+    as manifest["heldout"]: {"table1", "table2", "per_category", "indices"}.
+    """
+    from ..reproduce import evaluate_table1
+
+    table = evaluate_table1(load_stage or load, heldout, _settings(quick), seed=0, workers=workers)
+    return {key: table[key] for key in ("table1", "table2", "per_category", "indices")}
+
+
+def heldout_diversity(heldout, heldout_root, load_stage=None, workers: int = 2, quick: bool = False) -> tuple:
+    """Variant II and Variant I on the held-out chairs: ``reproduce.evaluate_diversity``'s (diversity, data)."""
+    from ..reproduce import evaluate_diversity
+
+    return evaluate_diversity(load_stage or load, heldout, heldout_root, _settings(quick), seed=0, workers=workers)
+
+
+def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int = 2, quick: bool = False) -> dict:
+    """What manifest["heldout"] holds: the held-out Table 1 / 2, per category and diversity of these models."""
+    heldout = heldout_split(heldout_root, config)
+    table = heldout_table1(heldout, load_stage, workers, quick)
+    table.pop("indices")
+    table["diversity"] = heldout_diversity(heldout, heldout_root, load_stage, workers, quick)[0]
+    return table
+
+
 def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYPE) -> dict:
     """Write the shipped files and manifest from a finished reproduction.
 

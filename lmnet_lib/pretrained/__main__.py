@@ -15,11 +15,14 @@ from pathlib import Path
 
 import torch
 
-from . import HERE, TOLERANCE, PretrainedError, build, check_items, load, score_items
+from . import HERE, TOLERANCE, PretrainedError, build, check_items, heldout_numbers, load, score_items
 
 
-def measure_on(data_root: Path, quick: bool):
-    """callable(folder) -> Table 1 and Table 2 of the shipped (float16) models of ``folder``."""
+def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None):
+    """callable(folder) -> Table 1 and Table 2 of the shipped (float16) models of ``folder``
+    on the run's val split, the per-item scores of ``check_items``, and with
+    ``heldout_root`` what the notebooks show of them on the held-out set
+    (``heldout_numbers``)."""
     from ..reproduce import _settings, evaluate_table1, load_splits
 
     settings = _settings(quick)
@@ -34,7 +37,10 @@ def measure_on(data_root: Path, quick: bool):
         check = {"items": [{"synset": val.models[val.items[i][0]]["synset"], "model_id": val.models[val.items[i][0]]["model_id"],
                             "view": val.items[i][1]} for i in items],
                  "scores": score_items(load_stage, val, items)}
-        return {"table1": table["table1"], "table2": table["table2"], "check": check}
+        measured = {"table1": table["table1"], "table2": table["table2"], "check": check}
+        if heldout_root is not None:
+            measured["heldout"] = heldout_numbers(load_stage, heldout_root, settings["model_config"], quick=quick)
+        return measured
 
     return measure
 
@@ -62,6 +68,9 @@ def main(argv=None) -> int:
     build_parser.add_argument("--results", required=True, help="the reproduction's --out folder (runs/ inside it)")
     build_parser.add_argument("--data", required=True, help="the reproduction's --data folder")
     build_parser.add_argument("--out", default=str(HERE), help="where to write (default: the package's pretrained/)")
+    build_parser.add_argument("--heldout", default=None,
+                              help="the held-out set the notebooks score the shipped models on (default: made in the "
+                                   "course cache, as lmnet_lib.course.ensure_heldout does)")
     build_parser.add_argument("--dtype", choices=("float16", "float32"), default="float16",
                               help="weight storage (float16 unless it moves a reported number by more than TOLERANCE)")
     args = parser.parse_args(argv)
@@ -73,7 +82,14 @@ def main(argv=None) -> int:
         results = json.loads(results_file.read_text(encoding="utf-8"))
         if results["meta"].get("seeds", [0]) != [0]:
             raise PretrainedError(f"--results: {results_file} is not a one-seed (seed 0) run")
-        manifest = build(results_dir, data_root, Path(args.out), measure=measure_on(data_root, results["meta"].get("quick", False)),
+        quick = results["meta"].get("quick", False)
+        if args.heldout is not None:
+            heldout_root = Path(args.heldout)
+        else:
+            from ..course import course_settings, ensure_heldout
+
+            heldout_root = ensure_heldout(course_settings("quick"))
+        manifest = build(results_dir, data_root, Path(args.out), measure=measure_on(data_root, quick, heldout_root),
                          dtype=getattr(torch, args.dtype))
         change, where = max(changes({"table1": results["table1"], "table2": results["table2"]}, manifest["shipped_results"]))
         if change > TOLERANCE:
