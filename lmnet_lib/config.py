@@ -358,12 +358,13 @@ def course_train_config(stage: str) -> TrainConfig:
     if stage == "plm":
         # Chairs only: 1/7 of the data (60 steps per epoch). sigma learns its
         # dependence on the view much more slowly than mu learns the shape:
-        # after 6 epochs it is still nearly flat over azimuth, after 20 it
-        # peaks at phi_o. The validation Chamfer (of z = mu) does not see
-        # sigma and was best at epoch 5, when sigma was still flat (back /
-        # front sample spread 1.01 against 3.26 at epoch 20), so the plm
-        # variants keep their last epoch, both alike.
-        # Validated every 5 epochs (and after the last): the curve, not a choice.
-        return TrainConfig(lr=5e-4, epochs=20, categories=("chair",), precision="auto", select_checkpoint="last",
+        # after 6 epochs it is still nearly flat over azimuth; it peaks at
+        # phi_o after 20, and keeps narrowing (lower sigma at the front,
+        # larger back / front sample spread) up to 30. A cosine schedule
+        # freezes it too early, a larger rate (1e-3) makes it noisier. The
+        # validation Chamfer (of z = mu) does not see sigma (it was best
+        # while sigma was still flat), so the plm variants keep their last
+        # epoch, both alike, and validate every 5 epochs for the curve.
+        return TrainConfig(lr=5e-4, epochs=30, categories=("chair",), precision="auto", select_checkpoint="last",
                            val_every=5)
     return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=2, precision="auto")
