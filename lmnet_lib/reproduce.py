@@ -528,6 +528,21 @@ def compute_findings(results: dict) -> list:
 # ---------------------------------------------------------------- markdown and figures
 
 
+def spread_note(held, exceeds) -> str:
+    """What results.md says of a finding's margin against the seed spread ("" with one seed).
+
+    For a finding that did not hold the margin is how far it missed, so
+    "larger than the spread" means it failed clearly, not that it held.
+    """
+    if exceeds is None:
+        return ""
+    if held is False:
+        return (" It failed by more than the seed spread." if exceeds else
+                " It failed by less than the seed spread (within the noise).")
+    return (" The margin is larger than the seed spread." if exceeds else
+            " The margin is NOT larger than the seed spread (within the noise).")
+
+
 def _fmt(value, digits=2, sd=None):
     if value is None:
         return "-"
@@ -544,8 +559,7 @@ def results_markdown(results: dict) -> str:
     lines += ["## Findings", ""]
     for item in results["findings"]:
         mark = {True: "held", False: "did NOT hold", None: "not measurable"}[item["held"]]
-        spread = {True: " The margin is larger than the seed spread.", False: " The margin is NOT larger than the seed spread.",
-                  None: ""}[item.get("margin_exceeds_spread")]
+        spread = spread_note(item["held"], item.get("margin_exceeds_spread"))
         lines.append(f"- **{mark}**: {item['finding']} ({item['detail']}).{spread}")
     table1 = results["table1"]
     lines += ["", "## Table 1: reconstruction on val (x100)", "",
@@ -575,8 +589,8 @@ def results_markdown(results: dict) -> str:
     if diversity:
         centres = diversity["sigma_by_azimuth"]["centre_deg"]
         lines += ["", "## Diversity (plm on chairs)", "",
-                  f"phi_o {diversity['phi_o_deg']:.0f} deg, {diversity['samples']} samples per image, "
-                  f"{diversity['images']} val images.", "",
+                  f"phi_o {diversity['phi_o_deg']:.0f} deg, {int(diversity['samples'])} samples per image, "
+                  f"{int(diversity['images'])} val images.", "",
                   "| Azimuth bin (deg) | " + " | ".join(f"{c:.0f}" for c in centres) + " |",
                   "|---" * (len(centres) + 1) + "|",
                   "| mean sigma (Variant II) | " + " | ".join(_fmt(v, 4) for v in diversity["sigma_by_azimuth"]["mean"]) + " |",

@@ -34,3 +34,12 @@ def quick_reproduction(tiny_dataset, tmp_path_factory):
     assert main(["--data", str(tiny_dataset), "--out", str(out), "--quick", "--device", "cpu", "--no-progress",
                  "--workers", "1"]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def synthetic_pix3d(tmp_path_factory):
+    """A synthetic Pix3D folder: 4 records per category of chair, sofa, table (one usable each, the others
+    truncated or occluded), made once per test session. Read-only."""
+    from lmnet_lib.pix3d_synthetic import make_synthetic_pix3d
+
+    return make_synthetic_pix3d(tmp_path_factory.mktemp("synthetic_pix3d"), per_category=4, seed=0)

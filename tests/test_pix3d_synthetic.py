@@ -20,9 +20,9 @@ SAMPLE = REPO.parent / "shared" / "fixtures" / "pix3d-sample"
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
-    """4 records per category of chair, sofa, table (12 photos, a few seconds)."""
-    return synthetic.make_synthetic_pix3d(tmp_path_factory.mktemp("synthetic_pix3d"), per_category=4, seed=0)
+def dataset(synthetic_pix3d) -> Path:
+    """4 records per category of chair, sofa, table (12 photos; conftest's session folder)."""
+    return synthetic_pix3d
 
 
 def all_records(root):

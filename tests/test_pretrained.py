@@ -16,11 +16,11 @@ from lmnet_lib.train import load_model
 
 
 @pytest.fixture(scope="module")
-def built(quick_reproduction, tiny_dataset, tmp_path_factory):
+def built(quick_reproduction, tiny_dataset, synthetic_pix3d, tmp_path_factory):
     out = tmp_path_factory.mktemp("pretrained")
     # --heldout: the tiny set stands in for the held-out set here (the machinery, not the numbers).
     assert main(["build", "--results", str(quick_reproduction), "--data", str(tiny_dataset), "--out", str(out),
-                 "--heldout", str(tiny_dataset)]) == 0
+                 "--heldout", str(tiny_dataset), "--pix3d", str(synthetic_pix3d)]) == 0
     return out
 
 
@@ -31,7 +31,12 @@ def test_build_writes_every_stage_with_hashes_and_the_runs_numbers(built, quick_
         path = built / entry["file"]
         assert entry["size"] == path.stat().st_size and len(entry["sha256"]) == 64
         state = torch.load(path, weights_only=True)
-        assert all(v.dtype == torch.float16 for v in state["model"].values() if v.is_floating_point())
+        expected = torch.float32 if stage == "ae" else torch.float16
+        assert all(v.dtype == expected for v in state["model"].values() if v.is_floating_point()), stage
+        # The latent stages share the autoencoder's file instead of storing a copy of E_P and D_P.
+        shares = stage not in ("ae", "baseline")
+        assert (state.get("autoencoder") == "ae") == shares
+        assert any(k.startswith("point_encoder.") for k in state["model"]) == (stage == "ae")
     results = json.loads((quick_reproduction / "results.json").read_text())
     assert manifest["results"]["table1"] == results["table1"]
     assert manifest["dataset"]["manifest_sha256"] is not None
@@ -51,11 +56,14 @@ def test_loaded_models_match_the_float32_checkpoints(built, quick_reproduction):
                 torch.testing.assert_close(a, b, atol=2e-3, rtol=2e-3, msg=name)
 
 
-def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_dataset):
+def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_dataset, synthetic_pix3d):
     """The manifest's float16 numbers again, from the files, on the same data."""
     manifest = json.loads((built / "manifest.json").read_text())
-    again = measure_on(tiny_dataset, quick=True, heldout_root=tiny_dataset)(built)
+    again = measure_on(tiny_dataset, quick=True, heldout_root=tiny_dataset, pix3d_root=synthetic_pix3d)(built)
     assert largest_change(manifest["shipped_results"], again) <= 1e-6
+    heldout = manifest["shipped_results"]["heldout"]
+    assert set(heldout) == {"table1", "table2", "per_category", "diversity", "pix3d"}
+    assert set(heldout["pix3d"]) == {"Baseline", "LM-L1"} and heldout["pix3d"]["LM-L1"]["chair"]["n"] >= 1
 
 
 def test_missing_corrupt_and_foreign_files_are_named(built, tmp_path):

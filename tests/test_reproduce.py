@@ -197,3 +197,13 @@ def test_alternative_clouds_rebuild_the_datasets_own_ground_truth(tiny_dataset):
     assert clouds.shape == (2, 1024, 3)
     torch.testing.assert_close(clouds[0], val[0]["points"])
     assert not torch.allclose(clouds[1], clouds[0])
+
+
+def test_results_md_says_how_a_failed_finding_missed():
+    from lmnet_lib.reproduce import spread_note
+
+    assert spread_note(True, None) == spread_note(False, None) == ""
+    assert "margin is larger than the seed spread" in spread_note(True, True)
+    assert "NOT larger" in spread_note(True, False)
+    assert spread_note(False, True) == " It failed by more than the seed spread."
+    assert "within the noise" in spread_note(False, False)

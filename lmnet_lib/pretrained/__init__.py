@@ -5,11 +5,15 @@ course-scale reproduction (seed 0), shipped with the package.
 
 reads ``RESULTS/runs/<stage>/best.pt`` of a finished ``python -m
 lmnet_lib.reproduce --data DATA --out RESULTS`` run and writes here, next to
-this file, one ``<stage>.pt`` per stage (weights in float16: half the size,
-and every reported number stays within 0.05 of the float32 one, which
-``build`` measures and records) and ``manifest.json``: per file its sha256
-and size, the model and training configs, the sha256 of the dataset's
-manifest.json, the code version, and the numbers that run measured.
+this file, one ``<stage>.pt`` per stage and ``manifest.json``: per file its
+sha256 and size, the model and training configs, the sha256 of the
+dataset's manifest.json, the code version, and the numbers that run
+measured. The autoencoder is stored once, in float32 (``ae.pt``): the
+latent-matching and plm files hold only their image encoder, in float16
+(half the size), and ``load`` puts the autoencoder's frozen E_P and D_P
+back in. Every reported number stays within TOLERANCE of the float32 one,
+which ``build`` measures and checks (float16 for the autoencoder too moved
+LM-Chamfer's Table 2 L2 error by 0.08).
 
     from lmnet_lib import pretrained
     model = pretrained.load("lm-l1")   # a StageModel in eval mode, float32
@@ -54,11 +58,28 @@ def code_version() -> str:
     return out.stdout.strip() if out.returncode == 0 else "unknown"
 
 
+SHARED_AUTOENCODER = ("point_encoder.", "decoder.")  # the frozen parts a latent stage shares with ae.pt
+
+
 def compact_state(state: dict, dtype=STORAGE_DTYPE) -> dict:
-    """What a shipped file holds: stage, configs and the weights, floats as ``dtype``."""
-    weights = {key: value.to(dtype) if value.is_floating_point() else value for key, value in state["model"].items()}
-    return {"stage": state["stage"], "model_config": state["model_config"], "train_config": state["train_config"],
-            "model": weights}
+    """What a shipped file holds: stage, configs and the weights.
+
+    The autoencoder ("ae") keeps float32. A stage that reads the autoencoder
+    (lm-*, plm) drops its frozen copy of E_P and D_P (``"autoencoder":
+    "ae"`` says where they are) and stores the rest as ``dtype``; the
+    baseline, with a decoder of its own, stores everything as ``dtype``.
+    """
+    from ..train import NEEDS_AE
+
+    stage = state["stage"]
+    weights = dict(state["model"])
+    shipped = {"stage": stage, "model_config": state["model_config"], "train_config": state["train_config"]}
+    if stage in NEEDS_AE:
+        weights = {key: value for key, value in weights.items() if not key.startswith(SHARED_AUTOENCODER)}
+        shipped["autoencoder"] = "ae"
+    keep = torch.float32 if stage == "ae" else dtype
+    shipped["model"] = {key: value.to(keep) if value.is_floating_point() else value for key, value in weights.items()}
+    return shipped
 
 
 def read_manifest(folder=HERE) -> dict:
@@ -109,7 +130,11 @@ def load(stage: str, device: str = "cpu", expected_config: ModelConfig | None = 
         raise PretrainedError(f"{Path(folder) / read_manifest(folder)['files'][stage]['file']}: made for model config "
                               f"{config.name!r}, not {expected_config.name!r}")
     model = StageModel(state["stage"], config)
-    model.load_state_dict({key: value.float() if value.is_floating_point() else value for key, value in state["model"].items()})
+    weights = dict(state["model"])
+    if "autoencoder" in state:  # the frozen E_P and D_P, from the shipped autoencoder
+        shared = load_state(state["autoencoder"], folder)["model"]
+        weights.update({key: value for key, value in shared.items() if key.startswith(SHARED_AUTOENCODER)})
+    model.load_state_dict({key: value.float() if value.is_floating_point() else value for key, value in weights.items()})
     return model.to(select_device(device)).eval()
 
 
@@ -177,13 +202,49 @@ def heldout_diversity(heldout, heldout_root, load_stage=None, workers: int = 2, 
     return evaluate_diversity(load_stage or load, heldout, heldout_root, _settings(quick), seed=0, workers=workers)
 
 
-def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int = 2, quick: bool = False) -> dict:
-    """What manifest["heldout"] holds: the held-out Table 1 / 2, per category and diversity of these models."""
+PIX3D_STAGES = {"Baseline": "baseline", "LM-L1": "lm-l1"}  # the two course rows of Table 4
+
+
+def pix3d_table(pix3d_root, gt_cache, load_stage=None, workers: int = 2) -> dict:
+    """Table 4 of the shipped Baseline and LM-L1 on a Pix3D folder (``pix3d.evaluate_pix3d``).
+
+    pix3d_root: a Pix3D-format folder (the real one, or
+    ``lmnet_lib.course.ensure_pix3d``'s synthetic one). gt_cache: where the
+    ground-truth clouds are cached.
+    """
+    from .. import pix3d
+    from ..train import predict
+
+    load_stage = load_stage or load
+    models = {name: load_stage(stage) for name, stage in PIX3D_STAGES.items()}
+    size = models["LM-L1"].config.image_size
+    predict_fns = {name: (lambda images, model=model: predict(model, images)) for name, model in models.items()}
+    records = pix3d.load_records(pix3d_root)
+    return pix3d.evaluate_pix3d(records, pix3d_root, predict_fns, size=size, cache_dir=gt_cache, workers=workers)
+
+
+def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int = 2, quick: bool = False,
+                    pix3d_root=None) -> dict:
+    """What manifest["shipped_results"]["heldout"] holds: the held-out Table 1 / 2, per category and
+    diversity of these models, and with ``pix3d_root`` their Table 4 rows ("pix3d": category means)."""
     heldout = heldout_split(heldout_root, config)
     table = heldout_table1(heldout, load_stage, workers, quick)
     table.pop("indices")
     table["diversity"] = heldout_diversity(heldout, heldout_root, load_stage, workers, quick)[0]
+    if pix3d_root is not None:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as gt_cache:
+            table["pix3d"] = pix3d_table(pix3d_root, gt_cache, load_stage, workers)["models"]
     return table
+
+
+def _check_shared_autoencoder(state: dict, ae_path: Path, source: Path) -> None:
+    """Refuse to drop a stage's E_P / D_P unless they are exactly the run's autoencoder."""
+    ae = torch.load(ae_path, map_location="cpu", weights_only=True)["model"]
+    for key, value in state["model"].items():
+        if key.startswith(SHARED_AUTOENCODER) and (key not in ae or not torch.equal(ae[key], value)):
+            raise PretrainedError(f"{source}: its frozen {key} differs from {ae_path}'s; it was not trained on that autoencoder")
 
 
 def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYPE) -> dict:
@@ -202,7 +263,10 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
         source = results_dir / "runs" / stage / "best.pt"
         if not source.is_file():
             raise PretrainedError(f"{source}: missing; run python -m lmnet_lib.reproduce --data {data_root} --out {results_dir} first")
-        state = compact_state(torch.load(source, map_location="cpu", weights_only=True), dtype)
+        full = torch.load(source, map_location="cpu", weights_only=True)
+        if full["stage"] != "ae" and "point_encoder.layers.0.weight" in full["model"]:
+            _check_shared_autoencoder(full, results_dir / "runs" / "ae" / "best.pt", source)
+        state = compact_state(full, dtype)
         if model_config is not None and state["model_config"] != model_config:
             raise PretrainedError(f"{source}: another model config than the other stages'")
         model_config = state["model_config"]
@@ -215,7 +279,7 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
     dataset_settings = json.loads(dataset_manifest.read_text(encoding="utf-8")).get("settings") if dataset_manifest.is_file() else None
     manifest = {
         "files": files,
-        "storage_dtype": str(dtype).replace("torch.", ""),
+        "storage_dtype": {stage: ("float32" if stage == "ae" else str(dtype).replace("torch.", "")) for stage in STAGES},
         "model_config": model_config,
         "train_configs": train_configs,
         "dataset": {"name": data_root.name, "settings": dataset_settings,

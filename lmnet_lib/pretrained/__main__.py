@@ -18,7 +18,7 @@ import torch
 from . import HERE, TOLERANCE, PretrainedError, build, check_items, heldout_numbers, load, score_items
 
 
-def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None):
+def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None, pix3d_root: Path | None = None):
     """callable(folder) -> Table 1 and Table 2 of the shipped (float16) models of ``folder``
     on the run's val split, the per-item scores of ``check_items``, and with
     ``heldout_root`` what the notebooks show of them on the held-out set
@@ -39,7 +39,8 @@ def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None):
                  "scores": score_items(load_stage, val, items)}
         measured = {"table1": table["table1"], "table2": table["table2"], "check": check}
         if heldout_root is not None:
-            measured["heldout"] = heldout_numbers(load_stage, heldout_root, settings["model_config"], quick=quick)
+            measured["heldout"] = heldout_numbers(load_stage, heldout_root, settings["model_config"], quick=quick,
+                                                  pix3d_root=pix3d_root)
         return measured
 
     return measure
@@ -71,6 +72,9 @@ def main(argv=None) -> int:
     build_parser.add_argument("--heldout", default=None,
                               help="the held-out set the notebooks score the shipped models on (default: made in the "
                                    "course cache, as lmnet_lib.course.ensure_heldout does)")
+    build_parser.add_argument("--pix3d", default=None,
+                              help="the Pix3D folder notebook 05 scores the shipped models on (default: the quick "
+                                   "mode's synthetic Pix3D in the course cache, as lmnet_lib.course.ensure_pix3d makes it)")
     build_parser.add_argument("--dtype", choices=("float16", "float32"), default="float16",
                               help="weight storage (float16 unless it moves a reported number by more than TOLERANCE)")
     args = parser.parse_args(argv)
@@ -83,14 +87,12 @@ def main(argv=None) -> int:
         if results["meta"].get("seeds", [0]) != [0]:
             raise PretrainedError(f"--results: {results_file} is not a one-seed (seed 0) run")
         quick = results["meta"].get("quick", False)
-        if args.heldout is not None:
-            heldout_root = Path(args.heldout)
-        else:
-            from ..course import course_settings, ensure_heldout
+        from ..course import course_settings, ensure_heldout, ensure_pix3d
 
-            heldout_root = ensure_heldout(course_settings("quick"))
-        manifest = build(results_dir, data_root, Path(args.out), measure=measure_on(data_root, quick, heldout_root),
-                         dtype=getattr(torch, args.dtype))
+        heldout_root = Path(args.heldout) if args.heldout is not None else ensure_heldout(course_settings("quick"))
+        pix3d_root = Path(args.pix3d) if args.pix3d is not None else ensure_pix3d(course_settings("quick"))
+        manifest = build(results_dir, data_root, Path(args.out), dtype=getattr(torch, args.dtype),
+                         measure=measure_on(data_root, quick, heldout_root, pix3d_root))
         change, where = max(changes({"table1": results["table1"], "table2": results["table2"]}, manifest["shipped_results"]))
         if change > TOLERANCE:
             raise PretrainedError(f"{args.dtype} storage changed {where} by {change:.3f} > {TOLERANCE}; use --dtype float32")
