@@ -201,6 +201,7 @@ def show_3d(points, title: str = "", interactive: bool | None = None):
 
         plotter = pv.Plotter(notebook=True)
         plotter.add_points(points, render_points_as_spheres=True, point_size=6, scalars=points[:, 1], show_scalar_bar=False)
+        plotter.add_text(HEIGHT_NOTE.replace("dark = low, yellow = high", "dark low, yellow high"), font_size=7)
         # Start from the static figure's first view (DEFAULT_VIEWS[0]), Y up.
         elevation, azimuth = np.radians(DEFAULT_VIEWS[0])
         direction = (np.cos(elevation) * np.cos(azimuth), np.sin(elevation), np.cos(elevation) * np.sin(azimuth))

@@ -239,6 +239,16 @@ def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int 
     return table
 
 
+def run_summary(results: dict) -> dict:
+    """What the manifest keeps of the run's results.json: Table 1 / 2, the
+    diversity experiment's summary, and the run's meta (sizes, seconds)."""
+    diversity = results["diversity"]
+    keep = ("variants", "back_front_spread_ratio", "back_front_spread_ratio_variant1", "sigma_by_azimuth", "coverage",
+            "images", "samples")
+    return {"table1": results["table1"], "table2": results["table2"], "variants": diversity["variants"],
+            "diversity": {key: diversity[key] for key in keep}, "meta": results["meta"]}
+
+
 def _check_shared_autoencoder(state: dict, ae_path: Path, source: Path) -> None:
     """Refuse to drop a stage's E_P / D_P unless they are exactly the run's autoencoder."""
     ae = torch.load(ae_path, map_location="cpu", weights_only=True)["model"]
@@ -285,8 +295,7 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
         "dataset": {"name": data_root.name, "settings": dataset_settings,
                     "manifest_sha256": sha256_file(dataset_manifest) if dataset_manifest.is_file() else None},
         "code_version": code_version(),
-        "results": {"table1": results["table1"], "table2": results["table2"],
-                    "variants": results["diversity"]["variants"], "meta": results["meta"]},
+        "results": run_summary(results),
     }
     if measure is not None:  # load() reads the manifest: write it, measure, then write it again with the numbers
         write_text_atomic(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
