@@ -14,6 +14,10 @@ run, so the ratio holds on a busy machine too:
 - a latent-matching step (lm-l1) and a plm step: z_P recomputed by the frozen
   E_P and the cloud decoded at every step (before) vs z_P once per model and
   no decoder pass, since the loss does not use it (after);
+- an LM-Chamfer step: E_P run on every batch for a z_P its loss does not
+  use (before) vs the z_P table (after);
+- an image-encoder training step (bfloat16 autocast where native, as the
+  course trains): NCHW convolutions (before) vs channels-last (after);
 - Table 1 scoring (``metrics.evaluate`` on prediction-like pairs, ICP and exact
   EMD): pairs per second with 1 and 2 worker threads.
 
@@ -39,7 +43,8 @@ from lmnet_lib.geometry import ground_truth_clouds
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.render import Renderer
 from lmnet_lib.shapes import make_shape
-from lmnet_lib.train import StageModel, _loader, latent_targets, stage_loss
+from lmnet_lib.models import ImageEncoder
+from lmnet_lib.train import StageModel, _loader, latent_targets, stage_loss, training_dtype
 
 
 def write_model_before(out: Path, job: dict, renderer) -> None:
@@ -109,6 +114,51 @@ def time_steps(stage: str, memory, batches, config) -> tuple:
     return tuple(results)
 
 
+def time_lm_chamfer(memory, batches, config) -> tuple:
+    """Seconds per LM-Chamfer step: E_P on every batch (before) vs z_P from the table (after)."""
+    train_config = course_train_config("lm-chamfer")
+    torch.manual_seed(0)
+    model = StageModel("lm-chamfer", config).train()
+    optimizer = torch.optim.Adam(model.trainable_parameters(), lr=1e-4)
+    z_table = latent_targets(model.point_encoder, memory, "cpu")
+    results = []
+    for cached in (False, True):
+        start = time.perf_counter()
+        for indices in batches:
+            batch = memory.batch(indices)
+            if cached:
+                batch["z_points"] = z_table[batch["model_index"]]
+            loss = stage_loss("lm-chamfer", model(batch), batch, train_config)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        results.append((time.perf_counter() - start) / len(batches))
+    return tuple(results)
+
+
+def time_channels_last(memory, batches, config) -> tuple:
+    """Seconds per image-encoder step (L1 to a fixed target): NCHW (before) vs channels-last (after)."""
+    dtype = training_dtype(course_train_config("lm-l1"), torch.device("cpu"))
+    results = []
+    for channels_last in (False, True):
+        torch.manual_seed(0)
+        encoder = ImageEncoder(config)
+        if not channels_last:
+            encoder.trunk.layers.to(memory_format=torch.contiguous_format)
+        optimizer = torch.optim.Adam(encoder.parameters(), lr=1e-4)
+        start = time.perf_counter()
+        for indices in batches:
+            images = memory.batch(indices)["image"]
+            with torch.autocast("cpu", dtype=dtype or torch.bfloat16, enabled=dtype is not None):
+                z = encoder(images) if channels_last else encoder.fc(encoder.trunk.layers(images).flatten(1))
+            loss = z.float().abs().mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        results.append((time.perf_counter() - start) / len(batches))
+    return tuple(results)
+
+
 def time_evaluate(memory, n_pairs: int) -> tuple:
     generator = torch.Generator().manual_seed(0)
     gt = memory.points[:n_pairs]
@@ -150,6 +200,8 @@ def main(argv=None):
         for stage, subset, stage_batches in (("lm-l1", memory, batches), ("plm", chairs, chair_batches)):
             before, after = time_steps(stage, subset, stage_batches, config)
             rows.append((f"{stage} step, data in memory (s)", before, after))
+        rows.append(("lm-chamfer step, data in memory (s)", *time_lm_chamfer(memory, batches, config)))
+        rows.append(("image encoder step, NCHW -> NHWC (s)", *time_channels_last(memory, batches, config)))
         one, two = time_evaluate(memory, args.pairs)
     print(f"{'part':36s} {'before':>10s} {'after':>10s} {'speed-up':>9s}")
     for name, before, after in rows:
