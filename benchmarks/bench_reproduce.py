@@ -44,7 +44,7 @@ from lmnet_lib.metrics import evaluate
 from lmnet_lib.render import Renderer
 from lmnet_lib.shapes import make_shape
 from lmnet_lib.models import ImageEncoder
-from lmnet_lib.train import StageModel, _loader, latent_targets, stage_loss, training_dtype
+from lmnet_lib.train import DECODED_LOSS, StageModel, _loader, latent_targets, stage_loss, training_dtype
 
 
 def write_model_before(out: Path, job: dict, renderer) -> None:
@@ -91,7 +91,8 @@ def time_batches(dataset, memory, batches) -> tuple:
 
 
 def time_steps(stage: str, memory, batches, config) -> tuple:
-    """Seconds per step: E_P + decoder every step (before) vs z_P table, no decoder (after)."""
+    """Seconds per step: E_P (and the decoder) every step (before) vs the z_P table, and no
+    decoder where the loss is on latents (after). For lm-chamfer only E_P goes: it decodes."""
     train_config = course_train_config(stage)
     torch.manual_seed(0)
     model = StageModel(stage, config).train()
@@ -105,30 +106,8 @@ def time_steps(stage: str, memory, batches, config) -> tuple:
             batch = memory.batch(indices)
             if cached:
                 batch["z_points"] = z_table[batch["model_index"]]
-            out = model(batch, generator=generator, decode=not cached)
+            out = model(batch, generator=generator, decode=not cached or stage in DECODED_LOSS)
             loss = stage_loss(stage, out, batch, train_config)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-        results.append((time.perf_counter() - start) / len(batches))
-    return tuple(results)
-
-
-def time_lm_chamfer(memory, batches, config) -> tuple:
-    """Seconds per LM-Chamfer step: E_P on every batch (before) vs z_P from the table (after)."""
-    train_config = course_train_config("lm-chamfer")
-    torch.manual_seed(0)
-    model = StageModel("lm-chamfer", config).train()
-    optimizer = torch.optim.Adam(model.trainable_parameters(), lr=1e-4)
-    z_table = latent_targets(model.point_encoder, memory, "cpu")
-    results = []
-    for cached in (False, True):
-        start = time.perf_counter()
-        for indices in batches:
-            batch = memory.batch(indices)
-            if cached:
-                batch["z_points"] = z_table[batch["model_index"]]
-            loss = stage_loss("lm-chamfer", model(batch), batch, train_config)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -197,10 +176,10 @@ def main(argv=None):
         chairs = memory.select(["chair"])
         chair_order = np.random.default_rng(0).permutation(len(chairs))
         chair_batches = [chair_order[i * 32:(i + 1) * 32].tolist() for i in range(min(args.steps, len(chairs) // 32))]
-        for stage, subset, stage_batches in (("lm-l1", memory, batches), ("plm", chairs, chair_batches)):
+        for stage, subset, stage_batches in (("lm-l1", memory, batches), ("plm", chairs, chair_batches),
+                                             ("lm-chamfer", memory, batches)):
             before, after = time_steps(stage, subset, stage_batches, config)
             rows.append((f"{stage} step, data in memory (s)", before, after))
-        rows.append(("lm-chamfer step, data in memory (s)", *time_lm_chamfer(memory, batches, config)))
         rows.append(("image encoder step, NCHW -> NHWC (s)", *time_channels_last(memory, batches, config)))
         one, two = time_evaluate(memory, args.pairs)
     print(f"{'part':36s} {'before':>10s} {'after':>10s} {'speed-up':>9s}")
