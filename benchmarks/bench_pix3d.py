@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib import pix3d
+from lmnet_lib import pix3d, pix3d_records
 from lmnet_lib.geometry import rotation_matrix
-from lmnet_lib.pix3d_synthetic import make_synthetic_pix3d
+from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
 
 
 def best_of(repeats: int, fn) -> float:
@@ -52,8 +52,8 @@ def main(argv=None) -> int:
         start = time.perf_counter()
         root = make_synthetic_pix3d(tmp / "pix3d", per_category=args.per_category, seed=0)
         generation = time.perf_counter() - start
-        everything = pix3d.load_records(root, drop_flags=())
-        records = pix3d.load_records(root)
+        everything = pix3d_records.load_records(root, drop_flags=())
+        records = pix3d_records.load_records(root)
         n = len(records)
         print(f"synthetic set: {len(everything)} records ({n} kept by the selection), "
               f"generated in {generation:.2f} s = {len(everything) / generation:.1f} records/s")
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
             rows.append((f"preprocess {size}px", n / t))
         sample = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "pix3d-sample"
         if (sample / "pix3d.json").is_file():
-            real = pix3d.load_records(sample, categories=("bed",), drop_flags=())   # 395x244 .. 1024x768 photos
+            real = pix3d_records.load_records(sample, categories=("bed",), drop_flags=())   # 395x244 .. 1024x768 photos
             t = best_of(args.repeats, lambda: [pix3d.preprocess(r, sample, 128) for r in real])
             rows.append(("preprocess 128px, real Pix3D sample photos", len(real) / t))
         counter = iter(range(10**6))

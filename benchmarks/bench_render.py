@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from lmnet_lib.render import Renderer, sample_view_metadata
-from lmnet_lib.shapes import make_shape
+from lmnet_lib.synthetic.render import Renderer, sample_view_metadata
+from lmnet_lib.synthetic.shapes import make_shape
 
 
 def time_reused(mesh, views, size) -> float:

@@ -35,16 +35,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib import synthetic
+from lmnet_lib.synthetic import shapenet as synthetic
 from lmnet_lib.config import course_config, course_train_config
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
-from lmnet_lib.fileio import save_npy_atomic, write_bytes_atomic, write_text_atomic
+from lmnet_lib.utils.fileio import save_npy_atomic, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import ground_truth_clouds
 from lmnet_lib.metrics import evaluate
-from lmnet_lib.render import Renderer
-from lmnet_lib.shapes import make_shape
+from lmnet_lib.synthetic.render import Renderer
+from lmnet_lib.synthetic.shapes import make_shape
 from lmnet_lib.models import ImageEncoder
-from lmnet_lib.train import DECODED_LOSS, StageModel, _loader, latent_targets, stage_loss, training_dtype
+from lmnet_lib.train import STAGE_TABLE, StageModel, iterate_batches, latent_targets, stage_loss, training_dtype
 
 
 def write_model_before(out: Path, job: dict, renderer) -> None:
@@ -80,7 +80,7 @@ def time_writers(jobs: list) -> tuple:
 
 def time_batches(dataset, memory, batches) -> tuple:
     start = time.perf_counter()
-    for _ in _loader(dataset, batches, 0):
+    for _ in iterate_batches(dataset, batches, 0):
         pass
     before = time.perf_counter() - start
     start = time.perf_counter()
@@ -106,7 +106,7 @@ def time_steps(stage: str, memory, batches, config) -> tuple:
             batch = memory.batch(indices)
             if cached:
                 batch["z_points"] = z_table[batch["model_index"]]
-            out = model(batch, generator=generator, decode=not cached or stage in DECODED_LOSS)
+            out = model(batch, generator=generator, decode=not cached or STAGE_TABLE[stage].decodes)
             loss = stage_loss(stage, out, batch, train_config)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

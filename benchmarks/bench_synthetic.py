@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from lmnet_lib.geometry import ground_truth_clouds
-from lmnet_lib.render import Renderer
-from lmnet_lib.shapes import CATEGORIES, make_shape
-from lmnet_lib.synthetic import PRESETS, RENDERING_SIZE, make_dataset, model_seed, png_bytes, view_metadata
+from lmnet_lib.synthetic.render import Renderer
+from lmnet_lib.synthetic.shapes import CATEGORIES, make_shape
+from lmnet_lib.synthetic.shapenet import PRESETS, RENDERING_SIZE, make_dataset, model_seed, png_bytes, view_metadata
 
 
 def seconds(function, repeat: int) -> float:

@@ -47,7 +47,7 @@ def seconds_per_step(stage, config, batch_size, steps, loss_fn=None):
         if loss_fn is None:
             loss = stage_loss(stage, out, batch, train_config)
         else:
-            loss = loss_fn(out["points"], batch["points"])
+            loss = loss_fn(out.points, batch["points"])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

@@ -6,7 +6,7 @@ Photo-like images over textured walls and floors, masks, bboxes, Pix3D
 cameras, model.obj files in Pix3D's model frame and a pix3d.json with the
 real keys and types, including truncated and occluded records. Re-running the
 same command over a complete folder writes nothing; other settings into the
-same folder are refused unless --force. See lmnet_lib.pix3d_synthetic.
+same folder are refused unless --force. See lmnet_lib.synthetic.pix3d.
 
 Exit status: 0 on success, 2 for a usage or input error (a bad option, an
 --out that is a file, not writable or holds another set), in one line.
@@ -18,9 +18,9 @@ import argparse
 import sys
 import time
 
-from lmnet_lib.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
-from lmnet_lib.pix3d import PAPER_CATEGORIES
-from lmnet_lib.pix3d_synthetic import make_synthetic_pix3d
+from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
+from lmnet_lib.pix3d_records import PAPER_CATEGORIES
+from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -19,8 +19,8 @@ import argparse
 import sys
 import time
 
-from lmnet_lib.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
-from lmnet_lib.synthetic import PRESETS, make_dataset
+from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
+from lmnet_lib.synthetic.shapenet import PRESETS, make_dataset
 
 
 def parse_args(argv=None) -> argparse.Namespace:

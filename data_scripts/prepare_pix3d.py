@@ -7,9 +7,9 @@ The release is http://pix3d.csail.mit.edu/data/pix3d.zip (about 3.6 GB). A URL
 is downloaded into DIR/downloads with resume (run the command again after a
 broken download) and a progress bar; a local zip is read in place. The
 checksum is verified when given. The archive is extracted with
-lmnet_lib.download.safe_extract (no absolute paths, no "..", no links out of
+lmnet_lib.utils.download.safe_extract (no absolute paths, no "..", no links out of
 DIR), once: a marker in DIR/.extracted remembers it. Then the layout is
-checked (lmnet_lib.pix3d.check_layout): pix3d.json parses, every record is
+checked (lmnet_lib.pix3d_records.check_layout): pix3d.json parses, every record is
 well-formed, every referenced img, mask and model exists. Counts are printed;
 every problem names its record.
 
@@ -26,10 +26,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from lmnet_lib.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, gibibytes, positive_float,
+from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, gibibytes, positive_float,
                            report, sha256_hex)
-from lmnet_lib.download import DEFAULT_MAX_BYTES, DEFAULT_MAX_RATIO, check_sha256, extract_once, fetch, is_url, source_name
-from lmnet_lib.pix3d import PAPER_CATEGORIES, check_layout, find_root
+from lmnet_lib.utils.download import DEFAULT_MAX_BYTES, DEFAULT_MAX_RATIO, check_sha256, extract_once, fetch, is_url, source_name
+from lmnet_lib.pix3d_records import PAPER_CATEGORIES, check_layout, find_root
 
 MAX_PROBLEMS_SHOWN = 20
 

@@ -14,7 +14,7 @@ For users who have (or can download) the real files:
 URLs are downloaded into DIR/downloads with resume (run the command again
 after a broken download) and a progress bar; local archives are read in place.
 Checksums are verified when given. Archives are extracted safely
-(``lmnet_lib.download.safe_extract``) into DIR, each only once (a marker in
+(``lmnet_lib.utils.download.safe_extract``) into DIR, each only once (a marker in
 DIR/.extracted remembers it). Finally the layout is checked
 (``lmnet_lib.data.check_layout``): counts are printed, every problem names its
 file. With no sources given only the check runs.
@@ -32,10 +32,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from lmnet_lib.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, gibibytes, positive_float,
+from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, gibibytes, positive_float,
                            positive_int, report, sha256_hex)
 from lmnet_lib.data import check_layout
-from lmnet_lib.download import DEFAULT_MAX_BYTES, DEFAULT_MAX_RATIO, check_sha256, extract_once, fetch, is_url, source_name
+from lmnet_lib.utils.download import DEFAULT_MAX_BYTES, DEFAULT_MAX_RATIO, check_sha256, extract_once, fetch, is_url, source_name
 
 MAX_PROBLEMS_SHOWN = 50
 

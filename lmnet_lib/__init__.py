@@ -1,16 +1,39 @@
-"""lmnet_lib: the package behind the 3D-LMNet course notebooks.
+"""lmnet_lib: the package behind the 3D-LMNet course notebooks (Mandikal et al., BMVC 2018).
 
-One module per concept of the paper (Mandikal et al., BMVC 2018):
+The paper's concepts are the top-level modules; read them beside the notebook
+that teaches them:
 
-- ``geometry``  surface sampling, farthest point sampling, normalisation
-- ``metrics``   Chamfer distance, EMD, ICP and the paper's evaluation protocol
-- ``shapes``    procedural ShapeNet-style meshes (chairs, sofas, tables, ...)
-- ``render``    headless 3D-R2N2-style rendering
-- ``data``      the ShapeNet-renderings dataset loader
-- ``models``    point encoder, decoder, image encoders
-- ``train``     the six training stages
-- ``pix3d``     the Pix3D records and preprocessing
-- ``exercises`` release and grade the notebook exercises
+==========================  =====================================================
+notebook                    modules
+==========================  =====================================================
+01_point_sampling           ``geometry`` (surface sampling, FPS, the unit box),
+                            ``data`` (the ShapeNet renderings on disk)
+02_autoencoder              ``models`` (E_P, D_P), ``metrics`` (Chamfer, EMD, ICP,
+                            the table protocol), ``losses`` (Eq. 1),
+                            ``train`` (the loop: ``train_step``, ``fit``),
+                            ``conventions`` (why Chamfer numbers differ)
+03_latent_matching          ``models`` (E_I), ``train`` (``STAGE_TABLE``,
+                            ``stage_loss``), ``evaluation`` (Tables 1 and 2,
+                            the findings), ``paper`` (the paper's numbers)
+04_diversity_loss           ``losses`` (L_div), ``models``
+                            (``ProbabilisticImageEncoder``), ``evaluation``
+                            (sigma and spread by azimuth, coverage)
+05_pix3d_evaluation         ``pix3d`` (records, preprocessing, Table 4)
+==========================  =====================================================
+
+``config`` holds every setting (network sizes, training schedules, the
+reproduction's sizes), passed in, never read from globals.
+
+What a student need not read lives in subpackages:
+
+- ``synthetic``   the tiny synthetic ShapeNet / Pix3D the course runs on offline
+- ``course``      course settings and cache, plotting, the exercises and their checks
+- ``utils``       file writing, paths, validation, the command lines' errors, downloads
+- ``pretrained``  the course's published models
+
+and two command lines: ``trainer`` (one stage, with checkpoints, exact
+resume and several GPUs) and ``reproduce`` (the whole course-scale
+reproduction).
 """
 
 __version__ = "0.1.0"

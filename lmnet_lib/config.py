@@ -32,6 +32,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from lmnet_lib.utils.validation import check_positive_int
+
 
 def _from_dict(cls, data: dict, what: str):
     """Rebuild a config dataclass from its ``to_dict``; unknown keys are an error naming them."""
@@ -84,9 +86,7 @@ class ModelConfig:
 
     def __post_init__(self):
         for key in ("n_points", "image_size", "latent_dim"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{key}: expected a positive integer, got {value!r}")
+            check_positive_int(getattr(self, key), key)
         # Normalise lists (from JSON / checkpoints) to tuples so configs compare equal.
         object.__setattr__(self, "point_encoder_widths", tuple(int(w) for w in self.point_encoder_widths))
         object.__setattr__(self, "decoder_widths", tuple(int(w) for w in self.decoder_widths))
@@ -263,9 +263,7 @@ class TrainConfig:
                              f"epoch needs every epoch's score), got {self.val_every!r}")
         for key, low in (("batch_size", 1), ("epochs", 1), ("seed", 0), ("checkpoint_every", 0), ("num_workers", 0),
                          ("val_every", 1)):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"{key}: expected {'a positive integer' if low else 'an integer >= 0'}, got {value!r}")
+            check_positive_int(getattr(self, key), key, minimum=low)
         for key in ("categories", "train_views", "val_views"):
             value = getattr(self, key)
             if value is not None:
@@ -288,9 +286,8 @@ class TrainConfig:
             raise ValueError(f"background: expected an (R, G, B) colour of integers 0..255, got {self.background!r}")
         object.__setattr__(self, "background", background)
         for key in ("steps_per_epoch", "val_max_items", "stop_after_steps"):
-            value = getattr(self, key)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-                raise ValueError(f"{key}: expected None or a positive integer, got {value!r}")
+            if getattr(self, key) is not None:
+                check_positive_int(getattr(self, key), key)
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)
@@ -349,8 +346,8 @@ def course_train_config(stage: str) -> TrainConfig:
     ended no better than the end-to-end baseline's decoder.
 
     The image stages train the image encoder in bfloat16 where the hardware
-    does it natively (``precision="auto"``): about twice as fast on a CPU
-    with AMX, the same validation Chamfer to 0.03 on LM-L1.
+    does it natively (``precision="auto"``): faster on a CPU with AMX,
+    with validation scores that differ only in the noise.
     """
     check_stage(stage)
     if stage == "ae":
@@ -368,3 +365,18 @@ def course_train_config(stage: str) -> TrainConfig:
         return TrainConfig(lr=5e-4, epochs=30, categories=("chair",), precision="auto", select_checkpoint="last",
                            val_every=5)
     return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=2, precision="auto")
+
+
+def reproduction_settings(quick: bool = False) -> dict:
+    """What the course-scale reproduction (``python -m lmnet_lib.reproduce``) trains and evaluates.
+
+    Full: the small preset, the course model, every val model, 5 samples per
+    image. Quick (``--quick``): a smoke test of the whole pipeline in a minute.
+    """
+    if quick:
+        return {"preset": "tiny", "model_config": tiny_config(), "epochs": {"ae": 2, "plm": 1, "other": 1},
+                "steps_per_epoch": 3, "batch_size": 8, "val_max_items": 16, "eval_views": "rotate",
+                "eval_max_models": 1, "eval_max_items": 3, "diversity_views": (0, 6, 12, 18), "diversity_max_models": 2, "samples": 3}
+    return {"preset": "small", "model_config": course_config(), "epochs": None, "steps_per_epoch": None,
+            "batch_size": 32, "val_max_items": 256, "eval_views": "rotate", "eval_max_models": None, "eval_max_items": None,
+            "diversity_views": None, "diversity_max_models": None, "samples": 5}

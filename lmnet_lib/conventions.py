@@ -86,6 +86,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lmnet_lib.geometry import normalize_unit_box
+from lmnet_lib.metrics import emd, icp
 
 ALIGNMENTS = (None, "icp", "icp-released")
 REDUCTIONS = ("mean", "sum")
@@ -95,20 +96,27 @@ REDUCTIONS = ("mean", "sum")
 class Convention:
     """How one paper or code base turns a (prediction, ground truth) pair into a number.
 
-    normalize: "unit_box" (each cloud's bounding box centred, longest side 1) or None.
-    n_points: points compared (the prediction, and a larger ground truth, are
-      cut to it by a random permutation), or None (the clouds as given).
-    align: None; "icp" (ICP moves the prediction onto the ground truth and
-      applies the transform it found); "icp-released" (the released 3D-LMNet
-      code: ICP from the ground truth onto the prediction, then ``pred @ R - t``).
-    squared: squared nearest-neighbour distances instead of Euclidean ones.
-    reduction: "mean" or "sum" over the points of each direction.
-    weights: (prediction -> ground truth, ground truth -> prediction) weights
-      of the two directions.
-    scale: the factor the reported number carries (100 for "x100").
-    emd: "exact", "auction" or None (no EMD in this convention); EMD is
-      always the mean Euclidean distance of the matched pairs, times ``scale``.
-    source: where the convention is defined.
+    Args (fields):
+        name: the convention's name (a key of ``CONVENTIONS``).
+        normalize: "unit_box" (each cloud's bounding box centred, longest side 1) or None.
+        n_points: points compared (the prediction, and a larger ground truth, are
+            cut to it by a random permutation), or None (the clouds as given).
+        align: None; "icp" (ICP moves the prediction onto the ground truth and
+            applies the transform it found); "icp-released" (the released 3D-LMNet
+            code: ICP from the ground truth onto the prediction, then ``pred @ R - t``).
+        squared: squared nearest-neighbour distances instead of Euclidean ones.
+        reduction: "mean" or "sum" over the points of each direction.
+        weights: (prediction -> ground truth, ground truth -> prediction) weights
+            of the two directions.
+        scale: the factor the reported number carries (100 for "x100").
+        emd: "exact", "auction" or None (no EMD in this convention); EMD is
+            always the mean Euclidean distance of the matched pairs, times ``scale``.
+        source: where the convention is defined.
+
+    Raises:
+        ValueError: an unknown normalize, align or reduction, or not two weights.
+
+    Taught in notebooks/02_autoencoder.ipynb, section 9.
     """
 
     name: str
@@ -133,7 +141,11 @@ class Convention:
             raise ValueError(f"weights: expected two direction weights, got {self.weights!r}")
 
     def describe(self) -> str:
-        """One line: what the number is."""
+        """One line: what the number is.
+
+        Returns:
+            str, "<name>: normalisation, points, alignment, distances, scale".
+        """
         distance = "squared" if self.squared else "Euclidean"
         pred_gt, gt_pred = self.weights
         combine = "summed" if (pred_gt, gt_pred) == (1.0, 1.0) else f"{pred_gt:g} x pred->gt + {gt_pred:g} x gt->pred"
@@ -165,7 +177,17 @@ CONVENTIONS = {
 
 
 def get(convention) -> Convention:
-    """A Convention from itself or its name."""
+    """A Convention from itself or its name.
+
+    Args:
+        convention: a ``Convention`` or a key of ``CONVENTIONS``.
+
+    Returns:
+        The ``Convention``.
+
+    Raises:
+        ValueError: an unknown name.
+    """
     if isinstance(convention, Convention):
         return convention
     if convention not in CONVENTIONS:
@@ -184,8 +206,6 @@ def _cloud(points, name: str) -> np.ndarray:
 
 def _released_icp(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     """The released alignment: ICP taking gt onto pred (p ~ R g + t), applied to pred as pred @ R - t."""
-    from lmnet_lib.metrics import icp
-
     _, transform = icp(gt, pred)
     rotation, translation = transform[:3, :3], transform[:3, 3]
     return pred @ rotation - translation
@@ -194,9 +214,25 @@ def _released_icp(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
 def prepare(pred, gt, convention, seed: int = 0, subsample: bool = True):
     """The two clouds as the convention compares them: normalised, cut to n_points, aligned.
 
-    seed: the random permutations (prediction first, then a ground truth
-    larger than n_points). subsample=False keeps the clouds as given (for
-    small hand-made examples).
+    Args:
+        pred: (N, 3) numpy array or tensor, the prediction.
+        gt: (M, 3) numpy array or tensor, the ground truth.
+        convention: a ``Convention`` or its name.
+        seed: the random permutations (prediction first, then a ground truth
+            larger than n_points).
+        subsample: False keeps the clouds as given (for small hand-made
+            examples).
+
+    Returns:
+        (pred, gt) float64 arrays, (n_points, 3) each when the convention cuts
+        them.
+
+    Raises:
+        ValueError: a cloud with fewer points than the convention compares.
+
+    For the "paper" convention: the renormalisation, subsampling and ICP of
+    Sec. 4 of the paper (Evaluation Methodology), as the released code does
+    them.
     """
     convention = get(convention)
     pred, gt = _cloud(pred, "pred"), _cloud(gt, "gt")
@@ -213,8 +249,6 @@ def prepare(pred, gt, convention, seed: int = 0, subsample: bool = True):
                 cloud = cloud[rng.permutation(len(cloud))[:convention.n_points]]
             pred, gt = (cloud, gt) if name == "pred" else (pred, cloud)
     if convention.align == "icp":
-        from lmnet_lib.metrics import icp
-
         pred = icp(pred, gt)[0]
     elif convention.align == "icp-released":
         pred = _released_icp(pred, gt)
@@ -222,7 +256,16 @@ def prepare(pred, gt, convention, seed: int = 0, subsample: bool = True):
 
 
 def chamfer_terms(pred: np.ndarray, gt: np.ndarray, squared: bool) -> tuple:
-    """Nearest-neighbour distances (pred -> gt (N,), gt -> pred (M,)), squared if asked."""
+    """Nearest-neighbour distances in both directions, squared if asked.
+
+    Args:
+        pred: (N, 3) float array.
+        gt: (M, 3) float array.
+        squared: square the distances.
+
+    Returns:
+        (pred -> gt (N,), gt -> pred (M,)) float arrays.
+    """
     pred_to_gt = cKDTree(gt).query(pred, k=1)[0]
     gt_to_pred = cKDTree(pred).query(gt, k=1)[0]
     if squared:
@@ -233,10 +276,19 @@ def chamfer_terms(pred: np.ndarray, gt: np.ndarray, squared: bool) -> tuple:
 def score(pred, gt, convention, seed: int = 0, subsample: bool = True) -> dict:
     """A pair's Chamfer distance (and EMD, where the convention has one) as ``convention`` reports it.
 
-    pred (N, 3), gt (M, 3): numpy arrays or tensors. Returns {"chamfer": float,
-    "emd": float or None}. The "auction" EMD is computed with
-    ``lmnet_lib.metrics.emd(method="auction")`` (within diameter/1000 of the
-    optimum), "exact" with the optimal assignment.
+    Args:
+        pred: (N, 3) numpy array or tensor, the prediction.
+        gt: (M, 3) numpy array or tensor, the ground truth.
+        convention: a ``Convention`` or its name.
+        seed, subsample: as in ``prepare``.
+
+    Returns:
+        {"chamfer": float, "emd": float or None}.
+
+    The "auction" EMD is computed with ``lmnet_lib.metrics.emd(method="auction")``
+    (within diameter/1000 of the optimum), "exact" with the optimal assignment.
+    EMD (Eq. 4 of the paper, as a mean) needs the same number of points in both
+    clouds (ValueError otherwise).
     """
     convention = get(convention)
     pred, gt = prepare(pred, gt, convention, seed, subsample)
@@ -246,8 +298,6 @@ def score(pred, gt, convention, seed: int = 0, subsample: bool = True) -> dict:
     chamfer = convention.scale * (w_pred * float(reduce(pred_to_gt)) + w_gt * float(reduce(gt_to_pred)))
     earth = None
     if convention.emd is not None:
-        from lmnet_lib.metrics import emd
-
         if len(pred) != len(gt):
             raise ValueError(f"pred and gt: EMD needs the same number of points, got {len(pred)} and {len(gt)}")
         earth = convention.scale * float(emd(pred, gt, method=convention.emd))
@@ -260,12 +310,27 @@ PROTOCOL_FIELDS = ("normalize", "n_points", "align", "squared")
 def convert(value: float, source, target, n_points: int | None = None) -> float:
     """A Chamfer value reported in ``source``'s convention, expressed in ``target``'s.
 
+    Args:
+        value: the reported number.
+        source: the convention it is reported in (a ``Convention`` or its name).
+        target: the convention to express it in.
+        n_points: N, the size of both clouds; needed when one convention sums
+            over the points and the other averages.
+
+    Returns:
+        The value in ``target``'s units, a float.
+
+    Raises:
+        ValueError: naming what differs, when the number has to be recomputed
+            from the clouds.
+
     Possible only when the two conventions compare the same clouds the same
     way (normalisation, number of points, alignment, squared or not) and
     differ in units: the scale, mean vs sum per direction (a factor N, so
     ``n_points`` must give the size of both clouds), and direction weights
-    that differ by one common factor. Anything else raises ValueError naming
-    what differs: that number has to be recomputed from the clouds.
+    that differ by one common factor.
+
+    Taught in notebooks/02_autoencoder.ipynb, section 9.
     """
     source, target = get(source), get(target)
     for field in PROTOCOL_FIELDS:

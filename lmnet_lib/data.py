@@ -48,6 +48,9 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
+
+from lmnet_lib.utils.cli import DataError, DataFileNotFound
+from lmnet_lib.utils.validation import check_positive_int
 # The colour transparent pixels become (R, G, B, 0..255): black, see above.
 BACKGROUND = (0, 0, 0)
 
@@ -81,17 +84,44 @@ METADATA_COLUMNS = ("azimuth", "elevation", "in_plane_rotation", "distance_ratio
 
 
 def rendering_dir(root, synset: str, model_id: str) -> Path:
-    """ROOT/ShapeNetRendering/<synset>/<model_id>/rendering"""
+    """The folder of one model's renderings.
+
+    Args:
+        root: the dataset folder.
+        synset: the category's synset id.
+        model_id: the model's id.
+
+    Returns:
+        Path ROOT/ShapeNetRendering/<synset>/<model_id>/rendering
+    """
     return Path(root) / "ShapeNetRendering" / synset / model_id / "rendering"
 
 
 def point_cloud_path(root, synset: str, model_id: str, n_points: int) -> Path:
-    """ROOT/ShapeNet_pointclouds/<synset>/<model_id>/pointcloud_<n_points>.npy"""
+    """The file of one model's ground-truth cloud.
+
+    Args:
+        root: the dataset folder.
+        synset: the category's synset id.
+        model_id: the model's id.
+        n_points: 2048 or 1024, the cloud's size.
+
+    Returns:
+        Path ROOT/ShapeNet_pointclouds/<synset>/<model_id>/pointcloud_<n_points>.npy
+    """
     return Path(root) / "ShapeNet_pointclouds" / synset / model_id / f"pointcloud_{n_points}.npy"
 
 
 def split_path(root, split: str) -> Path:
-    """ROOT/splits/<split>_models.json"""
+    """The file listing the models of one split.
+
+    Args:
+        root: the dataset folder.
+        split: the split's name, e.g. "train" or "val".
+
+    Returns:
+        Path ROOT/splits/<split>_models.json
+    """
     return Path(root) / "splits" / f"{split}_models.json"
 
 
@@ -119,7 +149,17 @@ def _lines(text: str) -> list:
 
 
 def read_renderings_list(path) -> list:
-    """The image file names in ``renderings.txt``, one per line (['00.png', ...])."""
+    """The image file names in ``renderings.txt``, one per line.
+
+    Args:
+        path: the renderings.txt file.
+
+    Returns:
+        list of str, e.g. ['00.png', ...].
+
+    Raises:
+        ValueError: an empty file, or a line that is not a file name.
+    """
     names = _lines(_read_text(path))
     for number, name in enumerate(names, start=1):
         if not name or "/" in name or "\\" in name:
@@ -130,11 +170,20 @@ def read_renderings_list(path) -> list:
 
 
 def load_rendering_metadata(path, n_views: int | None = None) -> np.ndarray:
-    """Read ``rendering_metadata.txt``: (n_views, 5) float64.
+    """Read ``rendering_metadata.txt``.
 
-    Columns: azimuth (deg), elevation (deg), in-plane rotation, distance ratio,
-    field of view (deg). n_views: the number of rows expected (e.g. the length
-    of renderings.txt); None accepts any non-zero number.
+    Args:
+        path: the rendering_metadata.txt file.
+        n_views: the number of rows expected (e.g. the length of
+            renderings.txt); None accepts any non-zero number.
+
+    Returns:
+        (n_views, 5) float64. Columns: azimuth (deg), elevation (deg), in-plane
+        rotation, distance ratio, field of view (deg).
+
+    Raises:
+        ValueError: a line that is not 5 finite numbers, an empty file, or
+            another number of rows than ``n_views``.
     """
     rows = []
     for number, line in enumerate(_lines(_read_text(path)), start=1):
@@ -161,7 +210,20 @@ def _check_background(background) -> np.ndarray:
 
 
 def read_rgba(path) -> np.ndarray:
-    """A 3D-R2N2 rendering as (137, 137, 4) uint8 RGBA."""
+    """A 3D-R2N2 rendering as RGBA.
+
+    Args:
+        path: a 137x137 PNG file.
+
+    Returns:
+        (137, 137, 4) uint8 RGBA.
+
+    Raises:
+        FileNotFoundError / ValueError: a missing, unreadable or wrongly sized
+            image.
+
+    Taught in notebooks/01_point_sampling.ipynb, section 6.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: image file not found")
@@ -176,21 +238,39 @@ def read_rgba(path) -> np.ndarray:
 
 
 def composite(rgba: np.ndarray, background=BACKGROUND) -> np.ndarray:
-    """Alpha-composite an (H, W, 4) uint8 image onto a colour: (H, W, 3) float32 in [0, 255]."""
+    """Alpha-composite an RGBA image onto a colour.
+
+    Args:
+        rgba: (H, W, 4) uint8 image.
+        background: (R, G, B) colour, values in 0..255.
+
+    Returns:
+        (H, W, 3) float32 in [0, 255].
+
+    Taught in notebooks/01_point_sampling.ipynb, section 6.
+    """
     bg = _check_background(background)
     alpha = rgba[:, :, 3:4].astype(np.float32) / 255.0
     return rgba[:, :, :3].astype(np.float32) * alpha + bg * (1.0 - alpha)
 
 
 def load_image(path, image_size: int = 128, background=BACKGROUND) -> torch.Tensor:
-    """One rendering as the network sees it: (3, image_size, image_size) float32 in [0, 1].
+    """One rendering as the network sees it.
 
-    137x137 RGBA -> crop [4:-5, 4:-5] to 128x128 -> composite onto
+    Args:
+        path: a 137x137 RGBA PNG of the 3D-R2N2 renderings.
+        image_size: side of the network input (a positive integer).
+        background: (R, G, B) colour, values in 0..255.
+
+    Returns:
+        (3, image_size, image_size) float32 in [0, 1].
+
+    Supplementary, "Training Dataset Details": the images are cropped to
+    128x128. 137x137 RGBA -> crop [4:-5, 4:-5] to 128x128 -> composite onto
     ``background`` -> resize to ``image_size`` (Pillow bilinear, per channel
     in float, so no rounding) -> channels first, divided by 255.
     """
-    if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or image_size < 1:
-        raise ValueError(f"image_size: expected a positive integer, got {image_size!r}")
+    image_size = check_positive_int(image_size, "image_size")
     rgba = read_rgba(path)
     top, bottom = CROP
     rgb = composite(rgba[top:-bottom, top:-bottom], background)  # (128, 128, 3)
@@ -205,7 +285,19 @@ def load_image(path, image_size: int = 128, background=BACKGROUND) -> torch.Tens
 
 
 def load_points(path, n_points: int) -> np.ndarray:
-    """A ground-truth point cloud file: (n_points, 3) float32."""
+    """A ground-truth point cloud file.
+
+    Args:
+        path: a .npy file.
+        n_points: the number of points expected.
+
+    Returns:
+        (n_points, 3) float32.
+
+    Raises:
+        FileNotFoundError / ValueError: a missing or unreadable file, another
+            shape, or NaN / inf coordinates.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: point cloud file not found")
@@ -223,14 +315,21 @@ def load_points(path, n_points: int) -> np.ndarray:
 def load_split(root, split: str) -> dict:
     """``splits/<split>_models.json`` as {synset: [model ids, sorted]}.
 
+    Args:
+        root: the dataset folder.
+        split: the split's name, e.g. "train" or "val".
+
+    Returns:
+        {synset: [model_id, ...]} with the model ids sorted.
+
+    Raises:
+        ``lmnet_lib.utils.cli.DataError`` (a ValueError) /
+        ``DataFileNotFound`` (a FileNotFoundError) naming the file.
+
     The file holds {synset: ["synset/model_id", ...]}; the synset prefix of
     every entry is checked and removed. A split without models, or a synset
     with an empty list, is refused: training would validate on nothing.
-    Errors are ``lmnet_lib.cli.DataError`` (a ValueError) / ``DataFileNotFound``
-    (a FileNotFoundError) naming the file.
     """
-    from .cli import DataError, DataFileNotFound
-
     path = split_path(root, split)
     if not path.is_file():
         present = sorted(p.name for p in path.parent.glob("*_models.json")) if path.parent.is_dir() else []
@@ -267,7 +366,15 @@ def load_split(root, split: str) -> dict:
 
 
 def category_names(root) -> dict:
-    """{name: synset}: the 13 ShapeNet categories plus any a synthetic dataset's manifest.json declares."""
+    """The category names of a dataset folder.
+
+    Args:
+        root: the dataset folder.
+
+    Returns:
+        {name: synset}: the 13 ShapeNet categories plus any a synthetic
+        dataset's manifest.json declares.
+    """
     names = dict(SHAPENET_CATEGORIES)
     manifest = Path(root) / "manifest.json"
     if manifest.is_file():
@@ -280,7 +387,22 @@ def category_names(root) -> dict:
 
 
 def resolve_categories(categories, available: dict, names: dict, source: str) -> list:
-    """Sorted synsets for ``categories`` (names or synsets; None -> all in ``available``)."""
+    """Sorted synsets for ``categories``.
+
+    Args:
+        categories: names or synsets (a str or a list); None -> all in
+            ``available``.
+        available: {synset: ...}, e.g. a split's models.
+        names: {name: synset}, as ``category_names`` gives.
+        source: where ``available`` comes from, for the error message.
+
+    Returns:
+        Sorted list of distinct synsets.
+
+    Raises:
+        ValueError: an empty list, or a category with no models in
+            ``available``.
+    """
     if categories is None:
         return sorted(available)
     if isinstance(categories, str):
@@ -305,20 +427,27 @@ def resolve_categories(categories, available: dict, names: dict, source: str) ->
 class ShapeNetDataset(Dataset):
     """(image, point cloud) pairs, one item per (model, view), in sorted order.
 
-    root: the folder with ShapeNetRendering/, ShapeNet_pointclouds/, splits/.
-    split: "train" or "val" (any ``splits/<split>_models.json``).
-    categories: None (all in the split), or names ("chair") / synsets ("03001627").
-    image_size: side of the network input (128 in the paper, 64 in the course).
-    n_points: 2048 or 1024, which ground-truth file to read.
-    background: (R, G, B) 0..255 colour the transparent background becomes.
-    views: None for all views of each model, or a list of distinct view
-        indices (items come in sorted view order).
+    Args:
+        root: the folder with ShapeNetRendering/, ShapeNet_pointclouds/, splits/.
+        split: "train" or "val" (any ``splits/<split>_models.json``).
+        categories: None (all in the split), or names ("chair") / synsets ("03001627").
+        image_size: side of the network input (128 in the paper, 64 in the course).
+        n_points: 2048 or 1024, which ground-truth file to read.
+        background: (R, G, B) 0..255 colour the transparent background becomes.
+        views: None for all views of each model, or a list of distinct view
+            indices (items come in sorted view order).
 
     Item: dict(image=(3, H, W) float32 in [0, 1], points=(n_points, 3) float32,
     azimuth=float radians, category=str name, synset=str, model_id=str, view=int).
 
+    Sec. 4 (Dataset) and supplementary ("Training Dataset Details") of the
+    paper: the 3D-R2N2 renderings of 13 ShapeNet categories, each model from
+    24 azimuth angles, cropped to 128x128.
+
     The file lists and metadata are checked when the dataset is built, the image
     and point cloud contents when an item is loaded.
+
+    Taught in notebooks/01_point_sampling.ipynb, section 6.
     """
 
     def __init__(self, root, split: str = "train", categories=None, image_size: int = 128, n_points: int = 2048,
@@ -326,8 +455,7 @@ class ShapeNetDataset(Dataset):
         self.root = Path(root)
         if n_points not in POINT_CLOUD_SIZES:
             raise ValueError(f"n_points: expected one of {POINT_CLOUD_SIZES}, got {n_points!r}")
-        if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or image_size < 1:
-            raise ValueError(f"image_size: expected a positive integer, got {image_size!r}")
+        image_size = check_positive_int(image_size, "image_size")
         _check_background(background)
         self.split, self.image_size, self.n_points = split, int(image_size), int(n_points)
         self.background = tuple(background)
@@ -345,7 +473,6 @@ class ShapeNetDataset(Dataset):
         synsets = resolve_categories(categories, split_models, names, str(split_path(self.root, split)))
 
         # One record per model; one item per (record, view).
-        from .cli import DataError, DataFileNotFound
 
         self.models = []
         self.items = []
@@ -417,17 +544,26 @@ class ShapeNetDataset(Dataset):
 class InMemoryShapeNet:
     """A ``ShapeNetDataset`` decoded once and held in memory, for fast epochs.
 
-    Decoding a PNG (crop, composite, resize) costs about 1 ms; a course run
-    reads each image many times, so we decode every item once and keep it as
-    uint8 (3, H, W), and each model's cloud once. The items, their order and
-    their values are those of the dataset (images rounded to 0..255 levels).
+    Args (built by ``InMemoryShapeNet.load(dataset)``):
+        images: (n_items, 3, H, W) uint8.
+        points: (n_models, N, 3) float32.
+        item_model: (n_items,) index of each item's model.
+        azimuth: (n_items,) radians.
+        models, items: as in the dataset.
+        source: a description of the dataset, for error messages.
 
-    images: (n_items, 3, H, W) uint8; points: (n_models, N, 3) float32;
-    item_model: (n_items,) index of each item's model; azimuth: (n_items,)
-    radians; categories: list of n_models names; ``models`` / ``items`` as in
-    the dataset. ``batch(indices)`` gives what a DataLoader over the dataset
-    would, in one step: {"image": (B, 3, H, W) float in [0, 1], "points":
-    (B, N, 3), "azimuth": (B,), "category": [B], "model_index": (B,)}.
+    ``categories`` is the list of n_models names. ``batch(indices)`` gives what
+    a DataLoader over the dataset would, in one step: {"image": (B, 3, H, W)
+    float in [0, 1], "points": (B, N, 3), "azimuth": (B,), "category": [B],
+    "model_index": (B,)}.
+
+    Decoding a PNG (crop, composite, resize) is the slow part of reading a
+    batch, and a course run reads each image many times, so we decode every
+    item once and keep it as uint8 (3, H, W), and each model's cloud once. The
+    items, their order and their values are those of the dataset (images
+    rounded to 0..255 levels).
+
+    Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
 
     def __init__(self, images, points, item_model, azimuth, models, items, source: str):
@@ -438,7 +574,17 @@ class InMemoryShapeNet:
 
     @classmethod
     def load(cls, dataset: "ShapeNetDataset", workers: int = 2) -> "InMemoryShapeNet":
-        """Decode every item of ``dataset`` (threads: Pillow releases the GIL)."""
+        """Decode every item of ``dataset`` (threads: Pillow releases the GIL).
+
+        Args:
+            dataset: a ``ShapeNetDataset``.
+            workers: decoding threads.
+
+        Returns:
+            An ``InMemoryShapeNet`` with the same items.
+
+        Taught in notebooks/02_autoencoder.ipynb, section 5.
+        """
         from concurrent.futures import ThreadPoolExecutor
 
         def image(index):
@@ -462,7 +608,18 @@ class InMemoryShapeNet:
         return len(self.items)
 
     def select(self, categories=None, views=None) -> "InMemoryShapeNet":
-        """The items of some categories (names) and / or views, without decoding again."""
+        """The items of some categories (names) and / or views, without decoding again.
+
+        Args:
+            categories: None (all), or category names.
+            views: None (all), or view indices.
+
+        Returns:
+            An ``InMemoryShapeNet`` (this one when both are None); ValueError when
+            no item is left.
+
+        Taught in notebooks/04_diversity_loss.ipynb, section 7.
+        """
         if categories is None and views is None:
             return self
         keep = [i for i, (model, view) in enumerate(self.items)
@@ -497,14 +654,21 @@ class InMemoryShapeNet:
 def stratified_items(dataset, max_items: int | None) -> list:
     """At most ``max_items`` item indices spread over every category and model.
 
+    Args:
+        dataset: a ``ShapeNetDataset`` (or anything with its ``items`` and
+            ``models``).
+        max_items: the most indices, or None for all.
+
+    Returns:
+        Sorted list of item indices; all of them when ``max_items`` is None or
+        at least the number of items.
+
     The items of a split come sorted by category, model and view, so the
     first ``max_items`` would all be of the first category. Here the
     categories take turns, each going through its models in order, and each
     model contributes the view ``(7 * model) % n_views`` first (then the
     next ones when every model of its category has given one), so every
     category, then every model, is covered before any gets a second item.
-    Returns sorted indices; all of them when ``max_items`` is None or at
-    least the number of items.
     """
     n = len(dataset.items)
     if max_items is None or max_items >= n:
@@ -535,7 +699,16 @@ def stratified_items(dataset, max_items: int | None) -> list:
 
 
 def check_layout(root, splits=("train", "val"), n_views: int = 24, point_sizes=POINT_CLOUD_SIZES) -> dict:
-    """Check a dataset folder; return {"counts": {...}, "problems": [str, ...]}.
+    """Check a dataset folder.
+
+    Args:
+        root: the dataset folder.
+        splits: the splits to check.
+        n_views: the renderings expected per model.
+        point_sizes: the cloud sizes expected per model.
+
+    Returns:
+        {"counts": {...}, "problems": [str, ...]}; each problem names the file.
 
     - every ShapeNetRendering/<synset>/<model>/rendering has renderings.txt
       listing ``n_views`` images that exist, and a metadata line of 5 numbers
@@ -544,7 +717,7 @@ def check_layout(root, splits=("train", "val"), n_views: int = 24, point_sizes=P
       (size, 3) for each size in ``point_sizes`` (only the .npy header is read);
     - no split is empty, and every synset of the train split has models in
       the others (validation would leave it out silently).
-    Each problem names the file. The contents of images are not decoded.
+    The contents of images are not decoded.
     """
     root = Path(root)
     problems, counts, loaded = [], {}, {}

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from lmnet_lib.validation import check_points, check_positive_int, check_seed, to_numpy
+from lmnet_lib.utils.validation import check_points, check_positive_int, check_seed, to_numpy
 
 # QuickFPS needs at least 2**3 points (its smallest tree); fewer go to the exact loop.
 MIN_POINTS_FOR_BUCKET = 8
@@ -51,7 +51,17 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
 
 
 def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area of each triangle: half the norm of the cross product of two edges. (F,)"""
+    """Area of each triangle of a mesh.
+
+    Args:
+        vertices: (V, 3) float array of vertex positions.
+        faces: (F, 3) int array of vertex indices.
+
+    Returns:
+        (F,) areas: half the norm of the cross product of two edges.
+
+    Taught in notebooks/01_point_sampling.ipynb, section 2.
+    """
     a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
     return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
@@ -59,16 +69,29 @@ def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def sample_surface(mesh, n: int, seed: int, return_faces: bool = False):
     """Sample ``n`` points uniformly (by area) on the surface of a triangle mesh.
 
+    Args:
+        mesh: a ``trimesh.Trimesh`` or a ``(vertices (V, 3), faces (F, 3))`` pair.
+        n: number of points.
+        seed: the random seed (same seed, same points).
+        return_faces: also return the face index of each point.
+
+    Returns:
+        points (n, 3) float64; with ``return_faces``, (points, face index of
+        each point (n,) int64).
+
+    Raises:
+        ValueError: a mesh whose surface area is not positive.
+
+    The first step of the paper's ground truth (supplementary, "Training
+    Dataset Details"): 16,384 points sampled uniformly on the mesh surface.
+
     A uniform point on the surface is found in two steps:
     1. pick a triangle with probability proportional to its area;
     2. pick a uniform point inside it with barycentric coordinates: draw
        u, v ~ U[0, 1); if u + v > 1, reflect to (1 - u, 1 - v) so the point
        falls in the triangle, not the parallelogram; then p = a + u(b-a) + v(c-a).
 
-    mesh: a ``trimesh.Trimesh`` or a ``(vertices (V,3), faces (F,3))`` pair.
-    n: number of points. seed: the random seed (same seed, same points).
-    Returns points (n, 3) float64, and the face index of each point (n,) when
-    ``return_faces`` is True.
+    Taught in notebooks/01_point_sampling.ipynb, section 2.
     """
     n = check_positive_int(n, "n")
     seed = check_seed(seed)
@@ -88,10 +111,22 @@ def sample_surface(mesh, n: int, seed: int, return_faces: bool = False):
 
 
 def farthest_point_sample_numpy(points: np.ndarray, k: int, start: int) -> np.ndarray:
-    """Plain numpy FPS, for teaching and as the benchmark reference. (k,) int64.
+    """Plain numpy farthest point sampling, for teaching and as the benchmark reference.
 
-    Keep, for every point, its distance to the nearest chosen point; repeatedly
-    choose the point whose distance is largest, then update the distances.
+    Args:
+        points: (N, 3) float array.
+        k: number of points to choose.
+        start: index of the first chosen point.
+
+    Returns:
+        (k,) int64 indices into ``points``, in selection order.
+
+    The FPS of the paper's ground truth (supplementary, "Training Dataset
+    Details"). Keep, for every point, its distance to the nearest chosen point;
+    repeatedly choose the point whose distance is largest, then update the
+    distances.
+
+    Taught in notebooks/01_point_sampling.ipynb, section 3.
     """
     chosen = np.empty(k, dtype=np.int64)
     chosen[0] = start
@@ -103,24 +138,37 @@ def farthest_point_sample_numpy(points: np.ndarray, k: int, start: int) -> np.nd
 
 
 def farthest_point_sample(points, k: int, seed: int, method: str = "bucket") -> np.ndarray:
-    """Indices of ``k`` points chosen by farthest point sampling. (k,) int64.
+    """Indices of ``k`` points chosen by farthest point sampling.
 
-    FPS starts from one point (drawn with ``seed``) and greedily adds the point
-    farthest from all points chosen so far. The result is in selection order,
-    so the first m indices are exactly FPS with m points from the same start.
+    Args:
+        points: (N, 3) numpy array or tensor (requires_grad is fine: only the
+            values are read).
+        k: 1 <= k <= N, and at most the number of distinct points.
+        seed: draws the start index.
+        method: "bucket" (fpsample's QuickFPS, a KD-tree with buckets: exact
+            FPS, fast; fewer than 8 points use "exact"), "exact" (fpsample's
+            vanilla C++ loop) or "numpy" (the plain loop,
+            ``farthest_point_sample_numpy``).
 
-    points: (N, 3) numpy array or tensor (requires_grad is fine: only the
-    values are read). k: 1 <= k <= N, and at most the number of distinct
-    points (ValueError otherwise: FPS would have to repeat points).
-    method: "bucket" (fpsample's QuickFPS, a KD-tree with buckets: exact FPS,
-    fast; fewer than 8 points use "exact"), "exact" (fpsample's vanilla C++
-    loop) or "numpy" (the plain loop).
+    Returns:
+        (k,) int64 indices into ``points``, in selection order, so the first m
+        indices are exactly FPS with m points from the same start.
+
+    Raises:
+        ValueError: k larger than the number of points, or than the number of
+            distinct points (FPS would have to repeat points).
+
+    The FPS of the paper's ground truth (supplementary, "Training Dataset
+    Details"): FPS starts from one point (drawn with ``seed``) and greedily adds
+    the point farthest from all points chosen so far.
 
     The seed draws a start index. fpsample 1.0's QuickFPS reads that index in
     its own KD-tree order, so "bucket" starts from a different (but still
     seeded, uniformly chosen) point than "exact" and "numpy"; each result is
     exact FPS from its first index, which the tests check by restarting the
     numpy loop there.
+
+    Taught in notebooks/01_point_sampling.ipynb, section 3.
     """
     check_points(points, "points", batched=False)
     if method not in ("bucket", "exact", "numpy"):
@@ -152,10 +200,21 @@ def farthest_point_sample(points, k: int, seed: int, method: str = "bucket") -> 
 def normalize_unit_box(points):
     """Centre the axis-aligned bounding box at the origin, scale its longest side to 1.
 
-    This is the evaluation's renormalisation (the released metrics.py), applied to
-    each cloud independently. points: (N, 3) or (B, N, 3), numpy or torch;
-    returns the same type and shape. A cloud whose box has no extent (all
-    points equal) cannot be scaled and raises ValueError.
+    Args:
+        points: (N, 3) or (B, N, 3) float array or tensor, numpy or torch.
+
+    Returns:
+        The same type and shape; each cloud normalised independently.
+
+    Raises:
+        ValueError: a cloud whose box has no extent (all points equal), which
+            cannot be scaled.
+
+    Sec. 4 of the paper (Evaluation Methodology): "we renormalize both the
+    ground truth and predicted point clouds within a bounding box of length 1
+    unit"; this is the evaluation's renormalisation of the released metrics.py.
+
+    Taught in notebooks/01_point_sampling.ipynb, section 4.
     """
     shape = check_points(points, "points")
     lib = torch if isinstance(points, torch.Tensor) else np
@@ -173,9 +232,22 @@ def normalize_unit_box(points):
 def ground_truth_clouds(mesh, seed: int, n_dense: int = 16384, sizes=(2048, 1024)) -> dict:
     """The paper's ground truth: dense uniform sample -> FPS to each size.
 
+    Args:
+        mesh: a ``trimesh.Trimesh`` or a ``(vertices (V, 3), faces (F, 3))`` pair.
+        seed: the seed of both the uniform sample and the FPS start.
+        n_dense: points of the uniform sample (16384 in the paper).
+        sizes: the cloud sizes to keep, each at most ``n_dense``.
+
+    Returns:
+        {size: (size, 3) float32} in the mesh's own (canonical) frame.
+
+    Supplementary, "Training Dataset Details" (16,384 uniform points on the
+    surface, then farthest point sampling); 2048 is the paper's N (Sec. 3.4),
+    1024 the points the evaluation compares (Sec. 4).
     Because FPS is greedy, one FPS run to max(sizes) gives every smaller size
     as a prefix, so the 1024-point cloud is a subset of the 2048-point one.
-    Returns {size: (size, 3) float32} in the mesh's own (canonical) frame.
+
+    Taught in notebooks/01_point_sampling.ipynb, section 3.
     """
     sizes = [check_positive_int(s, "sizes") for s in sizes]
     if max(sizes) > n_dense:
@@ -186,10 +258,17 @@ def ground_truth_clouds(mesh, seed: int, n_dense: int = 16384, sizes=(2048, 1024
 
 
 def rotation_matrix(axis: str, degrees: float) -> np.ndarray:
-    """Right-handed rotation by ``degrees`` about ``axis`` ("x", "y" or "z"). (3, 3)
+    """Right-handed rotation by ``degrees`` about ``axis``.
 
-    It acts on column vectors, p' = R @ p; for a cloud of row vectors (N, 3)
-    write ``points @ R.T``.
+    Args:
+        axis: "x", "y" or "z" (ValueError otherwise).
+        degrees: the angle in degrees.
+
+    Returns:
+        (3, 3) float64 matrix R acting on column vectors, p' = R @ p; for a
+        cloud of row vectors (N, 3) write ``points @ R.T``.
+
+    Taught in notebooks/02_autoencoder.ipynb, section 8.
     """
     theta = np.radians(degrees)
     c, s = np.cos(theta), np.sin(theta)
@@ -206,9 +285,18 @@ def rotation_matrix(axis: str, degrees: float) -> np.ndarray:
 def covering_radius(points, sample) -> float:
     """Largest distance from any point of ``points`` to its nearest point in ``sample``.
 
+    Args:
+        points: (N, 3) the cloud.
+        sample: (k, 3) the subset.
+
+    Returns:
+        The covering radius, a float.
+
     A small covering radius means the subset leaves no region of the cloud
     uncovered; FPS minimises it greedily (within a factor 2 of the optimum),
-    random subsets leave holes. points: (N, 3), sample: (k, 3).
+    random subsets leave holes.
+
+    Taught in notebooks/01_point_sampling.ipynb, section 3.
     """
     check_points(points, "points", batched=False)
     check_points(sample, "sample", batched=False)

@@ -2,7 +2,7 @@
 
 - ``chamfer_loss``: reconstruction loss (ae, baseline, lm-chamfer).
 - ``latent_l1`` / ``latent_l2``: latent matching between z_I and z_P (Sec. 3.2).
-- ``diversity_loss``: the view-specific constraint on sigma (Eq. 3, Variant II).
+- ``diversity_loss``: the view-specific constraint on sigma (Eq. 2, Variant II).
 
 Reductions. The paper writes L1 = |z_I - z_P| and L2 = ||z_I - z_P||^2 per
 example. The released code averages over *both* the batch and the latent
@@ -24,23 +24,33 @@ import math
 
 import torch
 
-from .metrics import chamfer_distance
+from lmnet_lib.metrics import chamfer_distance
 
 
 def chamfer_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     """Mean over the batch of the squared, point-averaged Chamfer distance.
 
-    pred: (B, N, 3), gt: (B, M, 3). Returns a 0-d tensor.
+    Args:
+        pred: (B, N, 3) float tensor, the predicted clouds.
+        gt: (B, M, 3) float tensor, the ground-truth clouds.
 
-    The paper's Eq. 1 (squared nearest-neighbour distances; we average over
-    the points instead of summing, which only rescales the gradient). This is
-    the loss of our ae, baseline and lm-chamfer stages. The released code
-    differs: at HEAD its AE and LM-Chamfer stages train on PSGN's form with
-    square-rooted (Euclidean) distances, ``(forward + backward / 2) * 10000``
-    against the 2048-point ground truth; its first commit used squared
-    distances, as here. We keep the squared form because it is the paper's
-    equation and its gradient vanishes smoothly at a match (the Euclidean
-    form's gradient has length 1 however close the points are).
+    Returns:
+        0-d tensor.
+
+    Eq. 1 of the paper: d_CD(X, Y) = sum_x min_y ||x - y||^2
+    + sum_y min_x ||x - y||^2 (squared nearest-neighbour distances); we
+    average over the points instead of summing, which only rescales the
+    gradient. This is the loss of our ae, baseline and lm-chamfer stages.
+
+    The released code differs: at HEAD its AE and LM-Chamfer stages train on
+    PSGN's form with square-rooted (Euclidean) distances,
+    ``(forward + backward / 2) * 10000`` against the 2048-point ground truth;
+    its first commit used squared distances, as here. We keep the squared form
+    because it is the paper's equation and its gradient vanishes smoothly at a
+    match (the Euclidean form's gradient has length 1 however close the points
+    are).
+
+    Taught in notebooks/02_autoencoder.ipynb, section 3.
     """
     return chamfer_distance(pred, gt, squared=True, reduction="mean").mean()
 
@@ -55,10 +65,20 @@ def _check_latents(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str
 
 
 def latent_l1(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
-    """|z_I - z_P|: (B, k), (B, k) -> 0-d tensor.
+    """Least absolute error |z_I - z_P| between image and point-cloud latents.
 
-    reduction="mean": mean over batch and latent dims (released code);
-    "sum": sum over latent dims, mean over the batch.
+    Args:
+        z_image: (B, k) the image latents (the paper's z_I).
+        z_points: (B, k) the point-cloud latents (the paper's z_P).
+        reduction: "mean": mean over batch and latent dims (released code);
+            "sum": sum over latent dims, mean over the batch.
+
+    Returns:
+        0-d tensor.
+
+    Sec. 3.2 of the paper: L_1(z_I - z_P) = |z_I - z_P| (3D-LMNet-L1).
+
+    Taught in notebooks/03_latent_matching.ipynb, section 2.
     """
     _check_latents(z_image, z_points, reduction)
     error = (z_image - z_points).abs()
@@ -66,9 +86,19 @@ def latent_l1(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "m
 
 
 def latent_l2(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
-    """||z_I - z_P||^2 (squared Euclidean): (B, k), (B, k) -> 0-d tensor.
+    """Squared Euclidean error ||z_I - z_P||^2 between image and point-cloud latents.
 
-    Reductions as in ``latent_l1``.
+    Args:
+        z_image: (B, k) the image latents (the paper's z_I).
+        z_points: (B, k) the point-cloud latents (the paper's z_P).
+        reduction: as in ``latent_l1``.
+
+    Returns:
+        0-d tensor.
+
+    Sec. 3.2 of the paper: L_2(z_I - z_P) = ||z_I - z_P||^2 (3D-LMNet-L2).
+
+    Taught in notebooks/03_latent_matching.ipynb, section 2.
     """
     _check_latents(z_image, z_points, reduction)
     error = (z_image - z_points) ** 2
@@ -76,13 +106,23 @@ def latent_l2(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "m
 
 
 def azimuth_difference(azimuth, phi_o: float = math.pi, wrap: bool = True):
-    """phi - phi_o in radians; wrapped into (-pi, pi] when ``wrap``.
+    """``azimuth - phi_o`` in radians, wrapped into (-pi, pi] when ``wrap``.
 
-    Azimuth is circular: 350 deg is 20 deg from 10 deg, not 340 deg. The
-    released code used the plain difference (``wrap=False``), which is
-    correct only when phi_o is far from 0 / 360 (as with phi_o = 180 deg and
-    azimuths in [0, 360)).
-    azimuth: tensor or float (radians). Returns the same type.
+    Args:
+        azimuth: tensor or float, radians: the azimuth of the input view (the
+            paper's phi_i).
+        phi_o: radians, the azimuth of maximum occlusion.
+        wrap: wrap the difference into (-pi, pi].
+
+    Returns:
+        The difference, the same type as ``azimuth``.
+
+    The difference in the exponent of Eq. 2 of the paper. Azimuth is circular:
+    350 deg is 20 deg from 10 deg, not 340 deg. The released code used the plain
+    difference (``wrap=False``), which is correct only when phi_o is far from
+    0 / 360 (as with phi_o = 180 deg and azimuths in [0, 360)).
+
+    Taught in notebooks/04_diversity_loss.ipynb, section 3.
     """
     diff = azimuth - phi_o
     if not wrap:
@@ -95,10 +135,25 @@ def azimuth_difference(azimuth, phi_o: float = math.pi, wrap: bool = True):
 
 
 def target_sigma(azimuth, eta: float = 0.2, delta: float = math.radians(20.0), phi_o: float = math.pi, wrap: bool = True):
-    """The sigma the diversity loss pulls towards: eta * exp(-dphi^2 / delta^2).
+    """The sigma the diversity loss pulls towards: eta * exp(-d^2 / delta^2).
 
-    azimuth: tensor (or float) of radians. Large (eta) at the most occluded
-    view phi_o, near 0 for informative views. For plots.
+    Args:
+        azimuth: tensor (or float) of radians, the input views' azimuths (the
+            paper's phi_i).
+        eta: the target at the most occluded view.
+        delta: radians, the rate of decay (must be positive).
+        phi_o: radians, the azimuth of maximum occlusion.
+        wrap: as in ``azimuth_difference``.
+
+    Returns:
+        The target, the same type and shape as ``azimuth``.
+
+    The target of Eq. 2 of the paper, with d = azimuth_difference(azimuth,
+    phi_o, wrap): large (eta) at the most occluded view phi_o, near 0 for
+    informative views. The defaults phi_o = 180 deg and delta = 20 deg are the
+    paper's (Sec. 4.3). For plots.
+
+    Taught in notebooks/04_diversity_loss.ipynb, section 3.
     """
     if delta <= 0:
         raise ValueError(f"delta: expected a positive angle in radians, got {delta}")
@@ -116,13 +171,24 @@ def diversity_loss(
     phi_o: float = math.pi,
     wrap: bool = True,
 ) -> torch.Tensor:
-    """L_div = mean over batch of (mean_k(sigma) - eta * exp(-dphi^2 / delta^2))^2.
+    """L_div = mean over batch of (mean_k(sigma) - eta * exp(-d^2 / delta^2))^2.
 
-    sigma: (B, k) predicted standard deviations; azimuth: (B,) radians of each
-    input view; dphi = azimuth - phi_o, wrapped into (-pi, pi] (``wrap=False``:
-    the released code's plain difference). Returns a 0-d tensor.
-    Like the released code, sigma is averaged over the latent dims first, so
-    the loss constrains the overall spread, not each dimension.
+    Args:
+        sigma: (B, k) predicted standard deviations.
+        azimuth: (B,) radians of each input view (the paper's phi_i).
+        eta, delta, phi_o, wrap: as in ``target_sigma``.
+
+    Returns:
+        0-d tensor.
+
+    Eq. 2 of the paper: L_div = (sigma - eta * exp(-(azimuth - phi_o)^2 / delta^2))^2
+    (Sec. 3.3, Variant II), added to the latent matching loss with a weight
+    lambda in Eq. 3, L = L_lm + lambda * L_div. Here d = azimuth - phi_o,
+    wrapped into (-pi, pi] (``wrap=False``: the released code's plain
+    difference). Like the released code, sigma is averaged over the latent
+    dims first, so the loss constrains the overall spread, not each dimension.
+
+    Taught in notebooks/04_diversity_loss.ipynb, section 3.
     """
     if sigma.ndim != 2:
         raise ValueError(f"sigma: expected shape (B, k), got {tuple(sigma.shape)}")

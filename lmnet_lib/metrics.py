@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from lmnet_lib.geometry import normalize_unit_box
-from lmnet_lib.validation import check_points, check_positive_int, check_same_batch
+from lmnet_lib.utils.validation import check_points, check_positive_int, check_same_batch
 
 CHAMFER_BACKENDS = ("auto", "kdtree", "chunked", "brute")
 EMD_METHODS = ("exact", "auction")
@@ -164,17 +164,28 @@ def chamfer_distance(
 ) -> torch.Tensor:
     """Chamfer distance between point clouds, per batch element.
 
+    Args:
+        x: (B, N, 3) or (N, 3) float tensor (numpy arrays are accepted too).
+        y: (B, M, 3) or (M, 3), same dtype and device as x; M may differ from N.
+        squared: squared nearest-neighbour distances (p = 2) if True, else
+            Euclidean ones (p = 1).
+        reduction: "sum" or "mean" over the points of each direction.
+        backend: "auto", "kdtree", "chunked" or "brute" (see below).
+        chunk_size: block side of the "chunked" backend.
+        workers: threads of the "kdtree" backend (None means
+            ``torch.get_num_threads()``).
+
+    Returns:
+        (B,) tensor or, for unbatched input, a 0-d tensor, in x's dtype/device.
+
     d(X, Y) = R_x min_y |x - y|^p + R_y min_x |x - y|^p with p = 2 if
     ``squared`` else 1, and R the sum or the mean over the points.
 
-    - ``squared=True, reduction="sum"`` (default) is the paper's Eq. 1, the
-      auto-encoder's training loss.
+    - ``squared=True, reduction="sum"`` (default) is Eq. 1 of the paper, the
+      auto-encoder's training loss (Sec. 3.1):
+      d_CD(X, Y) = sum_x min_y ||x - y||^2 + sum_y min_x ||x - y||^2.
     - ``squared=False, reduction="mean"`` is what the paper's tables report
       (after multiplying by 100; see ``evaluate``).
-
-    x: (B, N, 3) or (N, 3) tensor (numpy arrays are accepted too).
-    y: (B, M, 3) or (M, 3), same dtype and device as x; M may differ from N.
-    Returns (B,) or, for unbatched input, a 0-d tensor, in x's dtype/device.
 
     Differentiable in x and y. The nearest neighbours are found without
     autograd and the distances are then recomputed from the matched points,
@@ -185,8 +196,7 @@ def chamfer_distance(
 
     backend: how the nearest neighbours are found.
       "kdtree"  scipy cKDTree per cloud, on the CPU, exact; the batch
-                elements are shared among ``workers`` threads (None means
-                ``torch.get_num_threads()``).
+                elements are shared among ``workers`` threads.
       "chunked" torch distance blocks of chunk_size x chunk_size points with a
                 running minimum: memory O(B * chunk_size^2), any device. The
                 blocks use torch.cdist's fast matrix-product form, so of two
@@ -197,6 +207,8 @@ def chamfer_distance(
       "auto"    "kdtree" for CPU tensors, "chunked" otherwise.
     Exactly tied neighbours (duplicate points) may be resolved differently by
     different backends: the value is the same, the gradient goes to one copy.
+
+    Taught in notebooks/02_autoencoder.ipynb, section 3.
     """
     if not isinstance(squared, bool):
         raise ValueError(f"squared: expected True or False, got {squared!r}")
@@ -291,19 +303,26 @@ def _auction_assignment(cost: np.ndarray, eps: float, scaling: float = 5.0) -> n
 
 
 def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment: bool = False):
-    """Earth Mover's Distance (Eq. 4) as the paper's tables report it: the MEAN
-    Euclidean distance between matched points under the best bijection.
+    """Earth Mover's Distance as the paper's tables report it: the MEAN matched distance.
 
-    d_EMD(X, Y) = min over bijections phi of (1/N) sum_x |x - phi(x)|_2
-    (Eq. 4 writes the sum; the tables divide by N and then multiply by 100.)
+    Args:
+        x, y: (N, 3) or (B, N, 3), numpy arrays or torch tensors, the SAME
+            number of points N (a bijection needs it).
+        method: "exact" or "auction" (see below).
+        eps: the auction's epsilon (None: the default below).
+        return_assignment: also return the matching.
 
-    x, y: (N, 3) or (B, N, 3), numpy arrays or torch tensors, the SAME number
-    of points N (a bijection needs it).
-    Returns a torch tensor (B,), or 0-d for unbatched input: in x's dtype and
-    device for tensor input (differentiable: the matching is held fixed, the
-    distances are recomputed with autograd), float64 for numpy input.
-    With ``return_assignment=True`` returns (distance, assignment) where the
-    int64 numpy array assignment (B, N) or (N,) matches x[i] with y[assignment[i]].
+    Returns:
+        A torch tensor (B,), or 0-d for unbatched input: in x's dtype and
+        device for tensor input (differentiable: the matching is held fixed, the
+        distances are recomputed with autograd), float64 for numpy input.
+        With ``return_assignment=True``, (distance, assignment) where the int64
+        numpy array assignment (B, N) or (N,) matches x[i] with y[assignment[i]].
+
+    Eq. 4 of the paper: d_EMD(X, Y) = min over bijections phi: X -> Y of
+    sum_x ||x - phi(x)||_2. Here: the mean Euclidean distance between matched
+    points under the best bijection, (1/N) sum_x |x - phi(x)|_2 (Eq. 4 writes
+    the sum; the tables divide by N and then multiply by 100).
 
     method:
       "exact"   scipy.optimize.linear_sum_assignment on the N x N Euclidean
@@ -316,6 +335,8 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
                 EMD + eps (and never below it). Default eps = (largest
                 pairwise distance) / 1000; the actual error is usually far
                 below the bound (benchmarks/bench_metrics.py measures it).
+
+    Taught in notebooks/02_autoencoder.ipynb, section 4.
     """
     if method not in EMD_METHODS:
         raise ValueError(f"method: expected one of {EMD_METHODS}, got {method!r}")
@@ -360,10 +381,19 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
 def kabsch(source: np.ndarray, target: np.ndarray):
     """Best rotation and translation taking source[i] onto target[i] (least squares).
 
-    source, target: (N, 3) corresponding points. Returns R (3, 3) with
-    det(R) = +1 and t (3,) minimising sum |R source[i] + t - target[i]|^2.
-    SVD of the cross-covariance H = U S V^T gives R = V U^T; when that is a
-    reflection (det = -1) the axis of the smallest singular value is flipped.
+    Args:
+        source: (N, 3) points.
+        target: (N, 3) corresponding points.
+
+    Returns:
+        (R, t): R (3, 3) with det(R) = +1 and t (3,) minimising
+        sum |R source[i] + t - target[i]|^2.
+
+    The step of the ICP alignment of Sec. 4 of the paper. SVD of the
+    cross-covariance H = U S V^T gives R = V U^T; when that is a reflection
+    (det = -1) the axis of the smallest singular value is flipped.
+
+    Taught in notebooks/02_autoencoder.ipynb, section 8.
     """
     source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
     h = (source - source_mean).T @ (target - target_mean)   # (3, 3)
@@ -379,21 +409,32 @@ def kabsch(source: np.ndarray, target: np.ndarray):
 def icp(source, target, max_iterations: int = 1000, tolerance: float = 1e-10):
     """Rigid point-to-point ICP (Besl and McKay) aligning source onto target.
 
-    source: (N, 3) (in the paper's protocol: the prediction), target: (M, 3)
-    (the ground truth); numpy arrays or torch tensors.
+    Args:
+        source: (N, 3) (in the paper's protocol: the prediction), numpy array
+            or torch tensor.
+        target: (M, 3) (the ground truth), numpy array or torch tensor.
+        max_iterations: the most iterations.
+        tolerance: stop when the mean nearest-neighbour distance changes by
+            less than this.
+
+    Returns:
+        (aligned_source (N, 3) float64, transform (4, 4) float64) with
+        aligned_source = source @ R.T + t exactly what transform = [[R, t], [0, 1]]
+        does to homogeneous points.
+
+    Sec. 4 of the paper: "we apply the iterative closest point algorithm (ICP)
+    on the ground truth and predicted point clouds for finer alignment".
     Each iteration matches every source point with its nearest target point
     (cKDTree) and applies the Kabsch rotation/translation of those pairs;
     it stops when the mean nearest-neighbour distance changes by less than
     ``tolerance`` or after ``max_iterations``.
 
-    Returns (aligned_source (N, 3) float64, transform (4, 4) float64) with
-    aligned_source = source @ R.T + t exactly what transform = [[R, t], [0, 1]]
-    does to homogeneous points.
-
     The released evaluation estimated the transform taking the ground truth
     onto the prediction and applied it to the prediction as ``pred @ R - t``,
     which is not its inverse (``(pred - t) @ R`` would be). Here the
     prediction is aligned onto the ground truth directly.
+
+    Taught in notebooks/02_autoencoder.ipynb, section 8.
     """
     check_points(source, "source", batched=False)
     check_points(target, "target", batched=False)
@@ -471,11 +512,20 @@ def _evaluate_pair(pred: np.ndarray, gt: np.ndarray, n_points: int, align: bool,
 
 
 def table_chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """The tables' Chamfer without ICP: (P, N, 3), (P, M, 3) -> (P,) x100.
+    """The tables' Chamfer without ICP.
 
-    Both clouds box-normalised, Euclidean nearest-neighbour distances, mean
-    per direction, the two directions summed (``evaluate`` adds the
-    subsampling and ICP).
+    Args:
+        a: (P, N, 3) tensor of clouds.
+        b: (P, M, 3) tensor of clouds.
+
+    Returns:
+        (P,) Chamfer distances x100.
+
+    The Chamfer of the paper's tables (Sec. 4): both clouds box-normalised,
+    Euclidean nearest-neighbour distances, mean per direction, the two
+    directions summed (``evaluate`` adds the subsampling and ICP).
+
+    Taught in notebooks/02_autoencoder.ipynb, section 6.
     """
     return chamfer_distance(normalize_unit_box(a), normalize_unit_box(b), squared=False, reduction="mean") * 100
 
@@ -484,7 +534,21 @@ def evaluate(pred, gt, n_points: int = 1024, align: bool = True, seed: int = 0,
              emd_method: str = "exact", workers: int = 2) -> dict:
     """The paper's evaluation protocol for P (prediction, ground truth) pairs.
 
-    For each pair:
+    Args:
+        pred, gt: (P, N, 3) arrays/tensors or sequences of P clouds (N_i, 3).
+        n_points: points compared in each cloud (1024 in the paper).
+        align: ICP the prediction onto the ground truth first.
+        seed: the random permutations of pair i come from the seed sequence
+            (seed, i), so results do not depend on ``workers``.
+        emd_method: "exact" or "auction" (``emd``).
+        workers: threads evaluating pairs at once (the k-d tree queries and
+            linear_sum_assignment release the GIL); 1 runs in this thread.
+
+    Returns:
+        {"chamfer": (P,) float64, "emd": (P,) float64} numpy arrays, both x100.
+
+    Sec. 4 of the paper (Evaluation Methodology), the protocol of its Tables 1,
+    3 and 4. For each pair:
     1. renormalise both clouds independently (bounding box centred at the
        origin, longest side 1: ``geometry.normalize_unit_box``);
     2. keep n_points of each cloud by a random permutation (the prediction,
@@ -493,14 +557,9 @@ def evaluate(pred, gt, n_points: int = 1024, align: bool = True, seed: int = 0,
        an error, since EMD needs a bijection);
     3. if ``align``, ICP the prediction onto the ground truth (``icp``);
     4. Chamfer as the tables report it (``squared=False, reduction="mean"``)
-       and EMD (mean matched distance, ``emd_method``), both times 100.
+       and EMD (Eq. 4, mean matched distance, ``emd_method``), both times 100.
 
-    pred, gt: (P, N, 3) arrays/tensors or sequences of P clouds (N_i, 3).
-    seed: the random permutations of pair i come from the seed sequence
-    (seed, i), so results do not depend on ``workers``.
-    workers: threads evaluating pairs at once (the k-d tree queries and
-    linear_sum_assignment release the GIL); 1 runs in this thread.
-    Returns {"chamfer": (P,) float64, "emd": (P,) float64} numpy arrays.
+    Taught in notebooks/02_autoencoder.ipynb, section 9.
     """
     n_points = check_positive_int(n_points, "n_points")
     seed = check_positive_int(seed, "seed", minimum=0)

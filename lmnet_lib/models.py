@@ -3,7 +3,7 @@
 - ``PointEncoder``  E_P: PointNet-style 1x1 convs + max-pool, cloud -> z_P.
 - ``PointDecoder``  D_P: fully connected layers, z -> cloud.
 - ``PointAutoEncoder``  E_P + D_P, Stage I.
-- ``ImageEncoder``  E_I: PSGN's conv stack + FC, image -> z_I (Variant I).
+- ``ImageEncoder``  E_I: PSGN's conv stack + FC, image -> z_I (Fig. 2b).
 - ``ProbabilisticImageEncoder``  the same trunk with a mean and a
   log-variance head, z = mu + eps * sigma (Variant II).
 
@@ -19,16 +19,28 @@ import math
 import torch
 from torch import nn
 
-from .config import ModelConfig
-from .validation import check_points
+from lmnet_lib.config import ModelConfig
 
 
 class PointEncoder(nn.Module):
-    """E_P: (B, N, 3) points -> (B, k) latent z_P.
+    """E_P, the point cloud encoder: (B, N, 3) points -> (B, k) latent z_P.
 
-    Every layer is a kernel-1 Conv1d (the same small MLP applied to each point
-    on its own) + BatchNorm + ReLU, the last one too, as in the released code,
-    so z_P >= 0. The max over the points makes z_P independent of their order.
+    Args:
+        config: a ``ModelConfig``; ``point_encoder_widths`` gives the channels
+            of the 1x1 convs, the last one k = ``latent_dim``.
+
+    forward(points):
+        points: (B, N, 3) float tensor.
+        Returns: (B, k) latent z_P, all entries >= 0.
+
+    Sec. 3.1 of the paper (a PointNet: 1D convs acting on every point, then
+    max-pool), with the layers of the supplementary's Point Cloud Encoder
+    Architecture. Every layer is a kernel-1 Conv1d (the same small MLP applied
+    to each point on its own) + BatchNorm + ReLU, the last one too, as in the
+    released code, so z_P >= 0. The max over the points makes z_P independent
+    of their order.
+
+    Taught in notebooks/02_autoencoder.ipynb, section 1.
     """
 
     def __init__(self, config: ModelConfig):
@@ -41,16 +53,29 @@ class PointEncoder(nn.Module):
         self.latent_dim = config.latent_dim
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        check_points(points, "points", batched=True)
+        # Shapes only: the values are checked where clouds enter (data loading, predict, evaluate).
+        if points.ndim != 3 or points.shape[-1] != 3 or points.shape[1] == 0:
+            raise ValueError(f"points: expected shape (B, N, 3) with N >= 1, got {tuple(points.shape)}")
         features = self.layers(points.transpose(1, 2))  # (B, k, N)
         return features.amax(dim=2)  # max-pool over points -> (B, k)
 
 
 class PointDecoder(nn.Module):
-    """D_P: (B, k) latent -> (B, N, 3) points.
+    """D_P, the point cloud decoder: (B, k) latent -> (B, N, 3) points.
 
-    FC layers; BatchNorm + ReLU on the hidden layers only, the output layer is
-    linear (coordinates may be negative) and reshaped to N x 3.
+    Args:
+        config: a ``ModelConfig``; ``decoder_widths`` are the hidden FC sizes,
+            ``n_points`` is N and ``latent_dim`` is k.
+
+    forward(z):
+        z: (B, k) float tensor (ValueError for another shape).
+        Returns: (B, N, 3) points.
+
+    Sec. 3.1 and 3.4 of the paper (fully connected layers [256, 256, N x 3]).
+    BatchNorm + ReLU on the hidden layers only; the output layer is linear
+    (coordinates may be negative) and reshaped to N x 3.
+
+    Taught in notebooks/02_autoencoder.ipynb, section 1.
     """
 
     def __init__(self, config: ModelConfig):
@@ -71,7 +96,17 @@ class PointDecoder(nn.Module):
 
 
 class PointAutoEncoder(nn.Module):
-    """E_P + D_P: (B, N, 3) -> ((B, N, 3) reconstruction, (B, k) latent)."""
+    """E_P + D_P, the Stage I auto-encoder.
+
+    Args:
+        config: a ``ModelConfig`` (see ``PointEncoder`` and ``PointDecoder``).
+
+    forward(points):
+        points: (B, N, 3) float tensor.
+        Returns: ((B, N, 3) reconstruction, (B, k) latent z_P).
+
+    Sec. 3.1 of the paper (Fig. 2a), trained with the Chamfer loss of Eq. 1.
+    """
 
     def __init__(self, config: ModelConfig):
         super().__init__()
@@ -84,20 +119,32 @@ class PointAutoEncoder(nn.Module):
 
 
 class ImageTrunk(nn.Module):
-    """E_I's convolutions: (B, 3, H, W) -> (B, C * h * w) flattened features.
+    """E_I's convolutions: (B, 3, H, W) images -> (B, C * h * w) flattened features.
 
-    3x3 (and a last 5x5) convs with 'same' padding (k // 2; for stride 2 this
-    halves an even size exactly like TensorFlow's 'same', which pads
-    asymmetrically) and ReLU, no BatchNorm, as in PSGN / the released code.
+    Args:
+        config: a ``ModelConfig``; ``image_encoder_layers`` gives the convs as
+            (channels, stride, kernel), ``image_size`` is H = W.
+
+    forward(images):
+        images: (B, 3, H, W) float tensor (ValueError for another shape).
+        Returns: (B, C * h * w) features, C the last conv's channels and
+        h = w = ``config.feature_map_size``.
+
+    The convs of the supplementary's Image Encoder Architecture: 3x3 (and a
+    last 5x5) convs with 'same' padding (k // 2; for stride 2 this halves an
+    even size exactly like TensorFlow's 'same', which pads asymmetrically) and
+    ReLU, no BatchNorm, as in PSGN / the released code.
 
     Initialisation matters in a plain ReLU stack without BatchNorm. PyTorch's
     default (weights of variance 1/(3 fan_in), biases up to 1/sqrt(fan_in))
-    shrinks the image signal about 2.4x per layer while the biases stay, so
-    after 8 layers every image gives almost the same features (the spread
-    across images falls to ~2% of the mean) and the encoder starts out, and
-    long stays, predicting the mean latent. He (Kaiming) init keeps the
-    variance through ReLUs; biases start at zero, as tflearn's conv_2d did
-    in the released code.
+    shrinks the image signal by sqrt(6), about 2.4x, per layer while the
+    biases stay, so after 8 layers every image gives almost the same features
+    (the spread across images becomes a tiny fraction of the mean) and the
+    encoder starts out, and long stays, predicting the mean latent. He
+    (Kaiming) init keeps the variance through ReLUs; biases start at zero, as
+    tflearn's conv_2d did in the released code.
+
+    Taught in notebooks/04_diversity_loss.ipynb, section 2.
     """
 
     def __init__(self, config: ModelConfig):
@@ -110,8 +157,8 @@ class ImageTrunk(nn.Module):
             layers += [conv, nn.ReLU()]
             channels = out_channels
         # channels_last (NHWC) memory: the layout oneDNN's CPU convolutions
-        # prefer, about 30 % faster per training step; the values, and the
-        # order of the flattened features, are the same as NCHW.
+        # prefer (faster per step, see benchmarks/bench_reproduce.py); the
+        # values, and the order of the flattened features, are as NCHW.
         self.layers = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         self.image_size = config.image_size
         self.out_features = channels * config.feature_map_size ** 2
@@ -124,7 +171,20 @@ class ImageTrunk(nn.Module):
 
 
 class ImageEncoder(nn.Module):
-    """E_I: (B, 3, H, W) images in [0, 1] -> (B, k) latent z_I (linear FC)."""
+    """E_I, the deterministic image encoder of Fig. 2b: images -> latent z_I.
+
+    Args:
+        config: a ``ModelConfig`` (the trunk's layers, ``latent_dim`` k).
+
+    forward(images):
+        images: (B, 3, H, W) float tensor in [0, 1], H = W = ``config.image_size``.
+        Returns: (B, k) latent z_I (a linear FC on the trunk's features).
+
+    Sec. 3.2 of the paper (Fig. 2b), with the layers of the supplementary's
+    Image Encoder Architecture.
+
+    Taught in notebooks/03_latent_matching.ipynb, section 1.
+    """
 
     def __init__(self, config: ModelConfig):
         super().__init__()
@@ -136,13 +196,23 @@ class ImageEncoder(nn.Module):
 
 
 class ProbabilisticImageEncoder(nn.Module):
-    """Variant II: (B, 3, H, W) -> (z, mu, sigma), each (B, k).
+    """Variant II, the probabilistic image encoder: images -> (z, mu, sigma).
 
+    Args:
+        config: a ``ModelConfig`` (the trunk's layers, ``latent_dim`` k).
+
+    forward(images, generator=None, sample=True):
+        images: (B, 3, H, W) float tensor in [0, 1].
+        Returns: (z, mu, sigma), each (B, k).
+
+    Sec. 3.3 of the paper (Fig. 2c): z = mu + eps * sigma with eps ~ N(0, 1).
     Two linear heads on the same trunk predict mu and log(sigma^2);
-    sigma = exp(0.5 * logvar) and z = mu + eps * sigma with eps ~ N(0, 1)
-    (the reparameterisation trick: z stays differentiable in mu and sigma).
+    sigma = exp(0.5 * logvar) and z = mu + eps * sigma (the
+    reparameterisation trick: z stays differentiable in mu and sigma).
     eps comes from ``generator`` if given (reproducible samples), else from
     torch's global RNG; ``sample=False`` returns z = mu.
+
+    Taught in notebooks/04_diversity_loss.ipynb, section 2.
     """
 
     def __init__(self, config: ModelConfig):
@@ -155,10 +225,16 @@ class ProbabilisticImageEncoder(nn.Module):
     def start_sigma_at(self, sigma: float) -> None:
         """Start training with sigma about ``sigma`` for every image.
 
+        Args:
+            sigma: the starting standard deviation, a positive number (ValueError
+                otherwise).
+
         PyTorch's default init gives logvar ~ 0, i.e. sigma ~ 1, five times the
         diversity loss's largest target (eta = 0.2). The plm stage starts the
         log-variance head at log(eta^2) with 10x smaller weights, so a short
         course run need not spend its steps shrinking sigma from 1.
+
+        Taught in notebooks/04_diversity_loss.ipynb, section 4.
         """
         if sigma <= 0:
             raise ValueError(f"sigma: expected a positive number, got {sigma}")
@@ -176,17 +252,34 @@ class ProbabilisticImageEncoder(nn.Module):
 
 
 def count_parameters(module: nn.Module) -> int:
-    """Number of parameters (weights, biases, BatchNorm scale and shift)."""
+    """Number of parameters (weights, biases, BatchNorm scale and shift) of a module.
+
+    Args:
+        module: any ``nn.Module``.
+
+    Returns:
+        The number of parameters, an int.
+    """
     return sum(p.numel() for p in module.parameters())
 
 
 def parameter_counts(config: ModelConfig, verbose: bool = False) -> dict:
     """Parameters per module at the sizes of ``config``.
 
-    Returns {"PointEncoder", "PointDecoder", "ImageEncoder",
-    "ProbabilisticImageEncoder", "ImageEncoder.fc", "PointDecoder.output_fc",
-    "E_I + D_P" (what the paper's 22.7M counts), "E_P + D_P + E_I"}.
-    verbose: also print them, one per line.
+    Args:
+        config: a ``ModelConfig``.
+        verbose: also print them, one per line.
+
+    Returns:
+        {name: int} for "PointEncoder", "PointDecoder", "PointDecoder.output_fc",
+        "ImageEncoder", "ImageEncoder.convs", "ImageEncoder.fc",
+        "ProbabilisticImageEncoder", "E_I + D_P" (what the paper's 22.7M
+        counts) and "E_P + D_P + E_I".
+
+    Supplementary, Network Architectures: "3D-LMNet has a total of 22.7M
+    parameters".
+
+    Taught in notebooks/02_autoencoder.ipynb, section 1.
     """
     point_encoder, decoder = PointEncoder(config), PointDecoder(config)
     image_encoder, probabilistic = ImageEncoder(config), ProbabilisticImageEncoder(config)

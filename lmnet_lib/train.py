@@ -1,68 +1,83 @@
-"""Training of the six stages of 3D-LMNet, resumable, on CPU, GPU or several GPUs.
+"""Training 3D-LMNet: the six stages, their losses and the loop (Sec. 3, Fig. 2).
 
-Stages (``STAGES``):
+``STAGE_TABLE`` says what each stage trains, what it freezes and its loss:
 
-- ``ae``          Stage I: E_P + D_P on the ground-truth clouds, Chamfer loss.
+- ``ae``          Stage I: E_P + D_P on the ground-truth clouds, Chamfer loss (Eq. 1).
 - ``baseline``    E_I + a fresh D_P trained end to end on Chamfer (no prior).
 - ``lm-chamfer``  E_I through the *frozen* D_P, Chamfer on the decoded cloud.
-- ``lm-l2``       E_I matched to the frozen E_P's z_P, squared L2 loss.
-- ``lm-l1``       the same with the L1 loss (the paper's best).
-- ``plm``         ProbabilisticImageEncoder, L2 + lambda * L_div (chairs);
-                  ``lambda_div=0`` is Variant I for comparison.
+- ``lm-l2``       E_I matched to the frozen E_P's z_P, squared L2 loss (Sec. 3.2).
+- ``lm-l1``       the same with the L1 loss (Sec. 3.2, the paper's best).
+- ``plm``         ProbabilisticImageEncoder, L2 + lambda * L_div (Eq. 2 and 3,
+                  Sec. 3.3, chairs); ``lambda_div=0`` is Variant I for comparison.
 
-Command line (one entry point)::
-
-    python -m lmnet_lib.train ae --data DIR --config course --out RUNS
-    python -m lmnet_lib.train lm-l1 --data DIR --config course --out RUNS
-
-Each stage writes ``RUNS/<stage>/`` (``plm`` with lambda 0: ``plm-lambda0``):
-``last.pt`` (for ``--resume``), ``best.pt`` (best validation Chamfer) and
-``history.json``. The lm-* and plm stages read the autoencoder from
-``RUNS/ae/best.pt``.
-
-Checkpoints hold only tensors, numbers, strings, lists and dicts, so they load
-with ``torch.load(..., weights_only=True)``. They are written atomically.
-
-Exact resume: the batches of epoch e are a permutation drawn from
-(seed, e) (``DistributedSampler``'s rule), so a run resumed mid-epoch skips
-the batches already used; the optimiser state, the step counters and the
-torch / numpy / python RNG states are restored.
-
-Several GPUs: ``torchrun --nproc_per_node N -m lmnet_lib.train ...`` runs the
-same code under DistributedDataParallel (detected from RANK / WORLD_SIZE;
-gloo on CPU, nccl on CUDA). Each process gets 1/N of every epoch's batches;
-only rank 0 validates, writes checkpoints and prints. BatchNorm stays plain
-per-process BatchNorm (not SyncBatchNorm): each process normalises with its
-own batch statistics, and DDP copies rank 0's running statistics to the
-others at every forward pass. With batch 32 per process the statistics are
-good enough, and SyncBatchNorm would add a collective per BN layer.
+The loop, in three functions a student can read top to bottom:
+``train_step`` (forward, loss, backward, Adam), ``train_one_epoch`` (the
+steps of one epoch's batches) and ``fit`` (seed, build, epochs, validate,
+keep the best). ``lmnet_lib.trainer`` runs the same steps with what a long
+run needs besides: checkpoints, exact resume, several GPUs and the command
+line. Taught in notebooks/02, section "Training" and notebooks/03.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import json
 import math
-import os
 import random
-import sys
-import time
-from pathlib import Path
+from typing import Iterable, Iterator, NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
+from torch.utils.data import DataLoader, DistributedSampler
 
-from . import losses
-from .config import STAGES, ModelConfig, TrainConfig, check_stage, course_train_config, model_config, reference_train_config
-from .fileio import atomic_open, write_text_atomic
-from .metrics import table_chamfer
-from .models import ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder
+from lmnet_lib import losses
+from lmnet_lib.config import ModelConfig, TrainConfig, check_stage
+from lmnet_lib.data import stratified_items
+from lmnet_lib.metrics import table_chamfer
+from lmnet_lib.models import ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder
 
-IMAGE_STAGES = ("baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
-NEEDS_AE = ("lm-chamfer", "lm-l2", "lm-l1", "plm")
 
+# ---------------------------------------------------------------- the stages
+
+
+class Stage(NamedTuple):
+    """What one stage trains, freezes and minimises.
+
+    input: "points" (the autoencoder) or "image". trains: the networks it
+    learns. frozen: the networks copied from the trained autoencoder and
+    kept fixed. loss: "chamfer" (on the decoded cloud), "latent_l2",
+    "latent_l1" or "latent_l2+diversity". image_encoder: "deterministic",
+    "probabilistic" or None.
+    Taught in notebooks/03_latent_matching.ipynb, section 2.
+    """
+
+    input: str
+    trains: tuple
+    frozen: tuple
+    loss: str
+    image_encoder: str | None
+
+    @property
+    def decodes(self) -> bool:
+        """Whether the loss needs the decoded cloud (else training skips D_P's forward pass)."""
+        return self.loss == "chamfer"
+
+    @property
+    def needs_autoencoder(self) -> bool:
+        return bool(self.frozen)
+
+
+AUTOENCODER = ("point_encoder", "decoder")
+STAGE_TABLE = {
+    "ae": Stage("points", trains=AUTOENCODER, frozen=(), loss="chamfer", image_encoder=None),
+    "baseline": Stage("image", trains=("image_encoder", "decoder"), frozen=(), loss="chamfer", image_encoder="deterministic"),
+    "lm-chamfer": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="chamfer", image_encoder="deterministic"),
+    "lm-l2": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l2", image_encoder="deterministic"),
+    "lm-l1": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l1", image_encoder="deterministic"),
+    "plm": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l2+diversity",
+                 image_encoder="probabilistic"),
+}
+NEEDS_AE = tuple(name for name, stage in STAGE_TABLE.items() if stage.needs_autoencoder)
 
 
 def run_name(stage: str, train_config: TrainConfig) -> str:
@@ -75,18 +90,30 @@ def run_name(stage: str, train_config: TrainConfig) -> str:
 # ---------------------------------------------------------------- the model
 
 
+class StageOutput(NamedTuple):
+    """What ``StageModel`` returns; None where the stage has no such output.
+
+    points: (B, N, 3) decoded cloud (None with ``decode=False``). z: (B, k)
+    the predicted latent (z_P for ae, z_I otherwise). z_points: (B, k) z_P
+    of the frozen E_P (the latent stages' target). mu, sigma: (B, k) plm's
+    mean and standard deviation.
+    """
+
+    points: torch.Tensor | None
+    z: torch.Tensor
+    z_points: torch.Tensor | None = None
+    mu: torch.Tensor | None = None
+    sigma: torch.Tensor | None = None
+
+
 class StageModel(nn.Module):
-    """The networks one stage trains or uses, with the frozen ones frozen.
+    """The networks one stage trains or uses (``STAGE_TABLE``), the frozen ones frozen.
 
-    ae:          point_encoder + decoder, both trained.
-    baseline:    image_encoder + decoder, both trained.
-    lm-chamfer:  image_encoder trained; decoder frozen.
-    lm-l1/l2:    image_encoder trained; point_encoder (and decoder) frozen.
-    plm:         probabilistic image_encoder trained; point_encoder, decoder frozen.
-
-    Frozen means requires_grad False *and* BatchNorm in inference mode:
+    Args: stage: a key of ``STAGE_TABLE``; config: the network sizes.
+    forward(batch) -> StageOutput. Frozen means requires_grad False *and* BatchNorm in inference mode:
     ``train()`` puts the frozen modules back into eval mode every time, so
     their running statistics never move.
+    Taught in notebooks/03_latent_matching.ipynb, sections 2 and 3.
     """
 
     def __init__(self, stage: str, config: ModelConfig):
@@ -94,14 +121,15 @@ class StageModel(nn.Module):
         check_stage(stage)
         self.stage = stage
         self.config = config
-        self.decoder = PointDecoder(config)
-        if stage == "ae" or stage in NEEDS_AE:
+        spec = STAGE_TABLE[stage]
+        self.decoder = PointDecoder(config)  # built first: the same seed gives the same D_P in every stage
+        if "point_encoder" in spec.trains + spec.frozen:
             self.point_encoder = PointEncoder(config)
-        if stage in IMAGE_STAGES:
-            self.image_encoder = ProbabilisticImageEncoder(config) if stage == "plm" else ImageEncoder(config)
-        self.frozen_names = []
-        if stage in NEEDS_AE:
-            self.frozen_names = ["point_encoder", "decoder"]
+        if spec.image_encoder == "probabilistic":
+            self.image_encoder = ProbabilisticImageEncoder(config)
+        elif spec.image_encoder == "deterministic":
+            self.image_encoder = ImageEncoder(config)
+        self.frozen_names = list(spec.frozen)
         for name in self.frozen_names:
             for parameter in getattr(self, name).parameters():
                 parameter.requires_grad_(False)
@@ -117,7 +145,7 @@ class StageModel(nn.Module):
 
     def load_autoencoder(self, state: dict) -> None:
         """Copy E_P and D_P weights (a StageModel('ae') state dict) into this model."""
-        for name in ("point_encoder", "decoder"):
+        for name in AUTOENCODER:
             if not hasattr(self, name):
                 continue
             prefix = name + "."
@@ -127,19 +155,17 @@ class StageModel(nn.Module):
             getattr(self, name).load_state_dict(part)
 
     def forward(self, batch: dict, generator: torch.Generator | None = None, sample: bool = True,
-                decode: bool = True, image_dtype: torch.dtype | None = None) -> dict:
+                decode: bool = True, image_dtype: torch.dtype | None = None) -> StageOutput:
         """Run the stage's networks on a batch.
 
-        batch: {"image": (B, 3, H, W), "points": (B, N, 3), optionally
-        "z_points": (B, k) z_P computed before (see ``latent_targets``)}.
-        Returns {"points": (B, N, 3) prediction (unless ``decode=False``),
-        "z": (B, k) predicted latent, and for plm "mu", "sigma" (B, k)}; z_P
-        is added as "z_points" for the latent stages. ``sample=False`` uses
-        z = mu for plm. ``image_dtype``: run the image encoder under autocast
-        in that dtype (bfloat16 while training, see TrainConfig.precision);
-        its outputs come back as float32.
+        batch: {"image": (B, 3, H, W) or, for ae, "points": (B, N, 3); the
+        latent stages also read "points" or "z_points": (B, k) computed
+        before (see ``latent_targets``)}. ``sample=False`` uses z = mu for
+        plm; eps comes from ``generator``. ``image_dtype``: run the image
+        encoder under autocast in that dtype (bfloat16 while training, see
+        TrainConfig.precision); its outputs come back as float32.
         """
-        out = {}
+        mu = sigma = z_points = None
         if self.stage == "ae":
             z = self.point_encoder(batch["points"])
         else:
@@ -150,79 +176,97 @@ class StageModel(nn.Module):
                 else:
                     z = self.image_encoder(images)
             if self.stage == "plm":
-                out["mu"], out["sigma"] = mu.float(), sigma.float()
+                mu, sigma = mu.float(), sigma.float()
             z = z.float()
-        out["z"] = z
-        if decode:
-            out["points"] = self.decoder(z)
-        if self.stage in NEEDS_AE:
+        if self.frozen_names:
             if "z_points" in batch:
-                out["z_points"] = batch["z_points"]
-            else:
+                z_points = batch["z_points"]
+            elif "points" in batch:
                 with torch.no_grad():
-                    out["z_points"] = self.point_encoder(batch["points"])
-        return out
+                    z_points = self.point_encoder(batch["points"])
+        points = self.decoder(z) if decode else None
+        return StageOutput(points=points, z=z, z_points=z_points, mu=mu, sigma=sigma)
 
 
-# Stages whose loss is on the decoded cloud; the others match latents only,
-# so training them needs neither the decoder's forward pass nor its output.
-DECODED_LOSS = ("ae", "baseline", "lm-chamfer")
-# Stages whose loss needs z_P of the frozen E_P: computed once per model.
-LATENT_LOSS = ("lm-l2", "lm-l1", "plm")
+def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainConfig) -> torch.Tensor:
+    """The training loss of a stage, as ``STAGE_TABLE`` names it.
 
-
-def stage_loss(stage: str, out: dict, batch: dict, train_config: TrainConfig) -> torch.Tensor:
-    """The training loss of a stage (a 0-d tensor)."""
-    if stage in ("ae", "baseline", "lm-chamfer"):
-        return losses.chamfer_loss(out["points"], batch["points"])
-    if stage == "lm-l2":
-        return losses.latent_l2(out["z"], out["z_points"])
-    if stage == "lm-l1":
-        return losses.latent_l1(out["z"], out["z_points"])
-    loss = losses.latent_l2(out["z"], out["z_points"])
-    if train_config.lambda_div > 0:
+    Args: out: the StageModel's output on ``batch`` (points (B, N, 3), z and
+    z_points (B, k), sigma (B, k)); batch: "points" (B, N, 3), "azimuth" (B,).
+    Returns: a 0-d tensor. "chamfer": Eq. 1 on the decoded cloud;
+    "latent_l2" / "latent_l1": Sec. 3.2, between z_I and z_P;
+    "latent_l2+diversity": Eq. 3, the L2 loss + lambda * L_div (Eq. 2).
+    Taught in notebooks/03_latent_matching.ipynb, section 2.
+    """
+    loss_name = STAGE_TABLE[stage].loss
+    if loss_name == "chamfer":
+        return losses.chamfer_loss(out.points, batch["points"])
+    if loss_name == "latent_l1":
+        return losses.latent_l1(out.z, out.z_points)
+    loss = losses.latent_l2(out.z, out.z_points)
+    if loss_name == "latent_l2+diversity" and train_config.lambda_div > 0:
         loss = loss + train_config.lambda_div * losses.diversity_loss(
-            out["sigma"], batch["azimuth"], train_config.eta, train_config.delta, train_config.phi_o, train_config.wrap
+            out.sigma, batch["azimuth"], train_config.eta, train_config.delta, train_config.phi_o, train_config.wrap
         )
     return loss
 
 
-# ---------------------------------------------------------------- data
+def build_stage_model(stage: str, model_config: ModelConfig, train_config: TrainConfig,
+                      autoencoder: dict | None = None) -> StageModel:
+    """A fresh StageModel, seeded (same seed, same weights), with the autoencoder's weights copied in.
+
+    autoencoder: a trained StageModel("ae") state dict; needed by the stages
+    in ``NEEDS_AE``.
+    """
+    if STAGE_TABLE[stage].needs_autoencoder and autoencoder is None:
+        raise ValueError(f"autoencoder: stage {stage!r} needs the trained autoencoder's weights")
+    torch.manual_seed(train_config.seed)
+    np.random.seed(train_config.seed % 2**32)
+    random.seed(train_config.seed)
+    model = StageModel(stage, model_config)
+    if stage == "plm" and (train_config.sigma_init is not None or train_config.eta > 0):
+        model.image_encoder.start_sigma_at(train_config.eta if train_config.sigma_init is None else train_config.sigma_init)
+    if autoencoder is not None and STAGE_TABLE[stage].needs_autoencoder:
+        model.load_autoencoder(autoencoder)
+    return model
 
 
-def make_dataset(data_root, split: str, model_cfg: ModelConfig, train_config: TrainConfig, views):
-    """The ShapeNet-renderings dataset of ``split`` at the model's sizes."""
-    from .data import ShapeNetDataset
-
-    return ShapeNetDataset(
-        data_root,
-        split=split,
-        categories=None if train_config.categories is None else list(train_config.categories),
-        image_size=model_cfg.image_size,
-        n_points=model_cfg.n_points,
-        background=tuple(train_config.background),
-        views=None if views is None else list(views),
-    )
+# ---------------------------------------------------------------- batches
 
 
-def in_memory(dataset, max_bytes: int = 2 * 1024 ** 3):
-    """The dataset decoded into memory (``InMemoryShapeNet``) when its images
-    fit in ``max_bytes`` as uint8, else the dataset itself (read from disk
-    batch by batch: the real ShapeNet renderings are ~40 GB decoded)."""
-    from .data import InMemoryShapeNet
+def epoch_batches(n_items: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1) -> list:
+    """This process's batches of one epoch: lists of item indices.
 
-    if dataset is None or isinstance(dataset, InMemoryShapeNet):
-        return dataset
-    if len(dataset) * 3 * dataset.image_size ** 2 > max_bytes:
-        return dataset
-    return InMemoryShapeNet.load(dataset)
+    The permutation is torch.randperm with a generator seeded by seed + epoch,
+    the rule of ``torch.utils.data.DistributedSampler`` (which we use), so it
+    depends only on (seed, epoch): a resumed run finds the same batches.
+    Incomplete last batches are dropped (BatchNorm needs > 1 item); a split
+    smaller than one batch gives one batch of all its items.
+    """
+    per_process = max(1, n_items // world_size)
+    batch_size = min(batch_size, per_process)
+    sampler = DistributedSampler(range(n_items), num_replicas=world_size, rank=rank, shuffle=True, seed=seed, drop_last=True)
+    sampler.set_epoch(epoch)
+    order = list(sampler)
+    n_batches = len(order) // batch_size
+    return [order[i * batch_size:(i + 1) * batch_size] for i in range(n_batches)]
 
 
-def iterate_batches(dataset, batches: list, num_workers: int = 0):
+def stage_epoch_batches(n_items: int, train_config: TrainConfig, epoch: int, rank: int = 0, world_size: int = 1) -> list:
+    """``epoch_batches`` of a run, cut to ``train_config.steps_per_epoch``."""
+    batches = epoch_batches(n_items, train_config.batch_size, train_config.seed, epoch, rank, world_size)
+    return batches if train_config.steps_per_epoch is None else batches[:train_config.steps_per_epoch]
+
+
+def iterate_batches(dataset, batches: list, num_workers: int = 0) -> Iterator[dict]:
     """Collated batches of ``dataset`` for lists of item indices."""
     if hasattr(dataset, "batch"):  # in memory: one indexing per batch
         return (dataset.batch(indices) for indices in batches)
-    return _loader(dataset, batches, num_workers)
+    return iter(DataLoader(dataset, batch_sampler=batches, num_workers=num_workers))
+
+
+def to_device(batch: dict, device) -> dict:
+    return {key: value.to(device) if isinstance(value, torch.Tensor) else value for key, value in batch.items()}
 
 
 @torch.no_grad()
@@ -240,217 +284,38 @@ def latent_targets(point_encoder, dataset, device, batch_size: int = 64) -> torc
     return torch.cat(parts)
 
 
-def epoch_batches(n_items: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1) -> list:
-    """This process's batches of one epoch: lists of item indices.
+def z_table_for(model: StageModel, train_set, device) -> torch.Tensor | None:
+    """z_P of the frozen E_P once per model (in memory only; else computed per batch).
 
-    The permutation is torch.randperm with a generator seeded by seed + epoch,
-    the rule of ``torch.utils.data.DistributedSampler`` (which we use), so it
-    depends only on (seed, epoch): a resumed run finds the same batches.
-    Incomplete last batches are dropped (BatchNorm needs > 1 item); a split
-    smaller than one batch gives one batch of all its items.
+    LM-Chamfer's loss does not use z_P, but without the table its forward
+    pass would run E_P on every batch for nothing.
     """
-    from torch.utils.data import DistributedSampler
-
-    per_process = max(1, n_items // world_size)
-    batch_size = min(batch_size, per_process)
-    sampler = DistributedSampler(range(n_items), num_replicas=world_size, rank=rank, shuffle=True, seed=seed, drop_last=True)
-    sampler.set_epoch(epoch)
-    order = list(sampler)
-    n_batches = len(order) // batch_size
-    return [order[i * batch_size:(i + 1) * batch_size] for i in range(n_batches)]
+    if model.stage in NEEDS_AE and hasattr(train_set, "points"):
+        return latent_targets(model.point_encoder, train_set, device)
+    return None
 
 
-def _loader(dataset, batches: list, num_workers: int):
-    from torch.utils.data import DataLoader
-
-    return DataLoader(dataset, batch_sampler=batches, num_workers=num_workers)
-
-
-def _to_device(batch: dict, device) -> dict:
-    return {key: value.to(device) if isinstance(value, torch.Tensor) else value for key, value in batch.items()}
-
-
-# ---------------------------------------------------------------- validation
+def stage_batches(dataset, batches: list, device, z_table: torch.Tensor | None = None,
+                  num_workers: int = 0) -> Iterator[dict]:
+    """The batches of one epoch on ``device``, with z_P from ``z_table`` when given."""
+    for batch in iterate_batches(dataset, batches, num_workers):
+        if z_table is not None:
+            batch["z_points"] = z_table[batch["model_index"].to(device)]
+        yield to_device(batch, device)
 
 
-@torch.no_grad()
-def validate(model: StageModel, dataset, device, batch_size: int = 32, max_items: int | None = None) -> float:
-    """Mean validation Chamfer on bounding-box-normalised clouds (x100).
+# ---------------------------------------------------------------- the loop
 
-    The table metric without ICP and without EMD (cheap): Euclidean NN
-    distances, mean per direction, both directions summed. plm uses z = mu.
-    ``max_items``: a subset spread over every category and model of the
-    split (``data.stratified_items``), not the first items, which would all
-    be of one category; None = the whole split (the released code).
+
+def learning_rate(train_config: TrainConfig, step: int, total_steps: int) -> float:
+    """The learning rate of step ``step`` (0-based) of a run of ``total_steps``.
+
+    "constant": lr. "cosine": lr * (1 + cos(pi * step / total_steps)) / 2,
+    from lr at the first step down towards 0 at the last.
     """
-    from .data import stratified_items
-
-    model.eval()
-    chosen = stratified_items(dataset, max_items)
-    if not chosen:
-        raise ValueError(f"validate: the validation set has no items ({dataset!r})")
-    batches = [chosen[i:i + batch_size] for i in range(0, len(chosen), batch_size)]
-    total, count = 0.0, 0
-    for batch in iterate_batches(dataset, batches):
-        batch = _to_device(batch, device)
-        distance = table_chamfer(model(batch, sample=False)["points"], batch["points"])
-        total += float(distance.sum())
-        count += distance.shape[0]
-    return total / max(count, 1)
-
-
-# ---------------------------------------------------------------- checkpoints
-
-
-def rng_state() -> dict:
-    """torch, numpy and python RNG states as tensors / lists (weights_only safe)."""
-    kind, keys, pos, has_gauss, cached = np.random.get_state()
-    version, internal, gauss = random.getstate()
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                  "has_gauss": int(has_gauss), "cached": float(cached)},
-        "python": {"version": version, "internal": list(internal), "gauss": gauss},
-    }
-
-
-def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    numpy_state = state["numpy"]
-    np.random.set_state((numpy_state["kind"], numpy_state["keys"].numpy().astype(np.uint32), numpy_state["pos"],
-                         numpy_state["has_gauss"], numpy_state["cached"]))
-    python_state = state["python"]
-    random.setstate((python_state["version"], tuple(python_state["internal"]), python_state["gauss"]))
-
-
-def save_checkpoint(path, state: dict) -> None:
-    """torch.save to a temporary file, renamed over ``path`` when complete."""
-    with atomic_open(path, "wb") as handle:
-        torch.save(state, handle)
-
-
-def load_checkpoint(path) -> dict:
-    """A checkpoint written by ``save_checkpoint``, on the CPU.
-
-    Raises ValueError for a missing file, ``lmnet_lib.cli.DataError`` (a
-    ValueError naming the path) for a file that does not load (truncated,
-    damaged) or is not one of our checkpoints.
-    """
-    from .cli import DataError
-
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"checkpoint: no file {path}")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError, ... for a damaged file
-        reason = str(error).strip().split(". ")[0].splitlines()[0] if str(error).strip() else type(error).__name__
-        raise DataError(f"{path}: cannot load the checkpoint, it is truncated or damaged ({reason}); "
-                        f"delete it to train from the start") from None
-    if not isinstance(state, dict) or not {"stage", "model_config", "model"} <= state.keys():
-        raise DataError(f"{path}: not a checkpoint of lmnet_lib.train (expected a dict with 'stage', "
-                        f"'model_config' and 'model')")
-    return state
-
-
-def missing_ae_message(stage: str, ae_path: Path, data_root, out_dir) -> str:
-    return (
-        f"stage {stage!r} needs the trained autoencoder, but {ae_path} does not exist. Train it first with:\n"
-        f"    python -m lmnet_lib.train ae --data {data_root} --config course --out {out_dir}"
-    )
-
-
-# ---------------------------------------------------------------- devices and processes
-
-
-def select_device(device: str = "auto") -> torch.device:
-    """"auto": CUDA when present, else CPU; or "cpu" / "cuda" / "cuda:N"."""
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if not (device == "cpu" or device.startswith("cuda")):
-        raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda', got {device!r}")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device: {device!r} requested but CUDA is not available")
-    return torch.device(device)
-
-
-def distributed_env(environ=None) -> tuple:
-    """(rank, world_size, local_rank) from torchrun's variables; (0, 1, 0) without."""
-    environ = os.environ if environ is None else environ
-    world_size = int(environ.get("WORLD_SIZE", "1"))
-    if world_size <= 1:
-        return 0, 1, 0
-    return int(environ["RANK"]), world_size, int(environ.get("LOCAL_RANK", "0"))
-
-
-@contextlib.contextmanager
-def deterministic(enabled: bool):
-    """Turn torch's deterministic algorithms on for the block (CPU runs)."""
-    previous = torch.are_deterministic_algorithms_enabled()
-    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    if enabled:
-        torch.use_deterministic_algorithms(True, warn_only=True)
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
-
-
-# ---------------------------------------------------------------- training
-
-
-def _progress(total: int, initial: int, desc: str, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, initial=initial, desc=desc, leave=False, dynamic_ncols=True)
-
-
-def train_stage(
-    stage: str,
-    data_root,
-    out_dir,
-    model_config: ModelConfig,
-    train_config: TrainConfig,
-    device: str = "auto",
-    progress: bool = True,
-    ae_checkpoint=None,
-    resume: bool = False,
-    datasets: dict | None = None,
-) -> dict:
-    """Train one stage; returns its history.
-
-    data_root: the dataset folder (ShapeNetRendering / ShapeNet_pointclouds / splits).
-    out_dir: runs folder; this stage writes ``out_dir/<run_name>/``.
-    ae_checkpoint: the autoencoder for lm-* / plm (default ``out_dir/ae/best.pt``).
-    resume: continue from ``out_dir/<run_name>/last.pt`` (exactly); without it
-      an existing run folder with a checkpoint is refused, never overwritten.
-    progress: a tqdm bar with the running loss; False prints nothing.
-    datasets: optional {"train": ..., "val": ...} already built (for example
-      ``InMemoryShapeNet`` shared by several stages, decoded once); they are
-      narrowed to the stage's categories and views. Default: read from
-      ``data_root``, held in memory when they fit (``in_memory``).
-
-    Returns {"stage", "run", "epochs": [...], "train_loss": [...],
-    "val_chamfer": [...], "best_epoch", "best_val_chamfer", "checkpoint" (best.pt),
-    "last_checkpoint", "steps", "seconds"}.
-    """
-    check_stage(stage)
-    rank, world_size, local_rank = distributed_env()
-    distributed = world_size > 1
-    device = select_device(device)
-    if distributed and device.type == "cuda":
-        device = torch.device("cuda", local_rank)
-    if distributed and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    try:
-        with deterministic(device.type == "cpu"):
-            return _train(stage, Path(data_root), Path(out_dir), model_config, train_config, device,
-                          progress and rank == 0, ae_checkpoint, resume, rank, world_size, datasets)
-    finally:
-        if distributed and torch.distributed.is_initialized():
-            torch.distributed.destroy_process_group()
+    if train_config.lr_schedule == "constant":
+        return train_config.lr
+    return train_config.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total_steps) / max(total_steps, 1)))
 
 
 def training_dtype(train_config: TrainConfig, device: torch.device):
@@ -465,348 +330,131 @@ def training_dtype(train_config: TrainConfig, device: torch.device):
     return torch.bfloat16 if native else None
 
 
-def learning_rate(train_config: TrainConfig, step: int, total_steps: int) -> float:
-    """The learning rate of step ``step`` (0-based) of a run of ``total_steps``.
+def train_step(model: nn.Module, batch: dict, optimizer: torch.optim.Optimizer, stage: str,
+               train_config: TrainConfig, generator: torch.Generator, lr: float, step: int,
+               image_dtype: torch.dtype | None = None) -> float:
+    """One optimisation step on one batch.
 
-    "constant": lr. "cosine": lr * (1 + cos(pi * step / total_steps)) / 2,
-    from lr at the first step down towards 0 at the last.
+    Args: batch: the stage's inputs on the model's device ("image" (B, 3,
+    H, W), "points" (B, N, 3), ...); lr: this step's learning rate; step:
+    the run's step count (named in the error of a non-finite loss).
+    Returns: the loss (a float). Forward (without the decoder when the loss
+    is on latents), the stage's loss, backward, one Adam step.
+    Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
-    if train_config.lr_schedule == "constant":
-        return train_config.lr
-    return train_config.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total_steps) / max(total_steps, 1)))
+    out = model(batch, generator=generator, decode=STAGE_TABLE[stage].decodes, image_dtype=image_dtype)
+    if out.points is not None and not torch.isfinite(out.points).all():  # before the Chamfer refuses it
+        raise FloatingPointError(f"{stage}: the loss became nan at step {step} (non-finite prediction)")
+    loss = stage_loss(stage, out, batch, train_config)
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"{stage}: the loss became {loss.item()} at step {step}")
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    for group in optimizer.param_groups:  # a function of the step alone: a resumed run needs no extra state
+        group["lr"] = lr
+    optimizer.step()
+    return loss.item()
 
 
-def _comparable(train_config: dict) -> dict:
-    """The settings a resumed run must share with the interrupted one."""
-    free = ("epochs", "stop_after_steps", "checkpoint_every", "num_workers")
-    if train_config.get("lr_schedule") == "cosine":  # the epochs set the whole schedule
-        free = free[1:]
-    return {key: value for key, value in train_config.items() if key not in free}
+def train_one_epoch(model: nn.Module, batches: Iterable[dict], optimizer: torch.optim.Optimizer, stage: str,
+                    train_config: TrainConfig, generator: torch.Generator, first_step: int, total_steps: int,
+                    image_dtype: torch.dtype | None = None) -> Iterator[float]:
+    """Train on every batch of one epoch; yields each step's loss (a float).
 
-
-def _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank):
-    """(train, val) of a stage: the given ones narrowed to its categories and
-    views, or read from ``data_root`` and held in memory when they fit."""
-    if stage_datasets is None:
-        train_set = in_memory(make_dataset(data_root, "train", model_cfg, train_cfg, train_cfg.train_views))
-        val_set = in_memory(make_dataset(data_root, "val", model_cfg, train_cfg, train_cfg.val_views)) if rank == 0 else None
-        return train_set, val_set
-    categories = None if train_cfg.categories is None else list(train_cfg.categories)
-    train_set = stage_datasets["train"].select(categories, train_cfg.train_views)
-    val_set = stage_datasets["val"].select(categories, train_cfg.val_views) if rank == 0 else None
-    return train_set, val_set
-
-
-def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae_checkpoint, resume, rank, world_size,
-           stage_datasets=None):
-    run_dir = out_dir / run_name(stage, train_cfg)
-    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
-    if stage in NEEDS_AE:
-        ae_path = Path(ae_checkpoint) if ae_checkpoint is not None else out_dir / "ae" / "best.pt"
-        if not ae_path.is_file():
-            raise FileNotFoundError(missing_ae_message(stage, ae_path, data_root, out_dir))
-    if not resume and last_path.exists():
-        raise ValueError(f"out_dir: {run_dir} already holds a run; pass resume=True (--resume) or choose another folder")
-
-    # Seed everything before building the model: same seed -> same weights.
-    torch.manual_seed(train_cfg.seed)
-    np.random.seed(train_cfg.seed % 2**32)
-    random.seed(train_cfg.seed)
-    model = StageModel(stage, model_cfg)
-    if stage == "plm" and (train_cfg.sigma_init is not None or train_cfg.eta > 0):
-        model.image_encoder.start_sigma_at(train_cfg.eta if train_cfg.sigma_init is None else train_cfg.sigma_init)
-    if stage in NEEDS_AE:
-        ae_state = load_checkpoint(ae_path)
-        ae_model_cfg = ModelConfig.from_dict(ae_state["model_config"])
-        if ae_model_cfg != model_cfg:
-            raise ValueError(f"ae_checkpoint: {ae_path} was trained with config {ae_model_cfg.name!r} "
-                             f"({ae_model_cfg}), not {model_cfg.name!r}")
-        model.load_autoencoder(ae_state["model"])
-    model.to(device)
-    optimizer = torch.optim.Adam(model.trainable_parameters(), lr=train_cfg.lr)
-    generator = torch.Generator(device=device).manual_seed(train_cfg.seed)  # eps of plm
-
-    start_epoch, start_batch, global_step = 0, 0, 0
-    history = {"stage": stage, "run": run_dir.name, "epochs": [], "train_loss": [], "val_chamfer": [],
-               "best_epoch": None, "best_val_chamfer": None, "checkpoint": str(best_path),
-               "last_checkpoint": str(last_path), "steps": 0, "seconds": 0.0}
-    epoch_loss_sum, epoch_loss_count = 0.0, 0
-    if resume and last_path.exists():
-        state = load_checkpoint(last_path)
-        if state["stage"] != stage or ModelConfig.from_dict(state["model_config"]) != model_cfg:
-            raise ValueError(f"resume: {last_path} is a {state['stage']!r} run with another model config")
-        saved, current = _comparable(state["train_config"]), _comparable(train_cfg.to_dict())
-        if saved != current:
-            changed = sorted(key for key in current if saved.get(key) != current[key])
-            raise ValueError(f"resume: {last_path} was trained with other settings ({', '.join(changed)}); "
-                             "use another --out folder")
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        generator.set_state(state["generator"].to(generator.get_state().device))
-        set_rng_state(state["rng"])
-        start_epoch, start_batch, global_step = state["epoch"], state["batch"], state["global_step"]
-        epoch_loss_sum, epoch_loss_count = state["epoch_loss_sum"], state["epoch_loss_count"]
-        history = state["history"]
-
-    train_set, val_set = _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank)
-    # z_P of the frozen E_P, once per model (in memory only; else per batch).
-    # LM-Chamfer's loss does not use z_P, but without the table its forward
-    # pass would run E_P on every batch for nothing.
-    z_table = latent_targets(model.point_encoder, train_set, device) \
-        if stage in NEEDS_AE and hasattr(train_set, "points") else None
-    if len(train_set) == 0:
-        raise ValueError(f"data_root: {data_root} has no training items for categories {train_cfg.categories}")
-
-    smallest_batch = min(train_cfg.batch_size, max(1, len(train_set) // world_size))
-    if smallest_batch < 2 and stage in ("ae", "baseline"):
-        raise ValueError(f"batch_size: the {stage} stage trains BatchNorm layers and needs at least 2 items per "
-                         f"batch and process; {len(train_set)} training items for {world_size} process(es)")
-    ddp_model = model
-    if world_size > 1:
-        ddp_model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
-
-    seconds_before = history["seconds"]
-
-    def checkpoint(epoch, batch_index):
-        history["seconds"] = seconds_before + time.perf_counter() - started
-        state = {
-            "stage": stage, "model_config": model_cfg.to_dict(), "train_config": train_cfg.to_dict(),
-            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-            "generator": generator.get_state(), "rng": rng_state(),
-            "epoch": epoch, "batch": batch_index, "global_step": global_step,
-            "epoch_loss_sum": epoch_loss_sum, "epoch_loss_count": epoch_loss_count, "history": history,
-        }
-        save_checkpoint(last_path, state)
-        return state
-
-    started = time.perf_counter()
-    stopped = False
-    image_dtype = training_dtype(train_cfg, device)
-
-    def batches_of(epoch):
-        batches = epoch_batches(len(train_set), train_cfg.batch_size, train_cfg.seed, epoch, rank, world_size)
-        return batches if train_cfg.steps_per_epoch is None else batches[:train_cfg.steps_per_epoch]
-
-    total_steps = train_cfg.epochs * len(batches_of(0))  # every epoch has the same number of batches
-    for epoch in range(start_epoch, train_cfg.epochs):
-        batches = batches_of(epoch)
-        first = start_batch if epoch == start_epoch else 0
-        if first == 0:
-            epoch_loss_sum, epoch_loss_count = 0.0, 0
-        bar = _progress(len(batches), first, f"{stage} epoch {epoch + 1}/{train_cfg.epochs}", progress)
-        model.train()
-        batch_index = first
-        for batch in iterate_batches(train_set, batches[first:], train_cfg.num_workers):
-            if z_table is not None:
-                batch["z_points"] = z_table[batch["model_index"].to(device)]
-            batch = _to_device(batch, device)
-            out = ddp_model(batch, generator=generator, decode=stage in DECODED_LOSS, image_dtype=image_dtype)
-            if "points" in out and not torch.isfinite(out["points"]).all():  # before the Chamfer refuses it
-                raise FloatingPointError(f"{stage}: the loss became nan at step {global_step} (non-finite prediction)")
-            loss = stage_loss(stage, out, batch, train_cfg)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"{stage}: the loss became {loss.item()} at step {global_step}")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            for group in optimizer.param_groups:  # a function of the step alone: --resume needs no extra state
-                group["lr"] = learning_rate(train_cfg, global_step, total_steps)
-            optimizer.step()
-            batch_index += 1
-            global_step += 1
-            epoch_loss_sum += loss.item()
-            epoch_loss_count += 1
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{epoch_loss_sum / epoch_loss_count:.4g}")
-            stop = train_cfg.stop_after_steps is not None and global_step >= train_cfg.stop_after_steps
-            every = train_cfg.checkpoint_every and global_step % train_cfg.checkpoint_every == 0
-            if rank == 0 and (stop or every):
-                checkpoint(epoch, batch_index)
-            if stop:
-                stopped = True
-                break
-        if bar is not None:
-            bar.close()
-        if stopped:
-            break
-        if rank == 0:
-            scored = (epoch + 1) % train_cfg.val_every == 0 or epoch + 1 == train_cfg.epochs
-            val_chamfer = validate(model, val_set, device, train_cfg.batch_size, train_cfg.val_max_items) if scored else None
-            history["epochs"].append(epoch + 1)
-            history["train_loss"].append(epoch_loss_sum / max(epoch_loss_count, 1))
-            history["val_chamfer"].append(val_chamfer)
-            history["steps"] = global_step
-            improved = (train_cfg.select_checkpoint == "last" or history["best_val_chamfer"] is None
-                        or val_chamfer < history["best_val_chamfer"])
-            if improved:
-                history["best_epoch"], history["best_val_chamfer"] = epoch + 1, val_chamfer
-            epoch_loss_sum, epoch_loss_count = 0.0, 0
-            state = checkpoint(epoch + 1, 0)
-            if improved:  # the weights and settings; the optimiser state is only needed in last.pt
-                save_checkpoint(best_path, {key: value for key, value in state.items() if key != "optimizer"})
-            if progress:
-                score = "not validated" if val_chamfer is None else f"val chamfer x100 {val_chamfer:.3f}"
-                print(f"{stage} epoch {epoch + 1}: train loss {history['train_loss'][-1]:.5g}, "
-                      f"{score}{' (best)' if improved else ''}", file=sys.stderr)
-        if world_size > 1:
-            torch.distributed.barrier()
-    history["steps"] = global_step
-    history["seconds"] = seconds_before + time.perf_counter() - started
-    if rank == 0:
-        write_text_atomic(run_dir / "history.json", json.dumps(history, indent=2) + "\n")
-    return history
-
-
-# ---------------------------------------------------------------- using a trained model
-
-
-def load_model(checkpoint_path, device: str = "cpu") -> StageModel:
-    """Rebuild a trained StageModel (eval mode) from best.pt / last.pt.
-
-    ``model.stage`` and ``model.config`` say what it is.
+    Args: batches: the epoch's batches on the model's device
+    (``stage_batches``); first_step: the run's step count before this epoch
+    (it sets the learning rate of each step); total_steps: the run's steps.
+    ``list(train_one_epoch(...))`` runs the whole epoch; ``lmnet_lib.trainer``
+    writes checkpoints between steps.
+    Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
-    state = load_checkpoint(checkpoint_path)
-    model = StageModel(state["stage"], ModelConfig.from_dict(state["model_config"]))
-    model.load_state_dict(state["model"])
-    return model.to(select_device(device)).eval()
+    model.train()
+    for step, batch in enumerate(batches, start=first_step):
+        lr = learning_rate(train_config, step, total_steps)
+        yield train_step(model, batch, optimizer, stage, train_config, generator, lr, step, image_dtype)
 
 
 @torch.no_grad()
-def predict(model: StageModel, inputs: torch.Tensor, n_samples: int = 1, seed: int = 0) -> torch.Tensor:
-    """Point clouds from a trained model.
+def validate(model: StageModel, dataset, device, batch_size: int = 32, max_items: int | None = None) -> float:
+    """Mean validation Chamfer on bounding-box-normalised clouds (x100, a float).
 
-    inputs: (B, 3, H, W) images in [0, 1] for the image stages, (B, N, 3)
-    clouds for ``ae``; unbatched inputs are accepted too.
-    Returns (B, N, 3); for plm with n_samples > 1, (B, n_samples, N, 3), one
-    cloud per eps ~ N(0, 1) drawn from a generator seeded with ``seed``
-    (n_samples=1 gives the mean prediction z = mu).
+    ``metrics.table_chamfer`` without ICP and without EMD (cheap): Euclidean NN
+    distances, mean per direction, both directions summed. plm uses z = mu.
+    ``max_items``: a subset spread over every category and model of the
+    split (``data.stratified_items``), not the first items, which would all
+    be of one category; None = the whole split (the released code).
     """
     model.eval()
-    device = next(model.parameters()).device
-    key = "points" if model.stage == "ae" else "image"
-    single = inputs.ndim == (2 if key == "points" else 3)
-    inputs = (inputs.unsqueeze(0) if single else inputs).to(device)
-    batch = {key: inputs}
-    if model.stage != "plm" or n_samples == 1:
-        out = _predict_once(model, batch)
-        return out[0] if single else out
-    generator = torch.Generator(device=device).manual_seed(seed)
-    z_samples = []
-    for _ in range(n_samples):
-        z, _, _ = model.image_encoder(batch["image"], generator=generator)
-        z_samples.append(model.decoder(z))
-    out = torch.stack(z_samples, dim=1)
-    return out[0] if single else out
+    chosen = stratified_items(dataset, max_items)
+    if not chosen:
+        raise ValueError(f"validate: the validation set has no items ({dataset!r})")
+    batches = [chosen[i:i + batch_size] for i in range(0, len(chosen), batch_size)]
+    total, count = 0.0, 0
+    for batch in iterate_batches(dataset, batches):
+        batch = to_device(batch, device)
+        distance = table_chamfer(model(batch, sample=False).points, batch["points"])
+        total += float(distance.sum())
+        count += distance.shape[0]
+    return total / max(count, 1)
 
 
-def _predict_once(model: StageModel, batch: dict) -> torch.Tensor:
-    if model.stage == "ae":
-        return model.decoder(model.point_encoder(batch["points"]))
-    if model.stage == "plm":
-        return model.decoder(model.image_encoder(batch["image"], sample=False)[0])
-    return model.decoder(model.image_encoder(batch["image"]))
+def is_validated(train_config: TrainConfig, epoch: int) -> bool:
+    """Whether epoch ``epoch`` (1-based) ends with a validation score (every ``val_every``-th and the last)."""
+    return epoch % train_config.val_every == 0 or epoch == train_config.epochs
 
 
-# ---------------------------------------------------------------- command line
+def improved(train_config: TrainConfig, score: float | None, best: float | None) -> bool:
+    """Whether this epoch's weights become the selected ones (``select_checkpoint``)."""
+    return train_config.select_checkpoint == "last" or best is None or score < best
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from .cli import ArgumentParser  # usage errors in one line, exit status 2
-
-    parser = ArgumentParser(prog="python -m lmnet_lib.train", description="Train one stage of 3D-LMNet.",
-                            epilog="Exit status: 0 done, 1 a data problem (dataset, splits, checkpoint) or a loss "
-                                   "that became non-finite, 2 a usage error; each reported in one line.")
-    parser.add_argument("stage", choices=STAGES)
-    parser.add_argument("--data", required=True, help="dataset folder")
-    parser.add_argument("--config", default="course", choices=("course", "paper", "tiny"))
-    parser.add_argument("--out", required=True, help="runs folder; the stage writes OUT/<stage>/")
-    parser.add_argument("--settings", default=None, choices=("course", "paper"),
-                        help="training defaults (default: the same as --config)")
-    parser.add_argument("--epochs", type=int)
-    parser.add_argument("--batch-size", type=int)
-    parser.add_argument("--lr", type=float)
-    parser.add_argument("--lr-schedule", choices=("constant", "cosine"), help="constant (released code) or cosine decay to 0")
-    parser.add_argument("--seed", type=int)
-    parser.add_argument("--lambda", dest="lambda_div", type=float, help="diversity loss weight (plm; 0 = Variant I)")
-    parser.add_argument("--categories", help="comma-separated category names, e.g. chair,sofa")
-    parser.add_argument("--steps-per-epoch", type=int)
-    parser.add_argument("--train-views", help="'all' or comma-separated view indices (default: ae 0, others all)")
-    parser.add_argument("--checkpoint-every", type=int)
-    parser.add_argument("--val-max-items", type=int)
-    parser.add_argument("--num-workers", type=int)
-    parser.add_argument("--ae-checkpoint", default=None)
-    parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--no-progress", action="store_true")
-    return parser
-
-
-def config_from_args(args) -> tuple:
-    """(ModelConfig, TrainConfig) from the parsed options; UsageError naming the option for a bad value."""
-    from .cli import UsageError
-
-    model_cfg = model_config(args.config)
-    settings = args.settings or ("paper" if args.config == "paper" else "course")
-    train_cfg = reference_train_config(args.stage) if settings == "paper" else course_train_config(args.stage)
-    changes = {key: getattr(args, key) for key in ("epochs", "batch_size", "lr", "lr_schedule", "seed", "lambda_div", "steps_per_epoch",
-                                                     "checkpoint_every", "val_max_items", "num_workers")
-               if getattr(args, key) is not None}
-    if args.train_views:
-        try:
-            changes["train_views"] = None if args.train_views == "all" else tuple(int(v) for v in args.train_views.split(","))
-        except ValueError:
-            raise UsageError(f"--train-views: expected 'all' or comma-separated view indices such as 0,6,12, "
-                             f"got {args.train_views!r}") from None
-    if args.categories:
-        changes["categories"] = tuple(name.strip() for name in args.categories.split(",") if name.strip())
+@contextlib.contextmanager
+def deterministic(enabled: bool):
+    """Turn torch's deterministic algorithms on for the block (CPU runs: same seed, same weights)."""
+    previous = torch.are_deterministic_algorithms_enabled()
+    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    if enabled:
+        torch.use_deterministic_algorithms(True, warn_only=True)
     try:
-        return model_cfg, train_cfg.replace(**changes)
-    except ValueError as error:  # TrainConfig names its field ("lr: ..."); name the option instead
-        field, _, expected = str(error).partition(": ")
-        if field not in changes:
-            raise UsageError(str(error)) from None
-        option = "--lambda" if field == "lambda_div" else "--" + field.replace("_", "-")
-        raise UsageError(f"{option}: {expected}") from None
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
 
 
-def main(argv=None) -> int:
-    """The command line; returns the exit status (0 done, 1 data problem or non-finite loss, 2 usage error)."""
-    import re
+def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config: TrainConfig,
+        autoencoder: dict | None = None, device: str = "cpu") -> tuple:
+    """Train one stage from scratch, in memory.
 
-    from .cli import EXIT_DATA, EXIT_OK, DataError, check_input_folder, check_output_folder, one_line, report
-    from .data import category_names, load_split, resolve_categories, split_path
-
-    args = build_parser().parse_args(argv)
-    try:
-        model_cfg, train_cfg = config_from_args(args)
-        data = check_input_folder(args.data, "--data")
-        check_output_folder(args.out, "--out")
-        # Validation must cover every category the run trains on: an empty or
-        # partial val split would report a perfect (0.000) or partial score.
-        train_split, val_split = load_split(data, "train"), load_split(data, "val")
-        trained = resolve_categories(train_cfg.categories, train_split, category_names(data),
-                                     str(split_path(data, "train")))
-        unvalidated = [synset for synset in trained if synset not in val_split]
-        if unvalidated:
-            raise DataError(f"{split_path(data, 'val')}: no val models for synset(s) {', '.join(unvalidated)}, "
-                            f"which the run trains on; expected val models for every trained category")
-        history = train_stage(args.stage, args.data, args.out, model_cfg, train_cfg, device=args.device,
-                              progress=not args.no_progress, ae_checkpoint=args.ae_checkpoint, resume=args.resume)
-    except FloatingPointError as error:
-        # The training loop raises "<stage>: the loss became nan at step N"; a
-        # Chamfer stage can fail one step earlier, on the NaN prediction
-        # (validation.NonFiniteError), where the step is not known.
-        found = re.search(r"became (\S+) at step (\d+)", str(error))
-        where = f"at step {found.group(2)} ({found.group(1)})" if found else f"({one_line(error)})"
-        print(f"error: {args.stage}: loss became non-finite {where}; try a smaller --lr "
-              f"(this run: {train_cfg.lr:g}) or check the data", file=sys.stderr)
-        return EXIT_DATA
-    except (ValueError, OSError) as error:  # one line; 1 for data problems, 2 for usage errors
-        return report(error)
-    if distributed_env()[0] == 0 and not args.no_progress:
-        print(json.dumps({key: history[key] for key in ("run", "best_epoch", "best_val_chamfer", "checkpoint", "steps")}))
-    return EXIT_OK
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    Args: train_set / val_set: datasets (``data.InMemoryShapeNet`` or
+    ``data.ShapeNetDataset``) narrowed to the stage's categories and views;
+    autoencoder: the trained ae's state dict, for the stages in ``NEEDS_AE``.
+    Returns: (the StageModel with the selected weights, in eval mode,
+    history {"train_loss": [per epoch], "val_chamfer": [per epoch, None
+    when not validated], "best_epoch", "best_val_chamfer", "steps"}).
+    ``lmnet_lib.trainer.train_stage`` gives the same weights, with checkpoints.
+    Taught in notebooks/02_autoencoder.ipynb, section 5.
+    """
+    device = torch.device(device)
+    with deterministic(device.type == "cpu"):
+        model = build_stage_model(stage, model_config, train_config, autoencoder).to(device)
+        optimizer = torch.optim.Adam(model.trainable_parameters(), lr=train_config.lr)
+        generator = torch.Generator(device=device).manual_seed(train_config.seed)  # eps of plm
+        z_table = z_table_for(model, train_set, device)
+        image_dtype = training_dtype(train_config, device)
+        total_steps = train_config.epochs * len(stage_epoch_batches(len(train_set), train_config, 0))
+        history = {"train_loss": [], "val_chamfer": [], "best_epoch": None, "best_val_chamfer": None, "steps": 0}
+        selected = None
+        for epoch in range(1, train_config.epochs + 1):
+            batches = stage_batches(train_set, stage_epoch_batches(len(train_set), train_config, epoch - 1), device, z_table)
+            step_losses = list(train_one_epoch(model, batches, optimizer, stage, train_config, generator,
+                                               history["steps"], total_steps, image_dtype))
+            history["steps"] += len(step_losses)
+            history["train_loss"].append(sum(step_losses) / max(len(step_losses), 1))
+            score = validate(model, val_set, device, train_config.batch_size, train_config.val_max_items) \
+                if is_validated(train_config, epoch) else None
+            history["val_chamfer"].append(score)
+            if improved(train_config, score, history["best_val_chamfer"]):
+                history["best_epoch"], history["best_val_chamfer"] = epoch, score
+                selected = {key: value.clone() for key, value in model.state_dict().items()}
+        model.load_state_dict(selected)
+    return model.eval(), history

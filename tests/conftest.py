@@ -18,7 +18,7 @@ TINY_VIEWS = 24
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
     """Path of the session's tiny synthetic dataset (ShapeNetRendering/, ShapeNet_pointclouds/, splits/, ...)."""
-    from lmnet_lib.synthetic import make_dataset
+    from lmnet_lib.synthetic.shapenet import make_dataset
 
     out = tmp_path_factory.mktemp("tiny_dataset")
     return make_dataset(out, categories=list(TINY_CATEGORIES), models_per_category=TINY_MODELS_PER_CATEGORY,
@@ -40,6 +40,6 @@ def quick_reproduction(tiny_dataset, tmp_path_factory):
 def synthetic_pix3d(tmp_path_factory):
     """A synthetic Pix3D folder: 4 records per category of chair, sofa, table (one usable each, the others
     truncated or occluded), made once per test session. Read-only."""
-    from lmnet_lib.pix3d_synthetic import make_synthetic_pix3d
+    from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
 
     return make_synthetic_pix3d(tmp_path_factory.mktemp("synthetic_pix3d"), per_category=4, seed=0)

@@ -2,7 +2,7 @@
 
 Starts ``jupyter lab`` on 127.0.0.1 (a free port, a random token, temporary
 Jupyter config, data and runtime folders) on a temporary notebook that calls
-``lmnet_lib.plotting.show_3d``, drives a headless Chromium (Debian's
+``lmnet_lib.course.plotting.show_3d``, drives a headless Chromium (Debian's
 ``chromium`` and ``chromium-driver``, through selenium) to run the cell, and
 checks from screenshots that the trame view is there and shows the cloud
 (many saturated, viridis-coloured pixels, where a blank canvas, a loading
@@ -48,9 +48,9 @@ VIEW_W, VIEW_H = 1280, 900
 
 # One code cell: the course's way of getting a cloud, then the 3D helper.
 CELL = """\
-from lmnet_lib.shapes import make_shape
+from lmnet_lib.synthetic.shapes import make_shape
 from lmnet_lib.geometry import sample_surface
-from lmnet_lib.plotting import show_3d
+from lmnet_lib.course.plotting import show_3d
 
 shape = make_shape("chair", seed=0)
 points = sample_surface(shape.mesh, 2048, seed=0)
@@ -154,7 +154,7 @@ def _stop_server(proc: subprocess.Popen, api: str, token: str) -> None:
 @pytest.fixture
 def browser_paths():
     """(Chromium, chromedriver) once everything the test needs is there; skip (or fail in CI) otherwise."""
-    from lmnet_lib.plotting import interactive_backend_available
+    from lmnet_lib.course.plotting import interactive_backend_available
 
     browser, driver_path = _which(BROWSER_NAMES), _which(DRIVER_NAMES)
     _need(browser is not None, "no Chromium found (Debian: apt-get install chromium chromium-driver)")
@@ -310,7 +310,7 @@ def test_show_3d_picks_static_outside_jupyterlab(monkeypatch):
     import matplotlib.figure
     import matplotlib.pyplot as plt
 
-    from lmnet_lib import plotting
+    from lmnet_lib.course import plotting
 
     monkeypatch.delenv("JPY_SESSION_NAME", raising=False)
     monkeypatch.delenv("LMNET_STATIC_3D", raising=False)
@@ -335,7 +335,7 @@ def test_show_3d_picks_static_outside_jupyterlab(monkeypatch):
 
 def test_without_vtk_wasm_blocks_only_inside():
     """The VTK.wasm module is unimportable while pyvista's server starts, and untouched afterwards."""
-    from lmnet_lib.plotting import _without_vtk_wasm
+    from lmnet_lib.course.plotting import _without_vtk_wasm
 
     name = "trame.widgets.vtklocal"
     had = name in sys.modules

@@ -1,4 +1,4 @@
-"""Tests of lmnet_lib.download: fetch (resume, checksums, http) and safe_extract."""
+"""Tests of lmnet_lib.utils.download: fetch (resume, checksums, http) and safe_extract."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from lmnet_lib.download import fetch, safe_extract
+from lmnet_lib.utils.download import fetch, safe_extract
 
 
 def sha(data: bytes) -> str:

@@ -16,9 +16,9 @@ from scipy.spatial.distance import cdist
 from torch import nn
 
 from lmnet_lib import conventions, losses, metrics, models
-from lmnet_lib.exercise_checks import ExerciseError
-from lmnet_lib.exercise_checks import autoencoder
-from lmnet_lib.exercises import solution_namespace
+from lmnet_lib.course.checks import ExerciseError
+from lmnet_lib.course.checks import autoencoder
+from lmnet_lib.course.exercises import solution_namespace
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "02_autoencoder.ipynb"
 SOLUTIONS = [f"02_autoencoder_ex{k}_solution" for k in range(1, 7)]

@@ -14,9 +14,9 @@ import torch
 from torch import nn
 
 from lmnet_lib import losses, models
-from lmnet_lib.exercise_checks import ExerciseError
-from lmnet_lib.exercise_checks import diversity
-from lmnet_lib.exercises import solution_namespace
+from lmnet_lib.course.checks import ExerciseError
+from lmnet_lib.course.checks import diversity
+from lmnet_lib.course.exercises import solution_namespace
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "04_diversity_loss.ipynb"
 

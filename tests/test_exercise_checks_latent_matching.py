@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from lmnet_lib import losses, train
-from lmnet_lib.exercise_checks import ExerciseError
-from lmnet_lib.exercise_checks import latent_matching
-from lmnet_lib.exercises import solution_namespace
+from lmnet_lib.course.checks import ExerciseError
+from lmnet_lib.course.checks import latent_matching
+from lmnet_lib.course.exercises import solution_namespace
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "03_latent_matching.ipynb"
 

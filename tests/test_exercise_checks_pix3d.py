@@ -13,9 +13,9 @@ import torch
 from PIL import Image
 
 from lmnet_lib import metrics, pix3d
-from lmnet_lib.exercise_checks import pix3d as checks
-from lmnet_lib.exercise_checks.common import ExerciseError
-from lmnet_lib.exercises import solution_namespace
+from lmnet_lib.course.checks import pix3d as checks
+from lmnet_lib.course.checks.common import ExerciseError
+from lmnet_lib.course.exercises import solution_namespace
 from lmnet_lib.geometry import normalize_unit_box
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "05_pix3d_evaluation.ipynb"

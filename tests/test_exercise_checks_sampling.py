@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from lmnet_lib import geometry
-from lmnet_lib.exercise_checks import ExerciseError
-from lmnet_lib.exercise_checks import sampling
-from lmnet_lib.exercises import solution_namespace
+from lmnet_lib.course.checks import ExerciseError
+from lmnet_lib.course.checks import sampling
+from lmnet_lib.course.exercises import solution_namespace
 from lmnet_lib.geometry import farthest_point_sample_numpy
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "01_point_sampling.ipynb"

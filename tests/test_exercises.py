@@ -1,4 +1,4 @@
-"""Tests for lmnet_lib.exercises: release student copies and grade submissions."""
+"""Tests for lmnet_lib.course.exercises: release student copies and grade submissions."""
 
 import csv
 import sys
@@ -6,7 +6,7 @@ import sys
 import nbformat
 import pytest
 
-from lmnet_lib import exercises
+from lmnet_lib.course import exercises
 
 SOLUTION_1 = '''def area(w, h):
     """Area of a w x h rectangle."""
@@ -149,7 +149,7 @@ import shutil  # noqa: E402
 import subprocess  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from lmnet_lib.exercise_checks import EXERCISES  # noqa: E402
+from lmnet_lib.course.checks import EXERCISES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = ROOT / "notebooks"
@@ -186,7 +186,7 @@ def test_each_exercise_states_its_time_and_points(exercise):
     assert stated, f"{exercise.check_id}: the introduction does not say '*About N minutes, P points.*'"
     assert (int(stated.group(1)), int(stated.group(2))) == (exercise.minutes, exercise.points)
     module, function = exercise.check.split(".")
-    assert callable(getattr(importlib.import_module(f"lmnet_lib.exercise_checks.{module}"), function))
+    assert callable(getattr(importlib.import_module(f"lmnet_lib.course.checks.{module}"), function))
     assert f"{function}(" in nb.cells[check].source
     assert "BEGIN HIDDEN TESTS" in nb.cells[check].source, "each check has hidden tests with hard-coded values"
 

@@ -1,4 +1,4 @@
-"""The grader on a class of hostile and broken submissions (``python -m lmnet_lib.exercises grade``).
+"""The grader on a class of hostile and broken submissions (``python -m lmnet_lib.course.exercises grade``).
 
 One class is graded once (module fixture): a good student, a looping cell, a
 dead kernel, invalid JSON, added and duplicated check cells, a deleted and a
@@ -12,7 +12,7 @@ import json
 import nbformat
 import pytest
 
-from lmnet_lib import exercises
+from lmnet_lib.course import exercises
 
 AREA = '''def area(w, h):
     """Area of a w x h rectangle."""

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from lmnet_lib.download import IncompleteDownload, extract_once, fetch, safe_extract
+from lmnet_lib.utils.download import IncompleteDownload, extract_once, fetch, safe_extract
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -18,8 +18,8 @@ import pytest
 import torch
 from PIL import Image
 
-from lmnet_lib import pix3d, reproduce, train
-from lmnet_lib.cli import DataError
+from lmnet_lib import pix3d, pix3d_records, reproduce, trainer
+from lmnet_lib.utils.cli import DataError
 from lmnet_lib.data import ShapeNetDataset, check_layout, load_split
 from lmnet_lib.geometry import farthest_point_sample, farthest_point_sample_numpy, sample_surface
 
@@ -63,9 +63,9 @@ def one_error_line(err: str) -> str:
 
 
 def run_train(argv: list, capsys) -> tuple:
-    """(exit status, the one error line or '') of ``python -m lmnet_lib.train`` with argv."""
+    """(exit status, the one error line or '') of ``python -m lmnet_lib.trainer`` with argv."""
     try:
-        code = train.main(argv)
+        code = trainer.main(argv)
     except SystemExit as exit_:  # argparse
         code = exit_.code
     err = capsys.readouterr().err
@@ -83,8 +83,8 @@ def train_argv(data: Path, out: Path, *extra) -> list:
 
 
 @pytest.mark.parametrize("option,value,expected", [
-    ("--batch-size", "0", "--batch-size: expected a positive integer, got 0"),
-    ("--epochs", "0", "--epochs: expected a positive integer, got 0"),
+    ("--batch-size", "0", "--batch-size: expected an integer >= 1, got 0"),
+    ("--epochs", "0", "--epochs: expected an integer >= 1, got 0"),
     ("--lr", "nan", "--lr: expected a positive finite number, got nan"),
     ("--lr", "inf", "--lr: expected a positive finite number, got inf"),
     ("--lr", "-1e-3", "--lr: expected a positive finite number, got -0.001"),
@@ -176,10 +176,10 @@ def test_a_truncated_checkpoint_on_resume_names_the_path(tmp_path, capsys):
     code, line = run_train(train_argv(data, tmp_path / "runs", "--resume"), capsys)
     assert code == 1 and f"{last}: cannot load the checkpoint, it is truncated or damaged" in line
     with pytest.raises(ValueError, match="truncated or damaged"):
-        train.load_checkpoint(last)
+        trainer.load_checkpoint(last)
     torch.save([1, 2, 3], last)  # loads, but is not one of ours
-    with pytest.raises(DataError, match="not a checkpoint of lmnet_lib.train"):
-        train.load_checkpoint(last)
+    with pytest.raises(DataError, match="not a checkpoint of lmnet_lib.trainer"):
+        trainer.load_checkpoint(last)
 
 
 def test_a_diverging_run_says_the_loss_became_non_finite(tmp_path, capsys):
@@ -258,7 +258,7 @@ def test_bad_pix3d_json_is_a_layout_problem_naming_the_file(tmp_path, capsys, co
     root.mkdir()
     (root / "pix3d.json").write_bytes(content)
     with pytest.raises(ValueError, match=re.escape(expected)):
-        pix3d.load_records(root)
+        pix3d_records.load_records(root)
     code, out, err = run_prepare_pix3d(["--out", str(root)], capsys)
     assert code == 1 and f"{root / 'pix3d.json'}: {expected}" in out and "layout OK" not in out
     assert err == ""

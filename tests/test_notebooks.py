@@ -14,7 +14,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from lmnet_lib import exercises
+from lmnet_lib.course import exercises
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))

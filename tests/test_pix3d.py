@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from lmnet_lib import pix3d
+from lmnet_lib import pix3d, pix3d_records
 from lmnet_lib.geometry import rotation_matrix
-from lmnet_lib.shapes import make_shape
+from lmnet_lib.synthetic.shapes import make_shape
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO.parent / "shared" / "fixtures" / "pix3d-sample"
@@ -40,7 +40,7 @@ def write_json(root: Path, raws: list) -> Path:
 # --------------------------------------------------------------------------- #
 
 def test_load_records_real_sample_bed():
-    records = pix3d.load_records(SAMPLE, categories=("bed",))
+    records = pix3d_records.load_records(SAMPLE, categories=("bed",))
     assert [r.img for r in records] == ["img/bed/0001.png"]
     record = records[0]
     assert record.index == 0 and record.img_size == (395, 244) and record.bbox == (4, 22, 362, 228)
@@ -50,14 +50,14 @@ def test_load_records_real_sample_bed():
 
 
 def test_default_categories_report_the_category_reason():
-    records = pix3d.load_records(SAMPLE)
+    records = pix3d_records.load_records(SAMPLE)
     assert len(records) == 0
     assert [s.reason for s in records.skipped] == ["category 'bed' not selected"] * 3
-    assert pix3d.count_reasons(records.skipped) == {"category 'bed' not selected": 3}
+    assert pix3d_records.count_reasons(records.skipped) == {"category 'bed' not selected": 3}
 
 
 def test_drop_flags_can_keep_truncated_and_occluded():
-    records = pix3d.load_records(SAMPLE, categories="bed", drop_flags=())
+    records = pix3d_records.load_records(SAMPLE, categories="bed", drop_flags=())
     assert len(records) == 3 and records.skipped == []
 
 
@@ -82,7 +82,7 @@ def test_malformed_record_names_index_img_and_field(tmp_path, field, value, expe
         raws[1][field] = value
     root = write_json(tmp_path / "data", raws)
     with pytest.raises(ValueError) as info:
-        pix3d.load_records(root, categories=("bed",))
+        pix3d_records.load_records(root, categories=("bed",))
     message = str(info.value)
     assert "record 1" in message and "img/bed/0002.png" in message and repr(field) in message
     assert expected in message
@@ -94,7 +94,7 @@ def test_not_strict_skips_malformed_records_with_reasons(tmp_path):
     del raws[2]["rot_mat"]
     raws.append(copy.deepcopy(raws[0]) | {"occluded": False, "img": "img/bed/0001.png"})
     root = write_json(tmp_path / "data", raws)
-    records = pix3d.load_records(root, categories=("bed",), strict=False)
+    records = pix3d_records.load_records(root, categories=("bed",), strict=False)
     assert [r.index for r in records] == [3]
     reasons = {s.index: s.reason for s in records.skipped}
     assert set(reasons) == {0, 1, 2}
@@ -106,7 +106,7 @@ def test_not_strict_skips_malformed_records_with_reasons(tmp_path):
 def test_json_that_is_not_a_list_is_refused(tmp_path):
     (tmp_path / "pix3d.json").write_text('{"img": "x"}')
     with pytest.raises(ValueError, match="expected a json list"):
-        pix3d.load_records(tmp_path)
+        pix3d_records.load_records(tmp_path)
 
 
 # --------------------------------------------------------------------------- #
@@ -114,7 +114,7 @@ def test_json_that_is_not_a_list_is_refused(tmp_path):
 # --------------------------------------------------------------------------- #
 
 def test_preprocess_real_sample_size_padding_and_aspect():
-    record = pix3d.load_records(SAMPLE, categories=("bed",))[0]
+    record = pix3d_records.load_records(SAMPLE, categories=("bed",))[0]
     image = pix3d.preprocess(record, SAMPLE, 128)
     assert image.shape == (128, 128, 3) and image.dtype == np.uint8
     # bbox 358 x 206 (w x h): the width becomes 93, the height round(206 * 93 / 358) = 54.
@@ -128,7 +128,7 @@ def test_preprocess_real_sample_size_padding_and_aspect():
     assert cols.min() <= left + 1 and cols.max() >= left + w - 2
 
 
-def make_tiny_dataset(root: Path, mode: str, extension: str, size=(60, 30), box=(10, 5, 50, 25)) -> pix3d.Pix3DRecord:
+def make_tiny_dataset(root: Path, mode: str, extension: str, size=(60, 30), box=(10, 5, 50, 25)) -> pix3d_records.Pix3DRecord:
     """One record: a grey/colour image, a rectangular mask, bbox = the rectangle."""
     width, height = size
     rgb = np.zeros((height, width, 3), dtype=np.uint8)
@@ -144,7 +144,7 @@ def make_tiny_dataset(root: Path, mode: str, extension: str, size=(60, 30), box=
     Image.fromarray(mask).save(root / "mask" / "a.png")
     raw = sample_raws()[0] | {"img": f"img/a.{extension}", "mask": "mask/a.png", "img_size": [width, height],
                               "bbox": list(box)}
-    return pix3d.parse_record(raw, 0)
+    return pix3d_records.parse_record(raw, 0)
 
 
 @pytest.mark.parametrize("mode, extension", [("RGB", "png"), ("L", "png"), ("RGBA", "png"), ("RGB", "jpg"), ("P", "png")])
@@ -199,7 +199,7 @@ def test_preprocess_errors_name_the_record_and_file(tmp_path):
 
 def test_camera_convention_on_the_real_sample():
     """Projecting model.obj with rot_mat, trans_mat, focal_length lands on the mask and fills the bbox."""
-    for record in pix3d.load_records(SAMPLE, categories=("bed",), drop_flags=()):
+    for record in pix3d_records.load_records(SAMPLE, categories=("bed",), drop_flags=()):
         vertices, _ = pix3d.read_obj(SAMPLE / record.model)
         uv = pix3d.project(vertices, record)
         mask = pix3d.read_mask(SAMPLE / record.mask)
@@ -226,7 +226,7 @@ def test_reference_rotation_is_what_the_released_code_does():
 
 def test_pix3d_up_is_y_and_the_rotation_keeps_it_up():
     """Every camera of the sample is above the bed, sees model +Y as image-up, and is on the -Z (front) side."""
-    for record in pix3d.load_records(SAMPLE, categories=("bed",), drop_flags=()):
+    for record in pix3d_records.load_records(SAMPLE, categories=("bed",), drop_flags=()):
         assert record.cam_position[1] > 0.2
         assert record.cam_position[2] < -0.5        # photographed from the foot end: the front is -Z
         camera_up_in_model = record.rot_mat[1]         # the camera's y axis (image up) in model coordinates
@@ -253,7 +253,7 @@ def test_bed_back_ends_where_our_chair_backs_are():
 # --------------------------------------------------------------------------- #
 
 def test_ground_truth_is_cached_atomically(tmp_path):
-    record = pix3d.load_records(SAMPLE, categories=("bed",))[0]
+    record = pix3d_records.load_records(SAMPLE, categories=("bed",))[0]
     cache = tmp_path / "cache"
     cloud = pix3d.ground_truth(record, SAMPLE, cache, n_points=256, n_dense=2048)
     assert cloud.shape == (256, 3) and cloud.dtype == np.float32
@@ -284,7 +284,7 @@ def test_read_obj_triangulates_polygons(tmp_path):
 def test_paper_table_means_are_means_over_categories():
     for name, row in pix3d.PAPER_TABLE4.items():
         for metric in (0, 1):
-            mean = np.mean([row[c][metric] for c in pix3d.PAPER_CATEGORIES])
+            mean = np.mean([row[c][metric] for c in pix3d_records.PAPER_CATEGORIES])
             assert abs(mean - row["mean"][metric]) <= 0.005 + 1e-9, name
 
 
@@ -312,14 +312,14 @@ def run_prepare(argv, capsys) -> tuple:
 
 def test_prepare_pix3d_from_a_zip_of_the_sample(tmp_path, capsys):
     archive = zip_folder(SAMPLE, tmp_path / "pix3d.zip")
-    from lmnet_lib.fileio import sha256_file
+    from lmnet_lib.utils.fileio import sha256_file
     out = tmp_path / "pix3d"
     code, captured = run_prepare(["--source", str(archive), "--out", str(out), "--sha256", sha256_file(archive)],
                                  capsys)
     assert code == 0, captured.out
     assert "records: 3" in captured.out and "bed: 3" in captured.out and "layout OK" in captured.out
     assert (out / "img" / "bed" / "0001.png").is_file()
-    assert len(pix3d.load_records(out, categories=("bed",))) == 1
+    assert len(pix3d_records.load_records(out, categories=("bed",))) == 1
     # A second run finds the marker and does not extract again.
     code, captured = run_prepare(["--source", str(archive), "--out", str(out)], capsys)
     assert code == 0

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from lmnet_lib import pix3d
-from lmnet_lib import pix3d_synthetic as synthetic
+from lmnet_lib import pix3d, pix3d_records
+from lmnet_lib.synthetic import pix3d as synthetic
 from lmnet_lib.geometry import farthest_point_sample, sample_surface
 from lmnet_lib.metrics import chamfer_distance
-from lmnet_lib.shapes import make_shape
+from lmnet_lib.synthetic.shapes import make_shape
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO.parent / "shared" / "fixtures" / "pix3d-sample"
@@ -26,7 +26,7 @@ def dataset(synthetic_pix3d) -> Path:
 
 
 def all_records(root):
-    return pix3d.load_records(root, drop_flags=())
+    return pix3d_records.load_records(root, drop_flags=())
 
 
 def type_tree(value):
@@ -50,8 +50,8 @@ def test_json_has_exactly_the_real_keys_and_types(dataset):
 
 
 def test_selection_keeps_clean_records_and_reports_the_others(dataset):
-    records = pix3d.load_records(dataset)
-    reasons = pix3d.count_reasons(records.skipped)
+    records = pix3d_records.load_records(dataset)
+    reasons = pix3d_records.count_reasons(records.skipped)
     assert reasons == {"truncated": 2, "occluded": 2, "slightly_occluded": 2}
     assert sorted({r.category for r in records}) == ["chair", "sofa", "table"]
     assert len(records) == 6
@@ -99,7 +99,7 @@ def test_truncated_records_cross_the_border_and_occluders_cover_the_object(datas
 
 def test_ground_truth_recovers_our_shapenet_frame(dataset, tmp_path):
     """model.obj is our mesh in Pix3D's frame; ground_truth rotates it back (and the reference matrix would not)."""
-    for category_index, category in enumerate(pix3d.PAPER_CATEGORIES):
+    for category_index, category in enumerate(pix3d_records.PAPER_CATEGORIES):
         record = [r for r in all_records(dataset) if r.category == category][0]
         gt = pix3d.ground_truth(record, dataset, tmp_path / "cache", n_points=512, n_dense=4096)
         mesh = make_shape(category, synthetic.shape_seed(0, category, 0)).mesh
@@ -138,7 +138,7 @@ def test_same_seed_same_files_and_reruns_write_nothing(dataset, tmp_path):
     with pytest.raises(ValueError, match="made with"):
         synthetic.make_synthetic_pix3d(dataset, per_category=5, seed=0)
     synthetic.make_synthetic_pix3d(other, per_category=2, seed=0, categories=["chair"], force=True)
-    assert len(pix3d.load_records(other, drop_flags=())) == 2
+    assert len(pix3d_records.load_records(other, drop_flags=())) == 2
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "pix3d.json").write_text("[]")
@@ -158,14 +158,14 @@ def test_cli_on_a_complete_folder(dataset, capsys):
 
 
 def test_preprocess_every_synthetic_record(dataset):
-    for record in pix3d.load_records(dataset):
+    for record in pix3d_records.load_records(dataset):
         image = pix3d.preprocess(record, dataset, 128)
         assert image.shape == (128, 128, 3)
         assert image[:10].max() == 0 or image[:, :10].max() == 0   # black padding on the short side
 
 
 def test_evaluation_table_good_model_beats_bad_model(dataset, tmp_path):
-    records = pix3d.load_records(dataset)
+    records = pix3d_records.load_records(dataset)
     # "good": knows the true shape (sampled afresh from our ShapeNet-frame mesh); "bad": a ball.
     truth = []
     for record in records:
@@ -200,7 +200,7 @@ def test_evaluation_table_good_model_beats_bad_model(dataset, tmp_path):
 
 
 def test_unusable_records_are_reported_not_dropped(dataset, tmp_path):
-    records = pix3d.load_records(dataset)
+    records = pix3d_records.load_records(dataset)
     broken = tmp_path / "broken"
     import shutil
     shutil.copytree(dataset, broken)
@@ -213,9 +213,10 @@ def test_unusable_records_are_reported_not_dropped(dataset, tmp_path):
 
 
 def test_cli_evaluates_a_checkpoint_of_lmnet_lib_train(dataset, tmp_path, capsys):
-    """An (untrained) course-size baseline saved like lmnet_lib.train saves it, evaluated by the CLI."""
+    """An (untrained) course-size baseline saved like lmnet_lib.trainer saves it, evaluated by the CLI."""
     from lmnet_lib.config import course_config
-    from lmnet_lib.train import StageModel, save_checkpoint
+    from lmnet_lib.train import StageModel
+    from lmnet_lib.trainer import save_checkpoint
 
     torch.manual_seed(0)
     config = course_config()

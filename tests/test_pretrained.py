@@ -11,8 +11,7 @@ from lmnet_lib import pretrained
 from lmnet_lib.config import course_config
 from lmnet_lib.pretrained import PretrainedError
 from lmnet_lib.pretrained.__main__ import largest_change, main, measure_on
-from lmnet_lib.reproduce import _settings, evaluate_table1, load_splits
-from lmnet_lib.train import load_model
+from lmnet_lib.trainer import load_model
 
 
 @pytest.fixture(scope="module")
@@ -97,11 +96,11 @@ SHIPPED_TOLERANCE = 0.01  # x100: the same code on another machine may round dif
 def test_the_shipped_models_reproduce_their_manifest(tmp_path):
     """Regenerate the check items' val models from the dataset settings in the
     manifest, load every shipped model, and score them again."""
-    from lmnet_lib import synthetic
+    from lmnet_lib.synthetic import shapenet as synthetic
     from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
-    from lmnet_lib.fileio import write_text_atomic
+    from lmnet_lib.utils.fileio import write_text_atomic
     from lmnet_lib.pretrained import score_items
-    from lmnet_lib.render import Renderer
+    from lmnet_lib.synthetic.render import Renderer
 
     if not (pretrained.HERE / "manifest.json").is_file():
         pytest.skip("no shipped models yet: python -m lmnet_lib.pretrained build --results RESULTS --data DATA")
@@ -131,7 +130,7 @@ def test_the_shipped_models_reproduce_their_manifest(tmp_path):
 
 def _training_shapes(settings: dict) -> tuple:
     """(model ids, shape seeds) of the train split of a synthetic dataset with these settings."""
-    from lmnet_lib import synthetic
+    from lmnet_lib.synthetic import shapenet as synthetic
 
     jobs = {job["model_id"]: job for job in synthetic.plan_models(settings)}
     train = [entry.split("/")[1] for members in synthetic.dataset_splits(settings)["train"].values() for entry in members]
@@ -142,7 +141,8 @@ def test_the_heldout_set_shares_no_shape_with_any_training_split():
     """The notebooks score the shipped models on the held-out set only: none
     of its shapes is in the shipped models' training split, nor in the
     training split of either course mode (what a student's own runs train on)."""
-    from lmnet_lib import course, pix3d_synthetic, synthetic
+    from lmnet_lib import course
+    from lmnet_lib.synthetic import pix3d as pix3d_synthetic, shapenet as synthetic
 
     heldout = synthetic.resolve_settings(**course.HELDOUT_GENERATION)
     jobs = synthetic.plan_models(heldout)
@@ -163,3 +163,15 @@ def test_the_heldout_set_shares_no_shape_with_any_training_split():
             pix3d_seeds = {pix3d_synthetic.shape_seed(0, category, index)
                            for category in pix3d_synthetic.PAPER_CATEGORIES for index in range(per_category)}
             assert not pix3d_seeds & seeds
+
+
+def test_trained_on_names_the_shipped_models_dataset(built):
+    """pretrained.trained_on: the preset and the size of the train split the models saw."""
+    from lmnet_lib.synthetic.shapenet import dataset_splits
+
+    info = pretrained.trained_on(built)
+    assert info["preset"] is None  # the tests' tiny set is no preset: a subset of the categories
+    assert info["training_shapes"] == sum(len(ids) for ids in dataset_splits(info["settings"])["train"].values()) > 0
+    if (pretrained.HERE / "manifest.json").is_file():
+        shipped = pretrained.trained_on()
+        assert shipped["preset"] == "small" and shipped["training_shapes"] == 560

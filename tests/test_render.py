@@ -1,4 +1,4 @@
-"""Tests for lmnet_lib.render: the 3D-R2N2 camera, the view metadata, headless rendering."""
+"""Tests for lmnet_lib.synthetic.render: the 3D-R2N2 camera, the view metadata, headless rendering."""
 
 import os
 import subprocess
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from lmnet_lib import render
-from lmnet_lib.render import Renderer, camera_position, sample_view_metadata, silhouette
-from lmnet_lib.shapes import make_shape
+from lmnet_lib.synthetic import render
+from lmnet_lib.synthetic.render import Renderer, camera_position, sample_view_metadata, silhouette
+from lmnet_lib.synthetic.shapes import make_shape
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -145,8 +145,8 @@ def test_headless_rendering_writes_nothing_to_stderr():
     """A fresh process without a display renders through EGL and prints nothing on stderr."""
     script = textwrap.dedent("""
         import os
-        from lmnet_lib.render import Renderer
-        from lmnet_lib.shapes import make_shape
+        from lmnet_lib.synthetic.render import Renderer
+        from lmnet_lib.synthetic.shapes import make_shape
         with Renderer(size=32) as r:
             image = r.render(make_shape("chair", 0).mesh, 180, 27, 0.8)
         print(os.environ.get("VTK_DEFAULT_OPENGL_WINDOW"), int(image[..., 3].max()))

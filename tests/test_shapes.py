@@ -1,12 +1,12 @@
-"""Tests for lmnet_lib.shapes: procedural meshes, seeds, validation, and the built-in ambiguity."""
+"""Tests for lmnet_lib.synthetic.shapes: procedural meshes, seeds, validation, and the built-in ambiguity."""
 
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from lmnet_lib import shapes
+from lmnet_lib.synthetic import shapes
 from lmnet_lib.geometry import sample_surface
-from lmnet_lib.render import Renderer, silhouette
+from lmnet_lib.synthetic.render import Renderer, silhouette
 
 SEEDS = (0, 1, 2, 3)
 

@@ -1,4 +1,4 @@
-"""Tests of lmnet_lib.synthetic and data_scripts/make_synthetic_shapenet.py."""
+"""Tests of lmnet_lib.synthetic.shapenet and data_scripts/make_synthetic_shapenet.py."""
 
 from __future__ import annotations
 
@@ -13,11 +13,11 @@ import trimesh
 from PIL import Image
 
 from lmnet_lib.data import check_layout, load_rendering_metadata, load_split
-from lmnet_lib.fileio import sha256_file
+from lmnet_lib.utils.fileio import sha256_file
 from lmnet_lib.geometry import sample_surface
-from lmnet_lib.render import sample_view_metadata
-from lmnet_lib.shapes import CATEGORIES, make_shape
-from lmnet_lib.synthetic import make_dataset, model_id, model_seed, verify_manifest
+from lmnet_lib.synthetic.render import sample_view_metadata
+from lmnet_lib.synthetic.shapes import CATEGORIES, make_shape
+from lmnet_lib.synthetic.shapenet import make_dataset, model_id, model_seed, verify_manifest
 
 REPO = Path(__file__).resolve().parents[1]
 CHAIR = CATEGORIES["chair"]
@@ -54,7 +54,7 @@ def test_layout_manifest_and_splits(tiny_dataset):
                                 "point_cloud_models": 6}
     assert verify_manifest(tiny_dataset) == []
     manifest = json.loads((tiny_dataset / "manifest.json").read_text())
-    assert manifest["complete"] is True and manifest["generator"] == "lmnet_lib.synthetic"
+    assert manifest["complete"] is True and manifest["generator"] == "lmnet_lib.synthetic.shapenet"
     assert manifest["settings"]["categories"] == {name: CATEGORIES[name] for name in ("chair", "sofa", "table")}
     assert manifest["settings"]["views"] == 24 and manifest["settings"]["seed"] == 0
     assert set(manifest["versions"]) >= {"lmnet_lib", "numpy", "trimesh", "pyvista", "vtk"}

@@ -1,5 +1,6 @@
 """Training stages: frozen parts, exact resume, DDP, every stage end to end, errors."""
 
+import math
 import os
 import subprocess
 import sys
@@ -8,9 +9,9 @@ import pytest
 import torch
 
 from lmnet_lib.config import STAGES, TrainConfig, course_train_config, tiny_config
-import math
-
-from lmnet_lib.train import StageModel, learning_rate, load_checkpoint, load_model, main, predict, stage_loss, train_stage
+from lmnet_lib.evaluation import predict
+from lmnet_lib.train import STAGE_TABLE, StageModel, fit, learning_rate, stage_loss
+from lmnet_lib.trainer import in_memory, load_checkpoint, load_model, main, stage_dataset, train_stage
 
 MODEL = tiny_config()
 
@@ -61,6 +62,46 @@ def test_frozen_parts_do_not_change_in_a_training_step(stage):
         assert torch.equal(state[name], before), name
         assert not state[name].requires_grad
     assert any(not torch.equal(state[name], before) for name, before in trained.items())
+
+
+@pytest.mark.parametrize("stage", STAGES)
+def test_the_stage_table_says_what_each_stage_trains_and_freezes(stage):
+    spec = STAGE_TABLE[stage]
+    model = StageModel(stage, MODEL).train()
+    networks = {name for name, _ in model.named_children()}
+    assert networks == set(spec.trains) | set(spec.frozen)
+    for name in networks:
+        requires = {p.requires_grad for p in getattr(model, name).parameters()}
+        assert requires == ({False} if name in spec.frozen else {True}), name
+        assert getattr(model, name).training == (name not in spec.frozen), name
+    batch = random_batch()
+    out = model(batch, generator=torch.Generator().manual_seed(0))
+    assert out.points.shape == (4, MODEL.n_points, 3) and out.z.shape == (4, MODEL.latent_dim)
+    assert (out.z_points is not None) == spec.needs_autoencoder
+    assert (out.sigma is not None) == (out.mu is not None) == (spec.image_encoder == "probabilistic")
+    assert model(batch, decode=False).points is None
+    assert torch.isfinite(stage_loss(stage, out, batch, course_train_config(stage)))
+
+
+@pytest.mark.parametrize("stage", ["ae", "lm-l1", "plm"])
+def test_fit_gives_the_same_weights_and_history_as_train_stage(stage, tiny_dataset, ae_runs, tmp_path):
+    """train.fit (the loop a student reads) and trainer.train_stage (checkpoints, resume) are one loop."""
+    config = quick_config(stage, epochs=2, steps_per_epoch=3, categories=("chair",) if stage == "plm" else None)
+    ae = ae_runs / "ae" / "best.pt"
+    history = train_stage(stage, tiny_dataset, tmp_path, MODEL, config, device="cpu", progress=False, ae_checkpoint=ae)
+    sets = [in_memory(stage_dataset(tiny_dataset, split, MODEL, config, views))
+            for split, views in (("train", config.train_views), ("val", config.val_views))]
+    autoencoder = load_checkpoint(ae)["model"] if STAGE_TABLE[stage].needs_autoencoder else None
+    model, fitted = fit(stage, *sets, MODEL, config, autoencoder=autoencoder)
+    assert_same_state(model.state_dict(), load_checkpoint(history["checkpoint"])["model"])
+    assert fitted["train_loss"] == history["train_loss"] and fitted["val_chamfer"] == history["val_chamfer"]
+    assert (fitted["best_epoch"], fitted["steps"]) == (history["best_epoch"], history["steps"]) == (fitted["best_epoch"], 6)
+    assert not model.training
+
+
+def test_fit_refuses_a_latent_stage_without_the_autoencoder(tiny_dataset):
+    with pytest.raises(ValueError, match="autoencoder: stage 'lm-l1' needs the trained autoencoder"):
+        fit("lm-l1", None, None, MODEL, quick_config("lm-l1"))
 
 
 def assert_same_state(a, b):
@@ -120,12 +161,12 @@ def test_existing_run_is_not_overwritten(tiny_dataset, ae_runs):
 
 
 def test_missing_autoencoder_names_the_command(tiny_dataset, tmp_path, capsys):
-    with pytest.raises(FileNotFoundError, match="python -m lmnet_lib.train ae --data"):
+    with pytest.raises(FileNotFoundError, match="python -m lmnet_lib.trainer ae --data"):
         train_stage("lm-l1", tiny_dataset, tmp_path, MODEL, quick_config("lm-l1"), device="cpu", progress=False)
     code = main(["lm-l2", "--data", str(tiny_dataset), "--config", "tiny", "--out", str(tmp_path), "--device", "cpu",
                  "--no-progress"])
     assert code == 2
-    assert "python -m lmnet_lib.train ae --data" in capsys.readouterr().err
+    assert "python -m lmnet_lib.trainer ae --data" in capsys.readouterr().err
 
 
 def test_bad_settings_are_refused():
@@ -161,7 +202,7 @@ def test_cosine_run_cannot_resume_with_other_epochs(tiny_dataset, ae_runs, tmp_p
 def test_two_process_ddp_on_cpu(tiny_dataset, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-               "-m", "lmnet_lib.train", "ae", "--data", str(tiny_dataset), "--config", "tiny", "--out", str(tmp_path),
+               "-m", "lmnet_lib.trainer", "ae", "--data", str(tiny_dataset), "--config", "tiny", "--out", str(tmp_path),
                "--epochs", "1", "--steps-per-epoch", "2", "--batch-size", "4", "--train-views", "all",
                "--val-max-items", "4", "--device", "cpu", "--no-progress"]
     result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
@@ -197,7 +238,7 @@ def test_validation_subset_covers_every_category_and_model(tiny_dataset):
     chosen = stratified_items(val, 3)
     with torch.no_grad():
         batch = {"image": torch.stack([val[i]["image"] for i in chosen]), "points": torch.stack([val[i]["points"] for i in chosen])}
-        expected = chamfer_distance(normalize_unit_box(model(batch)["points"]), normalize_unit_box(batch["points"]),
+        expected = chamfer_distance(normalize_unit_box(model(batch).points), normalize_unit_box(batch["points"]),
                                     squared=False, reduction="mean").mean() * 100
     assert validate(model, val, "cpu", batch_size=2, max_items=3) == pytest.approx(float(expected), rel=1e-5)
 
@@ -231,7 +272,7 @@ def test_precision_and_checkpoint_selection_settings():
     model = StageModel("plm", tiny_config()).train()
     batch = {"image": torch.rand(2, 3, 32, 32), "points": torch.rand(2, 1024, 3)}
     out = model(batch, generator=torch.Generator().manual_seed(0), image_dtype=torch.bfloat16)
-    assert out["z"].dtype == out["mu"].dtype == out["sigma"].dtype == out["points"].dtype == torch.float32
+    assert out.z.dtype == out.mu.dtype == out.sigma.dtype == out.points.dtype == torch.float32
 
 
 def test_last_epoch_selection_keeps_the_last_epoch(tiny_dataset, tmp_path):
@@ -252,7 +293,7 @@ def test_val_every_scores_every_kth_and_the_last_epoch(tiny_dataset, tmp_path):
     # Choosing the best epoch needs a score every epoch.
     with pytest.raises(ValueError, match="val_every: expected 1 with select_checkpoint='best_val_chamfer'"):
         TrainConfig(val_every=2)
-    with pytest.raises(ValueError, match="val_every: expected a positive integer"):
+    with pytest.raises(ValueError, match="val_every: expected an integer >= 1"):
         TrainConfig(val_every=0, select_checkpoint="last")
     with pytest.raises(ValueError, match="sigma_init: expected None or a positive"):
         TrainConfig(sigma_init=0.0)

@@ -13,7 +13,7 @@ latent-matching and plm files hold only their image encoder, in float16
 (half the size), and ``load`` puts the autoencoder's frozen E_P and D_P
 back in. Every reported number stays within TOLERANCE of the float32 one,
 which ``build`` measures and checks (float16 for the autoencoder too moved
-LM-Chamfer's Table 2 L2 error by 0.08).
+LM-Chamfer's Table 2 L2 error beyond it).
 
     from lmnet_lib import pretrained
     model = pretrained.load("lm-l1")   # a StageModel in eval mode, float32
@@ -30,13 +30,21 @@ from __future__ import annotations
 import hashlib
 import json
 import subprocess
+import tempfile
 from pathlib import Path
 
 import torch
 
-from ..cli import DataError
-from ..config import ModelConfig
-from ..fileio import sha256_file, write_text_atomic
+from lmnet_lib.utils.cli import DataError
+from lmnet_lib import pix3d, pix3d_records
+from lmnet_lib.config import ModelConfig, reproduction_settings
+from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
+from lmnet_lib.evaluation import TABLE1_STAGES, evaluate_diversity, evaluate_table1, per_category_subset, predict, predict_split
+from lmnet_lib.metrics import evaluate
+from lmnet_lib.synthetic.shapenet import PRESETS, dataset_splits, resolve_settings
+from lmnet_lib.train import NEEDS_AE, StageModel
+from lmnet_lib.trainer import select_device
+from lmnet_lib.utils.fileio import sha256_file, write_text_atomic
 
 HERE = Path(__file__).resolve().parent
 MANIFEST = "manifest.json"
@@ -69,8 +77,6 @@ def compact_state(state: dict, dtype=STORAGE_DTYPE) -> dict:
     "ae"`` says where they are) and stores the rest as ``dtype``; the
     baseline, with a decoder of its own, stores everything as ``dtype``.
     """
-    from ..train import NEEDS_AE
-
     stage = state["stage"]
     weights = dict(state["model"])
     shipped = {"stage": stage, "model_config": state["model_config"], "train_config": state["train_config"]}
@@ -122,8 +128,6 @@ def load(stage: str, device: str = "cpu", expected_config: ModelConfig | None = 
     stage: one of ``STAGES`` ("plm-lambda0" is Variant I). expected_config:
     refuse a model made for another ModelConfig (e.g. the course config).
     """
-    from ..train import StageModel, select_device
-
     state = load_state(stage, folder)
     config = ModelConfig.from_dict(state["model_config"])
     if expected_config is not None and config != expected_config:
@@ -144,22 +148,30 @@ CHECK_MODELS_PER_CATEGORY = 2  # val models per category whose scores the manife
 def check_items(val, per_category: int = CHECK_MODELS_PER_CATEGORY) -> list:
     """A few val items whose per-item scores the manifest keeps: the Table 1
     view of the first ``per_category`` models of each category."""
-    from ..reproduce import _per_category_subset
-
-    return _per_category_subset(val, "rotate", per_category)
+    return per_category_subset(val, "rotate", per_category)
 
 
 def score_items(load_stage, val, indices: list, seed: int = 0) -> dict:
     """{stage: {"chamfer": [...], "emd": [...]}} per item of ``indices`` (x100, the paper's protocol)."""
-    from ..metrics import evaluate
-    from ..reproduce import TABLE1_STAGES, predict_split
-
     scores = {}
     for stage in TABLE1_STAGES.values():
         out = predict_split(load_stage(stage), val, indices)
-        result = evaluate(out["pred"], out["gt"], n_points=1024, align=True, seed=seed, workers=2)
+        result = evaluate(out.pred, out.gt, n_points=1024, align=True, seed=seed, workers=2)
         scores[stage] = {"chamfer": result["chamfer"].tolist(), "emd": result["emd"].tolist()}
     return scores
+
+
+def trained_on(folder=HERE) -> dict:
+    """The synthetic set the shipped models were trained on.
+
+    Returns {"preset": "small" (None if the settings match no preset),
+    "settings": the generator's settings, "training_shapes": the number of
+    models in its train split}.
+    """
+    settings = read_manifest(folder)["dataset"]["settings"]
+    preset = next((name for name in PRESETS if resolve_settings(name, seed=settings["seed"]) == settings), None)
+    shapes = sum(len(ids) for ids in dataset_splits(settings)["train"].values())
+    return {"preset": preset, "settings": settings, "training_shapes": shapes}
 
 
 def heldout_split(heldout_root, config: ModelConfig | None = None):
@@ -167,19 +179,9 @@ def heldout_split(heldout_root, config: ModelConfig | None = None):
 
     config: the models' sizes (default: the shipped models' config).
     """
-    from ..data import InMemoryShapeNet, ShapeNetDataset
-
     if config is None:
         config = ModelConfig.from_dict(read_manifest()["model_config"])
     return InMemoryShapeNet.load(ShapeNetDataset(heldout_root, "val", image_size=config.image_size, n_points=config.n_points))
-
-
-def _settings(quick: bool = False) -> dict:
-    from ..reproduce import _settings as reproduce_settings
-
-    # Full: every model of the split, one rotating view each; 5 samples per
-    # image. Quick (tests of the machinery): a few items.
-    return reproduce_settings(quick)
 
 
 def heldout_table1(heldout, load_stage=None, workers: int = 2, quick: bool = False) -> dict:
@@ -189,17 +191,13 @@ def heldout_table1(heldout, load_stage=None, workers: int = 2, quick: bool = Fal
     the shipped models). The notebooks' protocol and what ``build`` records
     as manifest["heldout"]: {"table1", "table2", "per_category", "indices"}.
     """
-    from ..reproduce import evaluate_table1
-
-    table = evaluate_table1(load_stage or load, heldout, _settings(quick), seed=0, workers=workers)
+    table = evaluate_table1(load_stage or load, heldout, reproduction_settings(quick), seed=0, workers=workers)
     return {key: table[key] for key in ("table1", "table2", "per_category", "indices")}
 
 
 def heldout_diversity(heldout, heldout_root, load_stage=None, workers: int = 2, quick: bool = False) -> tuple:
-    """Variant II and Variant I on the held-out chairs: ``reproduce.evaluate_diversity``'s (diversity, data)."""
-    from ..reproduce import evaluate_diversity
-
-    return evaluate_diversity(load_stage or load, heldout, heldout_root, _settings(quick), seed=0, workers=workers)
+    """Variant II and Variant I on the held-out chairs: ``evaluation.evaluate_diversity``'s (diversity, data)."""
+    return evaluate_diversity(load_stage or load, heldout, heldout_root, reproduction_settings(quick), seed=0, workers=workers)
 
 
 PIX3D_STAGES = {"Baseline": "baseline", "LM-L1": "lm-l1"}  # the two course rows of Table 4
@@ -212,14 +210,11 @@ def pix3d_table(pix3d_root, gt_cache, load_stage=None, workers: int = 2) -> dict
     ``lmnet_lib.course.ensure_pix3d``'s synthetic one). gt_cache: where the
     ground-truth clouds are cached.
     """
-    from .. import pix3d
-    from ..train import predict
-
     load_stage = load_stage or load
     models = {name: load_stage(stage) for name, stage in PIX3D_STAGES.items()}
     size = models["LM-L1"].config.image_size
     predict_fns = {name: (lambda images, model=model: predict(model, images)) for name, model in models.items()}
-    records = pix3d.load_records(pix3d_root)
+    records = pix3d_records.load_records(pix3d_root)
     return pix3d.evaluate_pix3d(records, pix3d_root, predict_fns, size=size, cache_dir=gt_cache, workers=workers)
 
 
@@ -232,8 +227,6 @@ def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int 
     table.pop("indices")
     table["diversity"] = heldout_diversity(heldout, heldout_root, load_stage, workers, quick)[0]
     if pix3d_root is not None:
-        import tempfile
-
         with tempfile.TemporaryDirectory() as gt_cache:
             table["pix3d"] = pix3d_table(pix3d_root, gt_cache, load_stage, workers)["models"]
     return table

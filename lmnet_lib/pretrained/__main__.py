@@ -15,7 +15,12 @@ from pathlib import Path
 
 import torch
 
-from . import HERE, TOLERANCE, PretrainedError, build, check_items, heldout_numbers, load, score_items
+from lmnet_lib.course import course_settings, ensure_heldout, ensure_pix3d
+from lmnet_lib.config import reproduction_settings
+from lmnet_lib.evaluation import evaluate_table1, load_splits
+from lmnet_lib.pretrained import (HERE, TOLERANCE, PretrainedError, build, check_items, heldout_numbers, load,
+                                  score_items)
+from lmnet_lib.utils.cli import ArgumentParser, report
 
 
 def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None, pix3d_root: Path | None = None):
@@ -23,9 +28,7 @@ def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None, p
     on the run's val split, the per-item scores of ``check_items``, and with
     ``heldout_root`` what the notebooks show of them on the held-out set
     (``heldout_numbers``)."""
-    from ..reproduce import _settings, evaluate_table1, load_splits
-
-    settings = _settings(quick)
+    settings = reproduction_settings(quick)
     val = load_splits(data_root, settings["model_config"])["val"]
 
     def measure(folder):
@@ -61,8 +64,6 @@ def largest_change(a: dict, b: dict) -> float:
 
 
 def main(argv=None) -> int:
-    from ..cli import ArgumentParser, report
-
     parser = ArgumentParser(prog="python -m lmnet_lib.pretrained", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     build_parser = sub.add_parser("build", help="write the shipped models from a finished reproduction (seed 0)")
@@ -87,7 +88,6 @@ def main(argv=None) -> int:
         if results["meta"].get("seeds", [0]) != [0]:
             raise PretrainedError(f"--results: {results_file} is not a one-seed (seed 0) run")
         quick = results["meta"].get("quick", False)
-        from ..course import course_settings, ensure_heldout, ensure_pix3d
 
         heldout_root = Path(args.heldout) if args.heldout is not None else ensure_heldout(course_settings("quick"))
         pix3d_root = Path(args.pix3d) if args.pix3d is not None else ensure_pix3d(course_settings("quick"))

@@ -19,7 +19,7 @@ origin and scaled so that its diagonal is 1 (the ShapeNetCore normalisation, so
 every side is shorter than 1). Every object faces +X: a chair's or sofa's seat
 front and the open side of its armrests point to +X, the back rest is at -X;
 an airplane's nose and a monitor's screen face +X too, a bent lamp leans to +X.
-With the 3D-R2N2 camera (``lmnet_lib.render``),
+With the 3D-R2N2 camera (``lmnet_lib.synthetic.render``),
 C = d (cos(el) cos(az), sin(el), cos(el) sin(az)), azimuth 0 looks at the front
 and azimuth 180 puts the camera on the -X side, looking at the back: the
 paper's phi_o = 180 degrees for chairs.
@@ -51,16 +51,10 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-# The ShapeNet synset id of each category we build (the 3D-R2N2 13-category set).
-CATEGORIES = {
-    "chair": "03001627",
-    "sofa": "04256520",
-    "table": "04379243",
-    "airplane": "02691156",
-    "lamp": "03636649",
-    "bench": "02828884",
-    "monitor": "03211117",
-}
+from lmnet_lib.data import SHAPENET_CATEGORIES
+
+# The categories we build (7 of the 3D-R2N2 13), in generation order, with their ShapeNet synset ids.
+CATEGORIES = {name: SHAPENET_CATEGORIES[name] for name in ("chair", "sofa", "table", "airplane", "lamp", "bench", "monitor")}
 
 # How far (metres) a back that hides parts from behind reaches beyond them:
 # hidden parts are inset, so no face of theirs is coplanar with the back's

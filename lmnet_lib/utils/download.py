@@ -43,7 +43,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from lmnet_lib.fileio import write_text_atomic
+from lmnet_lib.utils.fileio import write_text_atomic
 
 CHUNK_SIZE = 1 << 20  # 1 MiB per read/write
 

@@ -33,8 +33,8 @@ from torch import nn
 
 from lmnet_lib import conventions, losses, metrics, models
 from lmnet_lib.config import course_config, tiny_config
-from lmnet_lib.exercise_checks.common import (ExerciseError, call_student, check_array_close, check_close,
-                                              check_true, library_unavailable, passed, single_threaded)
+from lmnet_lib.course.checks.common import (ExerciseError, call_student, check_array_close, check_close, check_true,
+                                              expect_value_error, library_unavailable, passed, single_threaded)
 from lmnet_lib.geometry import rotation_matrix
 
 AUTOENCODER_CLASSES = (models.PointEncoder, models.PointDecoder, models.PointAutoEncoder)
@@ -387,19 +387,8 @@ def check_emd(emd_fn) -> None:
                     hint = f"; your value is {text}"
                     break
         check_close(got, want, exercise, on_input, rel=1e-7, hint=hint)
-    try:
-        with library_unavailable(exercise, *EMD_FUNCTIONS):
-            result = emd_fn(np.zeros((5, 3)), np.ones((6, 3)))
-    except ValueError:
-        pass
-    except (NotImplementedError, ExerciseError):
-        raise
-    except Exception as error:
-        raise ExerciseError(f"{exercise}: on clouds of 5 and 6 points, expected ValueError (a bijection needs the same "
-                            f"number of points), got {type(error).__name__}: {error}") from error
-    else:
-        raise ExerciseError(f"{exercise}: on clouds of 5 and 6 points, expected ValueError (a bijection needs the same "
-                            f"number of points), got the value {result!r}")
+    expect_value_error(lambda: emd_fn(np.zeros((5, 3)), np.ones((6, 3))), exercise, "clouds of 5 and 6 points",
+                       "a bijection needs the same number of points", blocked=EMD_FUNCTIONS)
     passed(exercise)
 
 
@@ -624,17 +613,9 @@ def check_convert(convert_fn) -> None:
         source, target = conventions.CONVENTIONS[source_name], conventions.CONVENTIONS[target_name]
         on_input = f"convert({value}, {source_name!r}, {target_name!r}, n_points={n_points})"
         if expected is None:
-            try:
-                with library_unavailable(exercise, *CONVENTION_FUNCTIONS):
-                    result = convert_fn(value, source, target, n_points=n_points)
-            except ValueError:
-                continue
-            except (NotImplementedError, ExerciseError):
-                raise
-            except Exception as error:
-                raise ExerciseError(f"{exercise}: on {on_input}, expected ValueError ({lesson}), got "
-                                    f"{type(error).__name__}: {error}") from error
-            raise ExerciseError(f"{exercise}: on {on_input}, expected ValueError ({lesson}), got the value {result!r}")
+            expect_value_error(lambda: convert_fn(value, source, target, n_points=n_points), exercise, on_input, lesson,
+                               blocked=CONVENTION_FUNCTIONS)
+            continue
         got = call_student(lambda: convert_fn(value, source, target, n_points=n_points), exercise, on_input,
                            blocked=CONVENTION_FUNCTIONS)
         check_close(got, expected, exercise, on_input, rel=1e-9, hint=f" ({lesson})")

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from lmnet_lib.exercise_checks.common import ExerciseError, check_array_close, check_true, library_unavailable, passed
+from lmnet_lib.course.checks.common import ExerciseError, check_array_close, check_true, library_unavailable, passed
 
 __all__ = ["EXERCISES", "Exercise", "ExerciseError", "check_array_close", "check_true", "library_unavailable", "passed"]
 
@@ -29,7 +29,7 @@ class Exercise(NamedTuple):
     builds: str        # what the student builds
     minutes: int       # how long it should take
     points: int
-    check: str         # "module.function" in lmnet_lib.exercise_checks
+    check: str         # "module.function" in lmnet_lib.course.checks
     optional: bool = False
 
     @property

@@ -11,8 +11,8 @@ nbgrader's conventions, so ``nbgrader generate_assignment`` works on them:
 
 Without nbgrader, two commands do the same job:
 
-    python -m lmnet_lib.exercises release notebooks/ --out DIR
-    python -m lmnet_lib.exercises grade SUBMISSIONS --report grades.csv [--source notebooks]
+    python -m lmnet_lib.course.exercises release notebooks/ --out DIR
+    python -m lmnet_lib.course.exercises grade SUBMISSIONS --report grades.csv [--source notebooks]
 
 ``release`` writes student copies: solutions replaced by a stub that raises
 ``NotImplementedError``, hidden tests removed, outputs cleared.
@@ -71,7 +71,8 @@ from pathlib import Path
 
 import nbformat
 
-from lmnet_lib.cli import EXIT_OK, ArgumentParser, DataError, UsageError, positive_int, report
+from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, DataError, UsageError, positive_int, report
+from lmnet_lib.utils.fileio import atomic_open
 
 BEGIN_SOLUTION, END_SOLUTION = "### BEGIN SOLUTION", "### END SOLUTION"
 BEGIN_HIDDEN, END_HIDDEN = "### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"
@@ -372,7 +373,7 @@ class RunOutcome:
 
 
 def _quiet_logger() -> logging.Logger:
-    logger = logging.getLogger("lmnet_lib.exercises.kernel")
+    logger = logging.getLogger("lmnet_lib.course.exercises.kernel")
     logger.setLevel(logging.CRITICAL)
     logger.propagate = False
     return logger
@@ -610,8 +611,6 @@ REPORT_COLUMNS = ["student", "notebook", "exercise", "passed", "points", "max_po
 
 
 def write_report(results, report) -> None:
-    from lmnet_lib.fileio import atomic_open
-
     with atomic_open(report, "w") as handle:
         writer = csv.writer(handle)
         writer.writerow(REPORT_COLUMNS)
@@ -620,7 +619,7 @@ def write_report(results, report) -> None:
 
 
 def build_parser() -> ArgumentParser:
-    parser = ArgumentParser(prog="python -m lmnet_lib.exercises", description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(prog="python -m lmnet_lib.course.exercises", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
     rel = commands.add_parser("release", help="write student copies of the notebooks")
     rel.add_argument("notebooks", help="folder of instructor notebooks (e.g. notebooks/)")

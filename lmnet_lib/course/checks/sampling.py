@@ -19,7 +19,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from lmnet_lib import geometry
-from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_true, passed
+from lmnet_lib.course.checks.common import ExerciseError, call_student, check_true, passed
 from lmnet_lib.geometry import farthest_point_sample_numpy
 
 try:  # the C++ FPS the library wraps: unavailable too while the student's function runs

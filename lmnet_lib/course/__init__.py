@@ -1,8 +1,15 @@
 """What the notebooks share: the course settings and the cached data and runs.
 
+The ``course`` subpackage is the course's machinery, not the paper:
+
+- this module: the settings of a mode, the cache, load-or-train (``ensure_stage``)
+- ``plotting``: the figures of the notebooks
+- ``exercises``: release student copies of the notebooks and grade submissions
+- ``checks``: the checks each exercise's cell runs on the student's code
+
 Every notebook runs top to bottom on its own. It asks for what it needs
 (``ensure_dataset``, ``ensure_stage``...) and gets it from the cache folder
-(``lmnet_lib.paths.cache_dir``) when an earlier notebook already made it, or
+(``lmnet_lib.utils.paths.cache_dir``) when an earlier notebook already made it, or
 makes it now. Both paths print nothing and return the same objects, so a
 notebook shows the same outputs either way.
 
@@ -27,7 +34,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lmnet_lib.config import ModelConfig, TrainConfig, course_config, course_train_config
-from lmnet_lib.paths import cache_dir
+from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
+from lmnet_lib.synthetic.shapenet import make_dataset
+from lmnet_lib.train import NEEDS_AE, run_name
+from lmnet_lib.trainer import load_model, train_stage
+from lmnet_lib.utils.paths import cache_dir
 
 MODES = ("quick", "full")
 
@@ -91,8 +102,6 @@ def ensure_dataset(settings: CourseSettings) -> Path:
     Generation resumes where it stopped and skips complete models, so calling
     this again is cheap.
     """
-    from lmnet_lib.synthetic import make_dataset
-
     return make_dataset(dataset_dir(settings), preset=settings.preset, seed=settings.seed, progress=False)
 
 
@@ -119,8 +128,6 @@ def ensure_heldout(settings: CourseSettings) -> Path:
     The tiny preset (10 models per category, 24 views each) with dataset seed
     ``HELDOUT_SEED`` and every model in the val split; the same in both modes.
     """
-    from lmnet_lib.synthetic import make_dataset
-
     return make_dataset(heldout_dir(settings), progress=False, **HELDOUT_GENERATION)
 
 
@@ -129,7 +136,7 @@ def _digest(data) -> str:
 
 
 def runs_dir(settings: CourseSettings) -> Path:
-    """The runs folder of this mode: one sub-folder per stage, as ``lmnet_lib.train`` writes."""
+    """The runs folder of this mode: one sub-folder per stage, as ``lmnet_lib.trainer`` writes."""
     key = {
         "mode": settings.mode,
         "preset": settings.preset,
@@ -146,7 +153,6 @@ def ensure_stage(stage: str, settings: CourseSettings, **changes) -> dict:
     changes: TrainConfig overrides, e.g. ``lambda_div=0.0`` for Variant I of
     ``plm``. The autoencoder is made first when a stage needs it.
     """
-    from lmnet_lib.train import NEEDS_AE, run_name, train_stage
 
     train_config = settings.train_config(stage, **changes)
     out = runs_dir(settings)
@@ -163,8 +169,6 @@ def ensure_stage(stage: str, settings: CourseSettings, **changes) -> dict:
 
 def load_stage_model(stage: str, settings: CourseSettings, **changes):
     """The best checkpoint of ``stage`` as a model in eval mode (trained if missing)."""
-    from lmnet_lib.train import load_model
-
     history = ensure_stage(stage, settings, **changes)
     return load_model(Path(runs_dir(settings)) / history["run"] / "best.pt")
 
@@ -182,13 +186,11 @@ def describe(settings: CourseSettings) -> str:
 def ensure_pix3d(settings: CourseSettings) -> Path:
     """The Pix3D-format synthetic set of this mode (generated if missing, silently).
 
-    ``lmnet_lib.pix3d_synthetic.make_synthetic_pix3d`` with chair, sofa and
+    ``lmnet_lib.synthetic.pix3d.make_synthetic_pix3d`` with chair, sofa and
     table; a complete folder is checked and reused. Records per category:
     8 in quick mode (about 20 s to make; the paper's filter keeps 4 per
     category and every drop reason appears), 24 in full mode.
     """
-    from lmnet_lib.pix3d_synthetic import make_synthetic_pix3d
-
     per_category = {"quick": 8, "full": 24}[settings.mode]
     out = settings.cache / "data" / f"pix3d-synthetic-{settings.mode}"
     return make_synthetic_pix3d(out, per_category=per_category, seed=settings.seed, progress=False)

@@ -4,7 +4,7 @@ Point clouds are in ShapeNet's frame (Y up). matplotlib's 3-D axes put Z up,
 so we plot (x, -z, y), a proper rotation (a plain swap to (x, z, y) would
 mirror the picture): the object stands upright on the page. The viewing
 azimuth passed here follows the course's camera convention (the 3D-R2N2
-renderings', ``lmnet_lib.render.camera_position``: the camera at azimuth phi
+renderings', ``lmnet_lib.synthetic.render.camera_position``: the camera at azimuth phi
 sits at (cos phi, ., sin phi) in x-z), so a cloud
 drawn at azimuth 180 is seen from the same side as the 180-degree rendering.
 
@@ -29,7 +29,7 @@ import numpy as np
 
 import matplotlib.pyplot as plt
 
-from lmnet_lib.validation import check_points
+from lmnet_lib.utils.validation import check_points
 
 DEFAULT_VIEWS = ((25.0, 30.0), (25.0, 150.0))  # (elevation, azimuth) in degrees
 
@@ -194,7 +194,7 @@ def show_3d(points, title: str = "", interactive: bool | None = None):
             raise ImportError(f"show_3d(interactive=True): the rotatable view needs "
                               f"`pip install \"trame-pyvista[jupyter]\"` (missing: {', '.join(missing)})")
         if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            # As lmnet_lib.render: headless EGL before VTK makes a window, or VTK
+            # As lmnet_lib.synthetic.render: headless EGL before VTK makes a window, or VTK
             # writes an X warning to stderr; the user's own value wins.
             os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
         import pyvista as pv

@@ -31,7 +31,7 @@ from torch import nn
 
 from lmnet_lib import losses, models, train
 from lmnet_lib.config import tiny_config
-from lmnet_lib.exercise_checks.common import (ExerciseError, call_student, check_array_close, check_close,
+from lmnet_lib.course.checks.common import (ExerciseError, call_student, check_array_close, check_close,
                                               check_true, library_unavailable, passed, single_threaded)
 from lmnet_lib.losses import diversity_loss, target_sigma
 

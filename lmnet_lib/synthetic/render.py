@@ -9,7 +9,7 @@ rotation (always 0), distance ratio and field of view (25). The camera sits at
 
 in ShapeNet's Y-up object frame, looks at the origin, with up = +Y. So azimuth
 0 puts the camera on the +X side and azimuth 180 on the -X side (where the back
-of our chairs and sofas is, see ``lmnet_lib.shapes``).
+of our chairs and sofas is, see ``lmnet_lib.synthetic.shapes``).
 
 Field of view: the files say 25 degrees, but the images were rendered with a
 35 mm lens on a 32 mm sensor (the intrinsics later work, e.g. DISN, uses to
@@ -21,10 +21,9 @@ So ``render`` uses 49.1 unless told otherwise, and ``sample_view_metadata``
 writes the angle actually used (49.13) in the fov column, so that our files
 describe our images; only the azimuth column is read for training.
 
-Rendering uses one pyvista ``Plotter`` that is reused for every view: creating
-a Plotter (an OpenGL context) for each image costs about 15 times more (on a
-2-core machine without a GPU, 137x137: about 7 ms per view reused, 100 ms with
-a new Plotter; ``benchmarks/bench_render.py`` measures it).
+Rendering uses one pyvista ``Plotter`` that is reused for every view:
+creating a Plotter (an OpenGL context) costs far more than drawing one view
+(``benchmarks/bench_render.py`` measures both).
 
 Headless use. With no display, VTK would try X11 and write a timestamped
 warning to stderr (which breaks notebooks compared with nbval). So, on Linux,
@@ -60,7 +59,7 @@ import numpy as np
 import pyvista as pv
 import trimesh
 
-from lmnet_lib.validation import check_points, check_positive_int
+from lmnet_lib.utils.validation import check_points, check_positive_int
 
 # 3D-R2N2: camera distance = distance ratio x this constant.
 DISTANCE_SCALE = 1.75

@@ -26,8 +26,7 @@ from torch import nn
 
 from lmnet_lib import losses, train
 from lmnet_lib.config import tiny_config
-from lmnet_lib.exercise_checks.common import (ExerciseError, call_student, check_true, library_unavailable, passed,
-                                              single_threaded)
+from lmnet_lib.course.checks.common import ExerciseError, call_student, check_true, passed, single_threaded
 from lmnet_lib.models import ImageEncoder, PointEncoder
 
 STAGE_FUNCTIONS = (losses.latent_l1, losses.latent_l2, train.stage_loss, train.StageModel)
@@ -76,13 +75,7 @@ def check_freeze(freeze) -> None:
     before = _snapshot(model.frozen)
     before_trained = _snapshot(model.trained)
     on_input = "model.frozen, a Sequential(Linear, BatchNorm1d, ReLU, Linear)"
-    try:
-        with library_unavailable(exercise, *STAGE_FUNCTIONS):
-            freeze(model.frozen)
-    except (NotImplementedError, ExerciseError):
-        raise
-    except Exception as error:
-        raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
+    call_student(lambda: freeze(model.frozen), exercise, on_input, blocked=STAGE_FUNCTIONS, returns=False)
 
     still_trainable = [name for name, p in model.frozen.named_parameters() if p.requires_grad]
     check_true(not still_trainable, exercise,

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from lmnet_lib import conventions, metrics, pix3d
-from lmnet_lib.exercise_checks.common import ExerciseError, call_student, check_true, passed
+from lmnet_lib import conventions, metrics, pix3d, pix3d_records
+from lmnet_lib.course.checks.common import ExerciseError, call_student, check_true, passed
 from lmnet_lib.geometry import normalize_unit_box, rotation_matrix
 
 PREPROCESS_FUNCTIONS = (pix3d.preprocess, pix3d._resized_shape)
@@ -60,9 +60,9 @@ def _preprocess_input(width: int, height: int, bbox, seed: int):
     return rgb, mask
 
 
-def _record(index: int, width: int, height: int, bbox) -> pix3d.Pix3DRecord:
+def _record(index: int, width: int, height: int, bbox) -> pix3d_records.Pix3DRecord:
     """A minimal record pointing at img/<index>.png and mask/<index>.png."""
-    return pix3d.Pix3DRecord(
+    return pix3d_records.Pix3DRecord(
         index=index, img=f"img/{index}.png", category="chair", img_size=(width, height), mask=f"mask/{index}.png",
         model="model/none/model.obj", bbox=tuple(bbox), rot_mat=np.eye(3), trans_mat=np.zeros(3),
         focal_length=35.0, cam_position=np.zeros(3), inplane_rotation=0.0, truncated=False, occluded=False,
@@ -188,7 +188,7 @@ def check_category_means(category_table, exercise: str = "Exercise 2 (Table 4: c
     "mean" = the mean of the category means (not of all records).
     """
     rows = _rows()
-    categories = pix3d.PAPER_CATEGORIES
+    categories = pix3d_records.PAPER_CATEGORIES
     on_input = "8 records (5 chairs, 2 sofas, 1 table)"
     got = call_student(lambda: category_table([dict(r) for r in rows], categories), exercise, on_input,
                        blocked=PROTOCOL_FUNCTIONS)

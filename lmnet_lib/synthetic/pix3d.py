@@ -11,7 +11,7 @@ stand-in that ``lmnet_lib.pix3d`` reads exactly like the real one::
     OUT/model/<cat>/<name>/voxel.mat             128^3 surface occupancy ("voxel")
     OUT/.pix3d_synthetic.json                    settings + sha256 of every file
 
-Each record: a shape from ``lmnet_lib.shapes`` (chairs, sofas, tables, in our
+Each record: a shape from ``lmnet_lib.synthetic.shapes`` (chairs, sofas, tables, in our
 ShapeNet frame: Y up, front +X) is turned into Pix3D's model frame with the
 inverse of ``pix3d.PIX3D_TO_SHAPENET`` (so ``pix3d.ground_truth`` recovers our
 frame), then photographed with a Pix3D camera: a random pose (front-ish
@@ -53,7 +53,7 @@ import sys
 from pathlib import Path
 
 if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-    # As lmnet_lib.render: headless EGL, set before VTK makes a window; a user's own value wins.
+    # As lmnet_lib.synthetic.render: headless EGL, set before VTK makes a window; a user's own value wins.
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 import numpy as np
@@ -61,11 +61,12 @@ import pyvista as pv
 import scipy.io
 from PIL import Image
 
-from lmnet_lib.fileio import sha256_file, write_bytes_atomic, write_text_atomic
+from lmnet_lib.utils.fileio import sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import rotation_matrix, sample_surface
-from lmnet_lib.pix3d import PAPER_CATEGORIES, PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, project_points
-from lmnet_lib.shapes import make_shape
-from lmnet_lib.validation import check_positive_int
+from lmnet_lib.pix3d import PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, project_points
+from lmnet_lib.pix3d_records import PAPER_CATEGORIES
+from lmnet_lib.synthetic.shapes import make_shape
+from lmnet_lib.utils.validation import check_positive_int
 
 MARKER = ".pix3d_synthetic.json"
 VERSION = 1
@@ -301,14 +302,14 @@ def voxel_bytes(vertices: np.ndarray, faces: np.ndarray, seed: int) -> bytes:
     buffer = io.BytesIO()
     scipy.io.savemat(buffer, {"voxel": grid}, do_compression=True)
     data = bytearray(buffer.getvalue())
-    header = b"MATLAB 5.0 MAT-file, written by lmnet_lib.pix3d_synthetic"
+    header = b"MATLAB 5.0 MAT-file, written by lmnet_lib.synthetic.pix3d"
     data[:116] = header.ljust(116, b" ")
     return bytes(data)
 
 
 def obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
     """A Wavefront .obj with only v and f lines (1-based indices)."""
-    lines = ["# lmnet_lib.pix3d_synthetic: a procedural model in Pix3D's model frame"]
+    lines = ["# lmnet_lib.synthetic.pix3d: a procedural model in Pix3D's model frame"]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
     return "\n".join(lines) + "\n"
@@ -449,7 +450,7 @@ def make_synthetic_pix3d(out, per_category: int = 4, seed: int = 0, categories=P
     """Write the synthetic Pix3D into ``out``; return the folder.
 
     per_category: records (and models) per category. seed: the global seed.
-    categories: any of lmnet_lib.shapes' categories (default chair, sofa, table).
+    categories: any of lmnet_lib.synthetic.shapes' categories (default chair, sofa, table).
     A complete folder with the same settings is left as it is; one made with
     other settings is refused, unless ``force``, which first deletes the
     files that earlier run recorded (and nothing else).

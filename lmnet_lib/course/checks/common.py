@@ -136,7 +136,7 @@ _BLOCKED_MESSAGE = ("{exercise}: your code called {name}, the library's version 
 def _blocked_function(message: str) -> types.FunctionType:
     """A function raising ExerciseError(message); its code object runs in any module's globals."""
     source = ("def _library_unavailable(*args, **kwargs):\n"
-              "    raise __import__('lmnet_lib.exercise_checks.common', fromlist=['ExerciseError'])"
+              "    raise __import__('lmnet_lib.course.checks.common', fromlist=['ExerciseError'])"
               f".ExerciseError({message!r})\n")
     namespace: dict = {}
     exec(compile(source, "<exercise check: library unavailable>", "exec"), namespace)
@@ -202,13 +202,13 @@ def library_unavailable(exercise: str, *targets, namespaces=()):
             restore()
 
 
-def call_student(call, exercise: str, on_input: str, blocked=()):
+def call_student(call, exercise: str, on_input: str, blocked=(), returns: bool = True):
     """Run ``call()`` (the student's function on one input) and return its result.
 
     blocked: library functions/classes unavailable during the call (see
     ``library_unavailable``). NotImplementedError (the released stub) and
     ExerciseError pass through unchanged; any other exception, or a None
-    result, becomes an ExerciseError naming the input.
+    result when ``returns``, becomes an ExerciseError naming the input.
     """
     try:
         with library_unavailable(exercise, *blocked):
@@ -217,6 +217,21 @@ def call_student(call, exercise: str, on_input: str, blocked=()):
         raise
     except Exception as error:
         raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
-    if result is None:
+    if returns and result is None:
         raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
     return result
+
+
+def expect_value_error(call, exercise: str, on_input: str, reason: str, blocked=()) -> None:
+    """The student's function must refuse this input with a ValueError (``reason`` says why)."""
+    try:
+        with library_unavailable(exercise, *blocked):
+            result = call()
+    except ValueError:
+        return
+    except (NotImplementedError, ExerciseError):
+        raise
+    except Exception as error:
+        raise ExerciseError(f"{exercise}: on {on_input}, expected ValueError ({reason}), got "
+                            f"{type(error).__name__}: {error}") from error
+    raise ExerciseError(f"{exercise}: on {on_input}, expected ValueError ({reason}), got the value {result!r}")

@@ -2,8 +2,8 @@
 
 The real training data (3D-R2N2 renderings of ShapeNet, 12 GB, plus the
 3D-LMNet point clouds) cannot be downloaded everywhere, so the course makes its
-own: procedural shapes (``lmnet_lib.shapes``), rendered the way 3D-R2N2
-rendered ShapeNet (``lmnet_lib.render``), with ground-truth clouds made by the
+own: procedural shapes (``lmnet_lib.synthetic.shapes``), rendered the way 3D-R2N2
+rendered ShapeNet (``lmnet_lib.synthetic.render``), with ground-truth clouds made by the
 paper's recipe (``lmnet_lib.geometry.ground_truth_clouds``: 16,384 uniform
 surface points -> farthest point sampling to 2048 and 1024). Every file is in
 the format of the real one, so ``lmnet_lib.data.ShapeNetDataset`` reads both::
@@ -31,7 +31,7 @@ the text file before rendering, so the file says exactly what was rendered.
 Splits. Per category a seeded permutation puts 20% of the models (at least
 one when there are two or more) into val, the rest into train (3D-R2N2: 80/20).
 
-Resuming. Every file is written atomically (``lmnet_lib.fileio``), and a
+Resuming. Every file is written atomically (``lmnet_lib.utils.fileio``), and a
 model's marker, holding the sha256 of each of its files, is written last. A
 re-run skips every model whose marker exists and whose files still have the
 recorded hashes, and makes again any other one; so an interrupted run is
@@ -58,20 +58,20 @@ from PIL import Image
 from tqdm.auto import tqdm
 
 import lmnet_lib
-from lmnet_lib.fileio import save_npy_atomic, sha256_file, write_bytes_atomic, write_text_atomic
+from lmnet_lib.utils.fileio import save_npy_atomic, sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import ground_truth_clouds
-from lmnet_lib.render import Renderer, sample_view_metadata
-from lmnet_lib.shapes import CATEGORIES, make_shape
-from lmnet_lib.validation import check_positive_int
+from lmnet_lib.synthetic.render import Renderer, sample_view_metadata
+from lmnet_lib.synthetic.shapes import CATEGORIES, attribute_names, build_mesh, make_shape
+from lmnet_lib.utils.validation import check_positive_int, check_seed
 
-GENERATOR = "lmnet_lib.synthetic"
+GENERATOR = "lmnet_lib.synthetic.shapenet"
 FORMAT_VERSION = 1
 RENDERING_SIZE = 137  # as the 3D-R2N2 renderings
 POINT_CLOUD_SIZES = (2048, 1024)
 N_DENSE = 16384  # uniform surface points before farthest point sampling
 VAL_FRACTION = 0.2
 
-# Models per category of each preset (all categories of lmnet_lib.shapes).
+# Models per category of each preset (all categories of lmnet_lib.synthetic.shapes).
 PRESETS = {
     "tiny": {"models_per_category": 10},  # 70 models: under a minute on 2 cores, for trying things out
     "small": {"models_per_category": 100},  # 700 models: a few minutes, enough to train the course models
@@ -105,7 +105,7 @@ def resolve_settings(preset="tiny", categories=None, models_per_category=None, v
     """The full generation settings (what the manifest records and compares).
 
     preset: "tiny" or "small" (the default number of models per category).
-    categories: None (all of ``lmnet_lib.shapes.CATEGORIES``), or a list or
+    categories: None (all of ``lmnet_lib.synthetic.shapes.CATEGORIES``), or a list or
         comma-separated string of names or synsets.
     val_fraction: the share of each category's models in the val split; 1.0
         puts every model there (a held-out test set). Recorded in the settings
@@ -117,8 +117,7 @@ def resolve_settings(preset="tiny", categories=None, models_per_category=None, v
         models_per_category = PRESETS[preset]["models_per_category"]
     models_per_category = check_positive_int(models_per_category, "models_per_category")
     views = check_positive_int(views, "views")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    seed = check_seed(seed)
     if isinstance(val_fraction, bool) or not isinstance(val_fraction, (int, float)) or not 0 < val_fraction <= 1:
         raise ValueError(f"val_fraction: expected a number in (0, 1], got {val_fraction!r}")
     if categories is None:
@@ -254,9 +253,9 @@ def _jsonable(value):
 def png_bytes(rgba: np.ndarray) -> bytes:
     """(H, W, 4) uint8 -> PNG file bytes (deterministic).
 
-    zlib level 1: the same pixels as the default level 6 in 17 % more bytes,
-    encoded about 3x and decoded about 2x faster (0.4 / 0.13 ms per
-    rendering instead of 1.1 / 0.36 ms), which a 16,800-image set feels.
+    zlib level 1: the same pixels as the default level 6 in a few more
+    bytes, encoded and decoded faster, which a 16,800-image set feels
+    (``benchmarks/bench_reproduce.py`` measures it).
     """
     buffer = io.BytesIO()
     Image.fromarray(rgba, mode="RGBA").save(buffer, format="PNG", compress_level=1)
@@ -402,7 +401,7 @@ def make_dataset(out, preset: str = "tiny", categories=None, models_per_category
 
     preset: "tiny" (10 models per category) or "small" (100);
         ``models_per_category`` overrides it.
-    categories: None for all of ``lmnet_lib.shapes.CATEGORIES``, or names/synsets.
+    categories: None for all of ``lmnet_lib.synthetic.shapes.CATEGORIES``, or names/synsets.
     views: renderings per model (24 as 3D-R2N2).
     seed: the global seed; every model's seed is derived from it (see ``model_seed``).
     val_fraction: the share of each category's models in the val split (1.0: all).
@@ -490,3 +489,40 @@ def verify_manifest(root) -> list:
         elif sha256_file(root / path) != digest:
             problems.append(f"{root / path}: sha256 differs from the manifest")
     return problems
+
+
+def hidden_attribute(attributes: dict):
+    """(attribute, values) a chair hides from behind, or None.
+
+    A floor-length back hides the base (tests/test_shapes.py shows the
+    back-view pixels are the same for every base); a seat-to-top ("solid")
+    back hides open armrests, so "none" and "open" look alike from behind.
+    """
+    styles = attribute_names("chair")["styles"]
+    if attributes["back"] == "to_floor":
+        return "base", list(styles["base"])
+    if attributes["back"] == "solid" and attributes["arms"] in ("none", "open"):
+        return "arms", ["none", "open"]
+    return None
+
+
+def read_attributes(data_root, synset: str, model_id: str):
+    """The attributes.json the synthetic writer stores with each model (None on real data)."""
+    path = Path(data_root) / "ShapeNetCore" / synset / model_id / "attributes.json"
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def alternative_clouds(record: dict, attribute: str, values: list, n_points: int) -> np.ndarray:
+    """(A, n_points, 3) float32 ground truths of the same chair with each value of ``attribute``.
+
+    record: an attributes.json ({"category", "seed", "attributes"}); each
+    alternative is sampled like the dataset's clouds (same seed).
+    """
+    attributes = {key: tuple(value) if isinstance(value, list) else value for key, value in record["attributes"].items()}
+    clouds = []
+    for value in values:
+        mesh = build_mesh(record["category"], dict(attributes, **{attribute: value}))
+        clouds.append(ground_truth_clouds(mesh, seed=record["seed"])[n_points].astype(np.float32))
+    return np.stack(clouds)

@@ -1,6 +1,6 @@
 """What the command-line tools share: exit codes, one-line errors, checked options.
 
-Every CLI of the course (``data_scripts/*.py``, ``python -m lmnet_lib.train``,
+Every CLI of the course (``data_scripts/*.py``, ``python -m lmnet_lib.trainer``,
 ``python -m lmnet_lib.reproduce``, ``python -m lmnet_lib.pix3d``) ends with
 
 - 0 (``EXIT_OK``) on success,

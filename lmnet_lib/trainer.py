@@ -1,0 +1,482 @@
+"""The training run around ``lmnet_lib.train``: checkpoints, exact resume, several GPUs, the command line.
+
+``train.fit`` is the loop a student reads; ``train_stage`` runs the same
+steps (``train.train_one_epoch``) for a long run:
+
+Command line (one entry point)::
+
+    python -m lmnet_lib.trainer ae --data DIR --config course --out RUNS
+    python -m lmnet_lib.trainer lm-l1 --data DIR --config course --out RUNS
+
+Each stage writes ``RUNS/<stage>/`` (``plm`` with lambda 0: ``plm-lambda0``):
+``last.pt`` (for ``--resume``), ``best.pt`` (best validation Chamfer) and
+``history.json``. The lm-* and plm stages read the autoencoder from
+``RUNS/ae/best.pt``.
+
+Checkpoints hold only tensors, numbers, strings, lists and dicts, so they load
+with ``torch.load(..., weights_only=True)``. They are written atomically.
+
+Exact resume: the batches of epoch e are a permutation drawn from
+(seed, e) (``DistributedSampler``'s rule), so a run resumed mid-epoch skips
+the batches already used; the optimiser state, the step counters and the
+torch / numpy / python RNG states are restored.
+
+Several GPUs: ``torchrun --nproc_per_node N -m lmnet_lib.trainer ...`` runs the
+same code under DistributedDataParallel (detected from RANK / WORLD_SIZE;
+gloo on CPU, nccl on CUDA). Each process gets 1/N of every epoch's batches;
+only rank 0 validates, writes checkpoints and prints. BatchNorm stays plain
+per-process BatchNorm (not SyncBatchNorm): each process normalises with its
+own batch statistics, and DDP copies rank 0's running statistics to the
+others at every forward pass. With batch 32 per process the statistics are
+good enough, and SyncBatchNorm would add a collective per BN layer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from lmnet_lib.config import STAGES, ModelConfig, TrainConfig, check_stage, course_train_config, model_config, reference_train_config
+from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset, category_names, load_split, resolve_categories, split_path
+from lmnet_lib.train import (NEEDS_AE, StageModel, build_stage_model, deterministic, improved, is_validated, run_name,
+                             stage_batches, stage_epoch_batches, train_one_epoch, training_dtype, validate, z_table_for)
+from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, DataError, UsageError, check_input_folder,
+                                 check_output_folder, one_line, report)
+from lmnet_lib.utils.fileio import atomic_open, write_text_atomic
+
+
+# ---------------------------------------------------------------- data
+
+
+def stage_dataset(data_root, split: str, model_cfg: ModelConfig, train_config: TrainConfig, views):
+    """The ShapeNet-renderings dataset of ``split`` at the model's sizes."""
+    return ShapeNetDataset(
+        data_root,
+        split=split,
+        categories=None if train_config.categories is None else list(train_config.categories),
+        image_size=model_cfg.image_size,
+        n_points=model_cfg.n_points,
+        background=tuple(train_config.background),
+        views=None if views is None else list(views),
+    )
+
+
+def in_memory(dataset, max_bytes: int = 2 * 1024 ** 3):
+    """The dataset decoded into memory (``InMemoryShapeNet``) when its images
+    fit in ``max_bytes`` as uint8, else the dataset itself (read from disk
+    batch by batch: the real ShapeNet renderings are ~40 GB decoded)."""
+    if dataset is None or isinstance(dataset, InMemoryShapeNet):
+        return dataset
+    if len(dataset) * 3 * dataset.image_size ** 2 > max_bytes:
+        return dataset
+    return InMemoryShapeNet.load(dataset)
+
+
+# ---------------------------------------------------------------- checkpoints
+
+
+def rng_state() -> dict:
+    """torch, numpy and python RNG states as tensors / lists (weights_only safe)."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "cached": float(cached)},
+        "python": {"version": version, "internal": list(internal), "gauss": gauss},
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    numpy_state = state["numpy"]
+    np.random.set_state((numpy_state["kind"], numpy_state["keys"].numpy().astype(np.uint32), numpy_state["pos"],
+                         numpy_state["has_gauss"], numpy_state["cached"]))
+    python_state = state["python"]
+    random.setstate((python_state["version"], tuple(python_state["internal"]), python_state["gauss"]))
+
+
+def save_checkpoint(path, state: dict) -> None:
+    """torch.save to a temporary file, renamed over ``path`` when complete."""
+    with atomic_open(path, "wb") as handle:
+        torch.save(state, handle)
+
+
+def load_checkpoint(path) -> dict:
+    """A checkpoint written by ``save_checkpoint``, on the CPU.
+
+    Raises ValueError for a missing file, ``lmnet_lib.utils.cli.DataError`` (a
+    ValueError naming the path) for a file that does not load (truncated,
+    damaged) or is not one of our checkpoints.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint: no file {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError, ... for a damaged file
+        reason = str(error).strip().split(". ")[0].splitlines()[0] if str(error).strip() else type(error).__name__
+        raise DataError(f"{path}: cannot load the checkpoint, it is truncated or damaged ({reason}); "
+                        f"delete it to train from the start") from None
+    if not isinstance(state, dict) or not {"stage", "model_config", "model"} <= state.keys():
+        raise DataError(f"{path}: not a checkpoint of lmnet_lib.trainer (expected a dict with 'stage', "
+                        f"'model_config' and 'model')")
+    return state
+
+
+def missing_ae_message(stage: str, ae_path: Path, data_root, out_dir) -> str:
+    return (
+        f"stage {stage!r} needs the trained autoencoder, but {ae_path} does not exist. Train it first with:\n"
+        f"    python -m lmnet_lib.trainer ae --data {data_root} --config course --out {out_dir}"
+    )
+
+
+# ---------------------------------------------------------------- devices and processes
+
+
+def select_device(device: str = "auto") -> torch.device:
+    """"auto": CUDA when present, else CPU; or "cpu" / "cuda" / "cuda:N"."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not (device == "cpu" or device.startswith("cuda")):
+        raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda', got {device!r}")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device: {device!r} requested but CUDA is not available")
+    return torch.device(device)
+
+
+def distributed_env(environ=None) -> tuple:
+    """(rank, world_size, local_rank) from torchrun's variables; (0, 1, 0) without."""
+    environ = os.environ if environ is None else environ
+    world_size = int(environ.get("WORLD_SIZE", "1"))
+    if world_size <= 1:
+        return 0, 1, 0
+    return int(environ["RANK"]), world_size, int(environ.get("LOCAL_RANK", "0"))
+
+
+# ---------------------------------------------------------------- training
+
+
+def _progress(total: int, initial: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    return tqdm(total=total, initial=initial, desc=desc, leave=False, dynamic_ncols=True)
+
+
+def train_stage(
+    stage: str,
+    data_root,
+    out_dir,
+    model_config: ModelConfig,
+    train_config: TrainConfig,
+    device: str = "auto",
+    progress: bool = True,
+    ae_checkpoint=None,
+    resume: bool = False,
+    datasets: dict | None = None,
+) -> dict:
+    """Train one stage; returns its history.
+
+    data_root: the dataset folder (ShapeNetRendering / ShapeNet_pointclouds / splits).
+    out_dir: runs folder; this stage writes ``out_dir/<run_name>/``.
+    ae_checkpoint: the autoencoder for lm-* / plm (default ``out_dir/ae/best.pt``).
+    resume: continue from ``out_dir/<run_name>/last.pt`` (exactly); without it
+      an existing run folder with a checkpoint is refused, never overwritten.
+    progress: a tqdm bar with the running loss; False prints nothing.
+    datasets: optional {"train": ..., "val": ...} already built (for example
+      ``InMemoryShapeNet`` shared by several stages, decoded once); they are
+      narrowed to the stage's categories and views. Default: read from
+      ``data_root``, held in memory when they fit (``in_memory``).
+
+    Returns {"stage", "run", "epochs": [...], "train_loss": [...],
+    "val_chamfer": [...], "best_epoch", "best_val_chamfer", "checkpoint" (best.pt),
+    "last_checkpoint", "steps", "seconds"}.
+    """
+    check_stage(stage)
+    rank, world_size, local_rank = distributed_env()
+    distributed = world_size > 1
+    device = select_device(device)
+    if distributed and device.type == "cuda":
+        device = torch.device("cuda", local_rank)
+    if distributed and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    try:
+        with deterministic(device.type == "cpu"):
+            return _train(stage, Path(data_root), Path(out_dir), model_config, train_config, device,
+                          progress and rank == 0, ae_checkpoint, resume, rank, world_size, datasets)
+    finally:
+        if distributed and torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+
+
+def _comparable(train_config: dict) -> dict:
+    """The settings a resumed run must share with the interrupted one."""
+    free = ("epochs", "stop_after_steps", "checkpoint_every", "num_workers")
+    if train_config.get("lr_schedule") == "cosine":  # the epochs set the whole schedule
+        free = free[1:]
+    return {key: value for key, value in train_config.items() if key not in free}
+
+
+def _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank):
+    """(train, val) of a stage: the given ones narrowed to its categories and
+    views, or read from ``data_root`` and held in memory when they fit."""
+    if stage_datasets is None:
+        train_set = in_memory(stage_dataset(data_root, "train", model_cfg, train_cfg, train_cfg.train_views))
+        val_set = in_memory(stage_dataset(data_root, "val", model_cfg, train_cfg, train_cfg.val_views)) if rank == 0 else None
+        return train_set, val_set
+    categories = None if train_cfg.categories is None else list(train_cfg.categories)
+    train_set = stage_datasets["train"].select(categories, train_cfg.train_views)
+    val_set = stage_datasets["val"].select(categories, train_cfg.val_views) if rank == 0 else None
+    return train_set, val_set
+
+
+def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae_checkpoint, resume, rank, world_size,
+           stage_datasets=None):
+    run_dir = out_dir / run_name(stage, train_cfg)
+    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
+    if stage in NEEDS_AE:
+        ae_path = Path(ae_checkpoint) if ae_checkpoint is not None else out_dir / "ae" / "best.pt"
+        if not ae_path.is_file():
+            raise FileNotFoundError(missing_ae_message(stage, ae_path, data_root, out_dir))
+    if not resume and last_path.exists():
+        raise ValueError(f"out_dir: {run_dir} already holds a run; pass resume=True (--resume) or choose another folder")
+
+    autoencoder = None
+    if stage in NEEDS_AE:
+        ae_state = load_checkpoint(ae_path)
+        ae_model_cfg = ModelConfig.from_dict(ae_state["model_config"])
+        if ae_model_cfg != model_cfg:
+            raise ValueError(f"ae_checkpoint: {ae_path} was trained with config {ae_model_cfg.name!r} "
+                             f"({ae_model_cfg}), not {model_cfg.name!r}")
+        autoencoder = ae_state["model"]
+    # The same start as train.fit: seeded model, Adam, the generator of plm's eps.
+    model = build_stage_model(stage, model_cfg, train_cfg, autoencoder).to(device)
+    optimizer = torch.optim.Adam(model.trainable_parameters(), lr=train_cfg.lr)
+    generator = torch.Generator(device=device).manual_seed(train_cfg.seed)
+
+    start_epoch, start_batch, global_step = 0, 0, 0
+    history = {"stage": stage, "run": run_dir.name, "epochs": [], "train_loss": [], "val_chamfer": [],
+               "best_epoch": None, "best_val_chamfer": None, "checkpoint": str(best_path),
+               "last_checkpoint": str(last_path), "steps": 0, "seconds": 0.0}
+    epoch_loss_sum, epoch_loss_count = 0.0, 0
+    if resume and last_path.exists():
+        state = load_checkpoint(last_path)
+        if state["stage"] != stage or ModelConfig.from_dict(state["model_config"]) != model_cfg:
+            raise ValueError(f"resume: {last_path} is a {state['stage']!r} run with another model config")
+        saved, current = _comparable(state["train_config"]), _comparable(train_cfg.to_dict())
+        if saved != current:
+            changed = sorted(key for key in current if saved.get(key) != current[key])
+            raise ValueError(f"resume: {last_path} was trained with other settings ({', '.join(changed)}); "
+                             "use another --out folder")
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"].to(generator.get_state().device))
+        set_rng_state(state["rng"])
+        start_epoch, start_batch, global_step = state["epoch"], state["batch"], state["global_step"]
+        epoch_loss_sum, epoch_loss_count = state["epoch_loss_sum"], state["epoch_loss_count"]
+        history = state["history"]
+
+    train_set, val_set = _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank)
+    z_table = z_table_for(model, train_set, device)
+    if len(train_set) == 0:
+        raise ValueError(f"data_root: {data_root} has no training items for categories {train_cfg.categories}")
+
+    smallest_batch = min(train_cfg.batch_size, max(1, len(train_set) // world_size))
+    if smallest_batch < 2 and stage in ("ae", "baseline"):
+        raise ValueError(f"batch_size: the {stage} stage trains BatchNorm layers and needs at least 2 items per "
+                         f"batch and process; {len(train_set)} training items for {world_size} process(es)")
+    ddp_model = model
+    if world_size > 1:
+        ddp_model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    seconds_before = history["seconds"]
+
+    def checkpoint(epoch, batch_index):
+        history["seconds"] = seconds_before + time.perf_counter() - started
+        state = {
+            "stage": stage, "model_config": model_cfg.to_dict(), "train_config": train_cfg.to_dict(),
+            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "generator": generator.get_state(), "rng": rng_state(),
+            "epoch": epoch, "batch": batch_index, "global_step": global_step,
+            "epoch_loss_sum": epoch_loss_sum, "epoch_loss_count": epoch_loss_count, "history": history,
+        }
+        save_checkpoint(last_path, state)
+        return state
+
+    started = time.perf_counter()
+    stopped = False
+    image_dtype = training_dtype(train_cfg, device)
+    total_steps = train_cfg.epochs * len(stage_epoch_batches(len(train_set), train_cfg, 0, rank, world_size))
+    for epoch in range(start_epoch, train_cfg.epochs):
+        batches = stage_epoch_batches(len(train_set), train_cfg, epoch, rank, world_size)
+        first = start_batch if epoch == start_epoch else 0
+        if first == 0:
+            epoch_loss_sum, epoch_loss_count = 0.0, 0
+        bar = _progress(len(batches), first, f"{stage} epoch {epoch + 1}/{train_cfg.epochs}", progress)
+        batch_index = first
+        on_device = stage_batches(train_set, batches[first:], device, z_table, train_cfg.num_workers)
+        for loss in train_one_epoch(ddp_model, on_device, optimizer, stage, train_cfg, generator, global_step,
+                                    total_steps, image_dtype):
+            batch_index += 1
+            global_step += 1
+            epoch_loss_sum += loss
+            epoch_loss_count += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{epoch_loss_sum / epoch_loss_count:.4g}")
+            stop = train_cfg.stop_after_steps is not None and global_step >= train_cfg.stop_after_steps
+            every = train_cfg.checkpoint_every and global_step % train_cfg.checkpoint_every == 0
+            if rank == 0 and (stop or every):
+                checkpoint(epoch, batch_index)
+            if stop:
+                stopped = True
+                break
+        if bar is not None:
+            bar.close()
+        if stopped:
+            break
+        if rank == 0:
+            val_chamfer = validate(model, val_set, device, train_cfg.batch_size, train_cfg.val_max_items) \
+                if is_validated(train_cfg, epoch + 1) else None
+            history["epochs"].append(epoch + 1)
+            history["train_loss"].append(epoch_loss_sum / max(epoch_loss_count, 1))
+            history["val_chamfer"].append(val_chamfer)
+            history["steps"] = global_step
+            is_best = improved(train_cfg, val_chamfer, history["best_val_chamfer"])
+            if is_best:
+                history["best_epoch"], history["best_val_chamfer"] = epoch + 1, val_chamfer
+            epoch_loss_sum, epoch_loss_count = 0.0, 0
+            state = checkpoint(epoch + 1, 0)
+            if is_best:  # the weights and settings; the optimiser state is only needed in last.pt
+                save_checkpoint(best_path, {key: value for key, value in state.items() if key != "optimizer"})
+            if progress:
+                score = "not validated" if val_chamfer is None else f"val chamfer x100 {val_chamfer:.3f}"
+                print(f"{stage} epoch {epoch + 1}: train loss {history['train_loss'][-1]:.5g}, "
+                      f"{score}{' (best)' if is_best else ''}", file=sys.stderr)
+        if world_size > 1:
+            torch.distributed.barrier()
+    history["steps"] = global_step
+    history["seconds"] = seconds_before + time.perf_counter() - started
+    if rank == 0:
+        write_text_atomic(run_dir / "history.json", json.dumps(history, indent=2) + "\n")
+    return history
+
+
+# ---------------------------------------------------------------- using a trained model
+
+
+def load_model(checkpoint_path, device: str = "cpu") -> StageModel:
+    """Rebuild a trained StageModel (eval mode) from best.pt / last.pt.
+
+    ``model.stage`` and ``model.config`` say what it is.
+    """
+    state = load_checkpoint(checkpoint_path)
+    model = StageModel(state["stage"], ModelConfig.from_dict(state["model_config"]))
+    model.load_state_dict(state["model"])
+    return model.to(select_device(device)).eval()
+
+
+# ---------------------------------------------------------------- command line
+
+
+def build_parser() -> ArgumentParser:
+    parser = ArgumentParser(prog="python -m lmnet_lib.trainer", description="Train one stage of 3D-LMNet.",
+                            epilog="Exit status: 0 done, 1 a data problem (dataset, splits, checkpoint) or a loss "
+                                   "that became non-finite, 2 a usage error; each reported in one line.")
+    parser.add_argument("stage", choices=STAGES)
+    parser.add_argument("--data", required=True, help="dataset folder")
+    parser.add_argument("--config", default="course", choices=("course", "paper", "tiny"))
+    parser.add_argument("--out", required=True, help="runs folder; the stage writes OUT/<stage>/")
+    parser.add_argument("--settings", default=None, choices=("course", "paper"),
+                        help="training defaults (default: the same as --config)")
+    parser.add_argument("--epochs", type=int)
+    parser.add_argument("--batch-size", type=int)
+    parser.add_argument("--lr", type=float)
+    parser.add_argument("--lr-schedule", choices=("constant", "cosine"), help="constant (released code) or cosine decay to 0")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--lambda", dest="lambda_div", type=float, help="diversity loss weight (plm; 0 = Variant I)")
+    parser.add_argument("--categories", help="comma-separated category names, e.g. chair,sofa")
+    parser.add_argument("--steps-per-epoch", type=int)
+    parser.add_argument("--train-views", help="'all' or comma-separated view indices (default: ae 0, others all)")
+    parser.add_argument("--checkpoint-every", type=int)
+    parser.add_argument("--val-max-items", type=int)
+    parser.add_argument("--num-workers", type=int)
+    parser.add_argument("--ae-checkpoint", default=None)
+    parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def config_from_args(args) -> tuple:
+    """(ModelConfig, TrainConfig) from the parsed options; UsageError naming the option for a bad value."""
+    model_cfg = model_config(args.config)
+    settings = args.settings or ("paper" if args.config == "paper" else "course")
+    train_cfg = reference_train_config(args.stage) if settings == "paper" else course_train_config(args.stage)
+    changes = {key: getattr(args, key) for key in ("epochs", "batch_size", "lr", "lr_schedule", "seed", "lambda_div", "steps_per_epoch",
+                                                     "checkpoint_every", "val_max_items", "num_workers")
+               if getattr(args, key) is not None}
+    if args.train_views:
+        try:
+            changes["train_views"] = None if args.train_views == "all" else tuple(int(v) for v in args.train_views.split(","))
+        except ValueError:
+            raise UsageError(f"--train-views: expected 'all' or comma-separated view indices such as 0,6,12, "
+                             f"got {args.train_views!r}") from None
+    if args.categories:
+        changes["categories"] = tuple(name.strip() for name in args.categories.split(",") if name.strip())
+    try:
+        return model_cfg, train_cfg.replace(**changes)
+    except ValueError as error:  # TrainConfig names its field ("lr: ..."); name the option instead
+        field, _, expected = str(error).partition(": ")
+        if field not in changes:
+            raise UsageError(str(error)) from None
+        option = "--lambda" if field == "lambda_div" else "--" + field.replace("_", "-")
+        raise UsageError(f"{option}: {expected}") from None
+
+
+def main(argv=None) -> int:
+    """The command line; returns the exit status (0 done, 1 data problem or non-finite loss, 2 usage error)."""
+    args = build_parser().parse_args(argv)
+    try:
+        model_cfg, train_cfg = config_from_args(args)
+        data = check_input_folder(args.data, "--data")
+        check_output_folder(args.out, "--out")
+        # Validation must cover every category the run trains on: an empty or
+        # partial val split would report a perfect (0.000) or partial score.
+        train_split, val_split = load_split(data, "train"), load_split(data, "val")
+        trained = resolve_categories(train_cfg.categories, train_split, category_names(data),
+                                     str(split_path(data, "train")))
+        unvalidated = [synset for synset in trained if synset not in val_split]
+        if unvalidated:
+            raise DataError(f"{split_path(data, 'val')}: no val models for synset(s) {', '.join(unvalidated)}, "
+                            f"which the run trains on; expected val models for every trained category")
+        history = train_stage(args.stage, args.data, args.out, model_cfg, train_cfg, device=args.device,
+                              progress=not args.no_progress, ae_checkpoint=args.ae_checkpoint, resume=args.resume)
+    except FloatingPointError as error:
+        # The training loop raises "<stage>: the loss became nan at step N"; a
+        # Chamfer stage can fail one step earlier, on the NaN prediction
+        # (validation.NonFiniteError), where the step is not known.
+        found = re.search(r"became (\S+) at step (\d+)", str(error))
+        where = f"at step {found.group(2)} ({found.group(1)})" if found else f"({one_line(error)})"
+        print(f"error: {args.stage}: loss became non-finite {where}; try a smaller --lr "
+              f"(this run: {train_cfg.lr:g}) or check the data", file=sys.stderr)
+        return EXIT_DATA
+    except (ValueError, OSError) as error:  # one line; 1 for data problems, 2 for usage errors
+        return report(error)
+    if distributed_env()[0] == 0 and not args.no_progress:
+        print(json.dumps({key: history[key] for key in ("run", "best_epoch", "best_val_chamfer", "checkpoint", "steps")}))
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""Scoring the paper's way: Table 1 rows, latent errors, back / front views, predictions, findings."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lmnet_lib.config import tiny_config
+from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
+from lmnet_lib.evaluation import (back_front_masks, back_front_ratio, compute_findings, coverage_scores, latent_errors,
+                                  predict_split, table1_row)
+from lmnet_lib.metrics import evaluate
+from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
+from lmnet_lib.synthetic.shapenet import alternative_clouds, hidden_attribute, read_attributes
+from lmnet_lib.train import StageModel
+
+
+def fake_results(table1, table2, sigma_peak_deg, back_front, variant2=(6.45, 8.04)):
+    centres = [float(c) for c in range(0, 360, 30)]
+    sigma = [0.2 if c == sigma_peak_deg else 0.01 for c in centres]
+    return {
+        "table1": {name: {"chamfer": c, "emd": e} for name, (c, e) in table1.items()},
+        "table2": {name: {"l1": l1, "l2": l2} for name, (l1, l2) in table2.items()},
+        "diversity": {"phi_o_deg": 180.0, "back_front_spread_ratio": back_front,
+                      "sigma_by_azimuth": {"centre_deg": centres, "mean": sigma},
+                      "variants": {"Variant I": {"chamfer": 6.48, "emd": 8.10}, "Variant II": {"chamfer": variant2[0], "emd": variant2[1]}}},
+    }
+
+
+def test_findings_on_the_papers_own_numbers_all_hold():
+    table1 = {name: (v["chamfer"], v["emd"]) for name, v in PAPER_TABLE1.items()}
+    table2 = {name: (v["l1"], v["l2"]) for name, v in PAPER_TABLE2.items()}
+    findings = compute_findings(fake_results(table1, table2, 180.0, 4.0))
+    assert [f["held"] for f in findings] == [True] * len(findings)
+
+
+def test_findings_that_fail_are_reported_as_not_held():
+    table1 = {"AE": (6.0, 8.0), "Baseline": (5.0, 9.0), "LM-Chamfer": (5.5, 7.0), "LM-L2": (5.6, 7.2), "LM-L1": (5.4, 7.5)}
+    table2 = {"LM-Chamfer": (2.0, 3.0), "LM-L2": (1.5, 2.0), "LM-L1": (1.4, 2.1)}
+    findings = {f["finding"]: f["held"] for f in compute_findings(fake_results(table1, table2, 30.0, 1.2, (6.5, 8.0)))}
+    assert not any(findings.values())
+    assert len(findings) == 8
+    # sigma peaking at 150 deg is within 30 deg of phi_o = 180.
+    near = compute_findings(fake_results(table1, table2, 150.0, None))
+    by_text = {f["finding"].split(" (")[0]: f for f in near}
+    assert by_text["The predicted sigma peaks near phi_o"]["held"] is True
+    assert by_text["Sampled reconstructions spread at least 3x more for back views than for front views"]["held"] is None
+    assert math.isfinite(float(near[0]["detail"].split()[2]))
+
+
+def test_table1_row_is_the_mean_of_evaluate_and_splits_by_category():
+    generator = torch.Generator().manual_seed(0)
+    gt = torch.rand(4, 1024, 3, generator=generator)
+    pred = gt + 0.02 * torch.randn(4, 1024, 3, generator=generator)
+    row = table1_row(pred, gt, categories=["chair", "sofa", "chair", "sofa"], workers=1)
+    scores = evaluate(pred, gt, n_points=1024, align=True, seed=0, emd_method="exact", workers=1)
+    assert row["items"] == 4
+    assert row["chamfer"] == pytest.approx(float(scores["chamfer"].mean()))
+    assert row["emd"] == pytest.approx(float(scores["emd"].mean()))
+    assert row["per_category"]["chair"]["chamfer"] == pytest.approx(float(scores["chamfer"][[0, 2]].mean()))
+    assert row["per_category"]["sofa"]["emd"] == pytest.approx(float(scores["emd"][[1, 3]].mean()))
+    with pytest.raises(ValueError, match="categories: expected 4 names"):
+        table1_row(pred, gt, categories=["chair"], workers=1)
+
+
+def test_latent_errors_by_hand():
+    z_image = torch.tensor([[1.0, 2.0], [0.0, 0.0]])
+    z_points = torch.tensor([[0.0, 0.0], [0.0, 1.0]])
+    errors = latent_errors(z_image, z_points)  # |diff| = 1, 2, 0, 1
+    assert errors["l1"] == pytest.approx(100 * 4 / 4)
+    assert errors["l2"] == pytest.approx(100 * 6 / 4)
+
+
+def test_back_and_front_views_wrap_around_the_circle():
+    azimuth = np.radians([0.0, 20.0, 350.0, 90.0, 160.0, 200.0, 215.0, 31.0])
+    back, front = back_front_masks(azimuth)
+    assert back.tolist() == [False, False, False, False, True, True, False, False]
+    assert front.tolist() == [True, True, True, False, False, False, False, False]
+    values = np.array([1.0, 1.0, 1.0, 7.0, 4.0, 2.0, 9.0, 9.0])
+    assert back_front_ratio(values, azimuth) == pytest.approx(3.0)
+    assert back_front_ratio(values[:4], azimuth[:4]) is None  # no back views
+
+
+def test_table1_mean_is_over_categories_of_the_per_category_means():
+    """The paper's mean row: 5.40 = 70.19 / 13, not the mean over images."""
+    generator = torch.Generator().manual_seed(1)
+    gt = torch.rand(4, 1024, 3, generator=generator)
+    pred = gt + torch.tensor([0.01, 0.01, 0.01, 0.05]).view(4, 1, 1) * torch.randn(4, 1024, 3, generator=generator)
+    row = table1_row(pred, gt, categories=["chair", "chair", "chair", "sofa"], workers=1)
+    chair, sofa = row["per_category"]["chair"], row["per_category"]["sofa"]
+    assert (chair["items"], sofa["items"]) == (3, 1)
+    assert row["chamfer"] == pytest.approx((chair["chamfer"] + sofa["chamfer"]) / 2)
+    assert row["emd"] == pytest.approx((chair["emd"] + sofa["emd"]) / 2)
+    assert row["chamfer_items"] == pytest.approx((3 * chair["chamfer"] + sofa["chamfer"]) / 4)
+    assert row["chamfer"] > row["chamfer_items"] + 0.1  # the one noisy sofa weighs half, not a quarter
+
+
+def test_variant_ii_is_scored_on_one_sampled_z_as_released():
+    """predict_split decodes plm from z = mu (pred) and from one z = mu + eps
+    sigma (pred_sampled, what the released metrics.py scores); same seed, same draw."""
+
+    torch.manual_seed(0)
+    model = StageModel("plm", tiny_config()).eval()
+    images = torch.randint(0, 256, (3, 3, 32, 32), dtype=torch.uint8)
+    models = [{"category": "chair", "synset": "03001627", "model_id": "m", "views": [0, 1, 2]}]
+    dataset = InMemoryShapeNet(images, torch.rand(1, 1024, 3), torch.zeros(3, dtype=torch.long),
+                               torch.tensor([0.0, 1.0, 3.0]), models, [(0, 0), (0, 1), (0, 2)], "test")
+    a = predict_split(model, dataset, [0, 1, 2], n_samples=2, seed=5)
+    b = predict_split(model, dataset, [0, 1, 2], n_samples=2, seed=5)
+    assert a.pred_sampled.shape == a.pred.shape == (3, 1024, 3) and a.samples.shape == (3, 2, 1024, 3)
+    assert torch.equal(a.pred_sampled, b.pred_sampled) and torch.equal(a.samples, b.samples)
+    assert not torch.allclose(a.pred_sampled, a.pred)  # sigma > 0: a sample is not the mean
+    c = predict_split(model, dataset, [0, 1, 2], n_samples=2, seed=6)
+    assert not torch.equal(a.pred_sampled, c.pred_sampled)
+
+
+def test_hidden_attribute_coverage_by_hand():
+
+    assert hidden_attribute({"back": "to_floor", "arms": "panel"}) == ("base", ["four_legs", "swivel", "sled"])
+    assert hidden_attribute({"back": "solid", "arms": "open"}) == ("arms", ["none", "open"])
+    assert hidden_attribute({"back": "solid", "arms": "panel"}) is None
+    assert hidden_attribute({"back": "slatted", "arms": "none"}) is None
+    generator = torch.Generator().manual_seed(0)
+    alternatives = torch.rand(3, 256, 3, generator=generator)
+    alternatives[1] *= torch.tensor([1.0, 0.3, 1.0])  # three clearly different shapes
+    alternatives[2] = alternatives[2] ** 3
+    near = lambda i: alternatives[i] + 0.001 * torch.randn(256, 3, generator=generator)
+    spread = coverage_scores(torch.stack([near(0), near(1), near(2), near(1)]), alternatives, true_index=0)
+    assert spread["nearest"] == [0, 1, 2, 1] and spread["coverage"] == 1.0
+    assert spread["best_of_k"] < 1.0  # one sample is close to the true shape
+    single = coverage_scores(torch.stack([near(2), near(2)]), alternatives, true_index=0)
+    assert single["coverage"] == pytest.approx(1 / 3) and single["best_of_k"] > 5.0
+
+
+def test_alternative_clouds_rebuild_the_datasets_own_ground_truth(tiny_dataset):
+    """The alternative with the model's own value is its ground-truth cloud, point for point."""
+
+    val = ShapeNetDataset(tiny_dataset, "val", categories=["chair"], image_size=32, n_points=1024)
+    model = val.models[0]
+    record = read_attributes(tiny_dataset, model["synset"], model["model_id"])
+    base = record["attributes"]["base"]
+    clouds = alternative_clouds(record, "base", [base, "sled" if base != "sled" else "swivel"], 1024)
+    assert clouds.shape == (2, 1024, 3)
+    torch.testing.assert_close(torch.from_numpy(clouds[0]), val[0]["points"])
+    assert not np.allclose(clouds[1], clouds[0])

@@ -1,0 +1,170 @@
+"""The package's layout: no import cycles, and who may import what.
+
+Every import of ``lmnet_lib`` inside the package is read from the source
+(module level and inside functions alike), so the graph is the real one.
+"""
+
+import ast
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "lmnet_lib"
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+# What the notebooks may import: the paper's modules at the top, the course
+# machinery, the shipped models, and the synthetic data only where a notebook
+# shows how it is made (None: the whole subpackage).
+SYNTHETIC_ALLOWED = {
+    "00_introduction.ipynb": {"lmnet_lib.synthetic.shapes.CATEGORIES", "lmnet_lib.synthetic.shapes.make_shape",
+                              "lmnet_lib.synthetic.render.Renderer"},        # one generated chair, rendered from four sides
+    "01_point_sampling.ipynb": None,                                          # how the dataset is made
+    "02_autoencoder.ipynb": {"lmnet_lib.synthetic.shapes.make_shape"},        # a ground truth's own mesh, resampled
+    "04_diversity_loss.ipynb": None,                                          # the chairs' hidden attributes
+    "05_pix3d_evaluation.ipynb": {"lmnet_lib.synthetic.pix3d.shape_seed",     # the synthetic Pix3D's model frame
+                                  "lmnet_lib.synthetic.shapes.make_shape"},
+}
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def imported_modules(tree: ast.AST, known: set) -> set:
+    """The lmnet_lib modules a parsed file imports (``from lmnet_lib import x`` counts x when it is a module)."""
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names if alias.name.startswith("lmnet_lib")}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("lmnet_lib"):
+            if node.level:
+                raise AssertionError(f"relative import of {node.module}: use absolute imports")
+            found.add(node.module)
+            found |= {f"{node.module}.{alias.name}" for alias in node.names if f"{node.module}.{alias.name}" in known}
+    return found & known
+
+
+def import_graph() -> dict:
+    files = {module_name(path): path for path in PACKAGE.rglob("*.py") if "__pycache__" not in path.parts}
+    known = set(files)
+    graph = {}
+    for name, path in files.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        # A package imports its own submodules only through them, not the other way round.
+        graph[name] = {target for target in imported_modules(tree, known) if target != name}
+    return graph
+
+
+def find_cycle(graph: dict) -> list | None:
+    state, stack = {}, []
+
+    def visit(node):
+        state[node] = "open"
+        stack.append(node)
+        for target in sorted(graph[node]):
+            if state.get(target) == "open":
+                return stack[stack.index(target):] + [target]
+            if target not in state:
+                cycle = visit(target)
+                if cycle:
+                    return cycle
+        state[node] = "done"
+        stack.pop()
+        return None
+
+    for node in sorted(graph):
+        if node not in state:
+            cycle = visit(node)
+            if cycle:
+                return cycle
+    return None
+
+
+def test_the_import_graph_has_no_cycles():
+    graph = import_graph()
+    assert {"lmnet_lib.train", "lmnet_lib.trainer", "lmnet_lib.evaluation", "lmnet_lib.paper",
+            "lmnet_lib.course", "lmnet_lib.synthetic.shapes", "lmnet_lib.utils.cli"} <= set(graph)
+    cycle = find_cycle(graph)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_find_cycle_finds_one():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_the_paper_modules_do_not_import_the_machinery():
+    """geometry, metrics, ... read no course or grading code (the synthetic
+    data only where evaluation rebuilds a hidden attribute's alternatives)."""
+    graph = import_graph()
+    paper_modules = [name for name in graph if name.count(".") == 1 and name not in
+                     ("lmnet_lib.course", "lmnet_lib.synthetic", "lmnet_lib.utils", "lmnet_lib.pretrained", "lmnet_lib.reproduce")]
+    for name in paper_modules:
+        course = {target for target in graph[name] if target.startswith(("lmnet_lib.course", "lmnet_lib.pretrained", "lmnet_lib.reproduce"))}
+        assert not course, f"{name} imports {sorted(course)}"
+
+
+def test_nothing_imports_reproduce_but_its_command_line():
+    graph = import_graph()
+    importers = sorted(name for name, targets in graph.items() if "lmnet_lib.reproduce" in targets)
+    assert importers == [], importers
+
+
+def notebook_imports(path: Path) -> set:
+    notebook = json.loads(path.read_text(encoding="utf-8"))
+    modules = set()
+    for cell in notebook["cells"]:
+        if cell["cell_type"] != "code":
+            continue
+        source = "".join(cell["source"])
+        lines = [line for line in source.splitlines() if not line.lstrip().startswith(("%", "!"))]
+        try:
+            tree = ast.parse("\n".join(lines))
+        except SyntaxError:  # an exercise's placeholder; its imports are checked where it parses
+            continue
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("lmnet_lib"):
+                modules.add(node.module)
+                modules |= {f"{node.module}.{alias.name}" for alias in node.names}
+            elif isinstance(node, ast.Import):
+                modules |= {alias.name for alias in node.names if alias.name.startswith("lmnet_lib")}
+    return modules
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[path.name for path in NOTEBOOKS])
+def test_a_notebook_imports_the_paper_modules_and_the_course(path):
+    modules = notebook_imports(path)
+    assert modules, f"{path.name} imports nothing of lmnet_lib"
+    assert not any(name.startswith("lmnet_lib.reproduce") for name in modules), f"{path.name} imports reproduce"
+    allowed = SYNTHETIC_ALLOWED.get(path.name, set())
+    if allowed is not None:
+        modules_of = {name.rsplit(".", 1)[0] for name in allowed}
+        synthetic = sorted(name for name in modules if name.startswith("lmnet_lib.synthetic")
+                           and name not in allowed and name not in modules_of)
+        assert not synthetic, f"{path.name} imports {synthetic}, which it does not use to show how the data is made"
+    utils = sorted(name for name in modules if name.startswith("lmnet_lib.utils"))
+    assert not utils, f"{path.name} imports {utils}"
+
+
+def test_every_command_in_the_readme_exists():
+    """The README's commands name modules and scripts of this layout (each with a ``main``)."""
+    import importlib
+    import re
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    modules = set(re.findall(r"-m (lmnet_lib[\w.]*)", readme))
+    scripts = set(re.findall(r"python (data_scripts/\w+\.py)", readme))
+    assert {"lmnet_lib.trainer", "lmnet_lib.reproduce", "lmnet_lib.course.exercises"} <= modules
+    for name in sorted(modules):
+        module = importlib.import_module(name)
+        if (ROOT / name.replace(".", "/") / "__main__.py").is_file():
+            module = importlib.import_module(name + ".__main__")
+        assert callable(getattr(module, "main", None)), f"README.md: python -m {name} has no main()"
+    for script in sorted(scripts):
+        assert (ROOT / script).is_file(), f"README.md: {script} does not exist"
+    for path in re.findall(r"`(lmnet_lib/[\w/]+\.py)`", readme):
+        assert (ROOT / path).is_file(), f"README.md: {path} does not exist"
