@@ -18,7 +18,8 @@ notebook                    modules
 04_diversity_loss           ``losses`` (L_div), ``models``
                             (``ProbabilisticImageEncoder``), ``evaluation``
                             (sigma and spread by azimuth, coverage)
-05_pix3d_evaluation         ``pix3d`` (records, preprocessing, Table 4)
+05_pix3d_evaluation         ``pix3d_records`` (pix3d.json), ``pix3d``
+                            (preprocessing, frames, Table 4)
 ==========================  =====================================================
 
 ``config`` holds every setting (network sizes, training schedules, the

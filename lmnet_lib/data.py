@@ -41,6 +41,7 @@ shape raises an error naming the file. Nothing is skipped silently.
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -585,7 +586,6 @@ class InMemoryShapeNet:
 
         Taught in notebooks/02_autoencoder.ipynb, section 5.
         """
-        from concurrent.futures import ThreadPoolExecutor
 
         def image(index):
             model, view = dataset.items[index]

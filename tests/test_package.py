@@ -168,3 +168,16 @@ def test_every_command_in_the_readme_exists():
         assert (ROOT / script).is_file(), f"README.md: {script} does not exist"
     for path in re.findall(r"`(lmnet_lib/[\w/]+\.py)`", readme):
         assert (ROOT / path).is_file(), f"README.md: {path} does not exist"
+
+
+def test_the_package_docstring_maps_every_notebook_and_paper_module():
+    import lmnet_lib
+
+    doc = lmnet_lib.__doc__
+    for path in NOTEBOOKS[1:]:
+        assert path.stem in doc, f"lmnet_lib's docstring has no row for {path.stem}"
+    top = sorted(path.stem for path in PACKAGE.glob("*.py") if path.stem not in ("__init__",))
+    for name in top:
+        assert f"``{name}``" in doc, f"lmnet_lib's docstring does not mention {name}"
+    for sub in ("synthetic", "course", "utils", "pretrained"):
+        assert f"``{sub}``" in doc

@@ -70,6 +70,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import nbformat
+from jupyter_client.kernelspec import KernelSpecManager, NoSuchKernel
+from nbclient import NotebookClient
+from nbclient.exceptions import DeadKernelError
 
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, DataError, UsageError, positive_int, report
 from lmnet_lib.utils.fileio import atomic_open
@@ -387,8 +390,6 @@ def run_notebook(notebook, cwd, timeout: int, kernel_name: str = "python3") -> R
     not answer a probe within a few seconds, the run stops there. A dead
     kernel stops the run (``dead``). Never raises for what the notebook does.
     """
-    from nbclient import NotebookClient
-    from nbclient.exceptions import DeadKernelError
 
     replies: dict = {}
 
@@ -560,7 +561,6 @@ def summary(student: str, results: list, notes: list) -> ExerciseResult:
 
 
 def check_kernel(kernel_name: str) -> None:
-    from jupyter_client.kernelspec import KernelSpecManager, NoSuchKernel
 
     try:
         KernelSpecManager().get_kernel_spec(kernel_name)

@@ -28,6 +28,7 @@ import sys
 import numpy as np
 
 import matplotlib.pyplot as plt
+from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
 from lmnet_lib.utils.validation import check_points
 
@@ -223,7 +224,6 @@ def pipeline_figure():
     matches z_P = E_P(X_P) (L1 / L2 latent loss, or Chamfer through D_P);
     at inference an image goes through E_I and D_P only. Returns the Figure.
     """
-    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
     fig, ax = plt.subplots(figsize=(11, 4.6))
     ax.set_xlim(0, 11)

@@ -28,7 +28,9 @@ import math
 
 import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 from torch import nn
 
 from lmnet_lib import conventions, losses, metrics, models
@@ -337,8 +339,6 @@ EMD_GOLDEN = (np.array([[0.0, 0, 0], [1.0, 0, 0]]), np.array([[0.9, 0, 0], [2.0,
 
 
 def _emd_variants(x: np.ndarray, y: np.ndarray) -> dict:
-    from scipy.optimize import linear_sum_assignment
-    from scipy.spatial.distance import cdist
 
     cost = cdist(x, y)
     rows, cols = linear_sum_assignment(cost)

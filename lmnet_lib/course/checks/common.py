@@ -39,6 +39,7 @@ import sys
 import types
 
 import numpy as np
+import torch
 
 
 class ExerciseError(AssertionError):
@@ -103,8 +104,6 @@ def single_threaded(check):
     """
     @functools.wraps(check)
     def run(*args, **kwargs):
-        import torch
-
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
