@@ -32,6 +32,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from lmnet_lib.paper import RELEASED
 from lmnet_lib.utils.validation import check_positive_int
 
 
@@ -216,15 +217,15 @@ class TrainConfig:
       ``lmnet_lib.data.BACKGROUND``, the background of every test set too.
     """
 
-    lr: float = 5e-5
+    lr: float = RELEASED["lm_lr"]
     lr_schedule: str = "constant"
-    batch_size: int = 32
-    epochs: int = 50
-    seed: int = 1024
-    lambda_div: float = 5.5
-    eta: float = 0.2
-    delta: float = math.radians(20.0)
-    phi_o: float = math.pi
+    batch_size: int = RELEASED["batch_size"]
+    epochs: int = RELEASED["lm_epochs"]
+    seed: int = RELEASED["seed"]
+    lambda_div: float = RELEASED["lambda_div"]
+    eta: float = RELEASED["eta"]
+    delta: float = RELEASED["delta"]
+    phi_o: float = RELEASED["phi_o"]
     wrap: bool = True
     sigma_init: float | None = None
     categories: tuple | None = None
@@ -320,9 +321,9 @@ def reference_train_config(stage: str) -> TrainConfig:
     deg, phi_o 180 deg. Validation on the whole val split, as released.
     """
     check_stage(stage)
-    config = TrainConfig(lr=5e-4 if stage == "ae" else 5e-5)
+    config = TrainConfig(lr=RELEASED["ae_lr"] if stage == "ae" else RELEASED["lm_lr"])
     if stage == "ae":
-        config = config.replace(epochs=500, train_views=(0,), val_views=(0,))
+        config = config.replace(epochs=RELEASED["ae_epochs"], train_views=(0,), val_views=(0,))
     if stage == "plm":
         config = config.replace(categories=("chair",))
     return config

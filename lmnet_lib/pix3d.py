@@ -493,7 +493,6 @@ def evaluate_pix3d(records, root, predict_fns: dict, size: int = 128, cache_dir=
 
     Taught in notebooks/05_pix3d_evaluation.ipynb, section 7.
     """
-
     if cache_dir is None:
         raise ValueError("cache_dir: expected a folder for the ground-truth clouds, got None")
     if not isinstance(predict_fns, dict) or not predict_fns:

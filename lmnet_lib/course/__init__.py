@@ -153,7 +153,6 @@ def ensure_stage(stage: str, settings: CourseSettings, **changes) -> dict:
     changes: TrainConfig overrides, e.g. ``lambda_div=0.0`` for Variant I of
     ``plm``. The autoencoder is made first when a stage needs it.
     """
-
     train_config = settings.train_config(stage, **changes)
     out = runs_dir(settings)
     history_path = out / run_name(stage, train_config) / "history.json"

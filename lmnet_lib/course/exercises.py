@@ -390,7 +390,6 @@ def run_notebook(notebook, cwd, timeout: int, kernel_name: str = "python3") -> R
     not answer a probe within a few seconds, the run stops there. A dead
     kernel stops the run (``dead``). Never raises for what the notebook does.
     """
-
     replies: dict = {}
 
     def record(cell, cell_index, execute_reply, **_):

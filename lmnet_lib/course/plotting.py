@@ -224,7 +224,6 @@ def pipeline_figure():
     matches z_P = E_P(X_P) (L1 / L2 latent loss, or Chamfer through D_P);
     at inference an image goes through E_I and D_P only. Returns the Figure.
     """
-
     fig, ax = plt.subplots(figsize=(11, 4.6))
     ax.set_xlim(0, 11)
     ax.set_ylim(0, 4.6)
