@@ -33,7 +33,7 @@ from lmnet_lib.config import ModelConfig, course_train_config
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
 from lmnet_lib.losses import azimuth_difference, target_sigma
 from lmnet_lib.metrics import evaluate, table_chamfer
-from lmnet_lib.paper import PAPER_VARIANTS
+from lmnet_lib.paper import PAPER_VARIANTS, RELEASED
 from lmnet_lib.train import STAGE_TABLE, StageModel, iterate_batches
 from lmnet_lib.utils.validation import check_points
 from lmnet_lib.synthetic.shapenet import alternative_clouds, hidden_attribute, read_attributes
@@ -235,7 +235,7 @@ def latent_errors(z_image: torch.Tensor, z_points: torch.Tensor) -> dict:
     return {"l1": float(diff.abs().mean() * 100), "l2": float((diff ** 2).mean() * 100)}
 
 
-def back_front_masks(azimuth, phi_o: float = math.pi, half_width: float = FRONT_BACK_HALF_WIDTH):
+def back_front_masks(azimuth, phi_o: float = RELEASED["phi_o"], half_width: float = FRONT_BACK_HALF_WIDTH):
     """(P,) radians -> (back, front) boolean arrays.
 
     back: within ``half_width`` of phi_o (the most occluded view); front:
@@ -248,7 +248,7 @@ def back_front_masks(azimuth, phi_o: float = math.pi, half_width: float = FRONT_
     return np.asarray(back, dtype=bool).reshape(-1), np.asarray(front, dtype=bool).reshape(-1)
 
 
-def back_front_ratio(values, azimuth, phi_o: float = math.pi):
+def back_front_ratio(values, azimuth, phi_o: float = RELEASED["phi_o"]):
     """Mean of ``values`` (P,) over back views / mean over front views.
 
     None when there are no back or no front views or the front mean is not
@@ -261,7 +261,7 @@ def back_front_ratio(values, azimuth, phi_o: float = math.pi):
     return float(values[back].mean() / values[front].mean())
 
 
-def back_front_means(values, azimuth, phi_o: float = math.pi) -> dict:
+def back_front_means(values, azimuth, phi_o: float = RELEASED["phi_o"]) -> dict:
     """{"back", "front"}: the mean of ``values`` (P,) over back and front views (None if none)."""
     values = np.asarray(values, dtype=np.float64)
     back, front = back_front_masks(azimuth, phi_o)

@@ -25,6 +25,7 @@ import math
 import torch
 
 from lmnet_lib.metrics import chamfer_distance
+from lmnet_lib.paper import RELEASED
 
 
 def chamfer_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
@@ -105,7 +106,7 @@ def latent_l2(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "m
     return error.mean() if reduction == "mean" else error.sum(dim=1).mean()
 
 
-def azimuth_difference(azimuth, phi_o: float = math.pi, wrap: bool = True):
+def azimuth_difference(azimuth, phi_o: float = RELEASED["phi_o"], wrap: bool = True):
     """``azimuth - phi_o`` in radians, wrapped into (-pi, pi] when ``wrap``.
 
     Args:
@@ -134,7 +135,8 @@ def azimuth_difference(azimuth, phi_o: float = math.pi, wrap: bool = True):
     return math.pi if wrapped == -math.pi else wrapped
 
 
-def target_sigma(azimuth, eta: float = 0.2, delta: float = math.radians(20.0), phi_o: float = math.pi, wrap: bool = True):
+def target_sigma(azimuth, eta: float = RELEASED["eta"], delta: float = RELEASED["delta"], phi_o: float = RELEASED["phi_o"],
+                 wrap: bool = True):
     """The sigma the diversity loss pulls towards: eta * exp(-d^2 / delta^2).
 
     Args:
@@ -166,9 +168,9 @@ def target_sigma(azimuth, eta: float = 0.2, delta: float = math.radians(20.0), p
 def diversity_loss(
     sigma: torch.Tensor,
     azimuth: torch.Tensor,
-    eta: float = 0.2,
-    delta: float = math.radians(20.0),
-    phi_o: float = math.pi,
+    eta: float = RELEASED["eta"],
+    delta: float = RELEASED["delta"],
+    phi_o: float = RELEASED["phi_o"],
     wrap: bool = True,
 ) -> torch.Tensor:
     """L_div = mean over batch of (mean_k(sigma) - eta * exp(-d^2 / delta^2))^2.
