@@ -248,6 +248,106 @@ def chamfer_distance(
     return result if batched else result[0]
 
 
+def nearest_distances(x, y) -> tuple:
+    """Euclidean distance of every point to its nearest neighbour in the other cloud.
+
+    Args:
+        x: (B, N, 3) or (N, 3) float array or tensor.
+        y: (B, M, 3) or (M, 3).
+
+    Returns:
+        (d_xy, d_yx): float64 numpy arrays (B, N) and (B, M) ((N,) and (M,)
+        unbatched): d_xy[b, i] = min_j |x_bi - y_bj|, d_yx the other way.
+
+    Exact (one k-d tree per cloud, in float64); no gradients. The building
+    block of ``f_score`` and ``part_recall``.
+    """
+    x, y = _as_tensor(x, "x"), _as_tensor(y, "y")
+    batched = _check_cloud_pair(x, y)
+    xs = x.detach().to("cpu", torch.float64).numpy().reshape(-1, x.shape[-2], 3)
+    ys = y.detach().to("cpu", torch.float64).numpy().reshape(-1, y.shape[-2], 3)
+    d_xy = np.stack([cKDTree(b).query(a, k=1)[0] for a, b in zip(xs, ys)])
+    d_yx = np.stack([cKDTree(a).query(b, k=1)[0] for a, b in zip(xs, ys)])
+    return (d_xy, d_yx) if batched else (d_xy[0], d_yx[0])
+
+
+def _check_tau(tau) -> float:
+    if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau <= 0:
+        raise ValueError(f"tau: expected a positive finite distance (a share of the unit box's side), got {tau!r}")
+    return float(tau)
+
+
+def f_score(pred, gt, tau: float = 0.01, normalize: bool = True) -> dict:
+    """F-score at the distance threshold ``tau`` (Tatarchenko et al., CVPR 2019).
+
+    Args:
+        pred: (B, N, 3) or (N, 3) predicted clouds.
+        gt: (B, M, 3) or (M, 3) ground-truth clouds.
+        tau: the threshold, as a share of the unit box's side (0.01 and 0.02
+            are the ones we report).
+        normalize: box-normalise both clouds first (longest side 1), as the
+            tables do, so that tau is a share of the object's size.
+
+    Returns:
+        {"precision", "recall", "f"}: float64 numpy arrays (B,) (floats for
+        unbatched input). precision = share of predicted points within tau
+        of the ground truth, recall = share of ground-truth points within tau
+        of the prediction, f = 2 p r / (p + r) (0 when both are 0).
+
+    Not one of the paper's metrics: Chamfer and EMD average distances, so a
+    smooth blob near the mean shape scores well, while the F-score counts
+    how much of the surface is actually hit, thin parts included.
+    Taught in notebooks/02_autoencoder.ipynb, section "Metrics that see thin parts".
+    """
+    tau = _check_tau(tau)
+    if normalize:
+        pred, gt = normalize_unit_box(_as_tensor(pred, "pred")), normalize_unit_box(_as_tensor(gt, "gt"))
+    d_pred, d_gt = nearest_distances(pred, gt)
+    precision = (d_pred <= tau).mean(axis=-1)
+    recall = (d_gt <= tau).mean(axis=-1)
+    total = precision + recall
+    f = np.where(total > 0, 2 * precision * recall / np.where(total > 0, total, 1.0), 0.0)
+    if np.ndim(f) == 0:
+        return {"precision": float(precision), "recall": float(recall), "f": float(f)}
+    return {"precision": precision, "recall": recall, "f": f}
+
+
+def part_recall(pred, gt, gt_parts, tau: float = 0.02, normalize: bool = True) -> dict:
+    """Recall of each part of the ground truth at the threshold ``tau``.
+
+    Args:
+        pred: (B, N, 3) or (N, 3) predicted clouds.
+        gt: (B, M, 3) or (M, 3) ground-truth clouds.
+        gt_parts: (B, M) or (M,) the part of every ground-truth point: names
+            (strings, e.g. "legs") or integer labels.
+        tau, normalize: as in ``f_score``.
+
+    Returns:
+        {part: (B,) float64 array}: the share of that part's ground-truth
+        points with a predicted point within tau; NaN for a cloud without
+        that part. Unbatched input gives floats.
+
+    "Did the network get the legs?" in one number per part: only a synthetic
+    benchmark, whose generator knows which part every point was sampled
+    from, can give it.
+    """
+    tau = _check_tau(tau)
+    if normalize:
+        pred, gt = normalize_unit_box(_as_tensor(pred, "pred")), normalize_unit_box(_as_tensor(gt, "gt"))
+    _, d_gt = nearest_distances(pred, gt)
+    parts = np.asarray(gt_parts)
+    if parts.shape != d_gt.shape:
+        raise ValueError(f"gt_parts: expected one part per ground-truth point, shape {d_gt.shape}, got {parts.shape}")
+    hit = d_gt <= tau
+    result = {}
+    for part in sorted(set(parts.ravel().tolist())):
+        mine = parts == part
+        count = mine.sum(axis=-1)
+        share = np.where(count > 0, (hit & mine).sum(axis=-1) / np.maximum(count, 1), np.nan)
+        result[part] = float(share) if np.ndim(share) == 0 else share
+    return result
+
+
 # ---------------------------------------------------------------------------
 # Earth Mover's Distance (Eq. 4)
 # ---------------------------------------------------------------------------

@@ -435,3 +435,80 @@ def test_evaluate_bad_input():
         evaluate(good, good, n_points=20, workers=0)
     with pytest.raises(ValueError, match=r"^emd_method:"):
         evaluate(good, good, n_points=20, emd_method="fast")
+
+
+# ---------------------------------------------------------------- F-score and part recall
+
+
+def brute_nearest(a, b):
+    """(N,) distances of each point of a to its nearest point of b, by all pairs (float64)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min(axis=1)
+
+
+def test_f_score_matches_brute_force():
+    from lmnet_lib.geometry import normalize_unit_box
+    from lmnet_lib.metrics import f_score
+
+    rng = np.random.default_rng(3)
+    pred, gt = rng.normal(size=(4, 300, 3)), rng.normal(size=(4, 250, 3))
+    for tau in (0.01, 0.02, 0.05):
+        ours = f_score(pred, gt, tau=tau)
+        for b in range(4):
+            p, g = normalize_unit_box(pred[b]), normalize_unit_box(gt[b])
+            precision = (brute_nearest(p, g) <= tau).mean()
+            recall = (brute_nearest(g, p) <= tau).mean()
+            f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+            assert ours["precision"][b] == pytest.approx(precision)
+            assert ours["recall"][b] == pytest.approx(recall)
+            assert ours["f"][b] == pytest.approx(f)
+    assert np.all(f_score(pred, gt, tau=0.05)["f"] >= f_score(pred, gt, tau=0.01)["f"])  # a looser threshold never scores less
+
+
+def test_f_score_of_known_clouds():
+    from lmnet_lib.metrics import f_score
+
+    gt = torch.tensor([[0.0, 0, 0], [1.0, 0, 0]])
+    assert f_score(gt, gt, tau=1e-6) == {"precision": 1.0, "recall": 1.0, "f": 1.0}
+    # The prediction hits one of the two ground-truth points and adds a far one: p = r = 1/2.
+    pred = torch.tensor([[0.0, 0, 0], [0.5, 0, 0]])
+    scores = f_score(pred, gt, tau=0.01, normalize=False)
+    assert scores == {"precision": 0.5, "recall": 0.5, "f": 0.5}
+    # A blob at the centre: no point within tau, F = 0 (not NaN).
+    blob = torch.full((10, 3), 0.5) + torch.linspace(0, 1e-3, 10)[:, None]
+    assert f_score(blob, gt, tau=0.01, normalize=False)["f"] == 0.0
+
+
+def test_f_score_and_part_recall_refuse_bad_input():
+    from lmnet_lib.metrics import f_score, part_recall
+
+    x = torch.rand(2, 10, 3)
+    for tau in (0, -0.1, float("nan"), "0.01", True):
+        with pytest.raises(ValueError, match="tau"):
+            f_score(x, x, tau=tau)
+    with pytest.raises(ValueError, match="both"):
+        f_score(x, x[0])
+    with pytest.raises(ValueError, match="batch size"):
+        f_score(x, torch.rand(3, 10, 3))
+    with pytest.raises(ValueError, match="gt_parts"):
+        part_recall(x, x, np.zeros((2, 9), dtype=int))
+
+
+def test_part_recall_matches_brute_force():
+    from lmnet_lib.geometry import normalize_unit_box
+    from lmnet_lib.metrics import part_recall
+
+    rng = np.random.default_rng(5)
+    pred, gt = rng.normal(size=(3, 200, 3)), rng.normal(size=(3, 240, 3))
+    parts = rng.choice(np.array(["legs", "seat", "back"]), size=(3, 240))
+    parts[2][parts[2] == "back"] = "seat"  # the third cloud has no back
+    ours = part_recall(pred, gt, parts, tau=0.05)
+    assert sorted(ours) == ["back", "legs", "seat"]
+    for b in range(3):
+        hit = brute_nearest(normalize_unit_box(gt[b]), normalize_unit_box(pred[b])) <= 0.05
+        for part in ("legs", "seat", "back"):
+            mine = parts[b] == part
+            if mine.any():
+                assert ours[part][b] == pytest.approx(hit[mine].mean())
+            else:
+                assert np.isnan(ours[part][b])
