@@ -229,7 +229,7 @@ def normalize_unit_box(points):
     return (points - centre) / longest
 
 
-def ground_truth_clouds(mesh, seed: int, n_dense: int = 16384, sizes=(2048, 1024)) -> dict:
+def ground_truth_clouds(mesh, seed: int, n_dense: int = 16384, sizes=(2048, 1024), return_faces: bool = False):
     """The paper's ground truth: dense uniform sample -> FPS to each size.
 
     Args:
@@ -237,9 +237,11 @@ def ground_truth_clouds(mesh, seed: int, n_dense: int = 16384, sizes=(2048, 1024
         seed: the seed of both the uniform sample and the FPS start.
         n_dense: points of the uniform sample (16384 in the paper).
         sizes: the cloud sizes to keep, each at most ``n_dense``.
+        return_faces: also return the face each point was sampled on.
 
     Returns:
-        {size: (size, 3) float32} in the mesh's own (canonical) frame.
+        {size: (size, 3) float32} in the mesh's own (canonical) frame; with
+        ``return_faces``, (that dict, {size: (size,) int64 face indices}).
 
     Supplementary, "Training Dataset Details" (16,384 uniform points on the
     surface, then farthest point sampling); 2048 is the paper's N (Sec. 3.4),
@@ -252,9 +254,10 @@ def ground_truth_clouds(mesh, seed: int, n_dense: int = 16384, sizes=(2048, 1024
     sizes = [check_positive_int(s, "sizes") for s in sizes]
     if max(sizes) > n_dense:
         raise ValueError(f"sizes: expected sizes up to n_dense={n_dense}, got {sizes}")
-    dense = sample_surface(mesh, n_dense, seed)
+    dense, faces = sample_surface(mesh, n_dense, seed, return_faces=True)
     order = farthest_point_sample(dense, max(sizes), seed)
-    return {size: dense[order[:size]].astype(np.float32) for size in sizes}
+    clouds = {size: dense[order[:size]].astype(np.float32) for size in sizes}
+    return (clouds, {size: faces[order[:size]] for size in sizes}) if return_faces else clouds
 
 
 def rotation_matrix(axis: str, degrees: float) -> np.ndarray:

@@ -265,3 +265,33 @@ def test_a_killed_run_is_resumed(tmp_path):
     small(out, models_per_category=4, views=6)
     assert verify_manifest(out) == [] and check_layout(out, n_views=6)["problems"] == []
     assert not list(out.rglob("*.part"))
+
+
+def test_ground_truth_parts_label_every_point_of_the_stored_clouds(tiny_dataset):
+    """The part of each ground-truth point (part recall): the writer's cloud, sampled again, with each face's part."""
+    from lmnet_lib.geometry import ground_truth_clouds
+    from lmnet_lib.synthetic.shapenet import N_DENSE, POINT_CLOUD_SIZES, ground_truth_parts, read_attributes
+    from lmnet_lib.synthetic.shapes import face_parts
+
+    seen = {}
+    for synset, entries in load_split(tiny_dataset, "val").items():
+        model = entries[0].split("/")[-1]
+        record = read_attributes(tiny_dataset, synset, model)
+        attributes = {k: tuple(v) if isinstance(v, list) else v for k, v in record["attributes"].items()}
+        mesh, names = face_parts(record["category"], attributes)
+        assert len(names) == len(mesh.faces)
+        # the same geometry as the dataset's mesh, so the same cloud as the stored file
+        clouds = ground_truth_clouds(mesh, seed=record["seed"], n_dense=N_DENSE, sizes=POINT_CLOUD_SIZES)
+        stored = np.load(tiny_dataset / "ShapeNet_pointclouds" / synset / model / "pointcloud_1024.npy")
+        assert np.array_equal(clouds[1024], stored)
+        parts = ground_truth_parts(record, 1024)
+        assert parts.shape == (1024,)
+        seen[record["category"]] = set(parts.tolist())
+        # a point lies on a face of its part (float32 storage: within 1e-6)
+        for point, part in zip(stored[:32].astype(np.float64), parts[:32]):
+            triangles = mesh.triangles[names == part]
+            nearest = trimesh.triangles.closest_point(triangles, np.repeat(point[None], len(triangles), axis=0))
+            assert np.linalg.norm(nearest - point, axis=1).min() < 1e-6
+    assert {"seat", "leg"} <= seen["chair"] and seen["table"] == {"top", "leg"}
+    with pytest.raises(ValueError, match="n_points"):
+        ground_truth_parts(record, 500)

@@ -61,7 +61,7 @@ import lmnet_lib
 from lmnet_lib.utils.fileio import save_npy_atomic, sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import ground_truth_clouds
 from lmnet_lib.synthetic.render import Renderer, sample_view_metadata
-from lmnet_lib.synthetic.shapes import CATEGORIES, attribute_names, build_mesh, make_shape
+from lmnet_lib.synthetic.shapes import CATEGORIES, attribute_names, build_mesh, face_parts, make_shape
 from lmnet_lib.utils.validation import check_positive_int, check_seed
 
 GENERATOR = "lmnet_lib.synthetic.shapenet"
@@ -512,6 +512,22 @@ def read_attributes(data_root, synset: str, model_id: str):
     if not path.is_file():
         return None
     return json.loads(path.read_text(encoding="utf-8"))
+
+
+def ground_truth_parts(record: dict, n_points: int) -> np.ndarray:
+    """(n_points,) the part each point of a synthetic model's ground-truth cloud was sampled on.
+
+    record: its attributes.json ({"category", "seed", "attributes"}). The
+    cloud is sampled again exactly as the writer did (same mesh, same seed)
+    and each point takes the part of its face ("leg", "seat", ...); on real
+    data there is no such record, so part recall is a synthetic-only metric.
+    """
+    attributes = {key: tuple(value) if isinstance(value, list) else value for key, value in record["attributes"].items()}
+    mesh, parts = face_parts(record["category"], attributes)
+    _, faces = ground_truth_clouds(mesh, seed=record["seed"], n_dense=N_DENSE, sizes=POINT_CLOUD_SIZES, return_faces=True)
+    if n_points not in faces:
+        raise ValueError(f"n_points: expected one of the cloud sizes {POINT_CLOUD_SIZES}, got {n_points!r}")
+    return parts[faces[n_points]]
 
 
 def alternative_clouds(record: dict, attribute: str, values: list, n_points: int) -> np.ndarray:

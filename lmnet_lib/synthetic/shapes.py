@@ -571,6 +571,21 @@ def build_mesh(category: str, attributes: dict) -> trimesh.Trimesh:
     return normalize_diagonal(_assemble(parts))
 
 
+def face_parts(category: str, attributes: dict) -> tuple:
+    """The mesh of ``build_mesh`` and the part every face belongs to.
+
+    Returns (mesh, parts): parts is an (F,) array of part names ("seat",
+    "back", "leg", "arm", ...: the category's colour attributes without
+    "_color"). Two parts may share a colour, so the parts are found by
+    building the same geometry once more with one code colour per part.
+    """
+    spec = _spec(category)
+    coded = dict(attributes, **{f"{part}_color": (i, 0, 0) for i, part in enumerate(spec.colors)})
+    mesh = build_mesh(category, coded)
+    names = np.asarray(spec.colors)[np.asarray(mesh.visual.face_colors)[:, 0]]
+    return build_mesh(category, attributes), names
+
+
 def make_shape(category: str, seed: int) -> Shape:
     """Sample attributes with ``seed`` and build the mesh: one procedural model."""
     attributes = sample_attributes(category, seed)
