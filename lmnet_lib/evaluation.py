@@ -32,7 +32,7 @@ import torch
 from lmnet_lib.config import ModelConfig, course_train_config
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
 from lmnet_lib.losses import azimuth_difference, target_sigma
-from lmnet_lib.metrics import evaluate, table_chamfer
+from lmnet_lib.metrics import evaluate, f_score, part_recall, table_chamfer
 from lmnet_lib.paper import PAPER_VARIANTS, RELEASED
 from lmnet_lib.train import STAGE_TABLE, StageModel, iterate_batches
 from lmnet_lib.utils.validation import check_points
@@ -196,6 +196,63 @@ def azimuth_bins(azimuth: np.ndarray, values: np.ndarray, n_bins: int = 12) -> d
     return {"centre_deg": centres, "mean": means, "count": counts}
 
 
+FSCORE_TAUS = (0.01, 0.02)  # the F-score thresholds we report (shares of the unit box's side)
+OURS = ("f_0.01", "f_0.02", "low_recall_0.02")  # Table 1's extra columns: ours, not the paper's
+LOW_ZONE = 0.25               # the lowest quarter of the box height: legs, bases, stands
+
+
+def low_zone_recall(pred: torch.Tensor, gt: torch.Tensor, tau: float = 0.02) -> np.ndarray:
+    """Recall of the ground truth's lowest quarter (legs, bases) at ``tau``: (P, N, 3), (P, M, 3) -> (P,).
+
+    The share of the ground-truth points in the lowest ``LOW_ZONE`` of the box
+    height (ShapeNet is Y-up) with a predicted point within tau, clouds
+    box-normalised: a geometric stand-in for "did it get the legs?" that
+    needs no part labels, so it works on real data too. NaN for a cloud with
+    no point there.
+    """
+    low, high = gt[..., 1].amin(dim=1, keepdim=True), gt[..., 1].amax(dim=1, keepdim=True)
+    in_zone = (gt[..., 1] <= low + LOW_ZONE * (high - low)).numpy()
+    return part_recall(pred, gt, in_zone, tau=tau)[True]
+
+
+def thin_part_scores(pred: torch.Tensor, gt: torch.Tensor) -> dict:
+    """Our metrics beside the paper's, per pair: {"f_0.01", "f_0.02", "low_recall_0.02"}: (P,) arrays.
+
+    The F-score at 1 % and 2 % of the box's side (``metrics.f_score``) and
+    ``low_zone_recall`` at 2 %, on box-normalised clouds without ICP (as the
+    validation curves). Not in the paper: Chamfer and EMD average distances,
+    so they rate a blob near the mean shape well; these count the surface hit.
+    Taught in notebooks/02_autoencoder.ipynb, section 10.
+    """
+    scores = {f"f_{tau}": f_score(pred, gt, tau=tau)["f"] for tau in FSCORE_TAUS}
+    scores["low_recall_0.02"] = low_zone_recall(pred, gt, 0.02)
+    return scores
+
+
+LEG_CATEGORIES = ("bench", "chair", "table")  # the categories whose "leg" part is legs or a base on the floor
+
+
+def part_recall_table(pred: torch.Tensor, gt: torch.Tensor, categories, parts, tau: float = 0.02) -> dict:
+    """Part recall per category and part (synthetic data only: its generator knows each point's part).
+
+    Args: pred (P, N, 3), gt (P, M, 3); categories: P names; parts: (P, M)
+    the part of every ground-truth point (``synthetic.shapenet.ground_truth_parts``).
+    Returns {category: {part: mean recall at tau over that category's
+    clouds}, "legs": the mean "leg" recall over the clouds of
+    ``LEG_CATEGORIES``} (clouds box-normalised, no ICP).
+    """
+    recall = part_recall(pred, gt, np.asarray(parts), tau=tau)
+    names = np.asarray(categories)
+    table = {}
+    for category in sorted(set(names.tolist())):
+        mine = names == category
+        table[category] = {str(part): float(np.nanmean(values[mine])) for part, values in recall.items()
+                           if not np.all(np.isnan(values[mine]))}
+    legs = np.isin(names, LEG_CATEGORIES)
+    table["legs"] = float(np.nanmean(recall["leg"][legs])) if "leg" in recall and legs.any() else None
+    return table
+
+
 def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int = 0, workers: int = 2) -> dict:
     """One Table 1 entry by the paper's protocol.
 
@@ -204,21 +261,27 @@ def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int 
     points, ICP, Chamfer and exact EMD, x100). Returns {"chamfer", "emd":
     the mean over categories of the per-category means, as the paper's mean
     row (5.40 = 70.19 / 13), "chamfer_items", "emd_items": the mean over the
-    P pairs, "items": P}, and with ``categories`` also "per_category":
-    {name: {"chamfer", "emd", "items"}}. Without ``categories`` all pairs
-    are one category, and both means are the same.
+    P pairs, "items": P, and our columns ``OURS`` (``thin_part_scores``:
+    F-score at 0.01 and 0.02, low-zone recall; means over categories)}, and
+    with ``categories`` also "per_category": {name: {"chamfer", "emd",
+    "items", OURS...}}. Without ``categories`` all pairs are one category,
+    and both means are the same.
     Taught in notebooks/04_diversity_loss.ipynb, section 8.
     """
     scores = evaluate(pred, gt, n_points=1024, align=True, seed=seed, emd_method="exact", workers=workers)
     if categories is not None and len(categories) != pred.shape[0]:
         raise ValueError(f"categories: expected {pred.shape[0]} names (one per prediction), got {len(categories)}")
+    scores.update(thin_part_scores(pred, gt))
     names = np.asarray(["all"] * pred.shape[0] if categories is None else categories)
     per_category = {c: {"chamfer": float(scores["chamfer"][names == c].mean()), "emd": float(scores["emd"][names == c].mean()),
                         "items": int((names == c).sum())} for c in sorted(set(names.tolist()))}
+    for c, entry in per_category.items():
+        entry.update({key: float(np.nanmean(scores[key][names == c])) for key in OURS})
     row = {"chamfer": float(np.mean([v["chamfer"] for v in per_category.values()])),
            "emd": float(np.mean([v["emd"] for v in per_category.values()])),
            "chamfer_items": float(scores["chamfer"].mean()), "emd_items": float(scores["emd"].mean()),
            "items": int(pred.shape[0])}
+    row.update({key: float(np.mean([v[key] for v in per_category.values()])) for key in OURS})
     if categories is not None:
         row["per_category"] = per_category
     return row

@@ -144,3 +144,41 @@ def test_alternative_clouds_rebuild_the_datasets_own_ground_truth(tiny_dataset):
     assert clouds.shape == (2, 1024, 3)
     torch.testing.assert_close(torch.from_numpy(clouds[0]), val[0]["points"])
     assert not np.allclose(clouds[1], clouds[0])
+
+
+def test_table1_rows_carry_our_thin_part_columns():
+    """F-score at 0.01 / 0.02 and the low-zone recall, per category and as the mean over categories."""
+    from lmnet_lib.evaluation import OURS, low_zone_recall
+    from lmnet_lib.metrics import f_score
+
+    torch.manual_seed(0)
+    gt = torch.rand(4, 1024, 3)
+    pred = gt + 0.01 * torch.randn(4, 1024, 3)
+    row = table1_row(pred, gt, categories=["chair", "sofa", "chair", "sofa"], workers=1)
+    for key in OURS:
+        assert 0.0 <= row[key] <= 1.0
+        assert row[key] == pytest.approx(np.mean([row["per_category"][c][key] for c in ("chair", "sofa")]))
+    f2 = f_score(pred, gt, tau=0.02)["f"]
+    assert row["per_category"]["chair"]["f_0.02"] == pytest.approx(f2[[0, 2]].mean())
+    # the low zone: only the lowest quarter of each ground truth counts; a prediction without it scores 0 there
+    y = gt[..., 1]
+    top_only = gt.clone()
+    low = y <= y.amin(dim=1, keepdim=True) + 0.25 * (y.amax(dim=1, keepdim=True) - y.amin(dim=1, keepdim=True))
+    top_only[low] = gt[~low][: int(low.sum())]  # the low points replaced by copies of upper ones
+    assert np.all(low_zone_recall(gt, gt) == 1.0)
+    assert np.all(low_zone_recall(top_only, gt) < 0.2)
+
+
+def test_part_recall_table_per_category_and_the_legs():
+    from lmnet_lib.evaluation import part_recall_table
+
+    torch.manual_seed(1)
+    gt = torch.rand(3, 200, 3)
+    gt[:, :2] = torch.tensor([[0.0, 0, 0], [1.0, 1, 1]])  # both clouds keep the same box
+    parts = np.array([["leg"] * 50 + ["seat"] * 150, ["leg"] * 100 + ["top"] * 100, ["body"] * 200])
+    pred = gt.clone()
+    pred[0, 2:50] = gt[0, 50:98]   # the chair's legs missed (drawn as more seat), its seat hit; the box is the same
+    table = part_recall_table(pred, gt, ["chair", "table", "airplane"], parts)
+    assert table["chair"]["seat"] == 1.0 and table["chair"]["leg"] < 0.2
+    assert table["table"] == {"leg": 1.0, "top": 1.0} and table["airplane"] == {"body": 1.0}
+    assert table["legs"] == pytest.approx((table["chair"]["leg"] + 1.0) / 2)  # chairs and tables, not airplanes
