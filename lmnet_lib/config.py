@@ -368,16 +368,61 @@ def course_train_config(stage: str) -> TrainConfig:
     return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=2, precision="auto")
 
 
-def reproduction_settings(quick: bool = False) -> dict:
+def converged_train_config(stage: str) -> TrainConfig:
+    """The schedule of the course's shipped models: every stage trained until its curve is flat.
+
+    The same stages, losses and learning rates as ``course_train_config``,
+    run for many more steps on the ``small`` set, within about 100 minutes
+    on 2 cores for all seven runs. The 10-minute schedule leaves every model
+    under-fitted (the autoencoder's 340 steps reconstruct blobs, and every
+    latent-matching stage decodes through it); "converged" here means the
+    validation Chamfer improved by less than 2 % over the last 20 % of a
+    run's steps (``lmnet_lib.pretrained.converged``), checked on the curves
+    the manifest records.
+
+    - ae: 300 epochs of 17 batches (5100 steps, 15x the course schedule's
+      340), cosine. Every other stage decodes through it.
+    - baseline and the three latent-matching stages: 6 epochs of 420
+      batches (2520 steps, 3x), cosine.
+    - plm (both variants): 45 epochs of 60 batches on chairs (2700 steps, 1.5x),
+      constant rate, the last epoch kept, validated every 5 (as in the course
+      schedule: sigma keeps sharpening after the Chamfer of z = mu is flat).
+    """
+    config = course_train_config(stage)
+    if stage == "ae":
+        return config.replace(epochs=300)
+    if stage == "plm":
+        return config.replace(epochs=45)
+    return config.replace(epochs=6)
+
+
+SCHEDULES = {"course": course_train_config, "converged": converged_train_config}
+
+
+def schedule_train_config(stage: str, schedule: str = "course") -> TrainConfig:
+    """The training settings of ``stage`` in a named schedule: "course" (the 10-minute
+    reproduction, ``course_train_config``) or "converged" (the shipped models,
+    ``converged_train_config``)."""
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule: expected one of {sorted(SCHEDULES)}, got {schedule!r}")
+    return SCHEDULES[schedule](stage)
+
+
+def reproduction_settings(quick: bool = False, schedule: str = "course") -> dict:
     """What the course-scale reproduction (``python -m lmnet_lib.reproduce``) trains and evaluates.
 
     Full: the small preset, the course model, every val model, 5 samples per
     image. Quick (``--quick``): a smoke test of the whole pipeline in a minute.
+    schedule: "course" (ten minutes, what ``--seeds`` repeats) or "converged"
+    (the shipped models; see ``converged_train_config``).
     """
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule: expected one of {sorted(SCHEDULES)}, got {schedule!r}")
     if quick:
         return {"preset": "tiny", "model_config": tiny_config(), "epochs": {"ae": 2, "plm": 1, "other": 1},
                 "steps_per_epoch": 3, "batch_size": 8, "val_max_items": 16, "eval_views": "rotate",
-                "eval_max_models": 1, "eval_max_items": 3, "diversity_views": (0, 6, 12, 18), "diversity_max_models": 2, "samples": 3}
+                "eval_max_models": 1, "eval_max_items": 3, "diversity_views": (0, 6, 12, 18), "diversity_max_models": 2,
+                "samples": 3, "schedule": schedule}
     return {"preset": "small", "model_config": course_config(), "epochs": None, "steps_per_epoch": None,
             "batch_size": 32, "val_max_items": 256, "eval_views": "rotate", "eval_max_models": None, "eval_max_items": None,
-            "diversity_views": None, "diversity_max_models": None, "samples": 5}
+            "diversity_views": None, "diversity_max_models": None, "samples": 5, "schedule": schedule}

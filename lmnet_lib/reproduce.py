@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib.config import ModelConfig, course_train_config, reproduction_settings
+from lmnet_lib.config import ModelConfig, reproduction_settings, schedule_train_config
 from lmnet_lib.evaluation import (compute_findings, evaluate_diversity, evaluate_table1, icp_direction_effect,
                                   load_splits)
 from lmnet_lib.losses import target_sigma
@@ -72,7 +72,7 @@ STAGE_ORDER = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm", "plm-lam
 
 
 def _train_config(stage: str, settings: dict, lambda_div=None, seed: int = 0):
-    config = course_train_config(stage).replace(batch_size=settings["batch_size"], val_max_items=settings["val_max_items"],
+    config = schedule_train_config(stage, settings["schedule"]).replace(batch_size=settings["batch_size"], val_max_items=settings["val_max_items"],
                                                 steps_per_epoch=settings["steps_per_epoch"], seed=RELEASED["seed"] + seed)
     if settings["epochs"] is not None:
         config = config.replace(epochs=settings["epochs"].get(stage, settings["epochs"]["other"]))
@@ -407,7 +407,7 @@ def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed:
         "per_category": per_category,
         "diversity": diversity,
         "icp_direction": icp,
-        "training": {name: {key: history[key] for key in ("epochs", "train_loss", "val_chamfer", "best_epoch",
+        "training": {name: {key: history.get(key) for key in ("epochs", "train_loss", "val_chamfer", "val_fscore", "best_epoch",
                                                          "best_val_chamfer", "steps", "seconds")}
                      for name, history in training.items()},
         "meta": {"data_name": data_root.name, "preset": _dataset_preset(data_root, settings["preset"]),
@@ -477,16 +477,18 @@ def write_results(results: dict, out_dir: Path) -> None:
 
 
 def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", progress: bool = True,
-              workers: int = 2, seed: int = 0, seeds=None) -> dict:
+              workers: int = 2, seed: int = 0, seeds=None, schedule: str = "course") -> dict:
     """Train every stage, evaluate, write results.json / results.md / figures; return the results.
 
     seed: the one seed of a default run (results in ``out_dir``). seeds: a
     list of seeds instead; each is run into ``out_dir/seed<s>/`` and the
     aggregated results (means, standard deviations) go to ``out_dir``.
+    schedule: "course" (the 10-minute run) or "converged" (the shipped
+    models' schedule, ``config.converged_train_config``).
     """
     started = time.perf_counter()
     data_root, out_dir = Path(data_root), Path(out_dir)
-    settings = reproduction_settings(quick)
+    settings = reproduction_settings(quick, schedule)
     model_cfg: ModelConfig = settings["model_config"]
     generated = ensure_dataset(data_root, settings["preset"], progress, workers)
     seconds = {"data (generate)" if generated else "data (found)": time.perf_counter() - started}
@@ -508,7 +510,7 @@ def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", pro
     if seeds is not None:
         results["_examples"], results["_diversity_data"] = None, None
     results["meta"]["seconds"] = dict(seconds, **results["meta"]["seconds"])
-    results["meta"].update(generated_data=generated, quick=quick, torch_threads=torch.get_num_threads())
+    results["meta"].update(generated_data=generated, quick=quick, schedule=schedule, torch_threads=torch.get_num_threads())
     results["meta"]["seconds"]["total"] = time.perf_counter() - started
     write_results(results, out_dir)
     return results
@@ -527,6 +529,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=non_negative_int, default=0, help="the seed of a one-seed run (default 0)")
     parser.add_argument("--seeds", type=non_negative_int, nargs="+", default=None,
                         help="run every seed (e.g. 0 1 2) into OUT/seed<s>/ and report mean and standard deviation")
+    parser.add_argument("--schedule", choices=("course", "converged"), default="course",
+                        help="course: the 10-minute run (default); converged: the shipped models' schedule (~100 min)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -536,7 +540,7 @@ def main(argv=None) -> int:
         check_output_folder(args.out, "--out")
         results = reproduce(args.data, args.out, quick=args.quick, device=args.device,
                             progress=not args.no_progress, workers=args.workers, seed=args.seed,
-                            seeds=args.seeds)
+                            seeds=args.seeds, schedule=args.schedule)
     except (ValueError, OSError, FloatingPointError) as error:  # one line; 1 for data problems, 2 for usage errors
         return report(error)
     if not args.no_progress:

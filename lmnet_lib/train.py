@@ -33,7 +33,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from lmnet_lib import losses
 from lmnet_lib.config import ModelConfig, TrainConfig, check_stage
 from lmnet_lib.data import stratified_items
-from lmnet_lib.metrics import table_chamfer
+from lmnet_lib.metrics import f_score, table_chamfer
 from lmnet_lib.models import ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder
 
 
@@ -374,28 +374,39 @@ def train_one_epoch(model: nn.Module, batches: Iterable[dict], optimizer: torch.
         yield train_step(model, batch, optimizer, stage, train_config, generator, lr, step, image_dtype)
 
 
-@torch.no_grad()
-def validate(model: StageModel, dataset, device, batch_size: int = 32, max_items: int | None = None) -> float:
-    """Mean validation Chamfer on bounding-box-normalised clouds (x100, a float).
+VAL_FSCORE_TAU = 0.02  # the F-score threshold of the training curves (a share of the unit box's side)
 
-    ``metrics.table_chamfer`` without ICP and without EMD (cheap): Euclidean NN
-    distances, mean per direction, both directions summed. plm uses z = mu.
-    ``max_items``: a subset spread over every category and model of the
-    split (``data.stratified_items``), not the first items, which would all
-    be of one category; None = the whole split (the released code).
+
+@torch.no_grad()
+def validation_scores(model: StageModel, dataset, device, batch_size: int = 32, max_items: int | None = None) -> tuple:
+    """(mean validation Chamfer x100, mean F-score at tau = 0.02) on bounding-box-normalised clouds.
+
+    The Chamfer is ``metrics.table_chamfer`` without ICP and without EMD
+    (cheap): Euclidean NN distances, mean per direction, both directions
+    summed; the F-score (``metrics.f_score``) is the share of the surface hit
+    within 2 % of the box's side, which a blob near the mean shape does not
+    get. plm uses z = mu. ``max_items``: a subset spread over every category
+    and model of the split (``data.stratified_items``), not the first items,
+    which would all be of one category; None = the whole split (the released code).
     """
     model.eval()
     chosen = stratified_items(dataset, max_items)
     if not chosen:
         raise ValueError(f"validate: the validation set has no items ({dataset!r})")
     batches = [chosen[i:i + batch_size] for i in range(0, len(chosen), batch_size)]
-    total, count = 0.0, 0
+    chamfer, fscore, count = 0.0, 0.0, 0
     for batch in iterate_batches(dataset, batches):
         batch = to_device(batch, device)
-        distance = table_chamfer(model(batch, sample=False).points, batch["points"])
-        total += float(distance.sum())
-        count += distance.shape[0]
-    return total / max(count, 1)
+        points = model(batch, sample=False).points
+        chamfer += float(table_chamfer(points, batch["points"]).sum())
+        fscore += float(f_score(points, batch["points"], tau=VAL_FSCORE_TAU)["f"].sum())
+        count += points.shape[0]
+    return chamfer / max(count, 1), fscore / max(count, 1)
+
+
+def validate(model: StageModel, dataset, device, batch_size: int = 32, max_items: int | None = None) -> float:
+    """Mean validation Chamfer on bounding-box-normalised clouds (x100, a float): see ``validation_scores``."""
+    return validation_scores(model, dataset, device, batch_size, max_items)[0]
 
 
 def is_validated(train_config: TrainConfig, epoch: int) -> bool:
@@ -429,8 +440,8 @@ def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config:
     ``data.ShapeNetDataset``) narrowed to the stage's categories and views;
     autoencoder: the trained ae's state dict, for the stages in ``NEEDS_AE``.
     Returns: (the StageModel with the selected weights, in eval mode,
-    history {"train_loss": [per epoch], "val_chamfer": [per epoch, None
-    when not validated], "best_epoch", "best_val_chamfer", "steps"}).
+    history {"train_loss": [per epoch], "val_chamfer" and "val_fscore": [per
+    epoch, None when not validated], "best_epoch", "best_val_chamfer", "steps"}).
     ``lmnet_lib.trainer.train_stage`` gives the same weights, with checkpoints.
     Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
@@ -442,7 +453,8 @@ def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config:
         z_table = z_table_for(model, train_set, device)
         image_dtype = training_dtype(train_config, device)
         total_steps = train_config.epochs * len(stage_epoch_batches(len(train_set), train_config, 0))
-        history = {"train_loss": [], "val_chamfer": [], "best_epoch": None, "best_val_chamfer": None, "steps": 0}
+        history = {"train_loss": [], "val_chamfer": [], "val_fscore": [], "best_epoch": None, "best_val_chamfer": None,
+                   "steps": 0}
         selected = None
         for epoch in range(1, train_config.epochs + 1):
             batches = stage_batches(train_set, stage_epoch_batches(len(train_set), train_config, epoch - 1), device, z_table)
@@ -450,9 +462,10 @@ def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config:
                                                history["steps"], total_steps, image_dtype))
             history["steps"] += len(step_losses)
             history["train_loss"].append(sum(step_losses) / max(len(step_losses), 1))
-            score = validate(model, val_set, device, train_config.batch_size, train_config.val_max_items) \
-                if is_validated(train_config, epoch) else None
+            score, fscore = validation_scores(model, val_set, device, train_config.batch_size, train_config.val_max_items) \
+                if is_validated(train_config, epoch) else (None, None)
             history["val_chamfer"].append(score)
+            history["val_fscore"].append(fscore)
             if improved(train_config, score, history["best_val_chamfer"]):
                 history["best_epoch"], history["best_val_chamfer"] = epoch, score
                 selected = {key: value.clone() for key, value in model.state_dict().items()}

@@ -49,7 +49,8 @@ from tqdm.auto import tqdm
 from lmnet_lib.config import STAGES, ModelConfig, TrainConfig, check_stage, course_train_config, model_config, reference_train_config
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset, category_names, load_split, resolve_categories, split_path
 from lmnet_lib.train import (NEEDS_AE, StageModel, build_stage_model, deterministic, improved, is_validated, run_name,
-                             stage_batches, stage_epoch_batches, train_one_epoch, training_dtype, validate, z_table_for)
+                             stage_batches, stage_epoch_batches, train_one_epoch, training_dtype, validation_scores,
+                             z_table_for)
 from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, DataError, UsageError, check_input_folder,
                                  check_output_folder, one_line, report)
 from lmnet_lib.utils.fileio import atomic_open, write_text_atomic
@@ -199,7 +200,7 @@ def train_stage(
       ``data_root``, held in memory when they fit (``in_memory``).
 
     Returns {"stage", "run", "epochs": [...], "train_loss": [...],
-    "val_chamfer": [...], "best_epoch", "best_val_chamfer", "checkpoint" (best.pt),
+    "val_chamfer": [...], "val_fscore": [...], "best_epoch", "best_val_chamfer", "checkpoint" (best.pt),
     "last_checkpoint", "steps", "seconds"}.
     """
     check_stage(stage)
@@ -265,7 +266,7 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
     generator = torch.Generator(device=device).manual_seed(train_cfg.seed)
 
     start_epoch, start_batch, global_step = 0, 0, 0
-    history = {"stage": stage, "run": run_dir.name, "epochs": [], "train_loss": [], "val_chamfer": [],
+    history = {"stage": stage, "run": run_dir.name, "epochs": [], "train_loss": [], "val_chamfer": [], "val_fscore": [],
                "best_epoch": None, "best_val_chamfer": None, "checkpoint": str(best_path),
                "last_checkpoint": str(last_path), "steps": 0, "seconds": 0.0}
     epoch_loss_sum, epoch_loss_count = 0.0, 0
@@ -346,11 +347,13 @@ def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae
         if stopped:
             break
         if rank == 0:
-            val_chamfer = validate(model, val_set, device, train_cfg.batch_size, train_cfg.val_max_items) \
-                if is_validated(train_cfg, epoch + 1) else None
+            val_chamfer, val_fscore = validation_scores(model, val_set, device, train_cfg.batch_size,
+                                                        train_cfg.val_max_items) \
+                if is_validated(train_cfg, epoch + 1) else (None, None)
             history["epochs"].append(epoch + 1)
             history["train_loss"].append(epoch_loss_sum / max(epoch_loss_count, 1))
             history["val_chamfer"].append(val_chamfer)
+            history["val_fscore"].append(val_fscore)
             history["steps"] = global_step
             is_best = improved(train_cfg, val_chamfer, history["best_val_chamfer"])
             if is_best:

@@ -61,8 +61,13 @@ def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_datase
     again = measure_on(tiny_dataset, quick=True, heldout_root=tiny_dataset, pix3d_root=synthetic_pix3d)(built)
     assert largest_change(manifest["shipped_results"], again) <= 1e-6
     heldout = manifest["shipped_results"]["heldout"]
-    assert set(heldout) == {"table1", "table2", "per_category", "diversity", "pix3d"}
+    assert set(heldout) == {"table1", "table2", "per_category", "part_recall", "diversity", "pix3d"}
     assert set(heldout["pix3d"]) == {"Baseline", "LM-L1"} and heldout["pix3d"]["LM-L1"]["chair"]["n"] >= 1
+    # our columns and the part recall of every Table 1 model (the tiny set stands in for the held-out set here)
+    assert {"f_0.01", "f_0.02", "low_recall_0.02"} <= set(heldout["table1"]["AE"])
+    assert set(heldout["part_recall"]) == {"AE", "Baseline", "LM-Chamfer", "LM-L2", "LM-L1"}
+    chairs = heldout["part_recall"]["AE"]["chair"]
+    assert {"seat", "leg"} <= set(chairs) and all(0.0 <= value <= 1.0 for value in chairs.values())
 
 
 def test_missing_corrupt_and_foreign_files_are_named(built, tmp_path):
@@ -175,3 +180,58 @@ def test_trained_on_names_the_shipped_models_dataset(built):
     if (pretrained.HERE / "manifest.json").is_file():
         shipped = pretrained.trained_on()
         assert shipped["preset"] == "small" and shipped["training_shapes"] == 560
+
+
+# ---------------------------------------------------------------- published numbers, convergence, the train command
+
+
+def test_published_returns_the_recorded_numbers_after_checking_the_measured_ones():
+    recorded = {"table1": {"LM-L1": {"chamfer": 9.205175, "emd": 15.65, "items": 70}}, "ratio": [2.7, None]}
+    measured = {"table1": {"LM-L1": {"chamfer": 9.20495, "emd": 15.6552, "items": 70}}, "ratio": [2.7049, None],
+                "indices": [1, 2]}
+    shown = pretrained.published(measured, recorded)
+    assert shown["table1"]["LM-L1"] == recorded["table1"]["LM-L1"]  # what is printed: the same on every CPU
+    assert f"{shown['table1']['LM-L1']['chamfer']:.2f}" == "9.21"    # measured here: 9.20
+    assert shown["ratio"] == [2.7, None] and shown["indices"] == [1, 2]  # what the manifest lacks stays measured
+    with pytest.raises(AssertionError, match=r"manifest/table1/LM-L1/emd: measured 15.7000, published 15.6500"):
+        pretrained.published({"table1": {"LM-L1": {"chamfer": 9.205, "emd": 15.70, "items": 70}}, "ratio": [2.7, None]},
+                             recorded)
+    with pytest.raises(AssertionError, match="manifest/ratio/1"):
+        pretrained.published({"table1": measured["table1"], "ratio": [2.7, 1.0]}, recorded)
+    with pytest.raises(AssertionError, match="not measured: ratio"):
+        pretrained.published({"table1": measured["table1"]}, recorded)
+    with pytest.raises(AssertionError, match="items: measured 69"):
+        pretrained.published({"table1": {"LM-L1": {"chamfer": 9.2, "emd": 15.65, "items": 69}}, "ratio": [2.7, None]},
+                             recorded)
+    assert pretrained.published(np.float32(1.004), 1.0) == 1.0  # numpy and torch scalars are numbers too
+
+
+def test_converged_is_the_two_percent_rule_over_the_last_fifth_of_the_steps():
+    epochs = list(range(1, 11))
+    flat = {"steps": [10 * e for e in epochs], "val_chamfer": [10.0 - e * 0.5 if e < 8 else 6.5 - 0.01 * e for e in epochs]}
+    # at step 80 (the last 20 % start after it): 6.42; best after: 6.40 -> 0.3 % better
+    assert pretrained.improvement_at_end(flat) == pytest.approx((6.42 - 6.40) / 6.42)
+    assert pretrained.converged(flat)
+    falling = {"steps": flat["steps"], "val_chamfer": [10.0 - 0.5 * e for e in epochs]}
+    assert pretrained.improvement_at_end(falling) == pytest.approx((6.0 - 5.0) / 6.0)
+    assert not pretrained.converged(falling)
+    # plm validates every 5th epoch: None elsewhere; worse at the end counts as no improvement
+    sparse = {"steps": flat["steps"], "val_chamfer": [None, None, None, None, 7.0, None, None, None, None, 7.1]}
+    assert pretrained.improvement_at_end(sparse) == 0.0
+    with pytest.raises(ValueError, match="at least two"):
+        pretrained.improvement_at_end({"steps": [1, 2], "val_chamfer": [None, 3.0]})
+
+
+def test_training_curve_gives_the_steps_of_every_epoch():
+    history = {"epochs": [1, 2, 3], "steps": 51, "train_loss": [0.3, 0.2, 0.1], "val_chamfer": [9.0, 8.0, 7.5],
+               "val_fscore": [0.1, 0.2, 0.25]}
+    assert pretrained.training_curve(history) == {"steps": [17, 34, 51], "train_loss": [0.3, 0.2, 0.1],
+                                                  "val_chamfer": [9.0, 8.0, 7.5], "val_fscore": [0.1, 0.2, 0.25]}
+
+
+def test_train_refuses_a_results_folder_with_a_run_unless_resumed(tmp_path, tiny_dataset, capsys):
+    (tmp_path / "results" / "runs" / "ae").mkdir(parents=True)
+    (tmp_path / "results" / "runs" / "ae" / "last.pt").write_bytes(b"not really")
+    assert main(["train", "--data", str(tiny_dataset), "--results", str(tmp_path / "results"), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "already holds a run" in err and "--resume" in err and len(err.strip().splitlines()) == 1

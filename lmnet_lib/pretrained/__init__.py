@@ -1,6 +1,12 @@
 """The course's published models: the best checkpoint of every stage of one
 course-scale reproduction (seed 0), shipped with the package.
 
+    python -m lmnet_lib.pretrained train --data DATA --results RESULTS [--resume]
+
+trains every stage with the converged schedule (``config.converged_train_config``,
+about 100 minutes on 2 cores; ``--resume`` continues an interrupted run
+exactly) and then builds the files as ``build`` does:
+
     python -m lmnet_lib.pretrained build --results RESULTS --data DATA
 
 reads ``RESULTS/runs/<stage>/best.pt`` of a finished ``python -m
@@ -29,19 +35,22 @@ from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 import subprocess
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from lmnet_lib.utils.cli import DataError
 from lmnet_lib import pix3d, pix3d_records
 from lmnet_lib.config import ModelConfig, reproduction_settings
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
-from lmnet_lib.evaluation import TABLE1_STAGES, evaluate_diversity, evaluate_table1, per_category_subset, predict, predict_split
+from lmnet_lib.evaluation import (TABLE1_STAGES, evaluate_diversity, evaluate_table1, part_recall_table, per_category_subset,
+                                  predict, predict_split)
 from lmnet_lib.metrics import evaluate
-from lmnet_lib.synthetic.shapenet import PRESETS, dataset_splits, resolve_settings
+from lmnet_lib.synthetic.shapenet import PRESETS, dataset_splits, ground_truth_parts, read_attributes, resolve_settings
 from lmnet_lib.train import NEEDS_AE, StageModel
 from lmnet_lib.trainer import select_device
 from lmnet_lib.utils.fileio import sha256_file, write_text_atomic
@@ -195,6 +204,29 @@ def heldout_table1(heldout, load_stage=None, workers: int = 2, quick: bool = Fal
     return {key: table[key] for key in ("table1", "table2", "per_category", "indices")}
 
 
+def heldout_part_recall(heldout, heldout_root, indices, load_stage=None) -> dict:
+    """{stage name: ``evaluation.part_recall_table``} of the five Table 1 models on ``heldout[indices]``.
+
+    The part of every ground-truth point comes from the held-out set's
+    attributes.json (``synthetic.shapenet.ground_truth_parts``).
+    """
+    load_stage = load_stage or load
+    n_points = heldout.points.shape[1]
+    parts = []
+    for index in indices:
+        model = heldout.models[heldout.items[index][0]]
+        record = read_attributes(heldout_root, model["synset"], model["model_id"])
+        if record is None:
+            raise PretrainedError(f"{heldout_root}: no attributes.json for {model['synset']}/{model['model_id']} "
+                                  f"(part recall needs the synthetic generator's records)")
+        parts.append(ground_truth_parts(record, n_points))
+    table = {}
+    for name, stage in TABLE1_STAGES.items():
+        out = predict_split(load_stage(stage), heldout, indices)
+        table[name] = part_recall_table(out.pred, out.gt, out.category, np.stack(parts))
+    return table
+
+
 def heldout_diversity(heldout, heldout_root, load_stage=None, workers: int = 2, quick: bool = False) -> tuple:
     """Variant II and Variant I on the held-out chairs: ``evaluation.evaluate_diversity``'s (diversity, data)."""
     return evaluate_diversity(load_stage or load, heldout, heldout_root, reproduction_settings(quick), seed=0, workers=workers)
@@ -224,7 +256,7 @@ def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int 
     diversity of these models, and with ``pix3d_root`` their Table 4 rows ("pix3d": category means)."""
     heldout = heldout_split(heldout_root, config)
     table = heldout_table1(heldout, load_stage, workers, quick)
-    table.pop("indices")
+    table["part_recall"] = heldout_part_recall(heldout, heldout_root, table.pop("indices"), load_stage)
     table["diversity"] = heldout_diversity(heldout, heldout_root, load_stage, workers, quick)[0]
     if pix3d_root is not None:
         with tempfile.TemporaryDirectory() as gt_cache:
@@ -232,14 +264,108 @@ def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int 
     return table
 
 
+PUBLISHED_TOLERANCE = 0.01  # how far a number measured again may be from the published one (x100 metrics)
+
+
+def published(measured, recorded, tolerance: float = PUBLISHED_TOLERANCE, where: str = "manifest"):
+    """The published numbers of the shipped models, after checking the ones just measured against them.
+
+    Args:
+        measured: numbers measured here (dicts / lists of floats, as
+            ``heldout_table1`` or ``pix3d_table`` return them).
+        recorded: the same structure as the manifest holds it
+            (``read_manifest()["shipped_results"]["heldout"][...]``).
+        tolerance: the largest absolute difference accepted.
+        where: the path named in the error.
+
+    Returns:
+        ``measured`` with every number that ``recorded`` holds replaced by
+        the recorded one (what else ``measured`` holds is kept as it is).
+
+    Raises:
+        AssertionError naming the entry (e.g. ``manifest/table1/LM-L1/chamfer``)
+        when a measured number differs from the published one by more than
+        ``tolerance``, or one of them is missing or None and the other not.
+
+    Why: the same models on the same images give numbers that differ in the
+    last digits from one CPU to another (vector width, the BLAS path,
+    summation order), and a number near a rounding boundary then prints
+    differently (9.20 or 9.21). So the notebooks check what they measure
+    and show the published number, which is the same on every machine.
+    """
+    if isinstance(recorded, dict):
+        if not isinstance(measured, dict):
+            raise AssertionError(f"{where}: expected a dict like the manifest's, got {type(measured).__name__}")
+        missing = [key for key in recorded if key not in measured]
+        if missing:
+            raise AssertionError(f"{where}: not measured: {', '.join(map(str, missing))}")
+        out = dict(measured)
+        for key, value in recorded.items():
+            out[key] = published(measured[key], value, tolerance, f"{where}/{key}")
+        return out
+    if isinstance(recorded, list):
+        if not isinstance(measured, (list, tuple)) or len(measured) != len(recorded):
+            raise AssertionError(f"{where}: expected a list of {len(recorded)} like the manifest's, got {measured!r:.80}")
+        return [published(m, r, tolerance, f"{where}/{i}") for i, (m, r) in enumerate(zip(measured, recorded))]
+    if isinstance(recorded, bool) or not isinstance(recorded, numbers.Real):
+        if measured != recorded:
+            raise AssertionError(f"{where}: measured {measured!r}, published {recorded!r}")
+        return recorded
+    if isinstance(measured, bool) or not isinstance(measured, numbers.Real):
+        raise AssertionError(f"{where}: measured {measured!r}, published {recorded!r}")
+    if not abs(float(measured) - float(recorded)) <= tolerance:
+        raise AssertionError(f"{where}: measured {float(measured):.4f}, published {float(recorded):.4f} "
+                             f"(more than {tolerance} apart)")
+    return recorded
+
+
+CONVERGED_WINDOW = 0.2      # the last 20 % of a run's steps ...
+CONVERGED_IMPROVEMENT = 0.02  # ... improve its validation Chamfer by less than 2 %
+
+
+def training_curve(history: dict) -> dict:
+    """A run's curve as the manifest keeps it: per epoch the step count at its
+    end, the training loss, the validation Chamfer x100 and F-score at 0.02
+    (None for an epoch that was not validated)."""
+    per_epoch = history["steps"] / max(len(history["epochs"]), 1)
+    return {"steps": [round(epoch * per_epoch) for epoch in history["epochs"]], "train_loss": history["train_loss"],
+            "val_chamfer": history["val_chamfer"],
+            "val_fscore": history.get("val_fscore") or [None] * len(history["epochs"])}
+
+
+def improvement_at_end(curve: dict, window: float = CONVERGED_WINDOW) -> float:
+    """The relative improvement of the validation Chamfer over the last ``window`` of the steps.
+
+    (v_start - min of the window) / v_start, where v_start is the last
+    validation at or before (1 - window) x the run's steps and the window
+    holds the validations after it. 0 when nothing in the window is better.
+    """
+    scored = [(step, value) for step, value in zip(curve["steps"], curve["val_chamfer"]) if value is not None]
+    if len(scored) < 2:
+        raise ValueError("curve: expected at least two validated epochs to judge convergence")
+    start = (1.0 - window) * curve["steps"][-1]
+    before = [value for step, value in scored if step <= start]
+    after = [value for step, value in scored if step > start]
+    if not before or not after:
+        raise ValueError(f"curve: expected validations before and after step {start:.0f} (the last {window:.0%})")
+    return max(0.0, (before[-1] - min(after)) / before[-1])
+
+
+def converged(curve: dict, window: float = CONVERGED_WINDOW, improvement: float = CONVERGED_IMPROVEMENT) -> bool:
+    """Whether a run's validation Chamfer improved by less than ``improvement`` over its last ``window`` of steps."""
+    return improvement_at_end(curve, window) < improvement
+
+
 def run_summary(results: dict) -> dict:
     """What the manifest keeps of the run's results.json: Table 1 / 2, the
-    diversity experiment's summary, and the run's meta (sizes, seconds)."""
+    diversity experiment's summary, the run's meta (sizes, seconds, schedule)
+    and every stage's training curve (``training_curve``)."""
     diversity = results["diversity"]
     keep = ("variants", "back_front_spread_ratio", "back_front_spread_ratio_variant1", "sigma_by_azimuth", "coverage",
             "images", "samples")
     return {"table1": results["table1"], "table2": results["table2"], "variants": diversity["variants"],
-            "diversity": {key: diversity[key] for key in keep}, "meta": results["meta"]}
+            "diversity": {key: diversity[key] for key in keep}, "meta": results["meta"],
+            "curves": {name: training_curve(history) for name, history in results["training"].items()}}
 
 
 def _check_shared_autoencoder(state: dict, ae_path: Path, source: Path) -> None:

@@ -1,4 +1,8 @@
-"""python -m lmnet_lib.pretrained build --results RESULTS --data DATA
+"""python -m lmnet_lib.pretrained train --data DATA --results RESULTS [--resume]
+python -m lmnet_lib.pretrained build --results RESULTS --data DATA
+
+``train`` runs the converged reproduction (``lmnet_lib.reproduce`` with
+``--schedule converged``) and then does what ``build`` does.
 
 Writes the shipped models (float16) and manifest.json into lmnet_lib/pretrained/
 from a finished ``python -m lmnet_lib.reproduce --data DATA --out RESULTS`` run
@@ -20,7 +24,8 @@ from lmnet_lib.config import reproduction_settings
 from lmnet_lib.evaluation import evaluate_table1, load_splits
 from lmnet_lib.pretrained import (HERE, TOLERANCE, PretrainedError, build, check_items, heldout_numbers, load,
                                   score_items)
-from lmnet_lib.utils.cli import ArgumentParser, report
+from lmnet_lib.reproduce import reproduce
+from lmnet_lib.utils.cli import ArgumentParser, UsageError, check_output_folder, report
 
 
 def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None, pix3d_root: Path | None = None):
@@ -63,24 +68,52 @@ def largest_change(a: dict, b: dict) -> float:
     return max((change for change, _ in changes(a, b)), default=0.0)
 
 
+def _add_build_options(parser) -> None:
+    parser.add_argument("--results", required=True, help="the reproduction's --out folder (runs/ inside it)")
+    parser.add_argument("--data", required=True, help="the reproduction's --data folder")
+    parser.add_argument("--out", default=str(HERE), help="where to write (default: the package's pretrained/)")
+    parser.add_argument("--heldout", default=None,
+                        help="the held-out set the notebooks score the shipped models on (default: made in the "
+                             "course cache, as lmnet_lib.course.ensure_heldout does)")
+    parser.add_argument("--pix3d", default=None,
+                        help="the Pix3D folder notebook 05 scores the shipped models on (default: the quick "
+                             "mode's synthetic Pix3D in the course cache, as lmnet_lib.course.ensure_pix3d makes it)")
+    parser.add_argument("--dtype", choices=("float16", "float32"), default="float16",
+                        help="weight storage (float16 unless it moves a reported number by more than TOLERANCE)")
+
+
+def train_converged(data_root: Path, results_dir: Path, resume: bool, progress: bool = True) -> dict:
+    """Train every shipped stage with the converged schedule into ``results_dir`` (``reproduce``, seed 0).
+
+    Without ``resume`` a results folder that already holds a run is refused,
+    never overwritten; with it, finished stages are reused and an interrupted
+    one continues exactly from its last checkpoint.
+    """
+    runs = results_dir / "runs"
+    if not resume and runs.is_dir() and any(runs.glob("*/last.pt")):
+        raise UsageError(f"--results: {results_dir} already holds a run ({runs}); pass --resume to continue it "
+                         f"or choose another folder")
+    return reproduce(data_root, results_dir, schedule="converged", progress=progress, seed=0)
+
+
 def main(argv=None) -> int:
     parser = ArgumentParser(prog="python -m lmnet_lib.pretrained", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    train_parser = sub.add_parser("train", help="train every stage with the converged schedule (about 100 min on "
+                                                "2 cores), then build the shipped models from it")
+    _add_build_options(train_parser)
+    train_parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --results")
+    train_parser.add_argument("--no-progress", action="store_true")
     build_parser = sub.add_parser("build", help="write the shipped models from a finished reproduction (seed 0)")
-    build_parser.add_argument("--results", required=True, help="the reproduction's --out folder (runs/ inside it)")
-    build_parser.add_argument("--data", required=True, help="the reproduction's --data folder")
-    build_parser.add_argument("--out", default=str(HERE), help="where to write (default: the package's pretrained/)")
-    build_parser.add_argument("--heldout", default=None,
-                              help="the held-out set the notebooks score the shipped models on (default: made in the "
-                                   "course cache, as lmnet_lib.course.ensure_heldout does)")
-    build_parser.add_argument("--pix3d", default=None,
-                              help="the Pix3D folder notebook 05 scores the shipped models on (default: the quick "
-                                   "mode's synthetic Pix3D in the course cache, as lmnet_lib.course.ensure_pix3d makes it)")
-    build_parser.add_argument("--dtype", choices=("float16", "float32"), default="float16",
-                              help="weight storage (float16 unless it moves a reported number by more than TOLERANCE)")
+    _add_build_options(build_parser)
     args = parser.parse_args(argv)
     try:
         results_dir, data_root = Path(args.results), Path(args.data)
+        if args.command == "train":
+            if not (data_root.is_dir() and any(data_root.iterdir())):  # the dataset will be generated there
+                check_output_folder(data_root, "--data")
+            check_output_folder(results_dir, "--results")
+            train_converged(data_root, results_dir, args.resume, progress=not args.no_progress)
         results_file = results_dir / "results.json"
         if not results_file.is_file():
             raise PretrainedError(f"--results: {results_file} not found; run python -m lmnet_lib.reproduce first")
@@ -96,7 +129,7 @@ def main(argv=None) -> int:
         change, where = max(changes({"table1": results["table1"], "table2": results["table2"]}, manifest["shipped_results"]))
         if change > TOLERANCE:
             raise PretrainedError(f"{args.dtype} storage changed {where} by {change:.3f} > {TOLERANCE}; use --dtype float32")
-    except (ValueError, OSError) as error:
+    except (ValueError, OSError, FloatingPointError) as error:
         return report(error)
     print(f"wrote {len(manifest['files'])} models to {args.out} "
           f"({sum(f['size'] for f in manifest['files'].values()) / 2**20:.1f} MiB); largest change of a reported number {change:.4f} ({args.dtype})")
