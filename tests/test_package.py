@@ -20,7 +20,9 @@ SYNTHETIC_ALLOWED = {
     "00_introduction.ipynb": {"lmnet_lib.synthetic.shapes.CATEGORIES", "lmnet_lib.synthetic.shapes.make_shape",
                               "lmnet_lib.synthetic.render.Renderer"},        # one generated chair, rendered from four sides
     "01_point_sampling.ipynb": None,                                          # how the dataset is made
-    "02_autoencoder.ipynb": {"lmnet_lib.synthetic.shapes.make_shape"},        # a ground truth's own mesh, resampled
+    "02_autoencoder.ipynb": {"lmnet_lib.synthetic.shapes.make_shape",         # a ground truth's own mesh, resampled
+                             "lmnet_lib.synthetic.shapenet.ground_truth_parts",  # the part of each point (part recall)
+                             "lmnet_lib.synthetic.shapenet.read_attributes"},
     "04_diversity_loss.ipynb": None,                                          # the chairs' hidden attributes
     "05_pix3d_evaluation.ipynb": {"lmnet_lib.synthetic.pix3d.shape_seed",     # the synthetic Pix3D's model frame
                                   "lmnet_lib.synthetic.shapes.make_shape"},
@@ -109,9 +111,11 @@ def test_the_paper_modules_do_not_import_the_machinery():
 
 
 def test_nothing_imports_reproduce_but_its_command_line():
+    """reproduce is a command, not a library; only another command (``python -m lmnet_lib.pretrained train``, which
+    runs the converged reproduction and then builds the shipped models from it) may call it."""
     graph = import_graph()
     importers = sorted(name for name, targets in graph.items() if "lmnet_lib.reproduce" in targets)
-    assert importers == [], importers
+    assert importers in ([], ["lmnet_lib.pretrained.__main__"]), importers
 
 
 def notebook_imports(path: Path) -> set:

@@ -6,6 +6,8 @@ The ``course`` subpackage is the course's machinery, not the paper:
 - ``plotting``: the figures of the notebooks
 - ``exercises``: release student copies of the notebooks and grade submissions
 - ``checks``: the checks each exercise's cell runs on the student's code
+- ``stored_outputs``: run the notebooks and compare copies by nbval's rules
+  (does anything nbval checks depend on the machine?)
 
 Every notebook runs top to bottom on its own. It asks for what it needs
 (``ensure_dataset``, ``ensure_stage``...) and gets it from the cache folder
@@ -48,13 +50,19 @@ MODES = ("quick", "full")
 # (6 steps an epoch). These counts keep all training of the course to a few
 # minutes on 2 cores. They are far too short for the paper's effects to show
 # reliably: full mode (``LMNET_COURSE_MODE=full``) is for that.
+#
+# Quick mode trains in float32 on every CPU (``precision="float32"``): bfloat16
+# autocast, where a CPU has it natively, is faster but takes another arithmetic
+# path than a CPU without it, and the quick runs are what students and CI see.
+# (Any CPU still moves the last digits of a training run: the notebooks compare
+# what is exact and assert the trained numbers with a margin.)
 QUICK_CHANGES = {
     "ae": {"epochs": 80, "batch_size": 16},
-    "baseline": {"epochs": 2},
-    "lm-chamfer": {"epochs": 2},
-    "lm-l2": {"epochs": 2},
-    "lm-l1": {"epochs": 2},
-    "plm": {"epochs": 12},
+    "baseline": {"epochs": 2, "precision": "float32"},
+    "lm-chamfer": {"epochs": 2, "precision": "float32"},
+    "lm-l2": {"epochs": 2, "precision": "float32"},
+    "lm-l1": {"epochs": 2, "precision": "float32"},
+    "plm": {"epochs": 12, "precision": "float32"},
 }
 
 
