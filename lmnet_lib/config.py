@@ -380,8 +380,9 @@ def converged_train_config(stage: str) -> TrainConfig:
     run's steps (``lmnet_lib.pretrained.converged``), checked on the curves
     the manifest records.
 
-    - ae: 300 epochs of 17 batches (5100 steps, 15x the course schedule's
-      340), cosine. Every other stage decodes through it.
+    - ae: 400 epochs of 17 batches (6800 steps, 20x the course schedule's
+      340), cosine, validated every 10 epochs, the last epoch kept (the rate
+      anneals to zero). Every other stage decodes through it.
     - baseline and the three latent-matching stages: 6 epochs of 420
       batches (2520 steps, 3x), cosine.
     - plm (both variants): 45 epochs of 60 batches on chairs (2700 steps, 1.5x),
@@ -390,7 +391,7 @@ def converged_train_config(stage: str) -> TrainConfig:
     """
     config = course_train_config(stage)
     if stage == "ae":
-        return config.replace(epochs=300)
+        return config.replace(epochs=400, val_every=10, select_checkpoint="last")
     if stage == "plm":
         return config.replace(epochs=45)
     return config.replace(epochs=6)
