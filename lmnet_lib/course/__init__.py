@@ -8,6 +8,8 @@ The ``course`` subpackage is the course's machinery, not the paper:
 - ``checks``: the checks each exercise's cell runs on the student's code
 - ``stored_outputs``: run the notebooks and compare copies by nbval's rules
   (does anything nbval checks depend on the machine?)
+- ``site``: build the course website (Jupyter Book 1, offline, the student
+  version of the notebooks with their stored outputs)
 
 Every notebook runs top to bottom on its own. It asks for what it needs
 (``ensure_dataset``, ``ensure_stage``...) and gets it from the cache folder
