@@ -10,6 +10,7 @@ The ``course`` subpackage is the course's machinery, not the paper:
   (does anything nbval checks depend on the machine?)
 - ``site``: build the course website (Jupyter Book 1, offline, the student
   version of the notebooks with their stored outputs)
+- ``colab``: the notebooks' first cell, which installs the course in Colab only
 
 Every notebook runs top to bottom on its own. It asks for what it needs
 (``ensure_dataset``, ``ensure_stage``...) and gets it from the cache folder
