@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from lmnet_lib.config import ModelConfig, course_train_config
-from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
+from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset, load_points
 from lmnet_lib.losses import azimuth_difference, target_sigma
 from lmnet_lib.metrics import evaluate, f_score, part_recall, table_chamfer
 from lmnet_lib.paper import PAPER_VARIANTS, RELEASED
@@ -39,6 +39,7 @@ from lmnet_lib.utils.validation import check_points
 from lmnet_lib.synthetic.shapenet import alternative_clouds, hidden_attribute, read_attributes
 
 # The rows of Table 1 and the stage that makes each.
+EVAL_POINTS = 1024  # the tables' ground truth: the 1024-point FPS file (the released metrics.py)
 TABLE1_STAGES = {"AE": "ae", "Baseline": "baseline", "LM-Chamfer": "lm-chamfer", "LM-L2": "lm-l2", "LM-L1": "lm-l1"}
 FRONT_BACK_HALF_WIDTH = math.radians(30.0)  # "back": within 30 deg of phi_o, "front": within 30 deg of the opposite view
 
@@ -526,6 +527,23 @@ def table1_indices(val, settings: dict) -> list:
     return indices[:settings["eval_max_items"]]
 
 
+def table_ground_truth(dataset, indices, gt: torch.Tensor) -> torch.Tensor:
+    """The ground truth the tables score ``dataset[indices]`` against: (P, 1024, 3).
+
+    The released evaluation compares with the stored 1024-point FPS cloud of
+    each model (``pointcloud_1024.npy``), whatever size the network was
+    trained on. gt: the items' training clouds (P, N, 3), as
+    ``predict_split`` returns them; kept when N is already 1024 (the course
+    size), else each item's 1024-point file is read beside its N-point one
+    (at the paper's 2048 points, ``metrics.evaluate`` would otherwise keep a
+    random half of the 2048-point cloud).
+    """
+    if gt.shape[1] == EVAL_POINTS:
+        return gt
+    paths = [Path(dataset.models[dataset.items[i][0]]["points"]).with_name(f"pointcloud_{EVAL_POINTS}.npy") for i in indices]
+    return torch.stack([torch.from_numpy(load_points(path, EVAL_POINTS)) for path in paths])
+
+
 def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int = 2) -> dict:
     """Table 1, Table 2 and the per-category table of the five Table 1 models.
 
@@ -540,6 +558,7 @@ def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int
     lm_l1_chairs = None
     for name, stage in TABLE1_STAGES.items():
         out = predict_split(load_stage(stage), val, indices)
+        out = out._replace(gt=table_ground_truth(val, indices, out.gt))
         table1[name] = table1_row(out.pred, out.gt, categories=out.category, seed=seed, workers=workers)
         per_category[name] = table1[name].pop("per_category")
         if stage in ("lm-chamfer", "lm-l2", "lm-l1"):
@@ -581,9 +600,10 @@ def evaluate_diversity(load_stage, val, data_root, settings: dict, seed: int = 0
     eval_chairs = [i for i, index in enumerate(chair_indices) if index in chosen] or list(range(len(chair_indices)))
     eval_chairs = eval_chairs[:settings["eval_max_items"]]
     variants, variants_mu = {}, {}
+    eval_gt = table_ground_truth(chairs, [chair_indices[i] for i in eval_chairs], variant2.gt[eval_chairs])
     for name, out in (("Variant I", variant1), ("Variant II", variant2)):
-        variants[name] = table1_row(out.pred_sampled[eval_chairs], out.gt[eval_chairs], seed=seed, workers=workers)
-        variants_mu[name] = table1_row(out.pred[eval_chairs], out.gt[eval_chairs], seed=seed, workers=workers)
+        variants[name] = table1_row(out.pred_sampled[eval_chairs], eval_gt, seed=seed, workers=workers)
+        variants_mu[name] = table1_row(out.pred[eval_chairs], eval_gt, seed=seed, workers=workers)
     coverage = hidden_attribute_coverage(data_root, chairs, chair_indices,
                                          {"Variant II": variant2.samples, "Variant I": variant1.samples}, azimuth, phi_o)
     diversity = {

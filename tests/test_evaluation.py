@@ -182,3 +182,37 @@ def test_part_recall_table_per_category_and_the_legs():
     assert table["chair"]["seat"] == 1.0 and table["chair"]["leg"] < 0.2
     assert table["table"] == {"leg": 1.0, "top": 1.0} and table["airplane"] == {"body": 1.0}
     assert table["legs"] == pytest.approx((table["chair"]["leg"] + 1.0) / 2)  # chairs and tables, not airplanes
+
+
+def test_at_the_papers_size_the_tables_score_against_the_1024_point_fps_file(tiny_dataset):
+    """A 2048-point network is scored against pointcloud_1024.npy (the released metrics.py), not a random half
+    of the 2048-point cloud it was trained on."""
+    import dataclasses
+
+    from lmnet_lib.config import reproduction_settings, tiny_config
+    from lmnet_lib.data import ShapeNetDataset, load_points, point_cloud_path
+    from lmnet_lib.evaluation import TABLE1_STAGES, evaluate_table1, predict_split, table_ground_truth
+    from lmnet_lib.train import StageModel
+
+    config = dataclasses.replace(tiny_config(), n_points=2048)
+    val = ShapeNetDataset(tiny_dataset, "val", image_size=config.image_size, n_points=2048)
+    torch.manual_seed(0)
+    models = {stage: StageModel(stage, config).eval() for stage in TABLE1_STAGES.values()}
+    settings = reproduction_settings(quick=True)
+    table = evaluate_table1(models.__getitem__, val, settings, seed=0, workers=1)
+
+    indices = table["indices"]
+    out = predict_split(models["ae"], val, indices)
+    assert out.gt.shape[1] == 2048
+    fps = table_ground_truth(val, indices, out.gt)
+    for row, index in enumerate(indices):
+        record = val.models[val.items[index][0]]
+        expected = load_points(point_cloud_path(tiny_dataset, record["synset"], record["model_id"], 1024), 1024)
+        assert torch.equal(fps[row], torch.from_numpy(expected))
+    by_hand = table1_row(out.pred, fps, categories=out.category, seed=0, workers=1)
+    assert table["table1"]["AE"]["chamfer"] == pytest.approx(by_hand["chamfer"], rel=1e-6)
+    assert table["table1"]["AE"]["emd"] == pytest.approx(by_hand["emd"], rel=1e-6)
+    half = table1_row(out.pred, out.gt, categories=out.category, seed=0, workers=1)  # what it scored before
+    assert half["chamfer"] != pytest.approx(by_hand["chamfer"], rel=1e-6)
+    # at the course size (1024 points) the training cloud is that file already: nothing is read
+    assert table_ground_truth(val, indices, fps) is fps
