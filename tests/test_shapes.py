@@ -215,3 +215,26 @@ def test_hidden_attributes_give_the_same_back_view_pixels(renderer, case):
             front = _changed_pixels(renderer.render(m0, 0, elevation, ratio), renderer.render(m1, 0, elevation, ratio))
             assert back <= 0.002, f"seed {seed}, elevation {elevation}, ratio {ratio}: {back:.2%} of back-view pixels differ"
             assert front >= 0.005, f"seed {seed}, elevation {elevation}, ratio {ratio}: only {front:.2%} of front-view pixels differ"
+
+
+@pytest.mark.parametrize("case", HIDDEN_PAIRS, ids=lambda c: f"{c[0]}-{c[1]}-{c[3]}-{'-'.join(c[4].values()) or 'any'}")
+def test_near_the_back_the_hidden_attribute_starts_to_show(renderer, case):
+    """"Back" in the diversity loss is a Gaussian of width delta = 20 degrees around 180, not 180 alone.
+    Within 10 degrees of the back the two shapes still give nearly the same pixels (at most 0.4 % differ);
+    20 degrees off, the hidden part starts to show at the sides (measured: up to 3 % of the pixels for
+    armrest panels, under 1 % for bases), yet less than from the front at any camera of the range."""
+    category, attribute, a, b, hiding = case
+    for seed in (0, 1):
+        attributes = dict(shapes.sample_attributes(category, seed), **hiding)
+        m0 = shapes.build_mesh(category, dict(attributes, **{attribute: a}))
+        m1 = shapes.build_mesh(category, dict(attributes, **{attribute: b}))
+
+        def changed(azimuth, elevation, ratio):
+            return _changed_pixels(renderer.render(m0, azimuth, elevation, ratio), renderer.render(m1, azimuth, elevation, ratio))
+
+        front = min(changed(0, elevation, ratio) for elevation, ratio in ALL_CAMERAS)
+        for elevation, ratio in ALL_CAMERAS:
+            for azimuth in (170, 190):
+                assert changed(azimuth, elevation, ratio) <= 0.004, (seed, azimuth, elevation, ratio)
+            for azimuth in (160, 200):
+                assert changed(azimuth, elevation, ratio) < min(front, 0.04), (seed, azimuth, elevation, ratio, front)
