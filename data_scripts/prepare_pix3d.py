@@ -60,8 +60,6 @@ def obtain(source: str, out: Path, sha256, progress: bool) -> Path:
     return path
 
 
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:

@@ -77,8 +77,6 @@ def obtain(source: str, out: Path, sha256: str | None, progress: bool) -> Path:
     return path
 
 
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:

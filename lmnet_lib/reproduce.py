@@ -10,8 +10,10 @@
    ``course_train_config``) into
    ``RESULTS/runs/``: ae, baseline, lm-chamfer, lm-l2, lm-l1, plm (chairs) and
    plm with lambda 0 (Variant I). A re-run resumes / reuses finished stages.
-   Each stage keeps the checkpoint with the best validation Chamfer, measured
-   on a subset spread over every category and model of the val split.
+   Each stage keeps the checkpoint its ``select_checkpoint`` names (as
+   ``best.pt``): the best validation Chamfer, measured on a subset spread over
+   every category and model of the val split, or, for the two plm runs, the
+   last epoch (sigma keeps sharpening after the Chamfer of z = mu is flat).
 3. Evaluates on the val split with ``lmnet_lib.evaluation`` by the paper's
    protocol (``lmnet_lib.metrics.evaluate``: box normalisation, 1024 points, ICP,
    Chamfer and exact EMD, x100) and writes, next to the paper's numbers:
@@ -69,8 +71,6 @@ from lmnet_lib.utils.fileio import write_text_atomic
 STAGE_ORDER = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm", "plm-lambda0")
 
 
-
-
 def _train_config(stage: str, settings: dict, lambda_div=None, seed: int = 0):
     config = schedule_train_config(stage, settings["schedule"]).replace(batch_size=settings["batch_size"], val_max_items=settings["val_max_items"],
                                                 steps_per_epoch=settings["steps_per_epoch"], seed=RELEASED["seed"] + seed)
@@ -99,55 +99,6 @@ def _dataset_preset(data_root: Path, default: str) -> str:
         return str(json.loads(manifest.read_text(encoding="utf-8")).get("preset", default))
     except ValueError:
         return default
-
-
-# ---------------------------------------------------------------- predictions on val
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-# ---------------------------------------------------------------- hidden-attribute coverage
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-# ---------------------------------------------------------------- findings
-
-
-
-
 
 
 # ---------------------------------------------------------------- markdown and figures
@@ -349,22 +300,6 @@ def write_figures(results: dict, diversity_data: dict, out_dir: Path) -> list:
         plt.close(fig)
         names.append("reconstructions.png")
     return names
-
-
-# ---------------------------------------------------------------- ICP direction
-
-
-
-
-# ---------------------------------------------------------------- the run
-
-
-
-
-
-
-
-
 
 
 def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed: int, device: str,

@@ -352,22 +352,6 @@ def prepare_submission(submitted, instructor: InstructorNotebook) -> tuple:
     return notebook, restored_ids, notes
 
 
-def restore_checks(submitted, instructor, where: str = "submission") -> nbformat.NotebookNode:
-    """``prepare_submission`` for two notebooks; returns the prepared notebook only."""
-    entry = InstructorNotebook(where, Path(where))
-    before = []
-    for cell in instructor.cells:
-        grade_id = nbgrader_meta(cell).get("grade_id")
-        if is_check_cell(cell):
-            restored = copy.deepcopy(cell)
-            restored.outputs, restored.execution_count = [], None
-            entry.checks.append(CheckCell(grade_id, restored, float(nbgrader_meta(cell).get("points", 0)),
-                                          list(reversed(before))))
-        if grade_id:
-            before.append(grade_id)
-    return prepare_submission(submitted, entry)[0]
-
-
 @dataclass
 class RunOutcome:
     replies: dict          # id(cell) -> execute_reply content

@@ -1,5 +1,7 @@
-"""The course's published models: the best checkpoint of every stage of one
-course-scale reproduction (seed 0), shipped with the package.
+"""The course's published models: the selected checkpoint (``best.pt``) of every
+stage of one course-scale reproduction (seed 0), shipped with the package: the
+best validation Chamfer for most stages, the last epoch for the two plm runs
+(and the converged schedule's autoencoder), as their ``select_checkpoint`` says.
 
     python -m lmnet_lib.pretrained train --data DATA --results RESULTS [--resume]
 
@@ -33,7 +35,6 @@ the command above.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import numbers
 import subprocess
@@ -421,8 +422,3 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
         manifest["shipped_results"] = measure(out_dir)
     write_text_atomic(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return manifest
-
-
-def manifest_digest(folder=HERE) -> str:
-    """sha256 of manifest.json (what a notebook can print to say which models it uses)."""
-    return hashlib.sha256((Path(folder) / MANIFEST).read_bytes()).hexdigest()
