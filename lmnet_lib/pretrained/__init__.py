@@ -6,7 +6,7 @@ best validation Chamfer for most stages, the last epoch for the two plm runs
     python -m lmnet_lib.pretrained train --data DATA --results RESULTS [--resume]
 
 trains every stage with the converged schedule (``config.converged_train_config``,
-about 100 minutes on 2 cores; ``--resume`` continues an interrupted run
+hours on 2 cores, the autoencoder alone over an hour on one thread; ``--resume`` continues an interrupted run
 exactly) and then builds the files as ``build`` does:
 
     python -m lmnet_lib.pretrained build --results RESULTS --data DATA

@@ -99,8 +99,8 @@ def train_converged(data_root: Path, results_dir: Path, resume: bool, progress: 
 def main(argv=None) -> int:
     parser = ArgumentParser(prog="python -m lmnet_lib.pretrained", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    train_parser = sub.add_parser("train", help="train every stage with the converged schedule (about 100 min on "
-                                                "2 cores), then build the shipped models from it")
+    train_parser = sub.add_parser("train", help="train every stage with the converged schedule (hours on 2 "
+                                                "cores), then build the shipped models from it")
     _add_build_options(train_parser)
     train_parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --results")
     train_parser.add_argument("--no-progress", action="store_true")
