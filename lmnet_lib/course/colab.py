@@ -54,9 +54,7 @@ def with_colab_cell(notebook) -> nbformat.NotebookNode:
         notebook.cells[index].source = CELL
         return notebook
     first_code = next((i for i, cell in enumerate(notebook.cells) if cell.cell_type == "code"), len(notebook.cells))
-    cell = nbformat.v4.new_code_cell(CELL)
-    cell.pop("id", None)
-    notebook.cells.insert(first_code, cell)
+    notebook.cells.insert(first_code, nbformat.v4.new_code_cell(CELL))
     return notebook
 
 
