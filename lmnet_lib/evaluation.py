@@ -555,10 +555,11 @@ def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int
     """
     indices = table1_indices(val, settings)
     table1, table2, per_category, examples = {}, {}, {}, {"pred": {}}
-    lm_l1_chairs = None
+    lm_l1_chairs, gt = None, None
     for name, stage in TABLE1_STAGES.items():
         out = predict_split(load_stage(stage), val, indices)
-        out = out._replace(gt=table_ground_truth(val, indices, out.gt))
+        gt = table_ground_truth(val, indices, out.gt) if gt is None else gt  # the same items for every stage: read once
+        out = out._replace(gt=gt)
         table1[name] = table1_row(out.pred, out.gt, categories=out.category, seed=seed, workers=workers)
         per_category[name] = table1[name].pop("per_category")
         if stage in ("lm-chamfer", "lm-l2", "lm-l1"):
