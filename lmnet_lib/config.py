@@ -384,8 +384,9 @@ def converged_train_config(stage: str) -> TrainConfig:
     - ae: 400 epochs of 17 batches (6800 steps, 20x the course schedule's
       340), cosine, validated every 10 epochs, the last epoch kept (the rate
       anneals to zero). Every other stage decodes through it.
-    - baseline and the three latent-matching stages: 6 epochs of 420
-      batches (2520 steps, 3x), cosine.
+    - baseline and the three latent-matching stages: 12 epochs of 420
+      batches (5040 steps, 6x), cosine (at 6 epochs the baseline's
+      validation Chamfer still fell 4.9 % over the last 20 % of its steps).
     - plm (both variants): 45 epochs of 60 batches on chairs (2700 steps, 1.5x),
       constant rate, the last epoch kept, validated every 5 (as in the course
       schedule: sigma keeps sharpening after the Chamfer of z = mu is flat).
@@ -395,7 +396,7 @@ def converged_train_config(stage: str) -> TrainConfig:
         return config.replace(epochs=400, val_every=10, select_checkpoint="last")
     if stage == "plm":
         return config.replace(epochs=45)
-    return config.replace(epochs=6)
+    return config.replace(epochs=12)
 
 
 SCHEDULES = {"course": course_train_config, "converged": converged_train_config}
