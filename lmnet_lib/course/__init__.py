@@ -32,6 +32,7 @@ shapes them, so changing a setting never reuses a stale checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -44,6 +45,11 @@ from lmnet_lib.synthetic.shapenet import make_dataset
 from lmnet_lib.train import NEEDS_AE, run_name
 from lmnet_lib.trainer import load_model, train_stage
 from lmnet_lib.utils.paths import cache_dir
+
+try:
+    import fcntl
+except ImportError:  # Windows: no POSIX locks; one notebook at a time there
+    fcntl = None
 
 MODES = ("quick", "full")
 
@@ -103,6 +109,28 @@ def course_settings(mode: str = "quick", cache=None) -> CourseSettings:
     )
 
 
+@contextlib.contextmanager
+def cache_lock(folder: Path):
+    """Hold an exclusive lock on ``folder`` (a cache entry) while it is made.
+
+    Two notebooks run at once (two kernels, or the two workers of
+    ``pytest -n 2``) may ask for the same dataset or run: the second waits
+    here until the first has made it, then finds it complete. The lock is a
+    file beside the folder (``<folder>.lock``), released when the process ends.
+    On Windows (no ``fcntl``) nothing is locked.
+    """
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    if fcntl is None:
+        yield
+        return
+    with open(folder.parent / f"{folder.name}.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def dataset_dir(settings: CourseSettings) -> Path:
     return settings.cache / "data" / f"shapenet-{settings.preset}-seed{settings.seed}"
 
@@ -113,7 +141,8 @@ def ensure_dataset(settings: CourseSettings) -> Path:
     Generation resumes where it stopped and skips complete models, so calling
     this again is cheap.
     """
-    return make_dataset(dataset_dir(settings), preset=settings.preset, seed=settings.seed, progress=False)
+    with cache_lock(dataset_dir(settings)):
+        return make_dataset(dataset_dir(settings), preset=settings.preset, seed=settings.seed, progress=False)
 
 
 # The shipped models (``lmnet_lib.pretrained``) were trained on the small set of
@@ -139,7 +168,8 @@ def ensure_heldout(settings: CourseSettings) -> Path:
     The tiny preset (10 models per category, 24 views each) with dataset seed
     ``HELDOUT_SEED`` and every model in the val split; the same in both modes.
     """
-    return make_dataset(heldout_dir(settings), progress=False, **HELDOUT_GENERATION)
+    with cache_lock(heldout_dir(settings)):
+        return make_dataset(heldout_dir(settings), progress=False, **HELDOUT_GENERATION)
 
 
 def _digest(data) -> str:
@@ -172,9 +202,12 @@ def ensure_stage(stage: str, settings: CourseSettings, **changes) -> dict:
     data = ensure_dataset(settings)
     if stage in NEEDS_AE:
         ensure_stage("ae", settings)
-    # A run interrupted earlier (a kernel restart) resumes exactly where it stopped.
-    resume = (out / run_name(stage, train_config) / "last.pt").is_file()
-    return train_stage(stage, data, out, settings.model, train_config, progress=False, resume=resume)
+    with cache_lock(out / run_name(stage, train_config)):
+        if history_path.is_file():  # made by another process while this one waited
+            return json.loads(history_path.read_text())
+        # A run interrupted earlier (a kernel restart) resumes exactly where it stopped.
+        resume = (out / run_name(stage, train_config) / "last.pt").is_file()
+        return train_stage(stage, data, out, settings.model, train_config, progress=False, resume=resume)
 
 
 def load_stage_model(stage: str, settings: CourseSettings, **changes):
@@ -203,4 +236,5 @@ def ensure_pix3d(settings: CourseSettings) -> Path:
     """
     per_category = {"quick": 8, "full": 24}[settings.mode]
     out = settings.cache / "data" / f"pix3d-synthetic-{settings.mode}"
-    return make_synthetic_pix3d(out, per_category=per_category, seed=settings.seed, progress=False)
+    with cache_lock(out):
+        return make_synthetic_pix3d(out, per_category=per_category, seed=settings.seed, progress=False)

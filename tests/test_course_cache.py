@@ -1,0 +1,49 @@
+"""The course cache is safe for two notebooks at once (two kernels, or ``pytest -n 2``)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from lmnet_lib import course
+
+pytestmark = pytest.mark.skipif(course.fcntl is None, reason="no POSIX file locks on this system")
+
+
+def test_a_second_process_waits_until_the_first_has_made_the_cache_entry(tmp_path):
+    entry = tmp_path / "runs" / "ae"
+    child = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import time
+        from pathlib import Path
+        from lmnet_lib.course import cache_lock
+        entry = Path({str(entry)!r})
+        with cache_lock(entry):
+            (entry.parent / "started").write_text("")
+            time.sleep(1.0)
+            (entry.parent / "done").write_text("")
+    """)])
+    try:
+        deadline = time.monotonic() + 60
+        while not (entry.parent / "started").exists():
+            assert child.poll() is None, "the child process ended before it took the lock"
+            assert time.monotonic() < deadline, "the child process never took the lock"
+            time.sleep(0.02)
+        with course.cache_lock(entry):
+            assert (entry.parent / "done").exists(), "the lock was granted while the other process still held it"
+    finally:
+        assert child.wait(timeout=60) == 0
+    assert (tmp_path / "runs" / "ae.lock").is_file()
+    assert not entry.exists(), "the lock is a file beside the entry, not the entry itself"
+
+
+def test_the_lock_is_released_when_the_body_raises(tmp_path):
+    entry = tmp_path / "data" / "set"
+    with pytest.raises(RuntimeError):
+        with course.cache_lock(entry):
+            raise RuntimeError("generation failed")
+    with course.cache_lock(entry):  # would block forever if the first lock were still held
+        pass
