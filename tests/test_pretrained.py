@@ -1,5 +1,6 @@
 """The course's published models: build from a run, hash-checked loading, clear errors."""
 
+import copy
 import json
 import shutil
 
@@ -8,7 +9,8 @@ import pytest
 import torch
 
 from lmnet_lib import pretrained
-from lmnet_lib.config import course_config
+from lmnet_lib.config import ModelConfig, course_config
+from lmnet_lib.evaluation import TABLE1_STAGES
 from lmnet_lib.pretrained import PretrainedError
 from lmnet_lib.pretrained.__main__ import largest_change, main, measure_on
 from lmnet_lib.trainer import load_model
@@ -61,13 +63,36 @@ def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_datase
     again = measure_on(tiny_dataset, quick=True, heldout_root=tiny_dataset, pix3d_root=synthetic_pix3d)(built)
     assert largest_change(manifest["shipped_results"], again) <= 1e-6
     heldout = manifest["shipped_results"]["heldout"]
-    assert set(heldout) == {"table1", "table2", "per_category", "part_recall", "diversity", "pix3d"}
+    assert set(heldout) == {"table1", "table2", "per_category", "part_recall", "diversity", "pix3d", "per_item"}
     assert set(heldout["pix3d"]) == {"Baseline", "LM-L1"} and heldout["pix3d"]["LM-L1"]["chair"]["n"] >= 1
     # our columns and the part recall of every Table 1 model (the tiny set stands in for the held-out set here)
     assert {"f_0.01", "f_0.02", "low_recall_0.02"} <= set(heldout["table1"]["AE"])
     assert set(heldout["part_recall"]) == {"AE", "Baseline", "LM-Chamfer", "LM-L2", "LM-L1"}
     chairs = heldout["part_recall"]["AE"]["chair"]
     assert {"seat", "leg"} <= set(chairs) and all(0.0 <= value <= 1.0 for value in chairs.values())
+
+
+def test_check_heldout_rescores_a_few_images_against_the_published_per_item_scores(built, tiny_dataset):
+    manifest = json.loads((built / "manifest.json").read_text())
+    heldout_numbers = manifest["shipped_results"]["heldout"]
+    per_item = heldout_numbers["per_item"]
+    # the per-item scores are the ones Table 1 averages per category (the tiny set stands in for the held-out set)
+    for name, stage in TABLE1_STAGES.items():
+        for category, row in heldout_numbers["per_category"][name].items():
+            for metric in ("chamfer", "emd"):
+                values = [v for v, c in zip(per_item["scores"][stage][metric], per_item["categories"]) if c == category]
+                assert np.mean(values) == pytest.approx(row[metric], abs=1e-9), (name, category, metric)
+    heldout = pretrained.heldout_split(tiny_dataset, ModelConfig.from_dict(manifest["model_config"]))
+
+    def load_stage(stage):
+        return pretrained.load(stage, folder=built)
+
+    checked = pretrained.check_heldout(heldout, per_item, load_stage)
+    assert checked and set(checked) <= set(per_item["indices"])
+    tampered = copy.deepcopy(per_item)
+    tampered["scores"]["lm-l1"]["emd"][per_item["indices"].index(checked[-1])] += 0.5
+    with pytest.raises(AssertionError, match="manifest/per_item/lm-l1/emd"):
+        pretrained.check_heldout(heldout, tampered, load_stage)
 
 
 def test_missing_corrupt_and_foreign_files_are_named(built, tmp_path):
@@ -220,6 +245,28 @@ def test_converged_is_the_two_percent_rule_over_the_last_fifth_of_the_steps():
     assert pretrained.improvement_at_end(sparse) == 0.0
     with pytest.raises(ValueError, match="at least two"):
         pretrained.improvement_at_end({"steps": [1, 2], "val_chamfer": [None, 3.0]})
+
+
+def test_the_manifest_says_which_shipped_runs_meet_the_two_percent_rule_on_their_own_curves():
+    # Recomputed from the curves the manifest records, whichever way each falls: the README and notebook 02 print
+    # manifest["results"]["convergence"], so it must be what the rule gives on those curves.
+    manifest = pretrained.read_manifest()
+    results = manifest["results"]
+    assert results["meta"]["schedule"] == "converged"
+    assert set(results["curves"]) == set(results["convergence"]) == set(pretrained.STAGES)
+    for stage, curve in results["curves"].items():
+        assert len(curve["steps"]) == manifest["train_configs"][stage]["epochs"], f"{stage}: not one point per epoch"
+        expected = pretrained.convergence(curve)
+        assert expected["converged"] is not None, f"{stage}: its curve is too short to judge"
+        assert results["convergence"][stage]["converged"] == expected["converged"], stage
+        assert results["convergence"][stage]["improvement_at_end"] == pytest.approx(expected["improvement_at_end"]), stage
+
+
+def test_convergence_is_none_for_a_run_too_short_to_judge():
+    assert pretrained.convergence({"steps": [6], "val_chamfer": [8.0]}) == {"improvement_at_end": None,
+                                                                         "converged": None}
+    judged = pretrained.convergence({"steps": [10, 20, 30, 40, 50], "val_chamfer": [9.0, 8.0, 7.0, 6.0, 5.9]})
+    assert judged == {"improvement_at_end": pytest.approx(0.1 / 6.0), "converged": True}
 
 
 def test_training_curve_gives_the_steps_of_every_epoch():

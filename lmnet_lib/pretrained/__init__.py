@@ -49,7 +49,7 @@ from lmnet_lib import pix3d, pix3d_records
 from lmnet_lib.config import ModelConfig, reproduction_settings
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
 from lmnet_lib.evaluation import (TABLE1_STAGES, evaluate_diversity, evaluate_table1, part_recall_table, per_category_subset,
-                                  predict, predict_split)
+                                  predict, predict_split, table_ground_truth)
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.synthetic.shapenet import PRESETS, dataset_splits, ground_truth_parts, read_attributes, resolve_settings
 from lmnet_lib.train import NEEDS_AE, StageModel
@@ -162,11 +162,13 @@ def check_items(val, per_category: int = CHECK_MODELS_PER_CATEGORY) -> list:
 
 
 def score_items(load_stage, val, indices: list, seed: int = 0) -> dict:
-    """{stage: {"chamfer": [...], "emd": [...]}} per item of ``indices`` (x100, the paper's protocol)."""
-    scores = {}
+    """{stage: {"chamfer": [...], "emd": [...]}} per item of ``indices`` (x100, the paper's protocol,
+    against the ground truth Table 1 uses: ``evaluation.table_ground_truth``)."""
+    scores, gt = {}, None
     for stage in TABLE1_STAGES.values():
         out = predict_split(load_stage(stage), val, indices)
-        result = evaluate(out.pred, out.gt, n_points=1024, align=True, seed=seed, workers=2)
+        gt = table_ground_truth(val, indices, out.gt) if gt is None else gt
+        result = evaluate(out.pred, gt, n_points=1024, align=True, seed=seed, workers=2)
         scores[stage] = {"chamfer": result["chamfer"].tolist(), "emd": result["emd"].tolist()}
     return scores
 
@@ -203,6 +205,27 @@ def heldout_table1(heldout, load_stage=None, workers: int = 2, quick: bool = Fal
     """
     table = evaluate_table1(load_stage or load, heldout, reproduction_settings(quick), seed=0, workers=workers)
     return {key: table[key] for key in ("table1", "table2", "per_category", "indices")}
+
+
+PUBLISHED_TOLERANCE = 0.01  # how far a number measured again may be from the published one (x100 metrics)
+
+
+def check_heldout(heldout, per_item: dict, load_stage=None, tolerance: float = PUBLISHED_TOLERANCE) -> list:
+    """Re-score a few of the held-out Table 1 images and compare them with the published per-item scores.
+
+    heldout: ``heldout_split(...)``. per_item: manifest["shipped_results"]["heldout"]["per_item"]
+    ({"indices": Table 1's items, "categories", "scores": {stage: {"chamfer": [...], "emd": [...]}}}).
+    The images re-scored are ``check_items(heldout)`` (two shapes per category), all five Table 1
+    models on each. Returns their indices; raises AssertionError (``published``) naming the first
+    score more than ``tolerance`` away from the published one. The whole table takes minutes on
+    2 cores (``heldout_table1``); this check takes seconds.
+    """
+    indices = check_items(heldout)
+    positions = [per_item["indices"].index(index) for index in indices]
+    recorded = {stage: {metric: [values[p] for p in positions] for metric, values in scores.items()}
+                for stage, scores in per_item["scores"].items()}
+    published(score_items(load_stage or load, heldout, indices), recorded, tolerance, where="manifest/per_item")
+    return indices
 
 
 def heldout_part_recall(heldout, heldout_root, indices, load_stage=None) -> dict:
@@ -254,18 +277,20 @@ def pix3d_table(pix3d_root, gt_cache, load_stage=None, workers: int = 2) -> dict
 def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int = 2, quick: bool = False,
                     pix3d_root=None) -> dict:
     """What manifest["shipped_results"]["heldout"] holds: the held-out Table 1 / 2, per category and
-    diversity of these models, and with ``pix3d_root`` their Table 4 rows ("pix3d": category means)."""
+    diversity of these models, the per-item scores of Table 1's images ("per_item": {"indices",
+    "categories", "scores"}; ``check_heldout`` re-measures a few of them), and with ``pix3d_root`` their Table 4
+    rows ("pix3d": category means)."""
     heldout = heldout_split(heldout_root, config)
     table = heldout_table1(heldout, load_stage, workers, quick)
+    table["per_item"] = {"indices": table["indices"],
+                         "categories": [heldout.models[heldout.items[i][0]]["category"] for i in table["indices"]],
+                         "scores": score_items(load_stage or load, heldout, table["indices"])}
     table["part_recall"] = heldout_part_recall(heldout, heldout_root, table.pop("indices"), load_stage)
     table["diversity"] = heldout_diversity(heldout, heldout_root, load_stage, workers, quick)[0]
     if pix3d_root is not None:
         with tempfile.TemporaryDirectory() as gt_cache:
             table["pix3d"] = pix3d_table(pix3d_root, gt_cache, load_stage, workers)["models"]
     return table
-
-
-PUBLISHED_TOLERANCE = 0.01  # how far a number measured again may be from the published one (x100 metrics)
 
 
 def published(measured, recorded, tolerance: float = PUBLISHED_TOLERANCE, where: str = "manifest"):
@@ -357,16 +382,28 @@ def converged(curve: dict, window: float = CONVERGED_WINDOW, improvement: float 
     return improvement_at_end(curve, window) < improvement
 
 
+def convergence(curve: dict) -> dict:
+    """{"improvement_at_end", "converged"} of one curve; both None when the run is too short to judge
+    (fewer than two validations around the last ``CONVERGED_WINDOW`` of its steps)."""
+    try:
+        improvement = improvement_at_end(curve)
+    except ValueError:
+        return {"improvement_at_end": None, "converged": None}
+    return {"improvement_at_end": improvement, "converged": improvement < CONVERGED_IMPROVEMENT}
+
+
 def run_summary(results: dict) -> dict:
     """What the manifest keeps of the run's results.json: Table 1 / 2, the
-    diversity experiment's summary, the run's meta (sizes, seconds, schedule)
-    and every stage's training curve (``training_curve``)."""
+    diversity experiment's summary, the run's meta (sizes, seconds, schedule),
+    every stage's training curve (``training_curve``) and whether it meets
+    the 2 % rule (``convergence``)."""
     diversity = results["diversity"]
     keep = ("variants", "back_front_spread_ratio", "back_front_spread_ratio_variant1", "sigma_by_azimuth", "coverage",
             "images", "samples")
+    curves = {name: training_curve(history) for name, history in results["training"].items()}
     return {"table1": results["table1"], "table2": results["table2"], "variants": diversity["variants"],
-            "diversity": {key: diversity[key] for key in keep}, "meta": results["meta"],
-            "curves": {name: training_curve(history) for name, history in results["training"].items()}}
+            "diversity": {key: diversity[key] for key in keep}, "meta": results["meta"], "curves": curves,
+            "convergence": {name: convergence(curve) for name, curve in curves.items()}}
 
 
 def _check_shared_autoencoder(state: dict, ae_path: Path, source: Path) -> None:
