@@ -185,3 +185,15 @@ def test_the_package_docstring_maps_every_notebook_and_paper_module():
         assert f"``{name}``" in doc, f"lmnet_lib's docstring does not mention {name}"
     for sub in ("synthetic", "course", "utils", "pretrained"):
         assert f"``{sub}``" in doc
+
+
+def test_the_suites_slowest_first_list_names_existing_files():
+    # conftest.py schedules these first on the pytest-xdist workers; a renamed file would silently drop out.
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("suite_conftest", root / "conftest.py")
+    conftest = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(conftest)
+    missing = [path for path in conftest.SLOWEST_FIRST if not (root / path).is_file()]
+    assert not missing, f"conftest.SLOWEST_FIRST names files that do not exist: {missing}"
