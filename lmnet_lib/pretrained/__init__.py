@@ -1,5 +1,6 @@
 """The course's published models: the selected checkpoint (``best.pt``) of every
-stage of one course-scale reproduction (seed 0), shipped with the package: the
+stage of one course-scale reproduction with the converged schedule (seed 0;
+``manifest["results"]["convergence"]`` says which runs meet its 2 % rule), shipped with the package: the
 best validation Chamfer for most stages, the last epoch for the two plm runs
 (and the converged schedule's autoencoder), as their ``select_checkpoint`` says.
 
