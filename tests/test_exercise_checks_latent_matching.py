@@ -148,7 +148,11 @@ def test_step_check_accepts_correct_solutions(solution, capsys):
     assert capsys.readouterr().out.strip().endswith("all checks passed")
 
 
-@pytest.mark.parametrize("wrong", [library_step, stage_model_step])
+def calls_the_checks_reference(image_encoder, point_encoder, batch, optimizer):
+    return latent_matching.reference_step(image_encoder, point_encoder, batch, optimizer)
+
+
+@pytest.mark.parametrize("wrong", [library_step, stage_model_step, calls_the_checks_reference])
 def test_step_calling_the_library_fails(wrong):
     with pytest.raises(ExerciseError, match="the library's version may not be called here"):
         latent_matching.check_latent_matching_step(wrong)

@@ -215,8 +215,9 @@ def check_latent_matching_step(step) -> None:
     got = []
     for index in range(OVERFIT_STEPS):
         point_encoder.train()  # what model.train() does to every submodule at the start of an epoch
+        # The check's own reference_step is blocked too: a student's step may not just call it.
         value = call_student(lambda: step(image_encoder, point_encoder, batch, optimizer), exercise,
-                             f"step {index + 1} on {on_input}", blocked=STAGE_FUNCTIONS)
+                             f"step {index + 1} on {on_input}", blocked=(*STAGE_FUNCTIONS, reference_step))
         got.append(_loss_value(value, exercise, f"step {index + 1} on {on_input}"))
         state = point_encoder.state_dict()
         changed = [name for name in frozen_before if not torch.equal(frozen_before[name], state[name])]
