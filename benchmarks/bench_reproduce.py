@@ -44,7 +44,7 @@ from lmnet_lib.metrics import evaluate
 from lmnet_lib.synthetic.render import Renderer
 from lmnet_lib.synthetic.shapes import make_shape
 from lmnet_lib.models import ImageEncoder
-from lmnet_lib.train import STAGE_TABLE, StageModel, iterate_batches, latent_targets, stage_loss, training_dtype
+from lmnet_lib.train import STAGE_TABLE, StageModel, collated_batches, latent_targets, stage_loss, training_dtype
 
 
 def write_model_before(out: Path, job: dict, renderer) -> None:
@@ -80,7 +80,7 @@ def time_writers(jobs: list) -> tuple:
 
 def time_batches(dataset, memory, batches) -> tuple:
     start = time.perf_counter()
-    for _ in iterate_batches(dataset, batches, 0):
+    for _ in collated_batches(dataset, batches, 0):
         pass
     before = time.perf_counter() - start
     start = time.perf_counter()

@@ -1,8 +1,8 @@
 """Scoring trained models the paper's way: Tables 1 and 2, diversity, the findings.
 
-- ``predict`` / ``predict_split``: a trained model's clouds (and latents,
-  sigma, samples) for images or dataset items, both through
-  ``StageModel.forward``.
+- ``predict_split``: a trained model's clouds, latents, sigma and samples
+  for dataset items, through ``StageModel.forward`` (``train.predict`` does
+  it for a tensor of images or clouds).
 - ``table1_row``: one Table 1 entry by the protocol of ``metrics.evaluate``
   (box-normalised, 1024 points, ICP, Chamfer and exact EMD, x100), the mean
   over categories like the paper's mean row.
@@ -29,45 +29,17 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from lmnet_lib.config import ModelConfig, course_train_config
-from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset, load_points
+from lmnet_lib.config import ModelConfig
+from lmnet_lib.data import BACKGROUND, InMemoryShapeNet, ShapeNetDataset, load_points
 from lmnet_lib.losses import azimuth_difference, target_sigma
 from lmnet_lib.metrics import evaluate, f_score, part_recall, table_chamfer
 from lmnet_lib.paper import PAPER_VARIANTS, RELEASED
-from lmnet_lib.train import STAGE_TABLE, StageModel, iterate_batches
-from lmnet_lib.utils.validation import check_points
-from lmnet_lib.synthetic.shapenet import alternative_clouds, hidden_attribute, read_attributes
+from lmnet_lib.train import StageModel, collated_batches
 
 # The rows of Table 1 and the stage that makes each.
 EVAL_POINTS = 1024  # the tables' ground truth: the 1024-point FPS file (the released metrics.py)
 TABLE1_STAGES = {"AE": "ae", "Baseline": "baseline", "LM-Chamfer": "lm-chamfer", "LM-L2": "lm-l2", "LM-L1": "lm-l1"}
 FRONT_BACK_HALF_WIDTH = math.radians(30.0)  # "back": within 30 deg of phi_o, "front": within 30 deg of the opposite view
-
-
-@torch.no_grad()
-def predict(model: StageModel, inputs: torch.Tensor, n_samples: int = 1, seed: int = 0) -> torch.Tensor:
-    """Point clouds from a trained model.
-
-    inputs: (B, 3, H, W) images in [0, 1] for the image stages, (B, N, 3)
-    clouds for ``ae``; unbatched inputs are accepted too.
-    Returns (B, N, 3); for plm with n_samples > 1, (B, n_samples, N, 3), one
-    cloud per eps ~ N(0, 1) drawn from a generator seeded with ``seed``
-    (n_samples=1 gives the mean prediction z = mu).
-    Taught in notebooks/02_autoencoder.ipynb, section 6.
-    """
-    key = STAGE_TABLE[model.stage].input
-    if key == "points":
-        check_points(inputs, "inputs")
-    model.eval()
-    device = next(model.parameters()).device
-    single = inputs.ndim == (2 if key == "points" else 3)
-    batch = {key: (inputs.unsqueeze(0) if single else inputs).to(device)}
-    if model.stage != "plm" or n_samples == 1:
-        out = model(batch, sample=False).points
-    else:
-        generator = torch.Generator(device=device).manual_seed(seed)
-        out = torch.stack([model(batch, generator=generator).points for _ in range(n_samples)], dim=1)
-    return out[0] if single else out
 
 
 def view_subset(dataset, views, max_models):
@@ -146,7 +118,7 @@ def predict_split(model: StageModel, dataset, indices, n_samples: int = 0, seed:
     generator = torch.Generator().manual_seed(seed)
     parts = {name: [] for name in SplitPrediction._fields}
     chunks = [list(indices[start:start + batch_size]) for start in range(0, len(indices), batch_size)]
-    for batch in iterate_batches(dataset, chunks):
+    for batch in collated_batches(dataset, chunks):
         out = model(batch, sample=False)
         parts["pred"].append(out.points)
         parts["gt"].append(batch["points"])
@@ -343,6 +315,7 @@ def coverage_scores(samples: torch.Tensor, alternatives: torch.Tensor, true_inde
     covered), "best_of_k": min over samples of Chamfer x100 to the true
     shape, "nearest": [K] alternative indices}.
     """
+    alternatives = torch.as_tensor(alternatives)
     k, a = samples.shape[0], alternatives.shape[0]
     distance = table_chamfer(samples.repeat_interleave(a, dim=0), alternatives.repeat(k, 1, 1)).view(k, a)
     nearest = distance.argmin(dim=1)
@@ -350,39 +323,25 @@ def coverage_scores(samples: torch.Tensor, alternatives: torch.Tensor, true_inde
             "nearest": nearest.tolist()}
 
 
-def alternatives_of(data_root, model: dict, n_points: int):
-    """The hidden-attribute alternatives of one val model (a dataset record), or None.
-
-    Returns {"attribute", "values", "true" (index of the model's own value),
-    "clouds": (A, n_points, 3)}; None for a model without a hidden attribute
-    or without attributes.json (real data).
-    """
-    record = read_attributes(data_root, model["synset"], model["model_id"])
-    if record is None or record.get("category") != "chair":
-        return None
-    hidden = hidden_attribute(record["attributes"])
-    if hidden is None:
-        return None
-    attribute, values = hidden
-    return {"attribute": attribute, "values": values, "true": values.index(record["attributes"][attribute]),
-            "clouds": torch.from_numpy(alternative_clouds(record, attribute, values, n_points))}
-
-
-def hidden_attribute_coverage(data_root, dataset, indices, samples_by_variant: dict, azimuth, phi_o: float) -> dict | None:
+def hidden_attribute_coverage(alternatives, dataset, indices, samples_by_variant: dict, azimuth,
+                              phi_o: float) -> dict | None:
     """Coverage and best-of-K of each variant's samples, per azimuth bin and back / front.
 
+    alternatives: (model record of ``dataset.models``, n_points) -> the
+    model's hidden-attribute alternatives {"attribute", "values", "true",
+    "clouds": (A, n_points, 3)}, or None for a model without any (the
+    synthetic data's ``synthetic.shapenet.alternatives_of`` knows them).
     dataset / indices: the chair items whose samples are in
     ``samples_by_variant`` ({name: (P, K, N, 3)}, in the order of indices).
-    Only chairs with a hidden attribute (``hidden_attribute``) count.
-    Returns None when no evaluated chair has one (or the data has no
-    attributes.json, as real ShapeNet).
+    Only chairs with a hidden attribute count. Returns None when no
+    evaluated chair has one (as on real ShapeNet).
     """
     n_points = next(iter(samples_by_variant.values())).shape[2]
     per_model, chosen = {}, []  # model index -> alternatives (built once per model)
     for position, index in enumerate(indices):
         model = dataset.items[index][0]
         if model not in per_model:
-            per_model[model] = alternatives_of(data_root, dataset.models[model], n_points)
+            per_model[model] = alternatives(dataset.models[model], n_points)
         if per_model[model] is not None:
             chosen.append((position, per_model[model]))
     if not chosen:
@@ -515,9 +474,8 @@ def icp_direction_effect(pred: torch.Tensor, gt: torch.Tensor, seed: int = 0) ->
 
 def load_splits(data_root: Path, model_cfg: ModelConfig) -> dict:
     """{"train", "val"}: the whole splits decoded into memory once, for every stage."""
-    background = course_train_config("ae").background
     return {split: InMemoryShapeNet.load(ShapeNetDataset(data_root, split, image_size=model_cfg.image_size,
-                                                         n_points=model_cfg.n_points, background=background))
+                                                         n_points=model_cfg.n_points, background=BACKGROUND))
             for split in ("train", "val")}
 
 
@@ -575,11 +533,13 @@ def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int
             "examples": examples, "lm_l1_chairs": lm_l1_chairs}
 
 
-def evaluate_diversity(load_stage, val, data_root, settings: dict, seed: int = 0, workers: int = 2) -> tuple:
+def evaluate_diversity(load_stage, val, settings: dict, seed: int = 0, workers: int = 2,
+                       alternatives=None) -> tuple:
     """The diversity experiment of Variant II ("plm") and Variant I ("plm-lambda0") on the chairs of ``val``.
 
-    load_stage: stage name -> trained StageModel. data_root: the dataset
-    folder (the shapes' hidden attributes, for the coverage). Returns
+    load_stage: stage name -> trained StageModel. alternatives: the chairs'
+    hidden-attribute alternatives for the coverage (see
+    ``hidden_attribute_coverage``); None: no coverage (real data). Returns
     (diversity, data): the dict results.json keeps (sigma and sample spread
     per azimuth bin, the back / front spread ratio, both variants scored on
     the chairs' Table 1 views, the hidden-attribute coverage) and the
@@ -590,7 +550,7 @@ def evaluate_diversity(load_stage, val, data_root, settings: dict, seed: int = 0
     chair_indices = view_subset(chairs, settings["diversity_views"], settings["diversity_max_models"])
     variant2 = predict_split(load_stage("plm"), chairs, chair_indices, n_samples=settings["samples"], seed=seed)
     variant1 = predict_split(load_stage("plm-lambda0"), chairs, chair_indices, n_samples=settings["samples"], seed=seed)
-    phi_o = course_train_config("plm").phi_o
+    phi_o = RELEASED["phi_o"]
     azimuth = variant2.azimuth.numpy().astype(np.float64)
     spread2, spread1 = mean_pairwise_chamfer(variant2.samples), mean_pairwise_chamfer(variant1.samples)
     back, front = back_front_masks(azimuth, phi_o)
@@ -605,8 +565,8 @@ def evaluate_diversity(load_stage, val, data_root, settings: dict, seed: int = 0
     for name, out in (("Variant I", variant1), ("Variant II", variant2)):
         variants[name] = table1_row(out.pred_sampled[eval_chairs], eval_gt, seed=seed, workers=workers)
         variants_mu[name] = table1_row(out.pred[eval_chairs], eval_gt, seed=seed, workers=workers)
-    coverage = hidden_attribute_coverage(data_root, chairs, chair_indices,
-                                         {"Variant II": variant2.samples, "Variant I": variant1.samples}, azimuth, phi_o)
+    coverage = None if alternatives is None else hidden_attribute_coverage(
+        alternatives, chairs, chair_indices, {"Variant II": variant2.samples, "Variant I": variant1.samples}, azimuth, phi_o)
     diversity = {
         "phi_o_deg": math.degrees(phi_o),
         "samples": settings["samples"],

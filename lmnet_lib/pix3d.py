@@ -17,22 +17,9 @@ reproduces 3D-LMNet's protocol:
 4. ``evaluate_pix3d``: predict, score with ``lmnet_lib.metrics.evaluate`` (the
    ShapeNet protocol), and build the per-category table next to the paper's.
 
-Conventions (checked on real Pix3D records by ``tests/test_pix3d.py``):
-
-- Camera: a model point X (model frame) is at ``X_cam = rot_mat @ X + trans_mat``
-  in camera coordinates (x left, y up, z forward); its pixel is
-  ``u = W/2 - f * X_cam[0] / X_cam[2]``, ``v = H/2 - f * X_cam[1] / X_cam[2]``
-  with ``f = focal_length * W / 32`` (focal length in mm, 32 mm sensor width).
-  ``cam_position = -rot_mat.T @ trans_mat`` is the camera centre in the
-  model frame. ``bbox`` is ``[x0, y0, x1, y1]`` with x1, y1 exclusive
-  (numpy slicing ``img[y0:y1, x0:x1]``).
-- Frames: Pix3D models are Y-up (every camera of the sample sits above the
-  object and sees model +Y as image-up) and face -Z (the bed's headboard is
-  at +Z, and all three photos are taken from the -Z side, the foot end;
-  evidence from one category, bed). Our ShapeNet frame is
-  Y-up with the front at +X (``lmnet_lib.synthetic.render``, ``lmnet_lib.synthetic.shapes``).
-  See ``PIX3D_TO_SHAPENET`` and ``reference_rotation`` for the rotation and
-  why it is not the released code's one.
+The camera and the frames (``project``, ``PIX3D_TO_SHAPENET``,
+``reference_rotation``) sit beside the records in ``lmnet_lib.pix3d_records``;
+this module imports them, so ``pix3d.project`` and the others work here too.
 """
 
 from __future__ import annotations
@@ -45,120 +32,19 @@ import numpy as np
 import torch
 from PIL import Image
 
-from lmnet_lib.evaluation import predict
-from lmnet_lib.geometry import farthest_point_sample, rotation_matrix, sample_surface
+from lmnet_lib.geometry import farthest_point_sample, sample_surface
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.paper import PAPER_TABLE4
-from lmnet_lib.pix3d_records import PAPER_CATEGORIES, load_records
-from lmnet_lib.trainer import load_model
+from lmnet_lib.pix3d_records import (PAPER_CATEGORIES, PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, load_records, project,  # noqa: F401
+                                     project_points, reference_rotation, to_shapenet_frame)
+from lmnet_lib.train import load_model, predict
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_input_folder, check_output_folder, positive_int, report
 from lmnet_lib.utils.fileio import save_npy_atomic, write_text_atomic
-from lmnet_lib.utils.validation import check_points, check_positive_int
+from lmnet_lib.utils.validation import check_positive_int
 
 
 # The object's longer side takes 93 of 128 pixels (128 - PAD, PAD = 35).
 OBJECT_FRACTION = 93 / 128
-SENSOR_WIDTH_MM = 32.0
-
-
-# --------------------------------------------------------------------------- #
-# Frames: Pix3D model frame -> our ShapeNet frame
-# --------------------------------------------------------------------------- #
-
-def reference_rotation() -> np.ndarray:
-    """The released code's Pix3D rotation as one matrix M, for ROW vectors.
-
-    Returns:
-        (3, 3) float64 M, used as ``p_new = p @ M``.
-
-    Sec. 4.2 of the paper (Pix3D) as the released ``metrics.py`` does it:
-    ``rotate(rotate(pcl, x=-90, y=-90), x=-90)`` where
-    ``rotate(xyz, xa, ya) = xyz @ (Rx(xa) @ Ry'(ya))``; its Ry' is the
-    transpose of the right-handed y rotation. Written out:
-    ``p_new = p @ M`` with M = Rx(-90) @ Ry(-90).T @ Rx(-90), which sends
-    (x, y, z) to (-y, -x, -z).
-
-    That sends Pix3D's up axis (+Y) to -X, so applied to ``model.obj`` it lays
-    the object on its side. The authors sampled their clouds with a script
-    they never released, so the frame those clouds were in is unknown; this
-    matrix is kept to show what the released code does, not used by default.
-    M is symmetric (M == M.T), so it also reads as a column-vector matrix:
-    ``ground_truth(..., rotation=reference_rotation())`` reproduces the
-    released code's clouds from model.obj.
-
-    Taught in notebooks/05_pix3d_evaluation.ipynb, section 5.
-    """
-    rx = rotation_matrix("x", -90.0)
-    ry_released = rotation_matrix("y", -90.0).T
-    return rx @ ry_released @ rx
-
-
-# Column vectors: p_shapenet = PIX3D_TO_SHAPENET @ p_pix3d (for a cloud (N, 3):
-# points @ PIX3D_TO_SHAPENET.T). A -90 degree turn about the up axis: it keeps
-# +Y up and sends Pix3D's front (-Z) to our front (+X), and its back (+Z) to -X.
-PIX3D_TO_SHAPENET = rotation_matrix("y", -90.0)
-
-
-def to_shapenet_frame(points, rotation: np.ndarray = PIX3D_TO_SHAPENET) -> np.ndarray:
-    """Rotate a cloud from Pix3D's model frame into the ShapeNet frame.
-
-    Args:
-        points: (N, 3) cloud in Pix3D's model frame.
-        rotation: (3, 3), acting on column vectors (p' = R @ p); default
-            ``PIX3D_TO_SHAPENET``.
-
-    Returns:
-        (N, 3) float64 in the ShapeNet frame.
-
-    Taught in notebooks/05_pix3d_evaluation.ipynb, section 5.
-    """
-    check_points(points, "points", batched=False)
-    rotation = np.asarray(rotation, dtype=np.float64)
-    if rotation.shape != (3, 3):
-        raise ValueError(f"rotation: expected a (3, 3) matrix, got shape {rotation.shape}")
-    return np.asarray(points, dtype=np.float64) @ rotation.T
-
-
-def project_points(points, rot_mat, trans_mat, focal_length: float, img_size) -> np.ndarray:
-    """Pixel coordinates of model-frame points seen by a Pix3D camera.
-
-    Args:
-        points: (N, 3) in the model frame.
-        rot_mat: (3, 3) the camera rotation.
-        trans_mat: (3,) the camera translation.
-        focal_length: in mm (32 mm sensor width).
-        img_size: (W, H) in pixels.
-
-    Returns:
-        (N, 2) pixel coordinates (u, v).
-
-    X_cam = rot_mat @ X + trans_mat (camera x left, y up, z forward), then
-    u = W/2 - f X_cam/Z_cam, v = H/2 - f Y_cam/Z_cam, f = focal_length * W / 32.
-
-    Taught in notebooks/05_pix3d_evaluation.ipynb, section 4.
-    """
-    check_points(points, "points", batched=False)
-    camera = np.asarray(points, dtype=np.float64) @ np.asarray(rot_mat).T + np.asarray(trans_mat)
-    width, height = img_size
-    f = focal_length * width / SENSOR_WIDTH_MM
-    u = width / 2 - f * camera[:, 0] / camera[:, 2]
-    v = height / 2 - f * camera[:, 1] / camera[:, 2]
-    return np.stack([u, v], axis=1)
-
-
-def project(points, record) -> np.ndarray:
-    """``project_points`` with a record's camera.
-
-    Args:
-        points: (N, 3) in the model frame.
-        record: a ``Pix3DRecord``.
-
-    Returns:
-        (N, 2) pixel coordinates.
-
-    Taught in notebooks/05_pix3d_evaluation.ipynb, section 4.
-    """
-    return project_points(points, record.rot_mat, record.trans_mat, record.focal_length, record.img_size)
 
 
 # --------------------------------------------------------------------------- #
@@ -637,8 +523,8 @@ def predict_fn_from_checkpoint(path, device: str = "cpu") -> Callable:
         predict_fn: images (B, 3, H, W) -> clouds (B, N, 3) on the CPU, with
         ``predict_fn.image_size`` the input size the model was trained on.
 
-    ``lmnet_lib.trainer.load_model`` rebuilds the model (eval mode) and
-    ``lmnet_lib.evaluation.predict`` runs it; for the probabilistic model that
+    ``lmnet_lib.train.load_model`` rebuilds the model (eval mode) and
+    ``lmnet_lib.train.predict`` runs it; for the probabilistic model that
     is the mean prediction z = mu.
     """
     model = load_model(path, device=device)

@@ -8,9 +8,28 @@ its index, its ``img`` and the field) and keeps the paper's selection
 are truncated, occluded or slightly occluded. Nothing is dropped silently:
 every record left out is listed in ``records.skipped`` with the reason.
 
+The records' camera and frames are here too (``project``,
+``PIX3D_TO_SHAPENET``): the synthetic Pix3D writes records with them, and
 ``lmnet_lib.pix3d`` is the protocol that uses them (preprocessing, ground
 truth, Table 4). Taught in notebooks/05_pix3d_evaluation.ipynb, sections 1
-and 2.
+to 5.
+
+Conventions (checked on real Pix3D records by ``tests/test_pix3d.py``):
+
+- Camera: a model point X (model frame) is at ``X_cam = rot_mat @ X + trans_mat``
+  in camera coordinates (x left, y up, z forward); its pixel is
+  ``u = W/2 - f * X_cam[0] / X_cam[2]``, ``v = H/2 - f * X_cam[1] / X_cam[2]``
+  with ``f = focal_length * W / 32`` (focal length in mm, 32 mm sensor width).
+  ``cam_position = -rot_mat.T @ trans_mat`` is the camera centre in the
+  model frame. ``bbox`` is ``[x0, y0, x1, y1]`` with x1, y1 exclusive
+  (numpy slicing ``img[y0:y1, x0:x1]``).
+- Frames: Pix3D models are Y-up (every camera of the sample sits above the
+  object and sees model +Y as image-up) and face -Z (the bed's headboard is
+  at +Z, and all three photos are taken from the -Z side, the foot end;
+  evidence from one category, bed). Our ShapeNet frame is
+  Y-up with the front at +X (``lmnet_lib.synthetic.render``, ``lmnet_lib.synthetic.shapes``).
+  See ``PIX3D_TO_SHAPENET`` and ``reference_rotation`` for the rotation and
+  why it is not the released code's one.
 """
 
 from __future__ import annotations
@@ -24,7 +43,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lmnet_lib.geometry import rotation_matrix
 from lmnet_lib.utils.cli import DataError
+from lmnet_lib.utils.validation import check_points
 
 
 # 3D-LMNet's selection (released metrics.py: get_pix3d_models).
@@ -398,3 +419,106 @@ def check_layout(root, categories=PAPER_CATEGORIES) -> dict:
                                 f"file {raw[name]} does not exist")
         selected += selection_reason(record, categories) is None
     return {"records": len(raws), "categories": per_category, "selected": selected, "problems": problems}
+
+
+SENSOR_WIDTH_MM = 32.0  # Pix3D's focal lengths are in mm on a 32 mm wide sensor
+
+
+# --------------------------------------------------------------------------- #
+# Frames: Pix3D model frame -> our ShapeNet frame
+# --------------------------------------------------------------------------- #
+
+def reference_rotation() -> np.ndarray:
+    """The released code's Pix3D rotation as one matrix M, for ROW vectors.
+
+    Returns:
+        (3, 3) float64 M, used as ``p_new = p @ M``.
+
+    Sec. 4.2 of the paper (Pix3D) as the released ``metrics.py`` does it:
+    ``rotate(rotate(pcl, x=-90, y=-90), x=-90)`` where
+    ``rotate(xyz, xa, ya) = xyz @ (Rx(xa) @ Ry'(ya))``; its Ry' is the
+    transpose of the right-handed y rotation. Written out:
+    ``p_new = p @ M`` with M = Rx(-90) @ Ry(-90).T @ Rx(-90), which sends
+    (x, y, z) to (-y, -x, -z).
+
+    That sends Pix3D's up axis (+Y) to -X, so applied to ``model.obj`` it lays
+    the object on its side. The authors sampled their clouds with a script
+    they never released, so the frame those clouds were in is unknown; this
+    matrix is kept to show what the released code does, not used by default.
+    M is symmetric (M == M.T), so it also reads as a column-vector matrix:
+    ``ground_truth(..., rotation=reference_rotation())`` reproduces the
+    released code's clouds from model.obj.
+
+    Taught in notebooks/05_pix3d_evaluation.ipynb, section 5.
+    """
+    rx = rotation_matrix("x", -90.0)
+    ry_released = rotation_matrix("y", -90.0).T
+    return rx @ ry_released @ rx
+
+
+# Column vectors: p_shapenet = PIX3D_TO_SHAPENET @ p_pix3d (for a cloud (N, 3):
+# points @ PIX3D_TO_SHAPENET.T). A -90 degree turn about the up axis: it keeps
+# +Y up and sends Pix3D's front (-Z) to our front (+X), and its back (+Z) to -X.
+PIX3D_TO_SHAPENET = rotation_matrix("y", -90.0)
+
+
+def to_shapenet_frame(points, rotation: np.ndarray = PIX3D_TO_SHAPENET) -> np.ndarray:
+    """Rotate a cloud from Pix3D's model frame into the ShapeNet frame.
+
+    Args:
+        points: (N, 3) cloud in Pix3D's model frame.
+        rotation: (3, 3), acting on column vectors (p' = R @ p); default
+            ``PIX3D_TO_SHAPENET``.
+
+    Returns:
+        (N, 3) float64 in the ShapeNet frame.
+
+    Taught in notebooks/05_pix3d_evaluation.ipynb, section 5.
+    """
+    check_points(points, "points", batched=False)
+    rotation = np.asarray(rotation, dtype=np.float64)
+    if rotation.shape != (3, 3):
+        raise ValueError(f"rotation: expected a (3, 3) matrix, got shape {rotation.shape}")
+    return np.asarray(points, dtype=np.float64) @ rotation.T
+
+
+def project_points(points, rot_mat, trans_mat, focal_length: float, img_size) -> np.ndarray:
+    """Pixel coordinates of model-frame points seen by a Pix3D camera.
+
+    Args:
+        points: (N, 3) in the model frame.
+        rot_mat: (3, 3) the camera rotation.
+        trans_mat: (3,) the camera translation.
+        focal_length: in mm (32 mm sensor width).
+        img_size: (W, H) in pixels.
+
+    Returns:
+        (N, 2) pixel coordinates (u, v).
+
+    X_cam = rot_mat @ X + trans_mat (camera x left, y up, z forward), then
+    u = W/2 - f X_cam/Z_cam, v = H/2 - f Y_cam/Z_cam, f = focal_length * W / 32.
+
+    Taught in notebooks/05_pix3d_evaluation.ipynb, section 4.
+    """
+    check_points(points, "points", batched=False)
+    camera = np.asarray(points, dtype=np.float64) @ np.asarray(rot_mat).T + np.asarray(trans_mat)
+    width, height = img_size
+    f = focal_length * width / SENSOR_WIDTH_MM
+    u = width / 2 - f * camera[:, 0] / camera[:, 2]
+    v = height / 2 - f * camera[:, 1] / camera[:, 2]
+    return np.stack([u, v], axis=1)
+
+
+def project(points, record) -> np.ndarray:
+    """``project_points`` with a record's camera.
+
+    Args:
+        points: (N, 3) in the model frame.
+        record: a ``Pix3DRecord``.
+
+    Returns:
+        (N, 2) pixel coordinates.
+
+    Taught in notebooks/05_pix3d_evaluation.ipynb, section 4.
+    """
+    return project_points(points, record.rot_mat, record.trans_mat, record.focal_length, record.img_size)

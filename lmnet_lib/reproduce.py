@@ -47,6 +47,7 @@ the report at the end of results.md for the measured time of each part.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import statistics
@@ -62,9 +63,9 @@ from lmnet_lib.evaluation import (compute_findings, evaluate_diversity, evaluate
                                   load_splits)
 from lmnet_lib.losses import target_sigma
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2, PAPER_VARIANTS, RELEASED
-from lmnet_lib.synthetic.shapenet import make_dataset
-from lmnet_lib.train import run_name
-from lmnet_lib.trainer import load_model, train_stage
+from lmnet_lib.synthetic.shapenet import alternatives_of, make_dataset
+from lmnet_lib.train import load_model, run_name
+from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
 from lmnet_lib.utils.fileio import write_text_atomic
 
@@ -329,8 +330,8 @@ def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed:
 
     # 3. Diversity on chairs: sigma and spread against azimuth, Variant I vs II, coverage.
     started = time.perf_counter()
-    diversity, diversity_data = evaluate_diversity(lambda stage: load_model(runs / stage / "best.pt"), val_all, data_root,
-                                                   settings, seed, workers)
+    diversity, diversity_data = evaluate_diversity(lambda stage: load_model(runs / stage / "best.pt"), val_all, settings,
+                                                   seed, workers, alternatives=functools.partial(alternatives_of, data_root))
     seconds["evaluate diversity and coverage"] = time.perf_counter() - started
     started = time.perf_counter()
     icp = icp_direction_effect(*lm_l1_chairs, seed=seed) if lm_l1_chairs and len(lm_l1_chairs[0]) else None

@@ -13,16 +13,18 @@
 The loop, in three functions a student can read top to bottom:
 ``train_step`` (forward, loss, backward, Adam), ``train_one_epoch`` (the
 steps of one epoch's batches) and ``fit`` (seed, build, epochs, validate,
-keep the best). ``lmnet_lib.trainer`` runs the same steps with what a long
-run needs besides: checkpoints, exact resume, several GPUs and the command
-line. Taught in notebooks/02, section "Training" and notebooks/03.
+keep the best). ``lmnet_lib.trainer`` runs this same ``fit`` with ``Hooks``
+for what a long run needs besides: checkpoints, exact resume, several GPUs
+and the command line. Taught in notebooks/02, section "Training" and notebooks/03.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import random
+from pathlib import Path
 from typing import Iterable, Iterator, NamedTuple
 
 import numpy as np
@@ -35,6 +37,8 @@ from lmnet_lib.config import ModelConfig, TrainConfig, check_stage
 from lmnet_lib.data import stratified_items
 from lmnet_lib.metrics import f_score, table_chamfer
 from lmnet_lib.models import ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder
+from lmnet_lib.utils.cli import DataError
+from lmnet_lib.utils.validation import check_points
 
 
 # ---------------------------------------------------------------- the stages
@@ -64,7 +68,14 @@ class Stage(NamedTuple):
 
     @property
     def needs_autoencoder(self) -> bool:
+        """Whether it starts from the trained autoencoder's E_P / D_P (frozen)."""
         return bool(self.frozen)
+
+    @property
+    def trains_batchnorm(self) -> bool:
+        """Whether it trains a network with BatchNorm layers (E_P and D_P have them, E_I has none),
+        so that every batch needs at least 2 items."""
+        return any(name in AUTOENCODER for name in self.trains)
 
 
 AUTOENCODER = ("point_encoder", "decoder")
@@ -231,11 +242,85 @@ def build_stage_model(stage: str, model_config: ModelConfig, train_config: Train
     return model
 
 
+# ---------------------------------------------------------------- trained models
+
+
+@torch.no_grad()
+def predict(model: StageModel, inputs: torch.Tensor, n_samples: int = 1, seed: int = 0) -> torch.Tensor:
+    """Point clouds from a trained model.
+
+    inputs: (B, 3, H, W) images in [0, 1] for the image stages, (B, N, 3)
+    clouds for ``ae``; unbatched inputs are accepted too.
+    Returns (B, N, 3); for plm with n_samples > 1, (B, n_samples, N, 3), one
+    cloud per eps ~ N(0, 1) drawn from a generator seeded with ``seed``
+    (n_samples=1 gives the mean prediction z = mu).
+    Taught in notebooks/02_autoencoder.ipynb, section 6.
+    """
+    key = STAGE_TABLE[model.stage].input
+    if key == "points":
+        check_points(inputs, "inputs")
+    model.eval()
+    device = next(model.parameters()).device
+    single = inputs.ndim == (2 if key == "points" else 3)
+    batch = {key: (inputs.unsqueeze(0) if single else inputs).to(device)}
+    if model.stage != "plm" or n_samples == 1:
+        out = model(batch, sample=False).points
+    else:
+        generator = torch.Generator(device=device).manual_seed(seed)
+        out = torch.stack([model(batch, generator=generator).points for _ in range(n_samples)], dim=1)
+    return out[0] if single else out
+
+
+def select_device(device: str = "auto") -> torch.device:
+    """"auto": CUDA when present, else CPU; or "cpu" / "cuda" / "cuda:N"."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not (device == "cpu" or device.startswith("cuda")):
+        raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda', got {device!r}")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device: {device!r} requested but CUDA is not available")
+    return torch.device(device)
+
+
+def load_checkpoint(path) -> dict:
+    """A checkpoint written by ``lmnet_lib.trainer.save_checkpoint``, on the CPU.
+
+    Raises ValueError for a missing file, ``lmnet_lib.utils.cli.DataError`` (a
+    ValueError naming the path) for a file that does not load (truncated,
+    damaged) or is not one of our checkpoints.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint: no file {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError, ... for a damaged file
+        reason = str(error).strip().split(". ")[0].splitlines()[0] if str(error).strip() else type(error).__name__
+        raise DataError(f"{path}: cannot load the checkpoint, it is truncated or damaged ({reason}); "
+                        f"delete it to train from the start") from None
+    if not isinstance(state, dict) or not {"stage", "model_config", "model"} <= state.keys():
+        raise DataError(f"{path}: not a checkpoint of lmnet_lib.trainer (expected a dict with 'stage', "
+                        f"'model_config' and 'model')")
+    return state
+
+
+def load_model(checkpoint_path, device: str = "cpu") -> StageModel:
+    """Rebuild a trained StageModel (eval mode) from best.pt / last.pt.
+
+    ``model.stage`` and ``model.config`` say what it is.
+    """
+    state = load_checkpoint(checkpoint_path)
+    model = StageModel(state["stage"], ModelConfig.from_dict(state["model_config"]))
+    model.load_state_dict(state["model"])
+    return model.to(select_device(device)).eval()
+
+
 # ---------------------------------------------------------------- batches
 
 
-def epoch_batches(n_items: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1) -> list:
-    """This process's batches of one epoch: lists of item indices.
+def shuffled_index_batches(n_items: int, batch_size: int, seed: int, epoch: int, rank: int = 0,
+                           world_size: int = 1) -> list:
+    """This process's batches of one epoch, as lists of item indices.
 
     The permutation is torch.randperm with a generator seeded by seed + epoch,
     the rule of ``torch.utils.data.DistributedSampler`` (which we use), so it
@@ -245,24 +330,26 @@ def epoch_batches(n_items: int, batch_size: int, seed: int, epoch: int, rank: in
     """
     per_process = max(1, n_items // world_size)
     batch_size = min(batch_size, per_process)
-    sampler = DistributedSampler(range(n_items), num_replicas=world_size, rank=rank, shuffle=True, seed=seed, drop_last=True)
+    sampler = DistributedSampler(range(n_items), num_replicas=world_size, rank=rank, shuffle=True, seed=seed,
+                                 drop_last=True)
     sampler.set_epoch(epoch)
     order = list(sampler)
     n_batches = len(order) // batch_size
     return [order[i * batch_size:(i + 1) * batch_size] for i in range(n_batches)]
 
 
-def stage_epoch_batches(n_items: int, train_config: TrainConfig, epoch: int, rank: int = 0, world_size: int = 1) -> list:
-    """``epoch_batches`` of a run, cut to ``train_config.steps_per_epoch``."""
-    batches = epoch_batches(n_items, train_config.batch_size, train_config.seed, epoch, rank, world_size)
+def epoch_index_batches(n_items: int, train_config: TrainConfig, epoch: int, rank: int = 0,
+                        world_size: int = 1) -> list:
+    """A run's ``shuffled_index_batches`` of epoch ``epoch`` (0-based), cut to ``train_config.steps_per_epoch``."""
+    batches = shuffled_index_batches(n_items, train_config.batch_size, train_config.seed, epoch, rank, world_size)
     return batches if train_config.steps_per_epoch is None else batches[:train_config.steps_per_epoch]
 
 
-def iterate_batches(dataset, batches: list, num_workers: int = 0) -> Iterator[dict]:
-    """Collated batches of ``dataset`` for lists of item indices."""
+def collated_batches(dataset, index_batches: list, num_workers: int = 0) -> Iterator[dict]:
+    """The collated batches (dicts of tensors) of ``dataset`` for lists of item indices."""
     if hasattr(dataset, "batch"):  # in memory: one indexing per batch
-        return (dataset.batch(indices) for indices in batches)
-    return iter(DataLoader(dataset, batch_sampler=batches, num_workers=num_workers))
+        return (dataset.batch(indices) for indices in index_batches)
+    return iter(DataLoader(dataset, batch_sampler=index_batches, num_workers=num_workers))
 
 
 def to_device(batch: dict, device) -> dict:
@@ -295,10 +382,10 @@ def z_table_for(model: StageModel, train_set, device) -> torch.Tensor | None:
     return None
 
 
-def stage_batches(dataset, batches: list, device, z_table: torch.Tensor | None = None,
-                  num_workers: int = 0) -> Iterator[dict]:
-    """The batches of one epoch on ``device``, with z_P from ``z_table`` when given."""
-    for batch in iterate_batches(dataset, batches, num_workers):
+def device_batches(dataset, index_batches: list, device, z_table: torch.Tensor | None = None,
+                   num_workers: int = 0) -> Iterator[dict]:
+    """The collated batches of one epoch on ``device``, with "z_points" from ``z_table`` when given."""
+    for batch in collated_batches(dataset, index_batches, num_workers):
         if z_table is not None:
             batch["z_points"] = z_table[batch["model_index"].to(device)]
         yield to_device(batch, device)
@@ -330,18 +417,24 @@ def training_dtype(train_config: TrainConfig, device: torch.device):
     return torch.bfloat16 if native else None
 
 
-def train_step(model: nn.Module, batch: dict, optimizer: torch.optim.Optimizer, stage: str,
-               train_config: TrainConfig, generator: torch.Generator, lr: float, step: int,
-               image_dtype: torch.dtype | None = None) -> float:
+def unwrap(model: nn.Module) -> nn.Module:
+    """The StageModel inside a DistributedDataParallel wrapper (or the model itself)."""
+    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+
+
+def train_step(model: nn.Module, batch: dict, optimizer: torch.optim.Optimizer, train_config: TrainConfig,
+               generator: torch.Generator, lr: float, step: int, image_dtype: torch.dtype | None = None) -> float:
     """One optimisation step on one batch.
 
-    Args: batch: the stage's inputs on the model's device ("image" (B, 3,
-    H, W), "points" (B, N, 3), ...); lr: this step's learning rate; step:
-    the run's step count (named in the error of a non-finite loss).
+    Args: model: a StageModel (or its DistributedDataParallel wrapper);
+    batch: the stage's inputs on the model's device ("image" (B, 3, H, W),
+    "points" (B, N, 3), ...); lr: this step's learning rate; step: the run's
+    step count (named in the error of a non-finite loss).
     Returns: the loss (a float). Forward (without the decoder when the loss
     is on latents), the stage's loss, backward, one Adam step.
     Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
+    stage = unwrap(model).stage
     out = model(batch, generator=generator, decode=STAGE_TABLE[stage].decodes, image_dtype=image_dtype)
     if out.points is not None and not torch.isfinite(out.points).all():  # before the Chamfer refuses it
         raise FloatingPointError(f"{stage}: the loss became nan at step {step} (non-finite prediction)")
@@ -356,22 +449,21 @@ def train_step(model: nn.Module, batch: dict, optimizer: torch.optim.Optimizer, 
     return loss.item()
 
 
-def train_one_epoch(model: nn.Module, batches: Iterable[dict], optimizer: torch.optim.Optimizer, stage: str,
+def train_one_epoch(model: nn.Module, batches: Iterable[dict], optimizer: torch.optim.Optimizer,
                     train_config: TrainConfig, generator: torch.Generator, first_step: int, total_steps: int,
                     image_dtype: torch.dtype | None = None) -> Iterator[float]:
     """Train on every batch of one epoch; yields each step's loss (a float).
 
     Args: batches: the epoch's batches on the model's device
-    (``stage_batches``); first_step: the run's step count before this epoch
-    (it sets the learning rate of each step); total_steps: the run's steps.
-    ``list(train_one_epoch(...))`` runs the whole epoch; ``lmnet_lib.trainer``
-    writes checkpoints between steps.
+    (``device_batches``); first_step: the run's step count before these
+    batches (it sets the learning rate of each step); total_steps: the run's steps.
+    ``fit`` reads the losses one by one, so its hooks can act between steps.
     Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
     model.train()
     for step, batch in enumerate(batches, start=first_step):
         lr = learning_rate(train_config, step, total_steps)
-        yield train_step(model, batch, optimizer, stage, train_config, generator, lr, step, image_dtype)
+        yield train_step(model, batch, optimizer, train_config, generator, lr, step, image_dtype)
 
 
 VAL_FSCORE_TAU = 0.02  # the F-score threshold of the training curves (a share of the unit box's side)
@@ -393,9 +485,9 @@ def validation_scores(model: StageModel, dataset, device, batch_size: int = 32, 
     chosen = stratified_items(dataset, max_items)
     if not chosen:
         raise ValueError(f"validate: the validation set has no items ({dataset!r})")
-    batches = [chosen[i:i + batch_size] for i in range(0, len(chosen), batch_size)]
+    index_batches = [chosen[i:i + batch_size] for i in range(0, len(chosen), batch_size)]
     chamfer, fscore, count = 0.0, 0.0, 0
-    for batch in iterate_batches(dataset, batches):
+    for batch in collated_batches(dataset, index_batches):
         batch = to_device(batch, device)
         points = model(batch, sample=False).points
         chamfer += float(table_chamfer(points, batch["points"]).sum())
@@ -414,8 +506,9 @@ def is_validated(train_config: TrainConfig, epoch: int) -> bool:
     return epoch % train_config.val_every == 0 or epoch == train_config.epochs
 
 
-def improved(train_config: TrainConfig, score: float | None, best: float | None) -> bool:
-    """Whether this epoch's weights become the selected ones (``select_checkpoint``)."""
+def becomes_selected(train_config: TrainConfig, score: float | None, best: float | None) -> bool:
+    """Whether this epoch's weights replace the selected ones: always under
+    ``select_checkpoint="last"``, else when ``score`` beats ``best`` (or there is none yet)."""
     return train_config.select_checkpoint == "last" or best is None or score < best
 
 
@@ -432,42 +525,122 @@ def deterministic(enabled: bool):
         torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
 
 
+def new_history() -> dict:
+    """An empty training history (see ``fit``)."""
+    return {"epochs": [], "train_loss": [], "val_chamfer": [], "val_fscore": [], "best_epoch": None,
+            "best_val_chamfer": None, "steps": 0}
+
+
+@dataclasses.dataclass
+class Loop:
+    """Where a run of ``fit`` stands: what its hooks read, and what a checkpoint must keep to resume it.
+
+    model: the StageModel (never a DDP wrapper); optimizer: its Adam;
+    generator: the eps of plm. epoch: epochs finished; batch: batches of the
+    current epoch done; step: optimisation steps done; loss_sum / loss_count:
+    the current epoch's step losses so far; history: see ``fit``; selected:
+    a copy of the selected weights (None until an epoch has ended).
+    """
+
+    model: nn.Module
+    optimizer: torch.optim.Optimizer
+    generator: torch.Generator
+    epoch: int = 0
+    batch: int = 0
+    step: int = 0
+    loss_sum: float = 0.0
+    loss_count: int = 0
+    history: dict = dataclasses.field(default_factory=new_history)
+    selected: dict | None = None
+
+
+class Hooks:
+    """What a longer run adds around ``fit``'s loop; here every hook does nothing.
+
+    ``lmnet_lib.trainer`` overrides them for checkpoints, exact resume, the
+    progress bar, the print and the barrier of several processes.
+    """
+
+    def start(self, loop: Loop) -> None:
+        """Before the first step (a resumed run restores ``loop`` here)."""
+
+    def before_epoch(self, loop: Loop, n_batches: int) -> None:
+        """Before the batches of epoch ``loop.epoch`` (0-based); ``loop.batch`` of them are done."""
+
+    def after_step(self, loop: Loop) -> bool:
+        """After each step; return True to stop the run here, mid-epoch."""
+        return False
+
+    def after_epoch(self, loop: Loop, selected: bool) -> None:
+        """After an epoch's validation; ``selected``: its weights became the selected ones."""
+
+
 def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config: TrainConfig,
-        autoencoder: dict | None = None, device: str = "cpu") -> tuple:
-    """Train one stage from scratch, in memory.
+        autoencoder: dict | None = None, device: str = "cpu", hooks: Hooks | None = None,
+        rank: int = 0, world_size: int = 1) -> tuple:
+    """Train one stage: seed, build, run the epochs, validate, keep the selected weights.
 
     Args: train_set / val_set: datasets (``data.InMemoryShapeNet`` or
-    ``data.ShapeNetDataset``) narrowed to the stage's categories and views;
-    autoencoder: the trained ae's state dict, for the stages in ``NEEDS_AE``.
+    ``data.ShapeNetDataset``) narrowed to the stage's categories and views
+    (val_set None: no validation, as on the other processes of a DDP run);
+    autoencoder: the trained ae's state dict, for the stages in ``NEEDS_AE``;
+    hooks: what runs around the loop (``Hooks``; ``lmnet_lib.trainer`` adds
+    checkpoints and resume); rank / world_size: this process's share of each
+    epoch's batches under DistributedDataParallel.
     Returns: (the StageModel with the selected weights, in eval mode,
-    history {"train_loss": [per epoch], "val_chamfer" and "val_fscore": [per
-    epoch, None when not validated], "best_epoch", "best_val_chamfer", "steps"}).
-    ``lmnet_lib.trainer.train_stage`` gives the same weights, with checkpoints.
+    history {"epochs": [1, 2, ...], "train_loss": [per epoch], "val_chamfer"
+    and "val_fscore": [per epoch, None when not validated], "best_epoch",
+    "best_val_chamfer", "steps"}). A run its hooks stopped mid-way keeps its
+    current weights.
     Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
+    hooks = hooks or Hooks()
     device = torch.device(device)
     with deterministic(device.type == "cpu"):
         model = build_stage_model(stage, model_config, train_config, autoencoder).to(device)
         optimizer = torch.optim.Adam(model.trainable_parameters(), lr=train_config.lr)
         generator = torch.Generator(device=device).manual_seed(train_config.seed)  # eps of plm
+        loop = Loop(model, optimizer, generator)
+        hooks.start(loop)
         z_table = z_table_for(model, train_set, device)
         image_dtype = training_dtype(train_config, device)
-        total_steps = train_config.epochs * len(stage_epoch_batches(len(train_set), train_config, 0))
-        history = {"train_loss": [], "val_chamfer": [], "val_fscore": [], "best_epoch": None, "best_val_chamfer": None,
-                   "steps": 0}
-        selected = None
-        for epoch in range(1, train_config.epochs + 1):
-            batches = stage_batches(train_set, stage_epoch_batches(len(train_set), train_config, epoch - 1), device, z_table)
-            step_losses = list(train_one_epoch(model, batches, optimizer, stage, train_config, generator,
-                                               history["steps"], total_steps, image_dtype))
-            history["steps"] += len(step_losses)
-            history["train_loss"].append(sum(step_losses) / max(len(step_losses), 1))
-            score, fscore = validation_scores(model, val_set, device, train_config.batch_size, train_config.val_max_items) \
-                if is_validated(train_config, epoch) else (None, None)
+        net = model  # what the steps run: the model, or its DDP wrapper that averages gradients
+        if world_size > 1:
+            net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        n_batches = len(epoch_index_batches(len(train_set), train_config, 0, rank, world_size))
+        total_steps = train_config.epochs * n_batches
+        history = loop.history
+        for epoch in range(loop.epoch, train_config.epochs):
+            index_batches = epoch_index_batches(len(train_set), train_config, epoch, rank, world_size)
+            if loop.batch == 0:
+                loop.loss_sum, loop.loss_count = 0.0, 0
+            hooks.before_epoch(loop, len(index_batches))
+            batches = device_batches(train_set, index_batches[loop.batch:], device, z_table, train_config.num_workers)
+            stopped = False
+            for loss in train_one_epoch(net, batches, optimizer, train_config, generator, loop.step, total_steps,
+                                        image_dtype):
+                loop.batch, loop.step = loop.batch + 1, loop.step + 1
+                loop.loss_sum, loop.loss_count = loop.loss_sum + loss, loop.loss_count + 1
+                if hooks.after_step(loop):
+                    stopped = True
+                    break
+            if stopped:
+                break
+            validated = val_set is not None and is_validated(train_config, epoch + 1)
+            score, fscore = validation_scores(model, val_set, device, train_config.batch_size,
+                                              train_config.val_max_items) if validated else (None, None)
+            history["epochs"].append(epoch + 1)
+            history["train_loss"].append(loop.loss_sum / max(loop.loss_count, 1))
             history["val_chamfer"].append(score)
             history["val_fscore"].append(fscore)
-            if improved(train_config, score, history["best_val_chamfer"]):
-                history["best_epoch"], history["best_val_chamfer"] = epoch, score
-                selected = {key: value.clone() for key, value in model.state_dict().items()}
-        model.load_state_dict(selected)
+            history["steps"] = loop.step
+            selected = becomes_selected(train_config, score, history["best_val_chamfer"])
+            if selected:
+                history["best_epoch"], history["best_val_chamfer"] = epoch + 1, score
+                loop.selected = {key: value.clone() for key, value in model.state_dict().items()}
+            loop.epoch, loop.batch, loop.loss_sum, loop.loss_count = epoch + 1, 0, 0.0, 0
+            hooks.after_epoch(loop, selected)
+        history["steps"] = loop.step
+        if loop.epoch == train_config.epochs and loop.selected is not None:
+            model.load_state_dict(loop.selected)
     return model.eval(), history

@@ -1,7 +1,7 @@
 """The training run around ``lmnet_lib.train``: checkpoints, exact resume, several GPUs, the command line.
 
-``train.fit`` is the loop a student reads; ``train_stage`` runs the same
-steps (``train.train_one_epoch``) for a long run:
+``train.fit`` is the loop a student reads; ``train_stage`` runs that same
+``fit`` for a long run, with ``RunHooks`` for the files, the bar and the print:
 
 Command line (one entry point)::
 
@@ -43,14 +43,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 from tqdm.auto import tqdm
 
 from lmnet_lib.config import STAGES, ModelConfig, TrainConfig, check_stage, course_train_config, model_config, reference_train_config
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset, category_names, load_split, resolve_categories, split_path
-from lmnet_lib.train import (NEEDS_AE, StageModel, build_stage_model, deterministic, improved, is_validated, run_name,
-                             stage_batches, stage_epoch_batches, train_one_epoch, training_dtype, validation_scores,
-                             z_table_for)
+from lmnet_lib.train import STAGE_TABLE, Hooks, Loop, fit, load_checkpoint, run_name, select_device
 from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, DataError, UsageError, check_input_folder,
                                  check_output_folder, one_line, report)
 from lmnet_lib.utils.fileio import atomic_open, write_text_atomic
@@ -113,28 +110,6 @@ def save_checkpoint(path, state: dict) -> None:
         torch.save(state, handle)
 
 
-def load_checkpoint(path) -> dict:
-    """A checkpoint written by ``save_checkpoint``, on the CPU.
-
-    Raises ValueError for a missing file, ``lmnet_lib.utils.cli.DataError`` (a
-    ValueError naming the path) for a file that does not load (truncated,
-    damaged) or is not one of our checkpoints.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"checkpoint: no file {path}")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError, ... for a damaged file
-        reason = str(error).strip().split(". ")[0].splitlines()[0] if str(error).strip() else type(error).__name__
-        raise DataError(f"{path}: cannot load the checkpoint, it is truncated or damaged ({reason}); "
-                        f"delete it to train from the start") from None
-    if not isinstance(state, dict) or not {"stage", "model_config", "model"} <= state.keys():
-        raise DataError(f"{path}: not a checkpoint of lmnet_lib.trainer (expected a dict with 'stage', "
-                        f"'model_config' and 'model')")
-    return state
-
-
 def missing_ae_message(stage: str, ae_path: Path, data_root, out_dir) -> str:
     return (
         f"stage {stage!r} needs the trained autoencoder, but {ae_path} does not exist. Train it first with:\n"
@@ -143,17 +118,6 @@ def missing_ae_message(stage: str, ae_path: Path, data_root, out_dir) -> str:
 
 
 # ---------------------------------------------------------------- devices and processes
-
-
-def select_device(device: str = "auto") -> torch.device:
-    """"auto": CUDA when present, else CPU; or "cpu" / "cuda" / "cuda:N"."""
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if not (device == "cpu" or device.startswith("cuda")):
-        raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda', got {device!r}")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device: {device!r} requested but CUDA is not available")
-    return torch.device(device)
 
 
 def distributed_env(environ=None) -> tuple:
@@ -168,64 +132,113 @@ def distributed_env(environ=None) -> tuple:
 # ---------------------------------------------------------------- training
 
 
-def _progress(total: int, initial: int, desc: str, enabled: bool):
-    if not enabled:
-        return None
-    return tqdm(total=total, initial=initial, desc=desc, leave=False, dynamic_ncols=True)
-
-
-def train_stage(
-    stage: str,
-    data_root,
-    out_dir,
-    model_config: ModelConfig,
-    train_config: TrainConfig,
-    device: str = "auto",
-    progress: bool = True,
-    ae_checkpoint=None,
-    resume: bool = False,
-    datasets: dict | None = None,
-) -> dict:
-    """Train one stage; returns its history.
-
-    data_root: the dataset folder (ShapeNetRendering / ShapeNet_pointclouds / splits).
-    out_dir: runs folder; this stage writes ``out_dir/<run_name>/``.
-    ae_checkpoint: the autoencoder for lm-* / plm (default ``out_dir/ae/best.pt``).
-    resume: continue from ``out_dir/<run_name>/last.pt`` (exactly); without it
-      an existing run folder with a checkpoint is refused, never overwritten.
-    progress: a tqdm bar with the running loss; False prints nothing.
-    datasets: optional {"train": ..., "val": ...} already built (for example
-      ``InMemoryShapeNet`` shared by several stages, decoded once); they are
-      narrowed to the stage's categories and views. Default: read from
-      ``data_root``, held in memory when they fit (``in_memory``).
-
-    Returns {"stage", "run", "epochs": [...], "train_loss": [...],
-    "val_chamfer": [...], "val_fscore": [...], "best_epoch", "best_val_chamfer", "checkpoint" (best.pt),
-    "last_checkpoint", "steps", "seconds"}.
-    """
-    check_stage(stage)
-    rank, world_size, local_rank = distributed_env()
-    distributed = world_size > 1
-    device = select_device(device)
-    if distributed and device.type == "cuda":
-        device = torch.device("cuda", local_rank)
-    if distributed and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    try:
-        with deterministic(device.type == "cpu"):
-            return _train(stage, Path(data_root), Path(out_dir), model_config, train_config, device,
-                          progress and rank == 0, ae_checkpoint, resume, rank, world_size, datasets)
-    finally:
-        if distributed and torch.distributed.is_initialized():
-            torch.distributed.destroy_process_group()
-
-
 def _comparable(train_config: dict) -> dict:
     """The settings a resumed run must share with the interrupted one."""
     free = ("epochs", "stop_after_steps", "checkpoint_every", "num_workers")
     if train_config.get("lr_schedule") == "cosine":  # the epochs set the whole schedule
         free = free[1:]
     return {key: value for key, value in train_config.items() if key not in free}
+
+
+class RunHooks(Hooks):
+    """What ``train_stage`` adds to ``train.fit``: files, exact resume, the bar, the print, the barrier.
+
+    start: a new history naming the run's files, or, resuming, the weights,
+    optimiser, generator, RNG states, counters and history of ``last.pt``
+    (and the selected weights of ``best.pt``). after_step: the progress bar;
+    ``last.pt`` every ``checkpoint_every`` steps and at ``stop_after_steps``,
+    which ends the run there. after_epoch: ``last.pt``, ``best.pt`` when the
+    epoch's weights are selected, one line on stderr, the DDP barrier. Only
+    rank 0 writes and prints.
+    """
+
+    def __init__(self, stage: str, run_dir: Path, model_cfg: ModelConfig, train_cfg: TrainConfig, resume: bool,
+                 progress: bool, rank: int, world_size: int):
+        self.stage, self.model_cfg, self.train_cfg = stage, model_cfg, train_cfg
+        self.last_path, self.best_path = run_dir / "last.pt", run_dir / "best.pt"
+        self.resume, self.progress, self.rank, self.world_size = resume, progress, rank, world_size
+        self.bar = None
+        self.seconds_before, self.started = 0.0, time.perf_counter()
+
+    def seconds(self) -> float:
+        """Training seconds of the whole run, the interrupted parts included."""
+        return self.seconds_before + time.perf_counter() - self.started
+
+    def start(self, loop: Loop) -> None:
+        loop.history = {"stage": self.stage, "run": self.last_path.parent.name, **loop.history,
+                        "checkpoint": str(self.best_path), "last_checkpoint": str(self.last_path), "seconds": 0.0}
+        if self.resume and self.last_path.exists():
+            self.restore(loop, load_checkpoint(self.last_path))
+        self.seconds_before, self.started = loop.history["seconds"], time.perf_counter()
+
+    def restore(self, loop: Loop, state: dict) -> None:
+        """Put an interrupted run's ``last.pt`` back into ``loop``, refusing another stage or other settings."""
+        if state["stage"] != self.stage or ModelConfig.from_dict(state["model_config"]) != self.model_cfg:
+            raise ValueError(f"resume: {self.last_path} is a {state['stage']!r} run with another model config")
+        saved, current = _comparable(state["train_config"]), _comparable(self.train_cfg.to_dict())
+        if saved != current:
+            changed = sorted(key for key in current if saved.get(key) != current[key])
+            raise ValueError(f"resume: {self.last_path} was trained with other settings ({', '.join(changed)}); "
+                             "use another --out folder")
+        loop.model.load_state_dict(state["model"])
+        loop.optimizer.load_state_dict(state["optimizer"])
+        loop.generator.set_state(state["generator"].to(loop.generator.get_state().device))
+        set_rng_state(state["rng"])
+        loop.epoch, loop.batch, loop.step = state["epoch"], state["batch"], state["global_step"]
+        loop.loss_sum, loop.loss_count = state["epoch_loss_sum"], state["epoch_loss_count"]
+        loop.history = state["history"]
+        if self.best_path.exists():
+            loop.selected = load_checkpoint(self.best_path)["model"]
+
+    def checkpoint(self, loop: Loop) -> dict:
+        """Write ``last.pt``: everything ``restore`` needs to continue exactly; returns what it wrote."""
+        loop.history["seconds"] = self.seconds()
+        state = {
+            "stage": self.stage, "model_config": self.model_cfg.to_dict(), "train_config": self.train_cfg.to_dict(),
+            "model": loop.model.state_dict(), "optimizer": loop.optimizer.state_dict(),
+            "generator": loop.generator.get_state(), "rng": rng_state(),
+            "epoch": loop.epoch, "batch": loop.batch, "global_step": loop.step,
+            "epoch_loss_sum": loop.loss_sum, "epoch_loss_count": loop.loss_count, "history": loop.history,
+        }
+        save_checkpoint(self.last_path, state)
+        return state
+
+    def before_epoch(self, loop: Loop, n_batches: int) -> None:
+        if self.progress:
+            self.bar = tqdm(total=n_batches, initial=loop.batch, desc=f"{self.stage} epoch {loop.epoch + 1}/"
+                            f"{self.train_cfg.epochs}", leave=False, dynamic_ncols=True)
+
+    def after_step(self, loop: Loop) -> bool:
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{loop.loss_sum / loop.loss_count:.4g}")
+        stop = self.train_cfg.stop_after_steps is not None and loop.step >= self.train_cfg.stop_after_steps
+        every = self.train_cfg.checkpoint_every and loop.step % self.train_cfg.checkpoint_every == 0
+        if self.rank == 0 and (stop or every):
+            self.checkpoint(loop)
+        if stop:
+            self.close_bar()
+        return stop
+
+    def after_epoch(self, loop: Loop, selected: bool) -> None:
+        self.close_bar()
+        if self.rank == 0:
+            state = self.checkpoint(loop)
+            if selected:  # the weights and settings; the optimiser state is only needed in last.pt
+                save_checkpoint(self.best_path, {key: value for key, value in state.items() if key != "optimizer"})
+            if self.progress:
+                history = loop.history
+                score = history["val_chamfer"][-1]
+                score = "not validated" if score is None else f"val chamfer x100 {score:.3f}"
+                print(f"{self.stage} epoch {loop.epoch}: train loss {history['train_loss'][-1]:.5g}, "
+                      f"{score}{' (best)' if selected else ''}", file=sys.stderr)
+        if self.world_size > 1:
+            torch.distributed.barrier()
+
+    def close_bar(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 def _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank):
@@ -241,152 +254,84 @@ def _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank):
     return train_set, val_set
 
 
-def _train(stage, data_root, out_dir, model_cfg, train_cfg, device, progress, ae_checkpoint, resume, rank, world_size,
-           stage_datasets=None):
-    run_dir = out_dir / run_name(stage, train_cfg)
-    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
-    if stage in NEEDS_AE:
-        ae_path = Path(ae_checkpoint) if ae_checkpoint is not None else out_dir / "ae" / "best.pt"
-        if not ae_path.is_file():
-            raise FileNotFoundError(missing_ae_message(stage, ae_path, data_root, out_dir))
-    if not resume and last_path.exists():
-        raise ValueError(f"out_dir: {run_dir} already holds a run; pass resume=True (--resume) or choose another folder")
-
-    autoencoder = None
-    if stage in NEEDS_AE:
-        ae_state = load_checkpoint(ae_path)
-        ae_model_cfg = ModelConfig.from_dict(ae_state["model_config"])
-        if ae_model_cfg != model_cfg:
-            raise ValueError(f"ae_checkpoint: {ae_path} was trained with config {ae_model_cfg.name!r} "
-                             f"({ae_model_cfg}), not {model_cfg.name!r}")
-        autoencoder = ae_state["model"]
-    # The same start as train.fit: seeded model, Adam, the generator of plm's eps.
-    model = build_stage_model(stage, model_cfg, train_cfg, autoencoder).to(device)
-    optimizer = torch.optim.Adam(model.trainable_parameters(), lr=train_cfg.lr)
-    generator = torch.Generator(device=device).manual_seed(train_cfg.seed)
-
-    start_epoch, start_batch, global_step = 0, 0, 0
-    history = {"stage": stage, "run": run_dir.name, "epochs": [], "train_loss": [], "val_chamfer": [], "val_fscore": [],
-               "best_epoch": None, "best_val_chamfer": None, "checkpoint": str(best_path),
-               "last_checkpoint": str(last_path), "steps": 0, "seconds": 0.0}
-    epoch_loss_sum, epoch_loss_count = 0.0, 0
-    if resume and last_path.exists():
-        state = load_checkpoint(last_path)
-        if state["stage"] != stage or ModelConfig.from_dict(state["model_config"]) != model_cfg:
-            raise ValueError(f"resume: {last_path} is a {state['stage']!r} run with another model config")
-        saved, current = _comparable(state["train_config"]), _comparable(train_cfg.to_dict())
-        if saved != current:
-            changed = sorted(key for key in current if saved.get(key) != current[key])
-            raise ValueError(f"resume: {last_path} was trained with other settings ({', '.join(changed)}); "
-                             "use another --out folder")
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        generator.set_state(state["generator"].to(generator.get_state().device))
-        set_rng_state(state["rng"])
-        start_epoch, start_batch, global_step = state["epoch"], state["batch"], state["global_step"]
-        epoch_loss_sum, epoch_loss_count = state["epoch_loss_sum"], state["epoch_loss_count"]
-        history = state["history"]
-
-    train_set, val_set = _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank)
-    z_table = z_table_for(model, train_set, device)
-    if len(train_set) == 0:
-        raise ValueError(f"data_root: {data_root} has no training items for categories {train_cfg.categories}")
-
-    smallest_batch = min(train_cfg.batch_size, max(1, len(train_set) // world_size))
-    if smallest_batch < 2 and stage in ("ae", "baseline"):
-        raise ValueError(f"batch_size: the {stage} stage trains BatchNorm layers and needs at least 2 items per "
-                         f"batch and process; {len(train_set)} training items for {world_size} process(es)")
-    ddp_model = model
-    if world_size > 1:
-        ddp_model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
-
-    seconds_before = history["seconds"]
-
-    def checkpoint(epoch, batch_index):
-        history["seconds"] = seconds_before + time.perf_counter() - started
-        state = {
-            "stage": stage, "model_config": model_cfg.to_dict(), "train_config": train_cfg.to_dict(),
-            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-            "generator": generator.get_state(), "rng": rng_state(),
-            "epoch": epoch, "batch": batch_index, "global_step": global_step,
-            "epoch_loss_sum": epoch_loss_sum, "epoch_loss_count": epoch_loss_count, "history": history,
-        }
-        save_checkpoint(last_path, state)
-        return state
-
-    started = time.perf_counter()
-    stopped = False
-    image_dtype = training_dtype(train_cfg, device)
-    total_steps = train_cfg.epochs * len(stage_epoch_batches(len(train_set), train_cfg, 0, rank, world_size))
-    for epoch in range(start_epoch, train_cfg.epochs):
-        batches = stage_epoch_batches(len(train_set), train_cfg, epoch, rank, world_size)
-        first = start_batch if epoch == start_epoch else 0
-        if first == 0:
-            epoch_loss_sum, epoch_loss_count = 0.0, 0
-        bar = _progress(len(batches), first, f"{stage} epoch {epoch + 1}/{train_cfg.epochs}", progress)
-        batch_index = first
-        on_device = stage_batches(train_set, batches[first:], device, z_table, train_cfg.num_workers)
-        for loss in train_one_epoch(ddp_model, on_device, optimizer, stage, train_cfg, generator, global_step,
-                                    total_steps, image_dtype):
-            batch_index += 1
-            global_step += 1
-            epoch_loss_sum += loss
-            epoch_loss_count += 1
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{epoch_loss_sum / epoch_loss_count:.4g}")
-            stop = train_cfg.stop_after_steps is not None and global_step >= train_cfg.stop_after_steps
-            every = train_cfg.checkpoint_every and global_step % train_cfg.checkpoint_every == 0
-            if rank == 0 and (stop or every):
-                checkpoint(epoch, batch_index)
-            if stop:
-                stopped = True
-                break
-        if bar is not None:
-            bar.close()
-        if stopped:
-            break
-        if rank == 0:
-            val_chamfer, val_fscore = validation_scores(model, val_set, device, train_cfg.batch_size,
-                                                        train_cfg.val_max_items) \
-                if is_validated(train_cfg, epoch + 1) else (None, None)
-            history["epochs"].append(epoch + 1)
-            history["train_loss"].append(epoch_loss_sum / max(epoch_loss_count, 1))
-            history["val_chamfer"].append(val_chamfer)
-            history["val_fscore"].append(val_fscore)
-            history["steps"] = global_step
-            is_best = improved(train_cfg, val_chamfer, history["best_val_chamfer"])
-            if is_best:
-                history["best_epoch"], history["best_val_chamfer"] = epoch + 1, val_chamfer
-            epoch_loss_sum, epoch_loss_count = 0.0, 0
-            state = checkpoint(epoch + 1, 0)
-            if is_best:  # the weights and settings; the optimiser state is only needed in last.pt
-                save_checkpoint(best_path, {key: value for key, value in state.items() if key != "optimizer"})
-            if progress:
-                score = "not validated" if val_chamfer is None else f"val chamfer x100 {val_chamfer:.3f}"
-                print(f"{stage} epoch {epoch + 1}: train loss {history['train_loss'][-1]:.5g}, "
-                      f"{score}{' (best)' if is_best else ''}", file=sys.stderr)
-        if world_size > 1:
-            torch.distributed.barrier()
-    history["steps"] = global_step
-    history["seconds"] = seconds_before + time.perf_counter() - started
-    if rank == 0:
-        write_text_atomic(run_dir / "history.json", json.dumps(history, indent=2) + "\n")
-    return history
+def _autoencoder_weights(ae_path: Path, model_cfg: ModelConfig) -> dict:
+    """The state dict of a trained autoencoder checkpoint, refused when its sizes are not ``model_cfg``'s."""
+    ae_state = load_checkpoint(ae_path)
+    ae_model_cfg = ModelConfig.from_dict(ae_state["model_config"])
+    if ae_model_cfg != model_cfg:
+        raise ValueError(f"ae_checkpoint: {ae_path} was trained with config {ae_model_cfg.name!r} "
+                         f"({ae_model_cfg}), not {model_cfg.name!r}")
+    return ae_state["model"]
 
 
-# ---------------------------------------------------------------- using a trained model
+def train_stage(
+    stage: str,
+    data_root,
+    out_dir,
+    model_config: ModelConfig,
+    train_config: TrainConfig,
+    device: str = "auto",
+    progress: bool = True,
+    ae_checkpoint=None,
+    resume: bool = False,
+    datasets: dict | None = None,
+) -> dict:
+    """Train one stage with ``train.fit`` and ``RunHooks``; returns its history.
 
+    Args:
+        data_root: the dataset folder (ShapeNetRendering / ShapeNet_pointclouds / splits).
+        out_dir: runs folder; this stage writes ``out_dir/<run_name>/``.
+        ae_checkpoint: the autoencoder for lm-* / plm (default ``out_dir/ae/best.pt``).
+        resume: continue from ``out_dir/<run_name>/last.pt`` (exactly); without it
+            an existing run folder with a checkpoint is refused, never overwritten.
+        progress: a tqdm bar with the running loss; False prints nothing.
+        datasets: optional {"train": ..., "val": ...} already built (for example
+            ``InMemoryShapeNet`` shared by several stages, decoded once); they are
+            narrowed to the stage's categories and views. Default: read from
+            ``data_root``, held in memory when they fit (``in_memory``).
 
-def load_model(checkpoint_path, device: str = "cpu") -> StageModel:
-    """Rebuild a trained StageModel (eval mode) from best.pt / last.pt.
-
-    ``model.stage`` and ``model.config`` say what it is.
+    Returns:
+        {"stage", "run", "epochs": [...], "train_loss": [...], "val_chamfer": [...], "val_fscore": [...],
+        "best_epoch", "best_val_chamfer", "checkpoint" (best.pt), "last_checkpoint", "steps", "seconds"},
+        also written to ``history.json``.
     """
-    state = load_checkpoint(checkpoint_path)
-    model = StageModel(state["stage"], ModelConfig.from_dict(state["model_config"]))
-    model.load_state_dict(state["model"])
-    return model.to(select_device(device)).eval()
+    check_stage(stage)
+    rank, world_size, local_rank = distributed_env()
+    distributed = world_size > 1
+    device = select_device(device)
+    if distributed and device.type == "cuda":
+        device = torch.device("cuda", local_rank)
+    if distributed and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    data_root, out_dir = Path(data_root), Path(out_dir)
+    run_dir = out_dir / run_name(stage, train_config)
+    try:
+        autoencoder = None
+        if STAGE_TABLE[stage].needs_autoencoder:
+            ae_path = Path(ae_checkpoint) if ae_checkpoint is not None else out_dir / "ae" / "best.pt"
+            if not ae_path.is_file():
+                raise FileNotFoundError(missing_ae_message(stage, ae_path, data_root, out_dir))
+        if not resume and (run_dir / "last.pt").exists():
+            raise ValueError(f"out_dir: {run_dir} already holds a run; pass resume=True (--resume) or choose another folder")
+        if STAGE_TABLE[stage].needs_autoencoder:
+            autoencoder = _autoencoder_weights(ae_path, model_config)
+        train_set, val_set = _stage_datasets(datasets, data_root, model_config, train_config, rank)
+        if len(train_set) == 0:
+            raise ValueError(f"data_root: {data_root} has no training items for categories {train_config.categories}")
+        smallest_batch = min(train_config.batch_size, max(1, len(train_set) // world_size))
+        if smallest_batch < 2 and STAGE_TABLE[stage].trains_batchnorm:
+            raise ValueError(f"batch_size: the {stage} stage trains BatchNorm layers and needs at least 2 items per "
+                             f"batch and process; {len(train_set)} training items for {world_size} process(es)")
+        hooks = RunHooks(stage, run_dir, model_config, train_config, resume, progress and rank == 0, rank, world_size)
+        _, history = fit(stage, train_set, val_set, model_config, train_config, autoencoder, device, hooks, rank,
+                         world_size)
+        history["seconds"] = hooks.seconds()
+        if rank == 0:
+            write_text_atomic(run_dir / "history.json", json.dumps(history, indent=2) + "\n")
+        return history
+    finally:
+        if distributed and torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
 
 
 # ---------------------------------------------------------------- command line

@@ -8,11 +8,12 @@ import torch
 
 from lmnet_lib.config import tiny_config
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
-from lmnet_lib.evaluation import (back_front_masks, back_front_ratio, compute_findings, coverage_scores, latent_errors,
+from lmnet_lib.evaluation import (back_front_masks, back_front_ratio, compute_findings, coverage_scores,
+                                  hidden_attribute_coverage, latent_errors,
                                   predict_split, table1_row)
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
-from lmnet_lib.synthetic.shapenet import alternative_clouds, hidden_attribute, read_attributes
+from lmnet_lib.synthetic.shapenet import alternative_clouds, alternatives_of, hidden_attribute, read_attributes
 from lmnet_lib.train import StageModel
 
 
@@ -131,6 +132,44 @@ def test_hidden_attribute_coverage_by_hand():
     assert spread["best_of_k"] < 1.0  # one sample is close to the true shape
     single = coverage_scores(torch.stack([near(2), near(2)]), alternatives, true_index=0)
     assert single["coverage"] == pytest.approx(1 / 3) and single["best_of_k"] > 5.0
+
+
+def test_hidden_attribute_coverage_asks_the_alternatives_it_is_given_once_per_model():
+    """The generator's knowledge comes in as a function: asked once per model, a model without alternatives skipped."""
+    from types import SimpleNamespace
+
+    generator = torch.Generator().manual_seed(0)
+    clouds = torch.rand(2, 64, 3, generator=generator)
+    clouds[1] = clouds[1] ** 3
+    dataset = SimpleNamespace(items=[(0, 0), (0, 1), (1, 0)], models=[{"id": "a"}, {"id": "b"}])
+    asked = []
+
+    def alternatives(model, n_points):
+        asked.append((model["id"], n_points))
+        return {"attribute": "base", "values": ["x", "y"], "true": 0, "clouds": clouds.numpy()} if model["id"] == "a" else None
+
+    both = clouds + 0.001 * torch.randn(2, 64, 3, generator=generator)             # K = 2 samples, one near each
+    one = torch.stack([clouds[0], clouds[0]]) + 0.001 * torch.randn(2, 64, 3, generator=generator)
+    samples = torch.stack([both, one, one])                                         # (P = 3, K = 2, 64, 3)
+    result = hidden_attribute_coverage(alternatives, dataset, [0, 1, 2], {"V": samples}, [math.pi, 0.0, math.pi],
+                                       phi_o=math.pi)
+    assert asked == [("a", 64), ("b", 64)]
+    assert (result["images"], result["models"], result["attributes"]) == (2, 1, ["base"])
+    assert result["V"]["coverage"] == {"back": 1.0, "front": 0.5}                  # item 2 (model b) does not count
+    assert result["single_answer"] == 0.5
+    assert hidden_attribute_coverage(lambda model, n: None, dataset, [0, 1, 2], {"V": samples}, [0.0] * 3, math.pi) is None
+
+
+def test_alternatives_of_a_synthetic_chair_and_of_real_data(tiny_dataset, tmp_path):
+    val = ShapeNetDataset(tiny_dataset, "val", categories=["chair"], image_size=32, n_points=1024)
+    found = [alternatives_of(tiny_dataset, model, 1024) for model in val.models]
+    for model, alternative in zip(val.models, found):
+        record = read_attributes(tiny_dataset, model["synset"], model["model_id"])
+        assert (alternative is None) == (hidden_attribute(record["attributes"]) is None)
+        if alternative is not None:
+            assert alternative["clouds"].shape == (len(alternative["values"]), 1024, 3)
+            assert alternative["values"][alternative["true"]] == record["attributes"][alternative["attribute"]]
+    assert alternatives_of(tmp_path, val.models[0], 1024) is None  # no attributes.json: real data
 
 
 def test_alternative_clouds_rebuild_the_datasets_own_ground_truth(tiny_dataset):

@@ -99,9 +99,86 @@ def test_find_cycle_finds_one():
     assert find_cycle({"a": {"b"}, "b": set()}) is None
 
 
+# The floors of the package, bottom up: a module imports only from the floors
+# below its own (or, on its own floor, from its own subpackage). The paper's
+# modules make a staircase from the metrics up to the evaluation; the
+# synthetic data stands on the files and geometry alone; the machinery that
+# trains, reproduces, ships and teaches sits on top.
+FLOORS = (
+    ("lmnet_lib", "lmnet_lib.paper", "lmnet_lib.utils*"),                        # the version, the paper's numbers, utilities
+    ("lmnet_lib.config", "lmnet_lib.geometry"),                                  # settings, sampling and rotations
+    ("lmnet_lib.data", "lmnet_lib.pix3d_records"),                               # the two datasets' files, Pix3D's camera
+    ("lmnet_lib.synthetic*",),                                                   # the offline data, made from the floor below
+    ("lmnet_lib.metrics", "lmnet_lib.models"),
+    ("lmnet_lib.losses", "lmnet_lib.conventions"),
+    ("lmnet_lib.train",),
+    ("lmnet_lib.evaluation", "lmnet_lib.pix3d"),
+    ("lmnet_lib.trainer",),
+    ("lmnet_lib.reproduce", "lmnet_lib.pretrained", "lmnet_lib.course*"),
+    ("lmnet_lib.pretrained.__main__",),
+)
+PAPER_MODULES = ("lmnet_lib.config", "lmnet_lib.geometry", "lmnet_lib.data", "lmnet_lib.pix3d_records", "lmnet_lib.metrics",
+                 "lmnet_lib.models", "lmnet_lib.losses", "lmnet_lib.conventions", "lmnet_lib.train", "lmnet_lib.evaluation",
+                 "lmnet_lib.pix3d", "lmnet_lib.paper")
+
+
+def floor_of(module: str) -> int:
+    """The floor of a module (the most specific pattern of ``FLOORS`` that names it)."""
+    matches = []
+    for floor, patterns in enumerate(FLOORS):
+        for pattern in patterns:
+            if pattern.endswith("*") and (module == pattern[:-1] or module.startswith(pattern[:-1] + ".")):
+                matches.append((len(pattern) - 1, floor))
+            elif module == pattern:
+                matches.append((len(pattern) + 1, floor))  # an exact name beats a prefix
+    if not matches:
+        raise AssertionError(f"{module} is on no floor: add it to FLOORS")
+    return max(matches)[1]
+
+
+def same_package(a: str, b: str) -> bool:
+    """Whether two modules are parts of one subpackage (``course.site`` and ``course.exercises``; the top-level
+    modules are not one subpackage)."""
+    parent_a, parent_b = a.rsplit(".", 1)[0], b.rsplit(".", 1)[0]
+    return (parent_a == parent_b != "lmnet_lib") or a.startswith(b + ".") or b.startswith(a + ".")
+
+
+def test_every_module_has_a_floor_and_every_import_goes_down():
+    graph = import_graph()
+    back_arrows = [f"{name} (floor {floor_of(name)}) imports {target} (floor {floor_of(target)})"
+                   for name, targets in sorted(graph.items()) for target in sorted(targets)
+                   if floor_of(target) > floor_of(name)
+                   or (floor_of(target) == floor_of(name) and not same_package(name, target))]
+    assert not back_arrows, "imports that run back up the floors:\n" + "\n".join(back_arrows)
+
+
+def test_the_floor_rule_catches_a_back_arrow():
+    assert floor_of("lmnet_lib.synthetic.pix3d") < floor_of("lmnet_lib.pix3d") < floor_of("lmnet_lib.trainer")
+    assert floor_of("lmnet_lib.pretrained.__main__") > floor_of("lmnet_lib.pretrained") == floor_of("lmnet_lib.course.checks")
+    assert not same_package("lmnet_lib.evaluation", "lmnet_lib.pix3d") and same_package("lmnet_lib.course.site",
+                                                                                       "lmnet_lib.course.exercises")
+    with pytest.raises(AssertionError, match="on no floor"):
+        floor_of("lmnet_lib.nowhere")
+
+
+def test_no_paper_module_imports_the_trainer():
+    graph = import_graph()
+    for name in PAPER_MODULES:
+        assert "lmnet_lib.trainer" not in graph[name], f"{name} imports lmnet_lib.trainer"
+
+
+def test_the_synthetic_data_imports_nothing_above_geometry_and_the_records():
+    allowed = ("lmnet_lib", "lmnet_lib.paper", "lmnet_lib.config", "lmnet_lib.geometry", "lmnet_lib.data",
+               "lmnet_lib.pix3d_records")
+    graph = import_graph()
+    for name, targets in graph.items():
+        if name.startswith("lmnet_lib.synthetic"):
+            above = {t for t in targets if t not in allowed and not t.startswith(("lmnet_lib.utils", "lmnet_lib.synthetic"))}
+            assert not above, f"{name} imports {sorted(above)}"
+
+
 def test_the_paper_modules_do_not_import_the_machinery():
-    """geometry, metrics, ... read no course or grading code (the synthetic
-    data only where evaluation rebuilds a hidden attribute's alternatives)."""
+    """geometry, metrics, ... read no course, grading or synthetic-data code."""
     graph = import_graph()
     paper_modules = [name for name in graph if name.count(".") == 1 and name not in
                      ("lmnet_lib.course", "lmnet_lib.synthetic", "lmnet_lib.utils", "lmnet_lib.pretrained", "lmnet_lib.reproduce")]

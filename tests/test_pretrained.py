@@ -13,7 +13,7 @@ from lmnet_lib.config import ModelConfig, course_config
 from lmnet_lib.evaluation import TABLE1_STAGES
 from lmnet_lib.pretrained import PretrainedError
 from lmnet_lib.pretrained.__main__ import largest_change, main, measure_on
-from lmnet_lib.trainer import load_model
+from lmnet_lib.train import load_model
 
 
 @pytest.fixture(scope="module")

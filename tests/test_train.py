@@ -9,9 +9,8 @@ import pytest
 import torch
 
 from lmnet_lib.config import STAGES, TrainConfig, course_train_config, tiny_config
-from lmnet_lib.evaluation import predict
-from lmnet_lib.train import STAGE_TABLE, StageModel, fit, learning_rate, stage_loss
-from lmnet_lib.trainer import in_memory, load_checkpoint, load_model, main, stage_dataset, train_stage
+from lmnet_lib.train import STAGE_TABLE, StageModel, fit, learning_rate, load_checkpoint, load_model, predict, stage_loss
+from lmnet_lib.trainer import in_memory, main, stage_dataset, train_stage
 
 MODEL = tiny_config()
 

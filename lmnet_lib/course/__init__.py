@@ -42,8 +42,8 @@ from pathlib import Path
 from lmnet_lib.config import ModelConfig, TrainConfig, course_config, course_train_config
 from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
 from lmnet_lib.synthetic.shapenet import make_dataset
-from lmnet_lib.train import NEEDS_AE, run_name
-from lmnet_lib.trainer import load_model, train_stage
+from lmnet_lib.train import NEEDS_AE, load_model, run_name
+from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.paths import cache_dir
 
 try:

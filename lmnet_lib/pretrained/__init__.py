@@ -36,6 +36,7 @@ the command above.
 
 from __future__ import annotations
 
+import functools
 import json
 import numbers
 import subprocess
@@ -50,11 +51,10 @@ from lmnet_lib import pix3d, pix3d_records
 from lmnet_lib.config import ModelConfig, reproduction_settings
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
 from lmnet_lib.evaluation import (TABLE1_STAGES, evaluate_diversity, evaluate_table1, part_recall_table, per_category_subset,
-                                  predict, predict_split, table_ground_truth)
+                                  predict_split, table_ground_truth)
 from lmnet_lib.metrics import evaluate
-from lmnet_lib.synthetic.shapenet import PRESETS, dataset_splits, ground_truth_parts, read_attributes, resolve_settings
-from lmnet_lib.train import NEEDS_AE, StageModel
-from lmnet_lib.trainer import select_device
+from lmnet_lib.synthetic.shapenet import PRESETS, alternatives_of, dataset_splits, ground_truth_parts, read_attributes, resolve_settings
+from lmnet_lib.train import NEEDS_AE, StageModel, predict, select_device
 from lmnet_lib.utils.fileio import sha256_file, write_text_atomic
 
 HERE = Path(__file__).resolve().parent
@@ -254,7 +254,8 @@ def heldout_part_recall(heldout, heldout_root, indices, load_stage=None) -> dict
 
 def heldout_diversity(heldout, heldout_root, load_stage=None, workers: int = 2, quick: bool = False) -> tuple:
     """Variant II and Variant I on the held-out chairs: ``evaluation.evaluate_diversity``'s (diversity, data)."""
-    return evaluate_diversity(load_stage or load, heldout, heldout_root, reproduction_settings(quick), seed=0, workers=workers)
+    return evaluate_diversity(load_stage or load, heldout, reproduction_settings(quick), seed=0, workers=workers,
+                              alternatives=functools.partial(alternatives_of, heldout_root))
 
 
 PIX3D_STAGES = {"Baseline": "baseline", "LM-L1": "lm-l1"}  # the two course rows of Table 4

@@ -63,8 +63,7 @@ from PIL import Image
 
 from lmnet_lib.utils.fileio import sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import rotation_matrix, sample_surface
-from lmnet_lib.pix3d import PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, project_points
-from lmnet_lib.pix3d_records import PAPER_CATEGORIES
+from lmnet_lib.pix3d_records import PAPER_CATEGORIES, PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, project_points
 from lmnet_lib.synthetic.shapes import make_shape
 from lmnet_lib.utils.validation import check_positive_int
 

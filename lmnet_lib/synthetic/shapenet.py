@@ -542,3 +542,28 @@ def alternative_clouds(record: dict, attribute: str, values: list, n_points: int
         mesh = build_mesh(record["category"], dict(attributes, **{attribute: value}))
         clouds.append(ground_truth_clouds(mesh, seed=record["seed"])[n_points].astype(np.float32))
     return np.stack(clouds)
+
+
+def alternatives_of(data_root, model: dict, n_points: int):
+    """The hidden-attribute alternatives of one model of a dataset, or None.
+
+    Args:
+        data_root: the dataset folder (its attributes.json files).
+        model: a model record of ``data.ShapeNetDataset.models`` ("synset", "model_id").
+        n_points: the size of each alternative cloud.
+
+    Returns:
+        {"attribute", "values", "true" (index of the model's own value), "clouds": (A, n_points, 3) float32};
+        None for a model that is not a chair with a hidden attribute (``hidden_attribute``), or without
+        attributes.json (real data). ``evaluation.evaluate_diversity`` takes it as its ``alternatives``
+        (with ``data_root`` bound).
+    """
+    record = read_attributes(data_root, model["synset"], model["model_id"])
+    if record is None or record.get("category") != "chair":
+        return None
+    hidden = hidden_attribute(record["attributes"])
+    if hidden is None:
+        return None
+    attribute, values = hidden
+    return {"attribute": attribute, "values": values, "true": values.index(record["attributes"][attribute]),
+            "clouds": alternative_clouds(record, attribute, values, n_points)}
