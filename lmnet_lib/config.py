@@ -176,6 +176,18 @@ def model_config(name: str) -> ModelConfig:
 
 
 STAGES = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
+# The seven runs of a reproduction and of the shipped models: every stage once,
+# and plm a second time with lambda = 0 (Variant I, Sec. 4.3), named as its
+# folder (``train.run_name``).
+VARIANT_I_RUN = "plm-lambda0"
+RUNS = STAGES + (VARIANT_I_RUN,)
+
+
+def run_stage(run: str) -> str:
+    """The stage a run trains: "plm" for Variant I's "plm-lambda0", else the run's own name."""
+    if run not in RUNS:
+        raise ValueError(f"run: expected one of {RUNS}, got {run!r}")
+    return "plm" if run == VARIANT_I_RUN else run
 
 
 LR_SCHEDULES = ("constant", "cosine")
@@ -411,21 +423,66 @@ def schedule_train_config(stage: str, schedule: str = "course") -> TrainConfig:
     return SCHEDULES[schedule](stage)
 
 
-def reproduction_settings(quick: bool = False, schedule: str = "course") -> dict:
+def run_train_config(run: str, schedule: str = "course") -> TrainConfig:
+    """The training settings of one of the seven ``RUNS``: its stage's in ``schedule``, lambda = 0 for Variant I."""
+    config = schedule_train_config(run_stage(run), schedule)
+    return config.replace(lambda_div=0.0) if run == VARIANT_I_RUN else config
+
+
+@dataclass(frozen=True)
+class ReproductionSettings:
     """What the course-scale reproduction (``python -m lmnet_lib.reproduce``) trains and evaluates.
+
+    preset: the synthetic dataset preset. model_config: the network sizes.
+    schedule: "course" (ten minutes, what ``--seeds`` repeats) or "converged"
+      (the shipped models), see ``SCHEDULES``.
+    epochs: None (the schedule's) or {"ae": n, "plm": n, "other": n}.
+    steps_per_epoch, batch_size, val_max_items: the runs' TrainConfig overrides.
+    eval_views ("rotate": one view per model, rotating over the views),
+      eval_max_models, eval_max_items: the items of Table 1 (None: all).
+    diversity_views, diversity_max_models: the chair views of the diversity
+      experiment (None: all). samples: K, sampled reconstructions per image.
+    """
+
+    preset: str
+    model_config: ModelConfig
+    schedule: str = "course"
+    epochs: dict | None = None
+    steps_per_epoch: int | None = None
+    batch_size: int = 32
+    val_max_items: int | None = 256
+    eval_views: str = "rotate"
+    eval_max_models: int | None = None
+    eval_max_items: int | None = None
+    diversity_views: tuple | None = None
+    diversity_max_models: int | None = None
+    samples: int = 5
+
+    def __post_init__(self):
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule: expected one of {sorted(SCHEDULES)}, got {self.schedule!r}")
+
+    def run_train_config(self, run: str, seed: int = 0) -> TrainConfig:
+        """The TrainConfig of one of the seven ``RUNS``: its schedule's (``run_train_config``) with
+        these overrides, seeded with the released seed + ``seed``."""
+        config = run_train_config(run, self.schedule).replace(
+            batch_size=self.batch_size, val_max_items=self.val_max_items, steps_per_epoch=self.steps_per_epoch,
+            seed=RELEASED["seed"] + seed)
+        if self.epochs is not None:
+            config = config.replace(epochs=self.epochs.get(run_stage(run), self.epochs["other"]))
+        return config
+
+
+def reproduction_settings(quick: bool = False, schedule: str = "course") -> ReproductionSettings:
+    """The reproduction's settings: full or quick.
 
     Full: the small preset, the course model, every val model, 5 samples per
     image. Quick (``--quick``): a smoke test of the whole pipeline in a minute.
-    schedule: "course" (ten minutes, what ``--seeds`` repeats) or "converged"
-    (the shipped models; see ``converged_train_config``).
+    schedule: "course" or "converged" (see ``ReproductionSettings``).
     """
-    if schedule not in SCHEDULES:
-        raise ValueError(f"schedule: expected one of {sorted(SCHEDULES)}, got {schedule!r}")
     if quick:
-        return {"preset": "tiny", "model_config": tiny_config(), "epochs": {"ae": 2, "plm": 1, "other": 1},
-                "steps_per_epoch": 3, "batch_size": 8, "val_max_items": 16, "eval_views": "rotate",
-                "eval_max_models": 1, "eval_max_items": 3, "diversity_views": (0, 6, 12, 18), "diversity_max_models": 2,
-                "samples": 3, "schedule": schedule}
-    return {"preset": "small", "model_config": course_config(), "epochs": None, "steps_per_epoch": None,
-            "batch_size": 32, "val_max_items": 256, "eval_views": "rotate", "eval_max_models": None, "eval_max_items": None,
-            "diversity_views": None, "diversity_max_models": None, "samples": 5, "schedule": schedule}
+        return ReproductionSettings(preset="tiny", model_config=tiny_config(), schedule=schedule,
+                                    epochs={"ae": 2, "plm": 1, "other": 1}, steps_per_epoch=3, batch_size=8,
+                                    val_max_items=16, eval_max_models=1, eval_max_items=3,
+                                    diversity_views=(0, 6, 12, 18), diversity_max_models=2, samples=3)
+    return ReproductionSettings(preset="small", model_config=course_config(), schedule=schedule)

@@ -29,12 +29,12 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from lmnet_lib.config import ModelConfig
+from lmnet_lib.config import ModelConfig, ReproductionSettings
 from lmnet_lib.data import BACKGROUND, InMemoryShapeNet, ShapeNetDataset, load_points
 from lmnet_lib.losses import azimuth_difference, target_sigma
 from lmnet_lib.metrics import evaluate, f_score, part_recall, table_chamfer
 from lmnet_lib.paper import PAPER_VARIANTS, RELEASED
-from lmnet_lib.train import StageModel, collated_batches
+from lmnet_lib.train import STAGE_TABLE, StageModel, collated_batches
 
 # The rows of Table 1 and the stage that makes each.
 EVAL_POINTS = 1024  # the tables' ground truth: the 1024-point FPS file (the released metrics.py)
@@ -86,10 +86,11 @@ def per_category_subset(dataset, views, max_models):
 class SplitPrediction(NamedTuple):
     """``predict_split``'s result for P dataset items; None where the stage has no such output.
 
-    pred: (P, N, 3) decoded from z (z = mu for plm). gt: (P, N, 3).
-    category: [P] names. azimuth: (P,) radians. z: (P, k). z_points: (P, k)
-    z_P of the frozen E_P (the latent stages). sigma: (P,) plm's mean sigma
-    per image. pred_sampled: (P, N, 3) plm decoded from one z = mu + eps *
+    pred: (P, N, 3) decoded (z = mu for plm). gt: (P, N, 3).
+    category: [P] names. azimuth: (P,) radians. z_image: (P, k) z_I (the
+    image stages). z_points: (P, k) z_P (ae's own; the frozen E_P's for the
+    latent stages). sigma_mean: (P,) plm's sigma averaged over the k latent
+    dimensions, one number per image. pred_sampled: (P, N, 3) plm decoded from one z = mu + eps *
     sigma (what the released evaluation scores). samples: (P, K, N, 3) plm's
     further K draws.
     """
@@ -98,9 +99,9 @@ class SplitPrediction(NamedTuple):
     gt: torch.Tensor
     category: list
     azimuth: torch.Tensor
-    z: torch.Tensor
+    z_image: torch.Tensor | None
     z_points: torch.Tensor | None = None
-    sigma: torch.Tensor | None = None
+    sigma_mean: torch.Tensor | None = None
     pred_sampled: torch.Tensor | None = None
     samples: torch.Tensor | None = None
 
@@ -124,11 +125,12 @@ def predict_split(model: StageModel, dataset, indices, n_samples: int = 0, seed:
         parts["gt"].append(batch["points"])
         parts["category"] += list(batch["category"])
         parts["azimuth"].append(batch["azimuth"])
-        parts["z"].append(out.z)
+        if out.z_image is not None:
+            parts["z_image"].append(out.z_image)
         if out.z_points is not None:
             parts["z_points"].append(out.z_points)
         if out.sigma is not None:
-            parts["sigma"].append(out.sigma.mean(dim=1))
+            parts["sigma_mean"].append(out.sigma.mean(dim=1))
             images = {"image": batch["image"]}
             draws = [model(images, generator=generator).points for _ in range(1 + n_samples)]
             parts["pred_sampled"].append(draws[0])
@@ -479,10 +481,10 @@ def load_splits(data_root: Path, model_cfg: ModelConfig) -> dict:
             for split in ("train", "val")}
 
 
-def table1_indices(val, settings: dict) -> list:
+def table1_indices(val, settings: ReproductionSettings) -> list:
     """The val items of Table 1: one view per model (rotating over the views), every model."""
-    indices = per_category_subset(val, settings["eval_views"], settings["eval_max_models"])
-    return indices[:settings["eval_max_items"]]
+    indices = per_category_subset(val, settings.eval_views, settings.eval_max_models)
+    return indices[:settings.eval_max_items]
 
 
 def table_ground_truth(dataset, indices, gt: torch.Tensor) -> torch.Tensor:
@@ -502,7 +504,7 @@ def table_ground_truth(dataset, indices, gt: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.from_numpy(load_points(path, EVAL_POINTS)) for path in paths])
 
 
-def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int = 2) -> dict:
+def evaluate_table1(load_stage, val, settings: ReproductionSettings, seed: int = 0, workers: int = 2) -> dict:
     """Table 1, Table 2 and the per-category table of the five Table 1 models.
 
     load_stage: stage name -> trained StageModel (a run's best.pt, or a
@@ -520,12 +522,12 @@ def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int
         out = out._replace(gt=gt)
         table1[name] = table1_row(out.pred, out.gt, categories=out.category, seed=seed, workers=workers)
         per_category[name] = table1[name].pop("per_category")
-        if stage in ("lm-chamfer", "lm-l2", "lm-l1"):
-            table2[name] = latent_errors(out.z, out.z_points)
+        if STAGE_TABLE[stage].matches_latents:
+            table2[name] = latent_errors(out.z_image, out.z_points)
         if stage == "lm-l1":
             chairs = [i for i, c in enumerate(out.category) if c == "chair"]
             lm_l1_chairs = (out.pred[chairs], out.gt[chairs])
-        if stage != "ae":
+        if STAGE_TABLE[stage].input == "image":
             examples["pred"][name] = out.pred[:2].numpy()
             examples["images"] = [val[i]["image"] for i in indices[:2]]
             examples["gt"] = out.gt[:2].numpy()
@@ -533,7 +535,7 @@ def evaluate_table1(load_stage, val, settings: dict, seed: int = 0, workers: int
             "examples": examples, "lm_l1_chairs": lm_l1_chairs}
 
 
-def evaluate_diversity(load_stage, val, settings: dict, seed: int = 0, workers: int = 2,
+def evaluate_diversity(load_stage, val, settings: ReproductionSettings, seed: int = 0, workers: int = 2,
                        alternatives=None) -> tuple:
     """The diversity experiment of Variant II ("plm") and Variant I ("plm-lambda0") on the chairs of ``val``.
 
@@ -547,19 +549,19 @@ def evaluate_diversity(load_stage, val, settings: dict, seed: int = 0, workers: 
     Taught in notebooks/04_diversity_loss.ipynb, section 7.
     """
     chairs = val.select(["chair"])
-    chair_indices = view_subset(chairs, settings["diversity_views"], settings["diversity_max_models"])
-    variant2 = predict_split(load_stage("plm"), chairs, chair_indices, n_samples=settings["samples"], seed=seed)
-    variant1 = predict_split(load_stage("plm-lambda0"), chairs, chair_indices, n_samples=settings["samples"], seed=seed)
+    chair_indices = view_subset(chairs, settings.diversity_views, settings.diversity_max_models)
+    variant2 = predict_split(load_stage("plm"), chairs, chair_indices, n_samples=settings.samples, seed=seed)
+    variant1 = predict_split(load_stage("plm-lambda0"), chairs, chair_indices, n_samples=settings.samples, seed=seed)
     phi_o = RELEASED["phi_o"]
     azimuth = variant2.azimuth.numpy().astype(np.float64)
     spread2, spread1 = mean_pairwise_chamfer(variant2.samples), mean_pairwise_chamfer(variant1.samples)
     back, front = back_front_masks(azimuth, phi_o)
-    sigma_bins = azimuth_bins(azimuth, variant2.sigma.numpy())
+    sigma_bins = azimuth_bins(azimuth, variant2.sigma_mean.numpy())
     # The table protocol on the chairs' evaluation views (the views of Table 1):
     # one sampled z each (the released evaluation), and z = mu.
     chosen = set(per_category_subset(chairs, "rotate", None))
     eval_chairs = [i for i, index in enumerate(chair_indices) if index in chosen] or list(range(len(chair_indices)))
-    eval_chairs = eval_chairs[:settings["eval_max_items"]]
+    eval_chairs = eval_chairs[:settings.eval_max_items]
     variants, variants_mu = {}, {}
     eval_gt = table_ground_truth(chairs, [chair_indices[i] for i in eval_chairs], variant2.gt[eval_chairs])
     for name, out in (("Variant I", variant1), ("Variant II", variant2)):
@@ -569,7 +571,7 @@ def evaluate_diversity(load_stage, val, settings: dict, seed: int = 0, workers: 
         alternatives, chairs, chair_indices, {"Variant II": variant2.samples, "Variant I": variant1.samples}, azimuth, phi_o)
     diversity = {
         "phi_o_deg": math.degrees(phi_o),
-        "samples": settings["samples"],
+        "samples": settings.samples,
         "images": len(chair_indices),
         "sigma_by_azimuth": sigma_bins,
         "target_sigma_by_bin": [target_sigma(math.radians(c), phi_o=phi_o) for c in sigma_bins["centre_deg"]],
@@ -584,6 +586,6 @@ def evaluate_diversity(load_stage, val, settings: dict, seed: int = 0, workers: 
         "paper_variants": PAPER_VARIANTS,
         "coverage": coverage,
     }
-    data = {"azimuth": azimuth, "sigma": variant2.sigma.numpy(), "spread": spread2, "spread_variant1": spread1,
+    data = {"azimuth": azimuth, "sigma": variant2.sigma_mean.numpy(), "spread": spread2, "spread_variant1": spread1,
             "samples": variant2.samples, "samples_variant1": variant1.samples, "indices": chair_indices}
     return diversity, data

@@ -1,8 +1,8 @@
 """The networks of 3D-LMNet (Mandikal et al., BMVC 2018, Fig. 2).
 
 - ``PointEncoder``  E_P: PointNet-style 1x1 convs + max-pool, cloud -> z_P.
-- ``PointDecoder``  D_P: fully connected layers, z -> cloud.
-- ``PointAutoEncoder``  E_P + D_P, Stage I.
+- ``PointDecoder``  D_P: fully connected layers, z -> cloud. Stage I's
+  autoencoder D_P(E_P(X)) is ``lmnet_lib.train.StageModel("ae", config)``.
 - ``ImageEncoder``  E_I: PSGN's conv stack + FC, image -> z_I (Fig. 2b).
 - ``ProbabilisticImageEncoder``  the same trunk with a mean and a
   log-variance head, z = mu + eps * sigma (Variant II).
@@ -93,29 +93,6 @@ class PointDecoder(nn.Module):
         if z.ndim != 2 or z.shape[1] != self.latent_dim:
             raise ValueError(f"z: expected shape (B, {self.latent_dim}), got {tuple(z.shape)}")
         return self.layers(z).view(z.shape[0], self.n_points, 3)
-
-
-class PointAutoEncoder(nn.Module):
-    """E_P + D_P, the Stage I auto-encoder.
-
-    Args:
-        config: a ``ModelConfig`` (see ``PointEncoder`` and ``PointDecoder``).
-
-    forward(points):
-        points: (B, N, 3) float tensor.
-        Returns: ((B, N, 3) reconstruction, (B, k) latent z_P).
-
-    Sec. 3.1 of the paper (Fig. 2a), trained with the Chamfer loss of Eq. 1.
-    """
-
-    def __init__(self, config: ModelConfig):
-        super().__init__()
-        self.encoder = PointEncoder(config)
-        self.decoder = PointDecoder(config)
-
-    def forward(self, points: torch.Tensor):
-        z = self.encoder(points)
-        return self.decoder(z), z
 
 
 class ImageTrunk(nn.Module):

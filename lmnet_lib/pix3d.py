@@ -37,7 +37,7 @@ from lmnet_lib.metrics import evaluate
 from lmnet_lib.paper import PAPER_TABLE4
 from lmnet_lib.pix3d_records import (PAPER_CATEGORIES, PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, load_records, project,  # noqa: F401
                                      project_points, reference_rotation, to_shapenet_frame)
-from lmnet_lib.train import load_model, predict
+from lmnet_lib.train import STAGE_TABLE, load_model, predict
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_input_folder, check_output_folder, positive_int, report
 from lmnet_lib.utils.fileio import save_npy_atomic, write_text_atomic
 from lmnet_lib.utils.validation import check_positive_int
@@ -528,7 +528,7 @@ def predict_fn_from_checkpoint(path, device: str = "cpu") -> Callable:
     is the mean prediction z = mu.
     """
     model = load_model(path, device=device)
-    if model.stage == "ae":
+    if STAGE_TABLE[model.stage].input != "image":
         raise ValueError(f"checkpoint: {path} is an autoencoder (stage 'ae'); Pix3D needs an image model")
 
     def predict_fn(images: torch.Tensor) -> torch.Tensor:

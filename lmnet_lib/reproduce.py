@@ -58,28 +58,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib.config import ModelConfig, reproduction_settings, schedule_train_config
+from lmnet_lib.config import RUNS, ModelConfig, ReproductionSettings, reproduction_settings, run_stage
 from lmnet_lib.evaluation import (compute_findings, evaluate_diversity, evaluate_table1, icp_direction_effect,
                                   load_splits)
 from lmnet_lib.losses import target_sigma
-from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2, PAPER_VARIANTS, RELEASED
+from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2, PAPER_VARIANTS
 from lmnet_lib.synthetic.shapenet import alternatives_of, make_dataset
-from lmnet_lib.train import load_model, run_name
+from lmnet_lib.train import load_model
 from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
 from lmnet_lib.utils.fileio import write_text_atomic
 
-STAGE_ORDER = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm", "plm-lambda0")
-
-
-def _train_config(stage: str, settings: dict, lambda_div=None, seed: int = 0):
-    config = schedule_train_config(stage, settings["schedule"]).replace(batch_size=settings["batch_size"], val_max_items=settings["val_max_items"],
-                                                steps_per_epoch=settings["steps_per_epoch"], seed=RELEASED["seed"] + seed)
-    if settings["epochs"] is not None:
-        config = config.replace(epochs=settings["epochs"].get(stage, settings["epochs"]["other"]))
-    if lambda_div is not None:
-        config = config.replace(lambda_div=lambda_div)
-    return config
 
 
 def ensure_dataset(data_root: Path, preset: str, progress: bool, workers: int) -> bool:
@@ -303,22 +292,21 @@ def write_figures(results: dict, diversity_data: dict, out_dir: Path) -> list:
     return names
 
 
-def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed: int, device: str,
+def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: ReproductionSettings, seed: int, device: str,
              progress: bool, workers: int) -> dict:
     """Train every stage with one seed into ``out_dir/runs`` and evaluate; the results dict (not written)."""
-    model_cfg: ModelConfig = settings["model_config"]
+    model_cfg: ModelConfig = settings.model_config
     runs = out_dir / "runs"
     seconds = {}
 
     # 1. Train (resume=True: a finished stage is reused, an interrupted one continued).
     training = {}
-    for stage in STAGE_ORDER:
-        base = "plm" if stage.startswith("plm") else stage
-        config = _train_config(base, settings, lambda_div=0.0 if stage == "plm-lambda0" else None, seed=seed)
+    for run in RUNS:
+        config = settings.run_train_config(run, seed)
         started = time.perf_counter()
-        training[run_name(base, config)] = train_stage(base, data_root, runs, model_cfg, config, device=device,
-                                                       progress=progress, resume=True, datasets=splits)
-        seconds[f"train {stage}"] = time.perf_counter() - started
+        training[run] = train_stage(run_stage(run), data_root, runs, model_cfg, config, device=device,
+                                    progress=progress, resume=True, datasets=splits)
+        seconds[f"train {run}"] = time.perf_counter() - started
 
     # 2. Table 1, Table 2, per category.
     started = time.perf_counter()
@@ -346,7 +334,7 @@ def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: dict, seed:
         "training": {name: {key: history.get(key) for key in ("epochs", "train_loss", "val_chamfer", "val_fscore", "best_epoch",
                                                          "best_val_chamfer", "steps", "seconds")}
                      for name, history in training.items()},
-        "meta": {"data_name": data_root.name, "preset": _dataset_preset(data_root, settings["preset"]),
+        "meta": {"data_name": data_root.name, "preset": _dataset_preset(data_root, settings.preset),
                  "model_config": model_cfg.name, "eval_items": len(eval_indices), "seeds": [seed], "seconds": seconds},
     }
     results["_examples"] = examples
@@ -425,8 +413,8 @@ def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", pro
     started = time.perf_counter()
     data_root, out_dir = Path(data_root), Path(out_dir)
     settings = reproduction_settings(quick, schedule)
-    model_cfg: ModelConfig = settings["model_config"]
-    generated = ensure_dataset(data_root, settings["preset"], progress, workers)
+    model_cfg: ModelConfig = settings.model_config
+    generated = ensure_dataset(data_root, settings.preset, progress, workers)
     seconds = {"data (generate)" if generated else "data (found)": time.perf_counter() - started}
     decode_started = time.perf_counter()
     splits = load_splits(data_root, model_cfg)

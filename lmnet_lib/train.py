@@ -33,7 +33,7 @@ from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
 from lmnet_lib import losses
-from lmnet_lib.config import ModelConfig, TrainConfig, check_stage
+from lmnet_lib.config import VARIANT_I_RUN, ModelConfig, TrainConfig, check_stage
 from lmnet_lib.data import stratified_items
 from lmnet_lib.metrics import f_score, table_chamfer
 from lmnet_lib.models import ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder
@@ -72,6 +72,11 @@ class Stage(NamedTuple):
         return bool(self.frozen)
 
     @property
+    def matches_latents(self) -> bool:
+        """Whether it is one of Table 2's latent-matching encoders: a deterministic E_I decoded by the frozen D_P."""
+        return self.needs_autoencoder and self.image_encoder == "deterministic"
+
+    @property
     def trains_batchnorm(self) -> bool:
         """Whether it trains a network with BatchNorm layers (E_P and D_P have them, E_I has none),
         so that every batch needs at least 2 items."""
@@ -88,13 +93,12 @@ STAGE_TABLE = {
     "plm": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l2+diversity",
                  image_encoder="probabilistic"),
 }
-NEEDS_AE = tuple(name for name, stage in STAGE_TABLE.items() if stage.needs_autoencoder)
 
 
 def run_name(stage: str, train_config: TrainConfig) -> str:
     """Folder name of a run: the stage, ``plm-lambda0`` for Variant I."""
-    if stage == "plm" and train_config.lambda_div == 0:
-        return "plm-lambda0"
+    if STAGE_TABLE[stage].image_encoder == "probabilistic" and train_config.lambda_div == 0:
+        return VARIANT_I_RUN
     return stage
 
 
@@ -104,14 +108,16 @@ def run_name(stage: str, train_config: TrainConfig) -> str:
 class StageOutput(NamedTuple):
     """What ``StageModel`` returns; None where the stage has no such output.
 
-    points: (B, N, 3) decoded cloud (None with ``decode=False``). z: (B, k)
-    the predicted latent (z_P for ae, z_I otherwise). z_points: (B, k) z_P
-    of the frozen E_P (the latent stages' target). mu, sigma: (B, k) plm's
-    mean and standard deviation.
+    points: (B, N, 3) decoded cloud (None with ``decode=False``); D_P
+    decodes z_points for ae, z_image for every image stage.
+    z_image: (B, k) z_I = E_I(image), the image stages' prediction (None for ae).
+    z_points: (B, k) z_P = E_P(points): the ae's own latent, and the latent
+    stages' target from the frozen E_P (None for the baseline, which has no E_P).
+    mu, sigma: (B, k) plm's mean and standard deviation.
     """
 
     points: torch.Tensor | None
-    z: torch.Tensor
+    z_image: torch.Tensor | None
     z_points: torch.Tensor | None = None
     mu: torch.Tensor | None = None
     sigma: torch.Tensor | None = None
@@ -176,27 +182,28 @@ class StageModel(nn.Module):
         encoder under autocast in that dtype (bfloat16 while training, see
         TrainConfig.precision); its outputs come back as float32.
         """
-        mu = sigma = z_points = None
-        if self.stage == "ae":
-            z = self.point_encoder(batch["points"])
+        spec = STAGE_TABLE[self.stage]
+        mu = sigma = z_image = z_points = None
+        if spec.input == "points":
+            z_points = self.point_encoder(batch["points"])
         else:
             images = batch["image"]
             with torch.autocast(images.device.type, dtype=image_dtype or torch.bfloat16, enabled=image_dtype is not None):
-                if self.stage == "plm":
-                    z, mu, sigma = self.image_encoder(images, generator=generator, sample=sample)
+                if spec.image_encoder == "probabilistic":
+                    z_image, mu, sigma = self.image_encoder(images, generator=generator, sample=sample)
+                    mu, sigma = mu.float(), sigma.float()
                 else:
-                    z = self.image_encoder(images)
-            if self.stage == "plm":
-                mu, sigma = mu.float(), sigma.float()
-            z = z.float()
-        if self.frozen_names:
+                    z_image = self.image_encoder(images)
+            z_image = z_image.float()
+        if spec.needs_autoencoder:
             if "z_points" in batch:
                 z_points = batch["z_points"]
             elif "points" in batch:
                 with torch.no_grad():
                     z_points = self.point_encoder(batch["points"])
-        points = self.decoder(z) if decode else None
-        return StageOutput(points=points, z=z, z_points=z_points, mu=mu, sigma=sigma)
+        decoded = z_points if spec.input == "points" else z_image
+        points = self.decoder(decoded) if decode else None
+        return StageOutput(points=points, z_image=z_image, z_points=z_points, mu=mu, sigma=sigma)
 
 
 def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainConfig) -> torch.Tensor:
@@ -213,8 +220,8 @@ def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainCon
     if loss_name == "chamfer":
         return losses.chamfer_loss(out.points, batch["points"])
     if loss_name == "latent_l1":
-        return losses.latent_l1(out.z, out.z_points)
-    loss = losses.latent_l2(out.z, out.z_points)
+        return losses.latent_l1(out.z_image, out.z_points)
+    loss = losses.latent_l2(out.z_image, out.z_points)
     if loss_name == "latent_l2+diversity" and train_config.lambda_div > 0:
         loss = loss + train_config.lambda_div * losses.diversity_loss(
             out.sigma, batch["azimuth"], train_config.eta, train_config.delta, train_config.phi_o, train_config.wrap
@@ -227,7 +234,7 @@ def build_stage_model(stage: str, model_config: ModelConfig, train_config: Train
     """A fresh StageModel, seeded (same seed, same weights), with the autoencoder's weights copied in.
 
     autoencoder: a trained StageModel("ae") state dict; needed by the stages
-    in ``NEEDS_AE``.
+    whose ``STAGE_TABLE`` entry ``needs_autoencoder``.
     """
     if STAGE_TABLE[stage].needs_autoencoder and autoencoder is None:
         raise ValueError(f"autoencoder: stage {stage!r} needs the trained autoencoder's weights")
@@ -235,7 +242,7 @@ def build_stage_model(stage: str, model_config: ModelConfig, train_config: Train
     np.random.seed(train_config.seed % 2**32)
     random.seed(train_config.seed)
     model = StageModel(stage, model_config)
-    if stage == "plm" and (train_config.sigma_init is not None or train_config.eta > 0):
+    if STAGE_TABLE[stage].image_encoder == "probabilistic" and (train_config.sigma_init is not None or train_config.eta > 0):
         model.image_encoder.start_sigma_at(train_config.eta if train_config.sigma_init is None else train_config.sigma_init)
     if autoencoder is not None and STAGE_TABLE[stage].needs_autoencoder:
         model.load_autoencoder(autoencoder)
@@ -263,7 +270,7 @@ def predict(model: StageModel, inputs: torch.Tensor, n_samples: int = 1, seed: i
     device = next(model.parameters()).device
     single = inputs.ndim == (2 if key == "points" else 3)
     batch = {key: (inputs.unsqueeze(0) if single else inputs).to(device)}
-    if model.stage != "plm" or n_samples == 1:
+    if STAGE_TABLE[model.stage].image_encoder != "probabilistic" or n_samples == 1:
         out = model(batch, sample=False).points
     else:
         generator = torch.Generator(device=device).manual_seed(seed)
@@ -377,7 +384,7 @@ def z_table_for(model: StageModel, train_set, device) -> torch.Tensor | None:
     LM-Chamfer's loss does not use z_P, but without the table its forward
     pass would run E_P on every batch for nothing.
     """
-    if model.stage in NEEDS_AE and hasattr(train_set, "points"):
+    if STAGE_TABLE[model.stage].needs_autoencoder and hasattr(train_set, "points"):
         return latent_targets(model.point_encoder, train_set, device)
     return None
 
@@ -583,7 +590,7 @@ def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config:
     Args: train_set / val_set: datasets (``data.InMemoryShapeNet`` or
     ``data.ShapeNetDataset``) narrowed to the stage's categories and views
     (val_set None: no validation, as on the other processes of a DDP run);
-    autoencoder: the trained ae's state dict, for the stages in ``NEEDS_AE``;
+    autoencoder: the trained ae's state dict, for the stages whose ``STAGE_TABLE`` entry ``needs_autoencoder``;
     hooks: what runs around the loop (``Hooks``; ``lmnet_lib.trainer`` adds
     checkpoints and resume); rank / world_size: this process's share of each
     epoch's batches under DistributedDataParallel.

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from lmnet_lib.config import ModelConfig, course_config, paper_config, tiny_config
-from lmnet_lib.models import (ImageEncoder, PointAutoEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder,
+from lmnet_lib.models import (ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder,
                               count_parameters, parameter_counts)
 
 
@@ -65,8 +65,9 @@ def test_shapes(make_config):
     batch = 2
     points = torch.randn(batch, config.n_points, 3)
     images = torch.rand(batch, 3, config.image_size, config.image_size)
-    autoencoder = PointAutoEncoder(config).eval()
-    reconstruction, z_points = autoencoder(points)
+    encoder, decoder = PointEncoder(config).eval(), PointDecoder(config).eval()
+    z_points = encoder(points)
+    reconstruction = decoder(z_points)
     assert reconstruction.shape == (batch, config.n_points, 3)
     assert z_points.shape == (batch, config.latent_dim)
     assert (z_points >= 0).all()  # BatchNorm + ReLU on the last layer too

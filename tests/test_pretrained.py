@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from lmnet_lib import pretrained
-from lmnet_lib.config import ModelConfig, course_config
+from lmnet_lib.config import RUNS, ModelConfig, course_config
 from lmnet_lib.evaluation import TABLE1_STAGES
 from lmnet_lib.pretrained import PretrainedError
 from lmnet_lib.pretrained.__main__ import largest_change, main, measure_on
@@ -27,7 +27,7 @@ def built(quick_reproduction, tiny_dataset, synthetic_pix3d, tmp_path_factory):
 
 def test_build_writes_every_stage_with_hashes_and_the_runs_numbers(built, quick_reproduction, tiny_dataset):
     manifest = json.loads((built / "manifest.json").read_text())
-    assert set(manifest["files"]) == set(pretrained.STAGES)
+    assert set(manifest["files"]) == set(RUNS)
     for stage, entry in manifest["files"].items():
         path = built / entry["file"]
         assert entry["size"] == path.stat().st_size and len(entry["sha256"]) == 64
@@ -41,7 +41,7 @@ def test_build_writes_every_stage_with_hashes_and_the_runs_numbers(built, quick_
     results = json.loads((quick_reproduction / "results.json").read_text())
     assert manifest["results"]["table1"] == results["table1"]
     assert manifest["dataset"]["manifest_sha256"] is not None
-    assert set(manifest["train_configs"]) == set(pretrained.STAGES)
+    assert set(manifest["train_configs"]) == set(RUNS)
     # float16 storage moves no reported number by more than the stated tolerance.
     assert largest_change({"table1": results["table1"], "table2": results["table2"]},
                           manifest["shipped_results"]) <= pretrained.TOLERANCE
@@ -135,7 +135,7 @@ def test_the_shipped_models_reproduce_their_manifest(tmp_path):
     if not (pretrained.HERE / "manifest.json").is_file():
         pytest.skip("no shipped models yet: python -m lmnet_lib.pretrained build --results RESULTS --data DATA")
     manifest = pretrained.read_manifest()
-    for stage in pretrained.STAGES:
+    for stage in RUNS:
         pretrained.load(stage)  # every file: present, hash, config
     check = manifest["shipped_results"]["check"]
     jobs = {job["model_id"]: job for job in synthetic.plan_models(manifest["dataset"]["settings"])}
@@ -253,7 +253,7 @@ def test_the_manifest_says_which_shipped_runs_meet_the_two_percent_rule_on_their
     manifest = pretrained.read_manifest()
     results = manifest["results"]
     assert results["meta"]["schedule"] == "converged"
-    assert set(results["curves"]) == set(results["convergence"]) == set(pretrained.STAGES)
+    assert set(results["curves"]) == set(results["convergence"]) == set(RUNS)
     for stage, curve in results["curves"].items():
         assert len(curve["steps"]) == manifest["train_configs"][stage]["epochs"], f"{stage}: not one point per epoch"
         expected = pretrained.convergence(curve)

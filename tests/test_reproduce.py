@@ -65,3 +65,46 @@ def test_results_md_says_how_a_failed_finding_missed():
     assert "NOT larger" in spread_note(True, False)
     assert spread_note(False, True) == " It failed by more than the seed spread."
     assert "within the noise" in spread_note(False, False)
+
+
+def test_the_seven_runs_and_their_settings_come_from_one_list():
+    """config.RUNS names every run once; a run's stage and settings follow from its name."""
+    import dataclasses
+
+    from lmnet_lib.config import (RUNS, STAGES, ReproductionSettings, reproduction_settings, run_stage,
+                                  run_train_config, schedule_train_config, tiny_config)
+
+    assert RUNS == STAGES + ("plm-lambda0",)
+    assert [run_stage(run) for run in RUNS] == list(STAGES) + ["plm"]
+    with pytest.raises(ValueError, match="run: expected one of"):
+        run_stage("plm-lambda1")
+    variant1, variant2 = run_train_config("plm-lambda0", "converged"), run_train_config("plm", "converged")
+    assert variant1.lambda_div == 0 < variant2.lambda_div
+    assert variant1 == variant2.replace(lambda_div=0.0) and variant2 == schedule_train_config("plm", "converged")
+
+    quick = reproduction_settings(quick=True)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        quick.samples = 7
+    with pytest.raises(ValueError, match="schedule: expected one of"):
+        ReproductionSettings(preset="tiny", model_config=tiny_config(), schedule="fast")
+    configs = {run: quick.run_train_config(run, seed=2) for run in RUNS}
+    assert {run: config.epochs for run, config in configs.items()} == {
+        "ae": 2, "baseline": 1, "lm-chamfer": 1, "lm-l2": 1, "lm-l1": 1, "plm": 1, "plm-lambda0": 1}
+    assert {config.seed for config in configs.values()} == {run_train_config("ae").seed + 2}
+    assert configs["plm-lambda0"].lambda_div == 0 and configs["plm"].categories == ("chair",)
+    full = reproduction_settings()
+    assert full.run_train_config("lm-l1").epochs == run_train_config("lm-l1").epochs
+
+
+def test_the_stage_table_answers_every_question_about_a_stage():
+    from lmnet_lib.config import STAGES
+    from lmnet_lib.train import STAGE_TABLE
+
+    assert tuple(STAGE_TABLE) == STAGES
+    answers = {question: sorted(name for name, stage in STAGE_TABLE.items() if getattr(stage, question))
+               for question in ("needs_autoencoder", "matches_latents", "trains_batchnorm", "decodes")}
+    assert answers == {"needs_autoencoder": ["lm-chamfer", "lm-l1", "lm-l2", "plm"],
+                       "matches_latents": ["lm-chamfer", "lm-l1", "lm-l2"],
+                       "trains_batchnorm": ["ae", "baseline"],
+                       "decodes": ["ae", "baseline", "lm-chamfer"]}
+    assert [name for name, stage in STAGE_TABLE.items() if stage.input == "points"] == ["ae"]

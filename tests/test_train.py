@@ -75,8 +75,12 @@ def test_the_stage_table_says_what_each_stage_trains_and_freezes(stage):
         assert getattr(model, name).training == (name not in spec.frozen), name
     batch = random_batch()
     out = model(batch, generator=torch.Generator().manual_seed(0))
-    assert out.points.shape == (4, MODEL.n_points, 3) and out.z.shape == (4, MODEL.latent_dim)
-    assert (out.z_points is not None) == spec.needs_autoencoder
+    assert out.points.shape == (4, MODEL.n_points, 3)
+    # z_image is always E_I's output, z_points always E_P's (ae's own latent, or the frozen target).
+    assert (out.z_image is None) == (spec.input == "points")
+    assert (out.z_points is not None) == (spec.input == "points" or spec.needs_autoencoder)
+    for z in (out.z_image, out.z_points):
+        assert z is None or z.shape == (4, MODEL.latent_dim)
     assert (out.sigma is not None) == (out.mu is not None) == (spec.image_encoder == "probabilistic")
     assert model(batch, decode=False).points is None
     assert torch.isfinite(stage_loss(stage, out, batch, course_train_config(stage)))
@@ -271,7 +275,7 @@ def test_precision_and_checkpoint_selection_settings():
     model = StageModel("plm", tiny_config()).train()
     batch = {"image": torch.rand(2, 3, 32, 32), "points": torch.rand(2, 1024, 3)}
     out = model(batch, generator=torch.Generator().manual_seed(0), image_dtype=torch.bfloat16)
-    assert out.z.dtype == out.mu.dtype == out.sigma.dtype == out.points.dtype == torch.float32
+    assert out.z_image.dtype == out.mu.dtype == out.sigma.dtype == out.points.dtype == torch.float32
 
 
 def test_last_epoch_selection_keeps_the_last_epoch(tiny_dataset, tmp_path):

@@ -42,7 +42,7 @@ from pathlib import Path
 from lmnet_lib.config import ModelConfig, TrainConfig, course_config, course_train_config
 from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
 from lmnet_lib.synthetic.shapenet import make_dataset
-from lmnet_lib.train import NEEDS_AE, load_model, run_name
+from lmnet_lib.train import STAGE_TABLE, load_model, run_name
 from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.paths import cache_dir
 
@@ -200,7 +200,7 @@ def ensure_stage(stage: str, settings: CourseSettings, **changes) -> dict:
     if history_path.is_file():
         return json.loads(history_path.read_text())
     data = ensure_dataset(settings)
-    if stage in NEEDS_AE:
+    if STAGE_TABLE[stage].needs_autoencoder:
         ensure_stage("ae", settings)
     with cache_lock(out / run_name(stage, train_config)):
         if history_path.is_file():  # made by another process while this one waited

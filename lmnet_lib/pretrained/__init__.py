@@ -48,18 +48,17 @@ import torch
 
 from lmnet_lib.utils.cli import DataError
 from lmnet_lib import pix3d, pix3d_records
-from lmnet_lib.config import ModelConfig, reproduction_settings
+from lmnet_lib.config import RUNS, ModelConfig, reproduction_settings
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
 from lmnet_lib.evaluation import (TABLE1_STAGES, evaluate_diversity, evaluate_table1, part_recall_table, per_category_subset,
                                   predict_split, table_ground_truth)
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.synthetic.shapenet import PRESETS, alternatives_of, dataset_splits, ground_truth_parts, read_attributes, resolve_settings
-from lmnet_lib.train import NEEDS_AE, StageModel, predict, select_device
+from lmnet_lib.train import STAGE_TABLE, StageModel, predict, select_device
 from lmnet_lib.utils.fileio import sha256_file, write_text_atomic
 
 HERE = Path(__file__).resolve().parent
 MANIFEST = "manifest.json"
-STAGES = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm", "plm-lambda0")
 STORAGE_DTYPE = torch.float16
 TOLERANCE = 0.05  # largest change of a reported number (x100) from float32 to float16 storage
 
@@ -91,7 +90,7 @@ def compact_state(state: dict, dtype=STORAGE_DTYPE) -> dict:
     stage = state["stage"]
     weights = dict(state["model"])
     shipped = {"stage": stage, "model_config": state["model_config"], "train_config": state["train_config"]}
-    if stage in NEEDS_AE:
+    if STAGE_TABLE[stage].needs_autoencoder:
         weights = {key: value for key, value in weights.items() if not key.startswith(SHARED_AUTOENCODER)}
         shipped["autoencoder"] = "ae"
     keep = torch.float32 if stage == "ae" else dtype
@@ -136,7 +135,7 @@ def load_state(stage: str, folder=HERE) -> dict:
 def load(stage: str, device: str = "cpu", expected_config: ModelConfig | None = None, folder=HERE):
     """A shipped stage as a StageModel in eval mode, float32 weights.
 
-    stage: one of ``STAGES`` ("plm-lambda0" is Variant I). expected_config:
+    stage: one of ``config.RUNS`` ("plm-lambda0" is Variant I). expected_config:
     refuse a model made for another ModelConfig (e.g. the course config).
     """
     state = load_state(stage, folder)
@@ -428,7 +427,7 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
     results_dir, data_root, out_dir = Path(results_dir), Path(data_root), Path(out_dir)
     results = json.loads((results_dir / "results.json").read_text(encoding="utf-8"))
     files, model_config, train_configs = {}, None, {}
-    for stage in STAGES:
+    for stage in RUNS:
         source = results_dir / "runs" / stage / "best.pt"
         if not source.is_file():
             raise PretrainedError(f"{source}: missing; run python -m lmnet_lib.reproduce --data {data_root} --out {results_dir} first")
@@ -448,7 +447,7 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
     dataset_settings = json.loads(dataset_manifest.read_text(encoding="utf-8")).get("settings") if dataset_manifest.is_file() else None
     manifest = {
         "files": files,
-        "storage_dtype": {stage: ("float32" if stage == "ae" else str(dtype).replace("torch.", "")) for stage in STAGES},
+        "storage_dtype": {stage: ("float32" if stage == "ae" else str(dtype).replace("torch.", "")) for stage in RUNS},
         "model_config": model_config,
         "train_configs": train_configs,
         "dataset": {"name": data_root.name, "settings": dataset_settings,

@@ -34,7 +34,7 @@ def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None, p
     ``heldout_root`` what the notebooks show of them on the held-out set
     (``heldout_numbers``)."""
     settings = reproduction_settings(quick)
-    val = load_splits(data_root, settings["model_config"])["val"]
+    val = load_splits(data_root, settings.model_config)["val"]
 
     def measure(folder):
         def load_stage(stage):
@@ -47,7 +47,7 @@ def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None, p
                  "scores": score_items(load_stage, val, items)}
         measured = {"table1": table["table1"], "table2": table["table2"], "check": check}
         if heldout_root is not None:
-            measured["heldout"] = heldout_numbers(load_stage, heldout_root, settings["model_config"], quick=quick,
+            measured["heldout"] = heldout_numbers(load_stage, heldout_root, settings.model_config, quick=quick,
                                                   pix3d_root=pix3d_root)
         return measured
 

@@ -39,7 +39,7 @@ from lmnet_lib.course.checks.common import (ExerciseError, call_student, check_a
                                               expect_value_error, library_unavailable, passed, single_threaded)
 from lmnet_lib.geometry import rotation_matrix
 
-AUTOENCODER_CLASSES = (models.PointEncoder, models.PointDecoder, models.PointAutoEncoder)
+AUTOENCODER_CLASSES = (models.PointEncoder, models.PointDecoder)
 CHAMFER_FUNCTIONS = (metrics.chamfer_distance, losses.chamfer_loss, metrics._chamfer_brute, metrics._nearest_kdtree,
                      metrics._nearest_chunked, conventions.chamfer_terms, conventions.score)
 EMD_FUNCTIONS = (metrics.emd, metrics._auction_assignment, conventions.score)
@@ -145,7 +145,7 @@ def check_point_autoencoder(encoder_class, decoder_class) -> None:
     weights copied into the library's E_P, the same outputs in eval and
     training mode. D_P: (B, k) -> (B, N, 3): the parameter count, the shape,
     and the same outputs as the library's D_P with your weights.
-    The library's PointEncoder/PointDecoder/PointAutoEncoder are unavailable
+    The library's PointEncoder and PointDecoder are unavailable
     while your classes are built and run.
     """
     exercise = "Exercise 1 (point autoencoder)"
