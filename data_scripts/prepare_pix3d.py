@@ -24,12 +24,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, gibibytes, positive_float,
-                           report, sha256_hex)
-from lmnet_lib.utils.download import DEFAULT_MAX_BYTES, DEFAULT_MAX_RATIO, check_sha256, extract_once, fetch, is_url, source_name
 from lmnet_lib.pix3d_records import PAPER_CATEGORIES, check_layout, find_root
+from lmnet_lib.utils.cli import EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, print_problems, report, sha256_hex
+from lmnet_lib.utils.download import add_archive_options, extract_once, obtain
 
 MAX_PROBLEMS_SHOWN = 20
 
@@ -39,25 +37,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--source", default=None, help="URL or local path of pix3d.zip (omit to only check --out)")
     parser.add_argument("--out", required=True, help="folder to extract into")
     parser.add_argument("--sha256", default=None, type=sha256_hex, help="expected SHA-256 of the archive")
-    parser.add_argument("--max-extract-gib", type=gibibytes, default=DEFAULT_MAX_BYTES,
-                        help=f"refuse an archive that expands to more GiB (default: {DEFAULT_MAX_BYTES / 2**30:g})")
-    parser.add_argument("--max-expansion", type=positive_float, default=DEFAULT_MAX_RATIO,
-                        help=f"refuse an archive that expands to more than this many times its size "
-                             f"(default: {DEFAULT_MAX_RATIO:g})")
-    parser.add_argument("--no-progress", action="store_true", help="no download progress bar")
+    add_archive_options(parser)
     return parser.parse_args(argv)
-
-
-def obtain(source: str, out: Path, sha256, progress: bool) -> Path:
-    """The archive as a local file: downloaded (resumable) for a URL, in place for a path."""
-    if is_url(source):
-        return fetch(source, out / "downloads" / source_name(source), sha256=sha256, progress=progress)
-    path = Path(source)
-    if not path.is_file():
-        raise FileNotFoundError(f"--source: {path} does not exist")
-    if sha256 is not None:
-        check_sha256(path, sha256)
-    return path
 
 
 def main(argv=None) -> int:
@@ -71,7 +52,7 @@ def main(argv=None) -> int:
             archive = obtain(args.source, out, args.sha256, not args.no_progress)
             members = extract_once(archive, out, max_bytes=args.max_extract_gib, max_ratio=args.max_expansion)
         except (ValueError, OSError) as error:  # the source cannot be used: an input error (2)
-            return report(error)
+            return report(error, prefix="--source: ")
         print(f"extracted {archive} -> {out} ({members} members)")
     try:
         root = find_root(out)
@@ -87,11 +68,7 @@ def main(argv=None) -> int:
           f"{layout['selected']}")
     problems = layout["problems"]
     if problems:
-        print(f"{len(problems)} problem(s):")
-        for problem in problems[:MAX_PROBLEMS_SHOWN]:
-            print(f"  {problem}")
-        if len(problems) > MAX_PROBLEMS_SHOWN:
-            print(f"  ... and {len(problems) - MAX_PROBLEMS_SHOWN} more")
+        print_problems(problems, MAX_PROBLEMS_SHOWN)
         return EXIT_DATA
     print(f"layout OK: {root}")
     return EXIT_OK

@@ -30,12 +30,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, gibibytes, positive_float,
-                           positive_int, report, sha256_hex)
 from lmnet_lib.data import check_layout
-from lmnet_lib.utils.download import DEFAULT_MAX_BYTES, DEFAULT_MAX_RATIO, check_sha256, extract_once, fetch, is_url, source_name
+from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, positive_int, print_problems,
+                                 report, sha256_hex)
+from lmnet_lib.utils.download import add_archive_options, extract_once, fetch, obtain, source_name
 
 MAX_PROBLEMS_SHOWN = 50
 
@@ -52,29 +51,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--sha256-splits", action="append", default=[], type=sha256_hex,
                         help="expected SHA-256 of each --splits source, in the same order")
     parser.add_argument("--n-views", type=positive_int, default=24, help="renderings per model to expect (default: 24)")
-    parser.add_argument("--max-extract-gib", type=gibibytes, default=DEFAULT_MAX_BYTES,
-                        help=f"refuse an archive that expands to more GiB (default: {DEFAULT_MAX_BYTES / 2**30:g})")
-    parser.add_argument("--max-expansion", type=positive_float, default=DEFAULT_MAX_RATIO,
-                        help=f"refuse an archive that expands to more than this many times its size "
-                             f"(default: {DEFAULT_MAX_RATIO:g})")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_archive_options(parser)
     args = parser.parse_args(argv)
     if args.sha256_splits and len(args.sha256_splits) != len(args.splits):
         parser.error(f"--sha256-splits: expected one digest per --splits source ({len(args.splits)}), "
                      f"got {len(args.sha256_splits)}")
     return args
-
-
-def obtain(source: str, out: Path, sha256: str | None, progress: bool) -> Path:
-    """A local file for ``source``: a URL is downloaded into out/downloads, a local path used in place."""
-    if is_url(source):
-        return fetch(source, out / "downloads" / source_name(source), sha256=sha256, progress=progress)
-    path = Path(source)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: file not found")
-    if sha256 is not None:
-        check_sha256(path, sha256)
-    return path
 
 
 def main(argv=None) -> int:
@@ -109,11 +91,7 @@ def main(argv=None) -> int:
         print(f"{name}: {count}")
     problems = layout["problems"]
     if problems:
-        print(f"{len(problems)} problem(s):")
-        for problem in problems[:MAX_PROBLEMS_SHOWN]:
-            print(f"  {problem}")
-        if len(problems) > MAX_PROBLEMS_SHOWN:
-            print(f"  ... and {len(problems) - MAX_PROBLEMS_SHOWN} more")
+        print_problems(problems, MAX_PROBLEMS_SHOWN)
         return EXIT_DATA
     print(f"layout OK: {out}")
     return EXIT_OK

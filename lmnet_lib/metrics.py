@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from lmnet_lib.geometry import normalize_unit_box
-from lmnet_lib.utils.validation import check_points, check_positive_int, check_same_batch
+from lmnet_lib.utils.validation import check_points, check_positive_int, check_same_batch, to_numpy
 
 CHAMFER_BACKENDS = ("auto", "kdtree", "chunked", "brute")
 EMD_METHODS = ("exact", "auction")
@@ -83,6 +83,26 @@ def _gather_points(points: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 # Chamfer distance (Eq. 1, and the variant the tables report)
 # ---------------------------------------------------------------------------
 
+def nearest_neighbours(queries: np.ndarray, points, workers: int = 1) -> tuple:
+    """Exact nearest neighbours: for each query point, the nearest of ``points``.
+
+    Args:
+        queries: (N, 3) float64 array.
+        points: (M, 3) float64 array, or a ``scipy.spatial.cKDTree`` of them
+            already built (ICP queries one target at every iteration).
+        workers: threads of the query.
+
+    Returns:
+        (distances (N,) float64 Euclidean, indices (N,) into points).
+
+    One k-d tree (scipy's cKDTree, exact). The building block of the Chamfer
+    distance on the CPU, of ``nearest_distances`` (F-score, part recall) and
+    of every ICP iteration, as PyTorch3D's ICP reuses its ``knn_points``.
+    """
+    tree = points if isinstance(points, cKDTree) else cKDTree(points)
+    return tree.query(queries, k=1, workers=workers)
+
+
 def _nearest_kdtree(x: torch.Tensor, y: torch.Tensor, workers: int):
     """Nearest neighbour indices in both directions with one k-d tree per cloud.
 
@@ -99,8 +119,8 @@ def _nearest_kdtree(x: torch.Tensor, y: torch.Tensor, workers: int):
     query_workers = workers if batch == 1 else 1
 
     def one(b):
-        idx_xy[b] = cKDTree(ys[b]).query(xs[b], k=1, workers=query_workers)[1]
-        idx_yx[b] = cKDTree(xs[b]).query(ys[b], k=1, workers=query_workers)[1]
+        idx_xy[b] = nearest_neighbours(xs[b], ys[b], query_workers)[1]
+        idx_yx[b] = nearest_neighbours(ys[b], xs[b], query_workers)[1]
 
     if workers == 1 or batch == 1:
         for b in range(batch):
@@ -228,9 +248,28 @@ def chamfer_distance(
         )
     if not batched:
         x, y = x.unsqueeze(0), y.unsqueeze(0)
+    result = chamfer_unchecked(x, y, squared, reduction, backend, chunk_size, workers)
+    return result if batched else result[0]
+
+
+def chamfer_unchecked(x: torch.Tensor, y: torch.Tensor, squared: bool = True, reduction: str = "sum",
+                      backend: str = "auto", chunk_size: int = 512, workers: int | None = None) -> torch.Tensor:
+    """``chamfer_distance`` of batched tensors, without checking them.
+
+    Args:
+        x: (B, N, 3) float tensor; y: (B, M, 3), the same dtype and device.
+        squared, reduction, backend, chunk_size, workers: as ``chamfer_distance``.
+
+    Returns:
+        (B,) tensor.
+
+    The training loss (``losses.chamfer_loss``) calls it after one shape
+    check: the training step already checks that the prediction is finite.
+    """
+    if workers is None:
+        workers = torch.get_num_threads()
     if backend == "auto":
         backend = "kdtree" if x.device.type == "cpu" else "chunked"
-
     if backend == "brute":
         d_xy, d_yx = _chamfer_brute(x, y, squared)
     else:
@@ -242,10 +281,8 @@ def chamfer_distance(
         d_yx = ((y - _gather_points(x, idx_yx)) ** 2).sum(-1)   # (B, M) squared
         if not squared:
             d_xy, d_yx = _safe_sqrt(d_xy), _safe_sqrt(d_yx)
-
     reduce = torch.sum if reduction == "sum" else torch.mean
-    result = reduce(d_xy, dim=1) + reduce(d_yx, dim=1)          # (B,)
-    return result if batched else result[0]
+    return reduce(d_xy, dim=1) + reduce(d_yx, dim=1)            # (B,)
 
 
 def nearest_distances(x, y) -> tuple:
@@ -266,8 +303,8 @@ def nearest_distances(x, y) -> tuple:
     batched = _check_cloud_pair(x, y)
     xs = x.detach().to("cpu", torch.float64).numpy().reshape(-1, x.shape[-2], 3)
     ys = y.detach().to("cpu", torch.float64).numpy().reshape(-1, y.shape[-2], 3)
-    d_xy = np.stack([cKDTree(b).query(a, k=1)[0] for a, b in zip(xs, ys)])
-    d_yx = np.stack([cKDTree(a).query(b, k=1)[0] for a, b in zip(xs, ys)])
+    d_xy = np.stack([nearest_neighbours(a, b)[0] for a, b in zip(xs, ys)])
+    d_yx = np.stack([nearest_neighbours(b, a)[0] for a, b in zip(xs, ys)])
     return (d_xy, d_yx) if batched else (d_xy[0], d_yx[0])
 
 
@@ -541,14 +578,14 @@ def icp(source, target, max_iterations: int = 1000, tolerance: float = 1e-10):
     max_iterations = check_positive_int(max_iterations, "max_iterations")
     if not (isinstance(tolerance, (int, float)) and tolerance >= 0):
         raise ValueError(f"tolerance: expected a number >= 0, got {tolerance!r}")
-    src = _to_numpy(source)
-    dst = _to_numpy(target)
+    src = to_numpy(source, np.float64)
+    dst = to_numpy(target, np.float64)
     tree = cKDTree(dst)
     rotation, translation = np.eye(3), np.zeros(3)
     current = src
     previous_error = math.inf
     for _ in range(max_iterations):
-        distances, index = tree.query(current, k=1)
+        distances, index = nearest_neighbours(current, tree)
         error = float(distances.mean())
         if abs(previous_error - error) < tolerance:
             break
@@ -559,12 +596,6 @@ def icp(source, target, max_iterations: int = 1000, tolerance: float = 1e-10):
     transform = np.eye(4)
     transform[:3, :3], transform[:3, 3] = rotation, translation
     return src @ rotation.T + translation, transform
-
-
-def _to_numpy(points) -> np.ndarray:
-    if isinstance(points, torch.Tensor):
-        points = points.detach().cpu().numpy()
-    return np.asarray(points, dtype=np.float64)
 
 
 # ---------------------------------------------------------------------------
@@ -584,7 +615,7 @@ def _as_cloud_list(clouds, name: str) -> list:
     result = []
     for i, cloud in enumerate(clouds):
         check_points(cloud, f"{name}[{i}]", batched=False)
-        result.append(_to_numpy(cloud))
+        result.append(to_numpy(cloud, np.float64))
     return result
 
 

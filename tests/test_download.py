@@ -380,3 +380,25 @@ def test_safe_extract_twice_replaces_links_and_files(tmp_path):
     safe_extract(archive, tmp_path / "t")
     safe_extract(archive, tmp_path / "t")  # an existing link is replaced, not followed
     assert (tmp_path / "t/data/link").is_symlink() and (tmp_path / "t/data/a.txt").read_bytes() == b"hello"
+
+
+def test_obtain_uses_a_local_file_in_place_and_names_a_missing_one(tmp_path):
+    from lmnet_lib.utils.download import obtain
+
+    archive = tmp_path / "data.zip"
+    archive.write_bytes(b"not really a zip")
+    digest = hashlib.sha256(b"not really a zip").hexdigest()
+    assert obtain(str(archive), tmp_path / "out", sha256=digest) == archive
+    assert not (tmp_path / "out").exists()  # nothing copied
+    with pytest.raises(FileNotFoundError, match="missing.zip: file not found"):
+        obtain(str(tmp_path / "missing.zip"), tmp_path / "out")
+    with pytest.raises(ValueError):
+        obtain(str(archive), tmp_path / "out", sha256="0" * 64)
+
+
+def test_print_problems_shows_the_first_ones_and_counts_the_rest(capsys):
+    from lmnet_lib.utils.cli import print_problems
+
+    print_problems([f"problem {i}" for i in range(5)], limit=3)
+    assert capsys.readouterr().out.splitlines() == ["5 problem(s):", "  problem 0", "  problem 1", "  problem 2",
+                                                    "  ... and 2 more"]

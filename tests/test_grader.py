@@ -116,6 +116,10 @@ def graded(tmp_path_factory):
                             "                time.sleep(0.01)\n        except KeyboardInterrupt:\n            pass")
     write(subs / "ivan", ivan)
 
+    judy = solved()  # kills the process that started its kernel, then the kernel's process group
+    judy.cells.insert(4, code("import os, signal\nos.kill(os.getppid(), signal.SIGKILL)\nos.killpg(os.getpgid(0), signal.SIGKILL)"))
+    write(subs / "judy", judy)
+
     report = root / "grades.csv"
     probe, exercises.PROBE_SECONDS = exercises.PROBE_SECONDS, 3
     try:
@@ -131,7 +135,7 @@ def rows_of(graded, student):
 
 
 def test_report_has_one_row_per_student_and_exercise_and_a_summary(graded):
-    students = ["alice", "bob", "carol", "dave", "erin", "frank", "hank", "ivan"]
+    students = ["alice", "bob", "carol", "dave", "erin", "frank", "hank", "ivan", "judy"]
     assert sorted({r["student"] for r in graded["csv"]}) == students
     for student in students:
         assert sorted(rows_of(graded, student)) == ["(total)", "ex1_check", "ex2_check"], student
@@ -187,6 +191,15 @@ def test_a_kernel_that_ignores_the_interrupt_stops_only_that_notebook(graded):
     assert "timed out" in ivan["ex1_check"]["message"]
     assert ivan["ex2_check"]["message"].startswith("not run:") and "did not answer" in ivan["ex2_check"]["message"]
     assert ivan["(total)"]["points"] == "0.0"
+
+
+def test_a_submission_that_kills_its_grading_process_scores_zero_and_the_class_is_still_graded(graded):
+    """Each notebook is graded in a process of its own: killing the kernel's parent ends only that one."""
+    judy = rows_of(graded, "judy")
+    assert judy["(total)"]["points"] == "0.0"
+    assert "killed" in judy["ex1_check"]["message"] and "scores 0" in judy["ex1_check"]["message"]
+    assert rows_of(graded, "alice")["(total)"]["points"] == "3.0"  # graded before and after judy alike
+    assert graded["csv"][-1]["student"] == "judy" and graded["csv"][-1]["exercise"] == "(total)"
 
 
 def test_missing_notebook_scores_zero(graded):

@@ -80,3 +80,10 @@ def test_chamfer_loss_by_hand():
     gt = torch.tensor([[[0.0, 0.0, 0.0], [0.0, 2.0, 0.0]]])
     # pred -> gt: 0 and 1 (squared), mean 0.5; gt -> pred: 0 and 4, mean 2. Sum 2.5.
     assert chamfer_loss(pred, gt).item() == pytest.approx(2.5)
+
+
+def test_chamfer_loss_checks_the_shapes_once_and_names_them():
+    with pytest.raises(ValueError, match=r"pred and gt: expected \(B, N, 3\) and \(B, M, 3\) tensors, got \(4, 3\)"):
+        chamfer_loss(torch.zeros(4, 3), torch.zeros(1, 4, 3))
+    with pytest.raises(ValueError, match="got \\(2, 5, 3\\) and \\(3, 5, 3\\)"):
+        chamfer_loss(torch.zeros(2, 5, 3), torch.zeros(3, 5, 3))

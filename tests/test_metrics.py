@@ -512,3 +512,23 @@ def test_part_recall_matches_brute_force():
                 assert ours[part][b] == pytest.approx(hit[mine].mean())
             else:
                 assert np.isnan(ours[part][b])
+
+
+def test_nearest_neighbours_is_brute_force_and_takes_a_built_tree():
+    from scipy.spatial import cKDTree
+
+    from lmnet_lib.metrics import chamfer_unchecked, nearest_neighbours
+
+    rng = np.random.default_rng(3)
+    queries, points = rng.normal(size=(50, 3)), rng.normal(size=(70, 3))
+    distances, indices = nearest_neighbours(queries, points)
+    all_pairs = np.linalg.norm(queries[:, None] - points[None], axis=-1)   # (50, 70)
+    np.testing.assert_array_equal(indices, all_pairs.argmin(axis=1))
+    np.testing.assert_allclose(distances, all_pairs.min(axis=1), rtol=1e-12)
+    again = nearest_neighbours(queries, cKDTree(points))
+    np.testing.assert_array_equal(again[1], indices)
+    x, y = torch.from_numpy(queries[None]).float(), torch.from_numpy(points[None]).float()
+    for squared in (True, False):
+        for reduction in ("sum", "mean"):
+            assert torch.equal(chamfer_unchecked(x, y, squared, reduction),
+                               chamfer_distance(x, y, squared=squared, reduction=reduction))

@@ -34,6 +34,10 @@ level down, as in nbgrader's ``submitted/STUDENT/ASSIGNMENT/``):
   (with what depends on it); grading goes on with the next cell. If the
   kernel does not answer after the interrupt, the rest of that notebook is
   not run and its remaining checks fail;
+- each notebook is graded in a process of its own (a new session, started
+  fresh), which starts the notebook's kernel: a submission that kills its
+  kernel's parent or process group ends only that notebook's grading, which
+  then scores 0 with the reason, and grading goes on;
 - a kernel that dies scores that notebook 0; a notebook file that cannot be
   read or is not a valid notebook is named and scored 0; a missing notebook
   scores 0; grading goes on with the next notebook and student;
@@ -51,8 +55,9 @@ cannot be written, a bad option value, an unknown kernel). Errors are one
 line on stderr naming the file or option.
 
 What grading does not protect against: code that reaches files by absolute
-path (or by climbing out of the temporary folder), and code that patches the
-checks in its own kernel. For untrusted submissions, run ``grade`` inside a
+path (or by climbing out of the temporary folder), code that signals other
+processes of the same user by their ids (the grader's own included), and code
+that patches the checks in its own kernel. For untrusted submissions, run ``grade`` inside a
 container or as a separate user; see the README, "For instructors".
 """
 
@@ -61,6 +66,8 @@ from __future__ import annotations
 import copy
 import csv
 import logging
+import multiprocessing
+import os
 import re
 import shutil
 import subprocess
@@ -366,14 +373,16 @@ def _quiet_logger() -> logging.Logger:
     return logger
 
 
-def run_notebook(notebook, cwd, timeout: int, kernel_name: str = "python3") -> RunOutcome:
+def run_notebook(notebook, cwd, timeout: int, kernel_name: str = "python3", probe_seconds: int | None = None) -> RunOutcome:
     """Execute every code cell of ``notebook`` in a new kernel started in ``cwd``.
 
     Errors do not stop the run. A cell running longer than ``timeout``
     seconds is interrupted and recorded as failed; if the kernel then does
     not answer a probe within a few seconds, the run stops there. A dead
     kernel stops the run (``dead``). Never raises for what the notebook does.
+    probe_seconds: how long the probe waits (default ``PROBE_SECONDS``).
     """
+    probe_seconds = PROBE_SECONDS if probe_seconds is None else probe_seconds
     replies: dict = {}
 
     def record(cell, cell_index, execute_reply, **_):
@@ -404,7 +413,7 @@ def run_notebook(notebook, cwd, timeout: int, kernel_name: str = "python3") -> R
                     # the probe gets its own slot at the end, removed afterwards.)
                     probe = nbformat.v4.new_code_cell("pass")
                     notebook.cells.append(probe)
-                    client.timeout = PROBE_SECONDS
+                    client.timeout = probe_seconds
                     try:
                         client.execute_cell(probe, len(notebook.cells) - 1)
                     except DeadKernelError:
@@ -438,12 +447,17 @@ def _check_message(reply: dict | None, outcome: RunOutcome) -> str:
     return f"{name}: {value}" if value else str(name)
 
 
+def zero_results(instructor: InstructorNotebook, message: str, student: str = "") -> list:
+    """Every check of one notebook failed with 0 points and the same message."""
+    return [ExerciseResult(instructor.name, c.grade_id, False, 0.0, c.points, message, student)
+            for c in instructor.checks]
+
+
 def grade_notebook(path: Path, instructor: InstructorNotebook, cwd: Path, timeout: int, kernel_name: str,
-                   student: str = "") -> tuple:
+                   student: str = "", probe_seconds: int | None = None) -> tuple:
     """Grade one submitted notebook. Returns (results, notes); never raises for the submission's content."""
     def zero(message):
-        return [ExerciseResult(instructor.name, c.grade_id, False, 0.0, c.points, message, student)
-                for c in instructor.checks]
+        return zero_results(instructor, message, student)
 
     try:
         submitted = nbformat.read(path, as_version=4)
@@ -451,7 +465,7 @@ def grade_notebook(path: Path, instructor: InstructorNotebook, cwd: Path, timeou
     except Exception as error:
         return zero(f"{path.name} is not a valid notebook ({type(error).__name__}: {_first_line(error)}): scored 0"), []
     notebook, restored, notes = prepare_submission(submitted, instructor)
-    outcome = run_notebook(notebook, cwd, timeout, kernel_name)
+    outcome = run_notebook(notebook, cwd, timeout, kernel_name, probe_seconds)
     if outcome.dead:
         return zero(f"{outcome.stopped}: the notebook scores 0"), notes
     checks = {check.grade_id: check for check in instructor.checks}
@@ -491,8 +505,72 @@ def student_notebooks(folder: Path) -> list[Path]:
     return found
 
 
+def _grade_in_own_process(connection, path, instructor, cwd, timeout, kernel_name, student, probe_seconds) -> None:
+    """The body of ``grade_notebook_isolated``'s process: grade, send (results, notes) back, or the error."""
+    if hasattr(os, "setsid"):
+        os.setsid()  # a session and process group of its own: signals to the kernel's group stop here
+    try:
+        connection.send(("graded", grade_notebook(path, instructor, cwd, timeout, kernel_name, student,
+                                                  probe_seconds)))
+    except Exception as error:  # a grader bug: reported for this notebook, the others still graded
+        connection.send(("error", f"{type(error).__name__}: {_first_line(error)}"))
+    finally:
+        connection.close()
+
+
+def grading_limit(path: Path, timeout: int, probe_seconds: int) -> float:
+    """Seconds one notebook's grading may take in all: the kernel's start, then each code cell of the
+    submission at its timeout and probe, twice over (an unreadable file: as if it had ten cells)."""
+    try:
+        cells = sum(cell.get("cell_type") == "code" for cell in nbformat.read(path, as_version=4).cells)
+    except Exception:  # grade_notebook names the problem; the limit only needs a number
+        cells = 10
+    return 180.0 + 2.0 * (cells + 10) * (timeout + probe_seconds)
+
+
+def grade_notebook_isolated(path: Path, instructor: InstructorNotebook, cwd: Path, timeout: int, kernel_name: str,
+                            student: str = "", probe_seconds: int | None = None) -> tuple:
+    """``grade_notebook`` in a process of its own, which starts the kernel; returns (results, notes).
+
+    The kernel's parent is that process, not the grader: a submission that kills
+    its parent (or its process group) ends this notebook's grading only, and the
+    notebook scores 0 with the reason. So does a grading that outlives
+    ``grading_limit``. The process is started fresh ("spawn"), so nothing of
+    the grader's state is shared with it.
+    """
+    probe_seconds = PROBE_SECONDS if probe_seconds is None else probe_seconds
+    context = multiprocessing.get_context("spawn")
+    receiver, sender = context.Pipe(duplex=False)
+    process = context.Process(target=_grade_in_own_process, daemon=True,
+                              args=(sender, path, instructor, cwd, timeout, kernel_name, student, probe_seconds))
+    process.start()
+    sender.close()  # the child holds the only sending end: its death ends the wait below
+    limit = grading_limit(path, timeout, probe_seconds)
+    try:
+        if not receiver.poll(limit):
+            process.kill()
+            return zero_results(instructor, f"grading took longer than {limit:.0f} s and was stopped: "
+                                            "the notebook scores 0", student), []
+        kind, payload = receiver.recv()
+    except (EOFError, OSError):
+        kind, payload = "killed", None
+    finally:
+        receiver.close()
+        process.join(timeout=30)
+        if process.is_alive():
+            process.kill()
+            process.join()
+    if kind == "graded":
+        return payload
+    if kind == "error":
+        return zero_results(instructor, f"could not be graded ({payload})", student), []
+    return zero_results(instructor, f"the process grading it was killed (exit code {process.exitcode}) while the "
+                                    "notebook ran, by its own code or from outside: the notebook scores 0", student), []
+
+
 def grade_student(student: str, folder: Path, instructor: list, timeout: int, kernel_name: str) -> tuple:
-    """Grade every instructor notebook for one student, in a temporary copy of their folder."""
+    """Grade every instructor notebook for one student, in a temporary copy of their folder, each in a process
+    of its own (``grade_notebook_isolated``)."""
     results, notes = [], []
     notebooks = student_notebooks(folder)
     by_name: dict = {}
@@ -522,7 +600,7 @@ def grade_student(student: str, folder: Path, instructor: list, timeout: int, ke
             cwd = work / path.parent.relative_to(folder)
             cwd.mkdir(parents=True, exist_ok=True)
             try:
-                graded, more = grade_notebook(path, entry, cwd, timeout, kernel_name, student)
+                graded, more = grade_notebook_isolated(path, entry, cwd, timeout, kernel_name, student, PROBE_SECONDS)
             except Exception as error:  # a grader bug must not lose the other notebooks
                 graded, more = [ExerciseResult(entry.name, c.grade_id, False, 0.0, c.points,
                                                f"could not be graded ({type(error).__name__}: {_first_line(error)})",

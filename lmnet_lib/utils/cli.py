@@ -146,3 +146,12 @@ def check_output_folder(path, option: str) -> Path:
         reason = error.strerror or type(error).__name__
         raise UsageError(f"{option}: cannot write in {path} ({reason}); expected a writable folder") from None
     return path
+
+
+def print_problems(problems: list, limit: int) -> None:
+    """Print "N problem(s):" and the first ``limit`` problems, one per line, then how many more there are."""
+    print(f"{len(problems)} problem(s):")
+    for problem in problems[:limit]:
+        print(f"  {problem}")
+    if len(problems) > limit:
+        print(f"  ... and {len(problems) - limit} more")

@@ -1,6 +1,7 @@
 """Downloading and unpacking the datasets safely.
 
-Two functions, used by both data preparation scripts:
+What both data preparation scripts use: ``obtain`` (a source as a local
+file), ``add_archive_options`` (their shared command-line options) and:
 
 - ``fetch(source, dest, sha256=None)`` gets one file from a URL (http/https)
   or a local path. It writes to ``dest + ".part"`` first and continues that
@@ -43,6 +44,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
+from lmnet_lib.utils.cli import gibibytes, positive_float
 from lmnet_lib.utils.fileio import write_text_atomic
 
 CHUNK_SIZE = 1 << 20  # 1 MiB per read/write
@@ -569,3 +571,26 @@ def extract_once(archive, out, max_bytes: int | None = DEFAULT_MAX_BYTES,
     members = len(safe_extract(archive, out, max_bytes=max_bytes, max_ratio=max_ratio))
     write_text_atomic(marker, json.dumps({**identity, "members": members}, indent=1) + "\n")
     return members
+
+
+def obtain(source, out, sha256: str | None = None, progress: bool = True) -> Path:
+    """A source as a local file: a URL is downloaded into ``out/downloads`` (``fetch``, resumable), a local
+    path is used in place. FileNotFoundError for a missing local file; the SHA-256 is checked when given."""
+    if is_url(source):
+        return fetch(source, Path(out) / "downloads" / source_name(source), sha256=sha256, progress=progress)
+    path = Path(source)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: file not found")
+    if sha256 is not None:
+        check_sha256(path, sha256)
+    return path
+
+
+def add_archive_options(parser) -> None:
+    """The options of both preparation scripts that bound an extraction (``safe_extract``) and the progress bars."""
+    parser.add_argument("--max-extract-gib", type=gibibytes, default=DEFAULT_MAX_BYTES,
+                        help=f"refuse an archive that expands to more GiB (default: {DEFAULT_MAX_BYTES / 2**30:g})")
+    parser.add_argument("--max-expansion", type=positive_float, default=DEFAULT_MAX_RATIO,
+                        help=f"refuse an archive that expands to more than this many times its size "
+                             f"(default: {DEFAULT_MAX_RATIO:g})")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")

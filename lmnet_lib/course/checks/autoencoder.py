@@ -40,8 +40,9 @@ from lmnet_lib.course.checks.common import (ExerciseError, call_student, check_a
 from lmnet_lib.geometry import rotation_matrix
 
 AUTOENCODER_CLASSES = (models.PointEncoder, models.PointDecoder)
-CHAMFER_FUNCTIONS = (metrics.chamfer_distance, losses.chamfer_loss, metrics._chamfer_brute, metrics._nearest_kdtree,
-                     metrics._nearest_chunked, conventions.chamfer_terms, conventions.score)
+CHAMFER_FUNCTIONS = (metrics.chamfer_distance, metrics.chamfer_unchecked, losses.chamfer_loss, metrics._chamfer_brute,
+                     metrics._nearest_kdtree, metrics._nearest_chunked, metrics.nearest_neighbours,
+                     metrics.nearest_distances, conventions.chamfer_terms, conventions.score)
 EMD_FUNCTIONS = (metrics.emd, metrics._auction_assignment, conventions.score)
 CONVENTION_FUNCTIONS = (conventions.convert,)
 
