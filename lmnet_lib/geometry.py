@@ -21,6 +21,8 @@ from scipy.spatial import cKDTree
 
 from lmnet_lib.utils.validation import check_points, check_positive_int, check_seed, to_numpy
 
+# The paper's dense sample: uniform surface points before farthest point sampling.
+N_DENSE = 16384
 # QuickFPS needs at least 2**3 points (its smallest tree); fewer go to the exact loop.
 MIN_POINTS_FOR_BUCKET = 8
 
@@ -229,13 +231,13 @@ def normalize_unit_box(points):
     return (points - centre) / longest
 
 
-def ground_truth_clouds(mesh, seed: int, n_dense: int = 16384, sizes=(2048, 1024), return_faces: bool = False):
+def ground_truth_clouds(mesh, seed: int, n_dense: int = N_DENSE, sizes=(2048, 1024), return_faces: bool = False):
     """The paper's ground truth: dense uniform sample -> FPS to each size.
 
     Args:
         mesh: a ``trimesh.Trimesh`` or a ``(vertices (V, 3), faces (F, 3))`` pair.
         seed: the seed of both the uniform sample and the FPS start.
-        n_dense: points of the uniform sample (16384 in the paper).
+        n_dense: points of the uniform sample (``N_DENSE`` = 16384 in the paper).
         sizes: the cloud sizes to keep, each at most ``n_dense``.
         return_faces: also return the face each point was sampled on.
 

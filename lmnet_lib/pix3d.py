@@ -20,6 +20,8 @@ reproduces 3D-LMNet's protocol:
 The camera and the frames (``project``, ``PIX3D_TO_SHAPENET``,
 ``reference_rotation``) sit beside the records in ``lmnet_lib.pix3d_records``;
 this module imports them, so ``pix3d.project`` and the others work here too.
+Likewise ``read_obj`` (the .obj reader, beside the writer in
+``lmnet_lib.utils.fileio``) works as ``pix3d.read_obj``.
 """
 
 from __future__ import annotations
@@ -32,14 +34,14 @@ import numpy as np
 import torch
 from PIL import Image
 
-from lmnet_lib.geometry import farthest_point_sample, sample_surface
+from lmnet_lib.geometry import N_DENSE, farthest_point_sample, sample_surface
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.paper import PAPER_TABLE4
 from lmnet_lib.pix3d_records import (PAPER_CATEGORIES, PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, load_records, project,  # noqa: F401
                                      project_points, reference_rotation, to_shapenet_frame)
 from lmnet_lib.train import STAGE_TABLE, load_model, predict
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_input_folder, check_output_folder, positive_int, report
-from lmnet_lib.utils.fileio import save_npy_atomic, write_text_atomic
+from lmnet_lib.utils.fileio import read_obj, save_npy_atomic, write_text_atomic
 from lmnet_lib.utils.validation import check_positive_int
 
 
@@ -215,51 +217,7 @@ def to_tensor(images) -> torch.Tensor:
 # Ground truth
 # --------------------------------------------------------------------------- #
 
-def read_obj(path) -> tuple:
-    """Vertices and triangles of a Wavefront .obj file.
-
-    Args:
-        path: the .obj file.
-
-    Returns:
-        (vertices (V, 3) float64, triangles (F, 3) int64).
-
-    Raises:
-        ValueError: a line that cannot be parsed, no faces, or a face that
-            refers to a vertex that does not exist.
-
-    Only ``v`` and ``f`` lines matter; polygons are split into a fan of
-    triangles; ``f`` indices may be ``i``, ``i/t``, ``i/t/n`` or negative.
-    Materials and textures are ignored.
-
-    Taught in notebooks/05_pix3d_evaluation.ipynb, section 4.
-    """
-    path = Path(path)
-    vertices, faces = [], []
-    with open(path, encoding="utf-8", errors="replace") as handle:
-        for number, line in enumerate(handle, 1):
-            parts = line.split()
-            if not parts:
-                continue
-            try:
-                if parts[0] == "v":
-                    vertices.append([float(c) for c in parts[1:4]])
-                elif parts[0] == "f":
-                    ids = [int(p.split("/")[0]) for p in parts[1:]]
-                    ids = [i - 1 if i > 0 else len(vertices) + i for i in ids]
-                    faces.extend([ids[0], ids[k], ids[k + 1]] for k in range(1, len(ids) - 1))
-            except ValueError:
-                raise ValueError(f"{path}: line {number}: cannot parse {line.strip()!r}") from None
-    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    if len(faces) == 0:
-        raise ValueError(f"{path}: no faces")
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise ValueError(f"{path}: a face refers to a vertex that does not exist ({len(vertices)} vertices)")
-    return vertices, faces
-
-
-def model_cloud(model_path, n_points: int = 1024, n_dense: int = 16384, seed: int = 0) -> np.ndarray:
+def model_cloud(model_path, n_points: int = 1024, n_dense: int = N_DENSE, seed: int = 0) -> np.ndarray:
     """The paper's GT recipe on one model: n_dense uniform points -> FPS n_points.
 
     Args:
@@ -297,7 +255,7 @@ def cache_path(cache_dir, record, n_points: int, n_dense: int, seed: int) -> Pat
     return Path(cache_dir) / model.parent / f"{model.stem}_fps{n_points}_dense{n_dense}_seed{seed}.npy"
 
 
-def ground_truth(record, root, cache_dir, n_points: int = 1024, n_dense: int = 16384, seed: int = 0,
+def ground_truth(record, root, cache_dir, n_points: int = 1024, n_dense: int = N_DENSE, seed: int = 0,
                  rotation: np.ndarray = PIX3D_TO_SHAPENET) -> np.ndarray:
     """The GT cloud of a record, in the ShapeNet frame.
 

@@ -30,15 +30,9 @@ import numpy as np
 import matplotlib.pyplot as plt
 from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
-from lmnet_lib.utils.validation import check_points
+from lmnet_lib.utils.validation import check_points, to_numpy
 
 DEFAULT_VIEWS = ((25.0, 30.0), (25.0, 150.0))  # (elevation, azimuth) in degrees
-
-
-def _to_numpy(points) -> np.ndarray:
-    if hasattr(points, "detach"):
-        points = points.detach().cpu().numpy()
-    return np.asarray(points, dtype=np.float64)
 
 
 def _draw_cloud(ax, points: np.ndarray, elevation: float, azimuth: float, size: float, color) -> None:
@@ -70,7 +64,7 @@ def plot_clouds(clouds, titles=None, views=DEFAULT_VIEWS, size: float = 1.5, col
     colours mean, written under the grid (default: the height note, or
     nothing with ``colors``). Returns the matplotlib Figure.
     """
-    clouds = [_to_numpy(c) for c in clouds]
+    clouds = [to_numpy(c, dtype=np.float64) for c in clouds]
     for i, cloud in enumerate(clouds):
         check_points(cloud, f"clouds[{i}]", batched=False)
     if titles is not None and len(titles) != len(clouds):
@@ -97,7 +91,7 @@ def show_images(images, titles=None, columns: int | None = None, panel: float = 
     """A grid of images (H, W, 3|4) uint8/float arrays or (3, H, W) tensors."""
     arrays = []
     for image in images:
-        image = _to_numpy(image) if hasattr(image, "detach") else np.asarray(image)
+        image = to_numpy(image, dtype=np.float64) if hasattr(image, "detach") else np.asarray(image)
         if image.ndim == 3 and image.shape[0] in (3, 4) and image.shape[-1] not in (3, 4):
             image = np.transpose(image, (1, 2, 0))
         arrays.append(image)
@@ -185,7 +179,7 @@ def show_3d(points, title: str = "", interactive: bool | None = None):
     Returns the matplotlib Figure for the static figure; the trame view is
     displayed in the cell's output and None is returned.
     """
-    points = _to_numpy(points)
+    points = to_numpy(points, dtype=np.float64)
     check_points(points, "points", batched=False)
     if interactive is None:
         interactive = interactive_3d_default()
@@ -194,10 +188,10 @@ def show_3d(points, title: str = "", interactive: bool | None = None):
             missing = [name for name in _INTERACTIVE_MODULES if importlib.util.find_spec(name) is None]
             raise ImportError(f"show_3d(interactive=True): the rotatable view needs "
                               f"`pip install \"trame-pyvista[jupyter]\"` (missing: {', '.join(missing)})")
-        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            # As lmnet_lib.synthetic.render: headless EGL before VTK makes a window, or VTK
-            # writes an X warning to stderr; the user's own value wins.
-            os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+        from lmnet_lib.synthetic.render import use_headless_vtk
+
+        # Headless EGL before VTK makes a window, or VTK writes an X warning to stderr.
+        use_headless_vtk()
         import pyvista as pv
 
         plotter = pv.Plotter(notebook=True)

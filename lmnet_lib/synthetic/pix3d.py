@@ -48,26 +48,22 @@ import hashlib
 import io
 import json
 import math
-import os
-import sys
 from pathlib import Path
-
-if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-    # As lmnet_lib.synthetic.render: headless EGL, set before VTK makes a window; a user's own value wins.
-    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 import numpy as np
 import pyvista as pv
 import scipy.io
 from PIL import Image
 
-from lmnet_lib.utils.fileio import sha256_file, write_bytes_atomic, write_text_atomic
+from lmnet_lib.utils.fileio import obj_text, png_bytes, sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import rotation_matrix, sample_surface
 from lmnet_lib.pix3d_records import PAPER_CATEGORIES, PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, project_points
+from lmnet_lib.synthetic.render import use_headless_vtk
 from lmnet_lib.synthetic.shapes import make_shape
 from lmnet_lib.utils.validation import check_positive_int
 
 MARKER = ".pix3d_synthetic.json"
+OBJ_HEADER = "# lmnet_lib.synthetic.pix3d: a procedural model in Pix3D's model frame"  # model.obj's first line
 VERSION = 1
 WIDTH_RANGE = (320, 640)
 ASPECT_RANGE = (0.62, 0.9)          # H / W
@@ -212,6 +208,7 @@ def render_object(vertices: np.ndarray, faces: np.ndarray, face_colors: np.ndarr
 
     No anti-aliasing, so alpha is exactly the silhouette (the mask).
     """
+    use_headless_vtk()  # before VTK makes the window
     cells = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces]).ravel()
     poly = pv.PolyData(np.asarray(vertices, dtype=np.float64), cells)
     poly.cell_data["rgb"] = np.asarray(face_colors, dtype=np.uint8)[:, :3]
@@ -306,20 +303,6 @@ def voxel_bytes(vertices: np.ndarray, faces: np.ndarray, seed: int) -> bytes:
     return bytes(data)
 
 
-def obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
-    """A Wavefront .obj with only v and f lines (1-based indices)."""
-    lines = ["# lmnet_lib.synthetic.pix3d: a procedural model in Pix3D's model frame"]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    return "\n".join(lines) + "\n"
-
-
-def _png_bytes(array: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    Image.fromarray(array).save(buffer, format="PNG")
-    return buffer.getvalue()
-
-
 def _jpg_bytes(array: np.ndarray) -> bytes:
     buffer = io.BytesIO()
     Image.fromarray(array).save(buffer, format="JPEG", quality=92)
@@ -400,9 +383,9 @@ def make_record(category: str, category_index: int, index: int, seed: int) -> tu
         "bbox": bbox,
     }
     files = {
-        img: _png_bytes(photo) if extension == "png" else _jpg_bytes(photo),
-        mask_path: _png_bytes((mask * 255).astype(np.uint8)),
-        f"{model_dir}/model.obj": obj_text(vertices, faces).encode(),
+        img: png_bytes(photo) if extension == "png" else _jpg_bytes(photo),
+        mask_path: png_bytes((mask * 255).astype(np.uint8)),
+        f"{model_dir}/model.obj": obj_text(vertices, faces, header=[OBJ_HEADER]).encode(),
         f"{model_dir}/3d_keypoints.txt": "".join(f"{x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in corners).encode(),
         f"{model_dir}/voxel.mat": voxel_bytes(vertices, faces, record_seed),
     }

@@ -29,7 +29,9 @@ Headless use. With no display, VTK would try X11 and write a timestamped
 warning to stderr (which breaks notebooks compared with nbval). So, on Linux,
 when neither ``DISPLAY`` nor ``WAYLAND_DISPLAY`` is set, this module sets
 ``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow`` (EGL needs no X server; Mesa's
-EGL also works without a GPU) before importing pyvista. It uses ``os.environ.setdefault``, so a value you set
+EGL also works without a GPU) when it is imported, before any window is made
+(``use_headless_vtk``, which ``lmnet_lib.synthetic.pix3d`` and
+``lmnet_lib.course.plotting`` call too). It uses ``os.environ.setdefault``, so a value you set
 yourself wins. Where EGL is not available, install OSMesa (Debian/Ubuntu:
 ``apt-get install libosmesa6``) and set
 ``VTK_DEFAULT_OPENGL_WINDOW=vtkOSOpenGLRenderWindow`` before starting Python.
@@ -51,15 +53,26 @@ from __future__ import annotations
 import os
 import sys
 
-if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-    # Must happen before VTK creates a render window; the user's own value wins.
-    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-
 import numpy as np
 import pyvista as pv
 import trimesh
 
 from lmnet_lib.utils.validation import check_points, check_positive_int
+
+
+def use_headless_vtk() -> None:
+    """With no display on Linux, make VTK draw through EGL (no X server needed).
+
+    Sets ``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow`` when neither
+    ``DISPLAY`` nor ``WAYLAND_DISPLAY`` is set; a value already set (your
+    own) wins. VTK reads it when it makes a window, so call this before the
+    first ``pyvista.Plotter``. Importing this module calls it.
+    """
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+
+use_headless_vtk()
 
 # 3D-R2N2: camera distance = distance ratio x this constant.
 DISTANCE_SCALE = 1.75

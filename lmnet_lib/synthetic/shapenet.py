@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import hashlib
-import io
 import json
 import multiprocessing
 import platform
@@ -54,12 +53,13 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 from tqdm.auto import tqdm
 
 import lmnet_lib
-from lmnet_lib.utils.fileio import save_npy_atomic, sha256_file, write_bytes_atomic, write_text_atomic
-from lmnet_lib.geometry import ground_truth_clouds
+from lmnet_lib.data import POINT_CLOUD_SIZES
+from lmnet_lib.utils import fileio
+from lmnet_lib.utils.fileio import obj_text, save_npy_atomic, sha256_file, write_bytes_atomic, write_text_atomic
+from lmnet_lib.geometry import N_DENSE, ground_truth_clouds
 from lmnet_lib.synthetic.render import Renderer, sample_view_metadata
 from lmnet_lib.synthetic.shapes import CATEGORIES, attribute_names, build_mesh, face_parts, make_shape
 from lmnet_lib.utils.validation import check_positive_int, check_seed
@@ -67,8 +67,7 @@ from lmnet_lib.utils.validation import check_positive_int, check_seed
 GENERATOR = "lmnet_lib.synthetic.shapenet"
 FORMAT_VERSION = 1
 RENDERING_SIZE = 137  # as the 3D-R2N2 renderings
-POINT_CLOUD_SIZES = (2048, 1024)
-N_DENSE = 16384  # uniform surface points before farthest point sampling
+# POINT_CLOUD_SIZES (lmnet_lib.data) and N_DENSE (lmnet_lib.geometry) are imported above.
 VAL_FRACTION = 0.2
 
 # Models per category of each preset (all categories of lmnet_lib.synthetic.shapes).
@@ -225,16 +224,13 @@ def mesh_to_obj(mesh, mtl_name: str = "model.mtl") -> tuple:
     unique, which = np.unique(colours, axis=0, return_inverse=True)
     which = np.asarray(which).reshape(-1)
     names = [f"colour_{r:02x}{g:02x}{b:02x}" for r, g, b in unique]
-    obj = [f"# synthetic ShapeNet-style shape written by {GENERATOR}", f"mtllib {mtl_name}"]
-    obj += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(mesh.vertices)]
-    faces = np.asarray(mesh.faces) + 1  # OBJ counts vertices from 1
-    for material, name in enumerate(names):
-        obj.append(f"usemtl {name}")
-        obj += [f"f {a} {b} {c}" for a, b, c in faces[which == material]]
+    header = [f"# synthetic ShapeNet-style shape written by {GENERATOR}", f"mtllib {mtl_name}"]
+    materials = [(name, np.flatnonzero(which == material)) for material, name in enumerate(names)]
+    obj = obj_text(np.asarray(mesh.vertices), np.asarray(mesh.faces), header=header, materials=materials)
     mtl = []
     for name, (r, g, b) in zip(names, unique / 255.0):
         mtl += [f"newmtl {name}", f"Kd {r:.6f} {g:.6f} {b:.6f}", f"Ka {r:.6f} {g:.6f} {b:.6f}", "Ks 0 0 0", "d 1", ""]
-    return "\n".join(obj) + "\n", "\n".join(mtl)
+    return obj, "\n".join(mtl)
 
 
 def _jsonable(value):
@@ -251,15 +247,16 @@ def _jsonable(value):
 
 
 def png_bytes(rgba: np.ndarray) -> bytes:
-    """(H, W, 4) uint8 -> PNG file bytes (deterministic).
+    """(H, W, 4) uint8 -> PNG file bytes (deterministic), by ``lmnet_lib.utils.fileio.png_bytes``.
 
     zlib level 1: the same pixels as the default level 6 in a few more
     bytes, encoded and decoded faster, which a 16,800-image set feels
     (``benchmarks/bench_reproduce.py`` measures it).
     """
-    buffer = io.BytesIO()
-    Image.fromarray(rgba, mode="RGBA").save(buffer, format="PNG", compress_level=1)
-    return buffer.getvalue()
+    rgba = np.asarray(rgba)
+    if rgba.ndim != 3 or rgba.shape[2] != 4:
+        raise ValueError(f"rgba: expected (H, W, 4) uint8, got {rgba.dtype} {rgba.shape}")
+    return fileio.png_bytes(rgba, compress_level=1)
 
 
 def view_metadata(job: dict) -> np.ndarray:

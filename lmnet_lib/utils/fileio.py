@@ -1,9 +1,14 @@
-"""Atomic file writing: a killed process never leaves a half-written file.
+"""Atomic file writing, and the file formats several modules share.
 
-Every file the course writes (dataset images, point clouds, checkpoints,
-caches) goes to a temporary name in the same folder first and is then renamed
-over the final name; a rename within one file system is atomic, so a reader
-sees either the old file, no file, or the complete new one.
+Atomic writing: a killed process never leaves a half-written file. Every file
+the course writes (dataset images, point clouds, checkpoints, caches) goes to
+a temporary name in the same folder first and is then renamed over the final
+name; a rename within one file system is atomic, so a reader sees either the
+old file, no file, or the complete new one.
+
+Formats: ``png_bytes`` (images, written by both synthetic datasets),
+``obj_text`` and ``read_obj`` (Wavefront .obj meshes: written by both
+synthetic datasets, read by ``lmnet_lib.pix3d``).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 
 @contextlib.contextmanager
@@ -71,3 +77,101 @@ def sha256_file(path, chunk_size: int = 1 << 20) -> str:
         for chunk in iter(lambda: handle.read(chunk_size), b""):
             digest.update(chunk)
     return digest.hexdigest()
+
+
+# --------------------------------------------------------------------------- #
+# PNG images
+# --------------------------------------------------------------------------- #
+
+def png_bytes(image: np.ndarray, compress_level: int = 6) -> bytes:
+    """(H, W) grey, (H, W, 3) RGB or (H, W, 4) RGBA uint8 -> PNG file bytes.
+
+    The same pixels always give the same bytes. compress_level: zlib's level,
+    0 (none) to 9 (smallest file); 6 is zlib's default, 1 is faster for about
+    the same size.
+    """
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (3, 4))):
+        raise ValueError(f"image: expected (H, W), (H, W, 3) or (H, W, 4) uint8, got {image.dtype} {image.shape}")
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG", compress_level=compress_level)
+    return buffer.getvalue()
+
+
+# --------------------------------------------------------------------------- #
+# Wavefront .obj meshes
+# --------------------------------------------------------------------------- #
+
+def obj_text(vertices: np.ndarray, faces: np.ndarray, header=(), materials=None) -> str:
+    """A Wavefront .obj file's text: ``v x y z`` lines (6 decimals), then ``f a b c`` lines.
+
+    Args:
+        vertices: (V, 3) floats.
+        faces: (F, 3) vertex indices counted from 0 (the file counts from 1).
+        header: lines written first (``# a comment``, ``mtllib model.mtl``).
+        materials: None, or a list of (material name, indices of its faces):
+            each material's faces follow a ``usemtl name`` line, in the order
+            given. None writes every face, in order, with no ``usemtl``.
+
+    Returns:
+        The text, one line per item, ending with a newline; ``read_obj`` reads it back.
+    """
+    vertices, faces = np.asarray(vertices), np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices: expected shape (V, 3), got {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer):
+        raise ValueError(f"faces: expected (F, 3) integer vertex indices, got {faces.dtype} {faces.shape}")
+    lines = list(header)
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
+    faces = faces + 1  # OBJ counts vertices from 1
+    if materials is None:
+        lines += [f"f {a} {b} {c}" for a, b, c in faces]
+    else:
+        for name, which in materials:
+            lines.append(f"usemtl {name}")
+            lines += [f"f {a} {b} {c}" for a, b, c in faces[which]]
+    return "\n".join(lines) + "\n"
+
+
+def read_obj(path) -> tuple:
+    """Vertices and triangles of a Wavefront .obj file.
+
+    Args:
+        path: the .obj file.
+
+    Returns:
+        (vertices (V, 3) float64, triangles (F, 3) int64).
+
+    Raises:
+        ValueError: a line that cannot be parsed, no faces, or a face that
+            refers to a vertex that does not exist.
+
+    Only ``v`` and ``f`` lines matter; polygons are split into a fan of
+    triangles; ``f`` indices may be ``i``, ``i/t``, ``i/t/n`` or negative.
+    Materials and textures are ignored.
+
+    Taught in notebooks/05_pix3d_evaluation.ipynb, section 4 (as ``lmnet_lib.pix3d.read_obj``).
+    """
+    path = Path(path)
+    vertices, faces = [], []
+    with open(path, encoding="utf-8", errors="replace") as handle:
+        for number, line in enumerate(handle, 1):
+            parts = line.split()
+            if not parts:
+                continue
+            try:
+                if parts[0] == "v":
+                    vertices.append([float(c) for c in parts[1:4]])
+                elif parts[0] == "f":
+                    ids = [int(p.split("/")[0]) for p in parts[1:]]
+                    ids = [i - 1 if i > 0 else len(vertices) + i for i in ids]
+                    faces.extend([ids[0], ids[k], ids[k + 1]] for k in range(1, len(ids) - 1))
+            except ValueError:
+                raise ValueError(f"{path}: line {number}: cannot parse {line.strip()!r}") from None
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        raise ValueError(f"{path}: no faces")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ValueError(f"{path}: a face refers to a vertex that does not exist ({len(vertices)} vertices)")
+    return vertices, faces
