@@ -51,6 +51,7 @@ from torch.utils.data import Dataset
 
 
 from lmnet_lib.utils.cli import DataError, DataFileNotFound
+from lmnet_lib.utils.fileio import read_json
 from lmnet_lib.utils.validation import check_positive_int
 # The colour transparent pixels become (R, G, B, 0..255): black, see above.
 BACKGROUND = (0, 0, 0)
@@ -335,14 +336,7 @@ def load_split(root, split: str) -> dict:
     if not path.is_file():
         present = sorted(p.name for p in path.parent.glob("*_models.json")) if path.parent.is_dir() else []
         raise DataFileNotFound(f"{path}: split file not found (split={split!r}; present: {present or 'none'})")
-    try:
-        content = json.loads(_read_text(path))
-    except json.JSONDecodeError as error:
-        raise DataError(f"{path}: not valid JSON ({error})") from None
-    except ValueError as error:  # not UTF-8
-        raise DataError(str(error)) from None
-    except RecursionError:
-        raise DataError(f"{path}: nested too deeply to parse; expected {{synset: [\"synset/model_id\", ...]}}") from None
+    content = read_json(path, 'a JSON object {synset: ["synset/model_id", ...]}')
     if not isinstance(content, dict):
         raise DataError(f"{path}: expected a JSON object {{synset: [\"synset/model_id\", ...]}}, got {type(content).__name__}")
     if not content:

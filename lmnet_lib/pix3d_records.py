@@ -34,7 +34,6 @@ Conventions (checked on real Pix3D records by ``tests/test_pix3d.py``):
 
 from __future__ import annotations
 
-import json
 import math
 import posixpath
 from dataclasses import dataclass, field
@@ -45,6 +44,7 @@ import numpy as np
 
 from lmnet_lib.geometry import rotation_matrix
 from lmnet_lib.utils.cli import DataError
+from lmnet_lib.utils.fileio import read_json
 from lmnet_lib.utils.validation import check_points
 
 
@@ -285,15 +285,7 @@ def read_json_list(path) -> list:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"pix3d.json: {path} does not exist")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as error:
-        raise DataError(f"{path}: not UTF-8 text (byte {error.object[error.start]:#04x} at offset {error.start}); "
-                        f"expected the json of the Pix3D release") from None
-    except json.JSONDecodeError as error:
-        raise DataError(f"{path}: not valid json ({error})") from None
-    except RecursionError:
-        raise DataError(f"{path}: nested too deeply to parse; expected a json list of flat records") from None
+    data = read_json(path, "a json list of flat records, as in the Pix3D release")
     if not isinstance(data, list):
         raise DataError(f"{path}: expected a json list of records, got {type(data).__name__}")
     if not data:

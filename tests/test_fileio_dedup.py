@@ -164,3 +164,21 @@ def test_plotting_takes_tensors_that_require_grad():
     plt.close(figure)
     figure = plotting.show_images([torch.rand(3, 4, 4)])
     plt.close(figure)
+
+
+def test_read_json_names_the_file_and_what_it_should_hold(tmp_path):
+    from lmnet_lib.utils.cli import DataError
+    from lmnet_lib.utils.fileio import read_json
+
+    good = tmp_path / "good.json"
+    good.write_text('{"a": [1, 2]}', encoding="utf-8")
+    assert read_json(good, "an object") == {"a": [1, 2]}
+    cases = {b'{"a": [1, 2]': "not valid JSON", '["caf\xe9"]'.encode("latin-1"): "not UTF-8 text (byte 0xe9 at offset 5)",
+             b"[" * 100_000 + b"]" * 100_000: "nested too deeply to parse"}
+    for index, (content, reason) in enumerate(cases.items()):
+        path = tmp_path / f"bad{index}.json"
+        path.write_bytes(content)
+        with pytest.raises(DataError) as raised:
+            read_json(path, "an object of lists")
+        message = str(raised.value)
+        assert message.startswith(f"{path}: {reason}") and message.endswith("expected an object of lists"), message

@@ -16,12 +16,15 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
+import json
 import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from lmnet_lib.utils.cli import DataError
 
 
 @contextlib.contextmanager
@@ -175,3 +178,31 @@ def read_obj(path) -> tuple:
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise ValueError(f"{path}: a face refers to a vertex that does not exist ({len(vertices)} vertices)")
     return vertices, faces
+
+
+def read_json(path, expected: str):
+    """The parsed content of a JSON file (the splits, pix3d.json).
+
+    Args:
+        path: the file (the caller checks that it exists and names it if not).
+        expected: what the file should hold, for the messages (e.g. "a json list of records").
+
+    Returns:
+        what ``json.loads`` gives.
+
+    Raises:
+        ``lmnet_lib.utils.cli.DataError`` (a ValueError) naming the file and what was expected, for text
+        that is not UTF-8 (with the first bad byte and its offset), not JSON, or nested too deeply to parse.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise DataError(f"{path}: not UTF-8 text (byte {error.object[error.start]:#04x} at offset {error.start}); "
+                        f"expected {expected}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise DataError(f"{path}: not valid JSON ({error}); expected {expected}") from None
+    except RecursionError:
+        raise DataError(f"{path}: nested too deeply to parse; expected {expected}") from None
