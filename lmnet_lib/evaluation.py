@@ -39,11 +39,22 @@ from lmnet_lib.train import STAGE_TABLE, StageModel, collated_batches
 # The rows of Table 1 and the stage that makes each.
 EVAL_POINTS = 1024  # the tables' ground truth: the 1024-point FPS file (the released metrics.py)
 TABLE1_STAGES = {"AE": "ae", "Baseline": "baseline", "LM-Chamfer": "lm-chamfer", "LM-L2": "lm-l2", "LM-L1": "lm-l1"}
-FRONT_BACK_HALF_WIDTH = math.radians(30.0)  # "back": within 30 deg of phi_o, "front": within 30 deg of the opposite view
+FRONT_BACK_HALF_WIDTH = math.radians(
+    30.0
+)  # "back": within 30 deg of phi_o, "front": within 30 deg of the opposite view
 
 
 def view_subset(dataset, views, max_models):
-    """Item indices of the first ``max_models`` models, only ``views``."""
+    """Item indices of the first ``max_models`` models, only ``views``.
+
+    Args:
+        dataset: a dataset with ``items``, (model, view) pairs.
+        views: the view indices to keep (None: all).
+        max_models: the most models (None: all).
+
+    Returns:
+        A list of item indices, in the dataset's order.
+    """
     keep = []
     models_seen = {}
     for index, (model, view) in enumerate(dataset.items):
@@ -59,8 +70,14 @@ def view_subset(dataset, views, max_models):
 def per_category_subset(dataset, views, max_models):
     """Like ``view_subset`` but ``max_models`` per category.
 
-    views="rotate": one view per model, view (7 * model) % n_views, so the
-    evaluated images still cover all azimuths.
+    Args:
+        dataset: a dataset with ``items`` and ``models``.
+        views: the view indices to keep, None for all, or "rotate": one view per model, view (7 * model) %
+            n_views, so the evaluated images still cover all azimuths.
+        max_models: the most models per category (None: all).
+
+    Returns:
+        A list of item indices, in the dataset's order.
     """
     keep, per_category = [], {}
     for index, (model, view) in enumerate(dataset.items):
@@ -86,13 +103,16 @@ def per_category_subset(dataset, views, max_models):
 class SplitPrediction(NamedTuple):
     """``predict_split``'s result for P dataset items; None where the stage has no such output.
 
-    pred: (P, N, 3) decoded (z = mu for plm). gt: (P, N, 3).
-    category: [P] names. azimuth: (P,) radians. z_image: (P, k) z_I (the
-    image stages). z_points: (P, k) z_P (ae's own; the frozen E_P's for the
-    latent stages). sigma_mean: (P,) plm's sigma averaged over the k latent
-    dimensions, one number per image. pred_sampled: (P, N, 3) plm decoded from one z = mu + eps *
-    sigma (what the released evaluation scores). samples: (P, K, N, 3) plm's
-    further K draws.
+    Attributes:
+        pred: (P, N, 3) decoded (z = mu for plm).
+        gt: (P, N, 3) the ground truth.
+        category: [P] names.
+        azimuth: (P,) radians.
+        z_image: (P, k) z_I (the image stages).
+        z_points: (P, k) z_P (ae's own; the frozen E_P's for the latent stages).
+        sigma_mean: (P,) plm's sigma averaged over the k latent dimensions, one number per image.
+        pred_sampled: (P, N, 3) plm decoded from one z = mu + eps * sigma (what the released evaluation scores).
+        samples: (P, K, N, 3) plm's further K draws.
     """
 
     pred: torch.Tensor
@@ -107,18 +127,28 @@ class SplitPrediction(NamedTuple):
 
 
 @torch.no_grad()
-def predict_split(model: StageModel, dataset, indices, n_samples: int = 0, seed: int = 0,
-                  batch_size: int = 32) -> SplitPrediction:
-    """Predictions of a trained StageModel for ``dataset[indices]``: a ``SplitPrediction``.
+def predict_split(
+    model: StageModel, dataset, indices, n_samples: int = 0, seed: int = 0, batch_size: int = 32
+) -> SplitPrediction:
+    """Predictions of a trained StageModel for ``dataset[indices]``.
 
-    n_samples: plm only, the K further draws kept as ``samples``. eps comes
-    from a generator seeded with ``seed``: same seed, same samples.
+    Args:
+        model: a trained ``StageModel`` (put in eval mode).
+        dataset: the dataset of the items.
+        indices: the item indices.
+        n_samples: plm only, the K further draws kept as ``samples``.
+        seed: eps comes from a generator seeded with ``seed``: same seed, same samples.
+        batch_size: items per forward pass.
+
+    Returns:
+        A ``SplitPrediction``.
+
     Taught in notebooks/03_latent_matching.ipynb, section 5.
     """
     model.eval()
     generator = torch.Generator().manual_seed(seed)
     parts = {name: [] for name in SplitPrediction._fields}
-    chunks = [list(indices[start:start + batch_size]) for start in range(0, len(indices), batch_size)]
+    chunks = [list(indices[start : start + batch_size]) for start in range(0, len(indices), batch_size)]
     for batch in collated_batches(dataset, chunks):
         out = model(batch, sample=False)
         parts["pred"].append(out.points)
@@ -141,10 +171,17 @@ def predict_split(model: StageModel, dataset, indices, n_samples: int = 0, seed:
 
 
 def mean_pairwise_chamfer(samples: torch.Tensor) -> np.ndarray:
-    """Spread of K reconstructions per image: (P, K, N, 3) -> (P,).
+    """Spread of K reconstructions per image.
 
-    Mean over the K(K-1)/2 pairs of the table's Chamfer (box-normalised,
-    Euclidean, mean per direction) x100, without ICP.
+    Args:
+        samples: (P, K, N, 3) tensor, K >= 2 clouds per image.
+
+    Returns:
+        (P,) float64 array.
+
+    The mean over the K(K-1)/2 pairs of the table's Chamfer (box-normalised, Euclidean, mean per direction)
+    x100, without ICP.
+
     Taught in notebooks/04_diversity_loss.ipynb, section 6.
     """
     pairs = list(itertools.combinations(range(samples.shape[1]), 2))
@@ -157,9 +194,14 @@ def mean_pairwise_chamfer(samples: torch.Tensor) -> np.ndarray:
 def azimuth_bins(azimuth: np.ndarray, values: np.ndarray, n_bins: int = 12) -> dict:
     """Mean of ``values`` per azimuth bin (bins centred on 0, 30, ... deg).
 
-    Args: azimuth: (P,) radians (the paper's phi); values: (P,).
-    Returns: {"centre_deg": [n_bins], "mean": [n_bins] (None for an empty
-    bin), "count": [n_bins]}.
+    Args:
+        azimuth: (P,) radians (the paper's phi).
+        values: (P,).
+        n_bins: bins of 360 / n_bins deg, the first centred on 0.
+
+    Returns:
+        {"centre_deg": [n_bins], "mean": [n_bins] (None for an empty bin), "count": [n_bins]}.
+
     Taught in notebooks/04_diversity_loss.ipynb, section 5.
     """
     azimuth, values = np.asarray(azimuth, dtype=np.float64), np.asarray(values, dtype=np.float64)
@@ -173,17 +215,23 @@ def azimuth_bins(azimuth: np.ndarray, values: np.ndarray, n_bins: int = 12) -> d
 
 FSCORE_TAUS = (0.01, 0.02)  # the F-score thresholds we report (shares of the unit box's side)
 OURS = ("f_0.01", "f_0.02", "low_recall_0.02")  # Table 1's extra columns: ours, not the paper's
-LOW_ZONE = 0.25               # the lowest quarter of the box height: legs, bases, stands
+LOW_ZONE = 0.25  # the lowest quarter of the box height: legs, bases, stands
 
 
 def low_zone_recall(pred: torch.Tensor, gt: torch.Tensor, tau: float = 0.02) -> np.ndarray:
-    """Recall of the ground truth's lowest quarter (legs, bases) at ``tau``: (P, N, 3), (P, M, 3) -> (P,).
+    """Recall of the ground truth's lowest quarter (legs, bases) at ``tau``.
 
-    The share of the ground-truth points in the lowest ``LOW_ZONE`` of the box
-    height (ShapeNet is Y-up) with a predicted point within tau, clouds
-    box-normalised: a geometric stand-in for "did it get the legs?" that
-    needs no part labels, so it works on real data too. NaN for a cloud with
-    no point there.
+    Args:
+        pred: (P, N, 3) tensor.
+        gt: (P, M, 3) tensor.
+        tau: the distance threshold (a share of the unit box's side).
+
+    Returns:
+        (P,) array; NaN for a cloud with no point there.
+
+    The share of the ground-truth points in the lowest ``LOW_ZONE`` of the box height (ShapeNet is Y-up) with a
+    predicted point within tau, clouds box-normalised: a geometric stand-in for "did it get the legs?" that
+    needs no part labels, so it works on real data too.
     """
     low, high = gt[..., 1].amin(dim=1, keepdim=True), gt[..., 1].amax(dim=1, keepdim=True)
     in_zone = (gt[..., 1] <= low + LOW_ZONE * (high - low)).numpy()
@@ -191,12 +239,19 @@ def low_zone_recall(pred: torch.Tensor, gt: torch.Tensor, tau: float = 0.02) -> 
 
 
 def thin_part_scores(pred: torch.Tensor, gt: torch.Tensor) -> dict:
-    """Our metrics beside the paper's, per pair: {"f_0.01", "f_0.02", "low_recall_0.02"}: (P,) arrays.
+    """Our metrics beside the paper's, per pair.
 
-    The F-score at 1 % and 2 % of the box's side (``metrics.f_score``) and
-    ``low_zone_recall`` at 2 %, on box-normalised clouds without ICP (as the
-    validation curves). Not in the paper: Chamfer and EMD average distances,
-    so they rate a blob near the mean shape well; these count the surface hit.
+    Args:
+        pred: (P, N, 3) tensor.
+        gt: (P, M, 3) tensor.
+
+    Returns:
+        {"f_0.01", "f_0.02", "low_recall_0.02"}: (P,) arrays.
+
+    The F-score at 1 % and 2 % of the box's side (``metrics.f_score``) and ``low_zone_recall`` at 2 %, on
+    box-normalised clouds without ICP (as the validation curves). Not in the paper: Chamfer and EMD average
+    distances, so they rate a blob near the mean shape well; these count the surface hit.
+
     Taught in notebooks/02_autoencoder.ipynb, section 10.
     """
     scores = {f"f_{tau}": f_score(pred, gt, tau=tau)["f"] for tau in FSCORE_TAUS}
@@ -210,19 +265,27 @@ LEG_CATEGORIES = ("bench", "chair", "table")  # the categories whose "leg" part 
 def part_recall_table(pred: torch.Tensor, gt: torch.Tensor, categories, parts, tau: float = 0.02) -> dict:
     """Part recall per category and part (synthetic data only: its generator knows each point's part).
 
-    Args: pred (P, N, 3), gt (P, M, 3); categories: P names; parts: (P, M)
-    the part of every ground-truth point (``synthetic.shapenet.ground_truth_parts``).
-    Returns {category: {part: mean recall at tau over that category's
-    clouds}, "legs": the mean "leg" recall over the clouds of
-    ``LEG_CATEGORIES``} (clouds box-normalised, no ICP).
+    Args:
+        pred: (P, N, 3) tensor.
+        gt: (P, M, 3) tensor.
+        categories: P names.
+        parts: (P, M) the part of every ground-truth point (``synthetic.shapenet.ground_truth_parts``).
+        tau: the distance threshold.
+
+    Returns:
+        {category: {part: mean recall at tau over that category's clouds}, "legs": the mean "leg" recall over
+        the clouds of ``LEG_CATEGORIES`` (None without any)}, clouds box-normalised, no ICP.
     """
     recall = part_recall(pred, gt, np.asarray(parts), tau=tau)
     names = np.asarray(categories)
     table = {}
     for category in sorted(set(names.tolist())):
         mine = names == category
-        table[category] = {str(part): float(np.nanmean(values[mine])) for part, values in recall.items()
-                           if not np.all(np.isnan(values[mine]))}
+        table[category] = {
+            str(part): float(np.nanmean(values[mine]))
+            for part, values in recall.items()
+            if not np.all(np.isnan(values[mine]))
+        }
     legs = np.isin(names, LEG_CATEGORIES)
     table["legs"] = float(np.nanmean(recall["leg"][legs])) if "leg" in recall and legs.any() else None
     return table
@@ -231,16 +294,25 @@ def part_recall_table(pred: torch.Tensor, gt: torch.Tensor, categories, parts, t
 def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int = 0, workers: int = 2) -> dict:
     """One Table 1 entry by the paper's protocol.
 
-    pred: (P, N, 3), gt: (P, M, 3); categories: optional list of P names.
-    Scores every pair with ``metrics.evaluate`` (box normalisation, 1024
-    points, ICP, Chamfer and exact EMD, x100). Returns {"chamfer", "emd":
-    the mean over categories of the per-category means, as the paper's mean
-    row (5.40 = 70.19 / 13), "chamfer_items", "emd_items": the mean over the
-    P pairs, "items": P, and our columns ``OURS`` (``thin_part_scores``:
-    F-score at 0.01 and 0.02, low-zone recall; means over categories)}, and
-    with ``categories`` also "per_category": {name: {"chamfer", "emd",
-    "items", OURS...}}. Without ``categories`` all pairs are one category,
-    and both means are the same.
+    Args:
+        pred: (P, N, 3) tensor.
+        gt: (P, M, 3) tensor.
+        categories: optional list of P names.
+        seed: as in ``metrics.evaluate``.
+        workers: as in ``metrics.evaluate``.
+
+    Returns:
+        {"chamfer", "emd": the mean over categories of the per-category means, as the paper's mean row
+        (5.40 = 70.19 / 13), "chamfer_items", "emd_items": the mean over the P pairs, "items": P, and our
+        columns ``OURS`` (``thin_part_scores``: F-score at 0.01 and 0.02, low-zone recall; means over
+        categories)}, and with ``categories`` also "per_category": {name: {"chamfer", "emd", "items", OURS...}}.
+
+    Raises:
+        ValueError: ``categories`` does not hold one name per prediction.
+
+    Scores every pair with ``metrics.evaluate`` (box normalisation, 1024 points, ICP, Chamfer and exact EMD,
+    x100). Without ``categories`` all pairs are one category, and both means are the same.
+
     Taught in notebooks/04_diversity_loss.ipynb, section 8.
     """
     scores = evaluate(pred, gt, n_points=1024, align=True, seed=seed, emd_method="exact", workers=workers)
@@ -248,14 +320,23 @@ def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int 
         raise ValueError(f"categories: expected {pred.shape[0]} names (one per prediction), got {len(categories)}")
     scores.update(thin_part_scores(pred, gt))
     names = np.asarray(["all"] * pred.shape[0] if categories is None else categories)
-    per_category = {c: {"chamfer": float(scores["chamfer"][names == c].mean()), "emd": float(scores["emd"][names == c].mean()),
-                        "items": int((names == c).sum())} for c in sorted(set(names.tolist()))}
+    per_category = {
+        c: {
+            "chamfer": float(scores["chamfer"][names == c].mean()),
+            "emd": float(scores["emd"][names == c].mean()),
+            "items": int((names == c).sum()),
+        }
+        for c in sorted(set(names.tolist()))
+    }
     for c, entry in per_category.items():
         entry.update({key: float(np.nanmean(scores[key][names == c])) for key in OURS})
-    row = {"chamfer": float(np.mean([v["chamfer"] for v in per_category.values()])),
-           "emd": float(np.mean([v["emd"] for v in per_category.values()])),
-           "chamfer_items": float(scores["chamfer"].mean()), "emd_items": float(scores["emd"].mean()),
-           "items": int(pred.shape[0])}
+    row = {
+        "chamfer": float(np.mean([v["chamfer"] for v in per_category.values()])),
+        "emd": float(np.mean([v["emd"] for v in per_category.values()])),
+        "chamfer_items": float(scores["chamfer"].mean()),
+        "emd_items": float(scores["emd"].mean()),
+        "items": int(pred.shape[0]),
+    }
     row.update({key: float(np.mean([v[key] for v in per_category.values()])) for key in OURS})
     if categories is not None:
         row["per_category"] = per_category
@@ -263,21 +344,37 @@ def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int 
 
 
 def latent_errors(z_image: torch.Tensor, z_points: torch.Tensor) -> dict:
-    """One Table 2 column: (P, k), (P, k) -> {"l1", "l2"}.
+    """One Table 2 column.
 
-    Means over images and latent dims (the released reduction), x100: the
-    paper's "scaled by 0.01".
+    Args:
+        z_image: (P, k) z_I.
+        z_points: (P, k) z_P.
+
+    Returns:
+        {"l1", "l2"}: floats.
+
+    Means over images and latent dims (the released reduction), x100: the paper's "scaled by 0.01".
+
     Taught in notebooks/03_latent_matching.ipynb, section 6.
     """
     diff = z_image - z_points
-    return {"l1": float(diff.abs().mean() * 100), "l2": float((diff ** 2).mean() * 100)}
+    return {"l1": float(diff.abs().mean() * 100), "l2": float((diff**2).mean() * 100)}
 
 
 def back_front_masks(azimuth, phi_o: float = RELEASED["phi_o"], half_width: float = FRONT_BACK_HALF_WIDTH):
-    """(P,) radians -> (back, front) boolean arrays.
+    """The back and the front views among P azimuths.
 
-    back: within ``half_width`` of phi_o (the most occluded view); front:
-    within ``half_width`` of phi_o + 180 deg. Both wrap around the circle.
+    Args:
+        azimuth: (P,) radians.
+        phi_o: radians, the most occluded view.
+        half_width: radians.
+
+    Returns:
+        (back, front): (P,) boolean arrays.
+
+    back: within ``half_width`` of phi_o (the most occluded view); front: within ``half_width`` of
+    phi_o + 180 deg. Both wrap around the circle.
+
     Taught in notebooks/04_diversity_loss.ipynb, section 6.
     """
     azimuth = np.asarray(azimuth, dtype=np.float64)
@@ -287,10 +384,15 @@ def back_front_masks(azimuth, phi_o: float = RELEASED["phi_o"], half_width: floa
 
 
 def back_front_ratio(values, azimuth, phi_o: float = RELEASED["phi_o"]):
-    """Mean of ``values`` (P,) over back views / mean over front views.
+    """Mean of ``values`` over back views / mean over front views.
 
-    None when there are no back or no front views or the front mean is not
-    positive.
+    Args:
+        values: (P,).
+        azimuth: (P,) radians.
+        phi_o: radians, as in ``back_front_masks``.
+
+    Returns:
+        The ratio, a float; None when there are no back or no front views or the front mean is not positive.
     """
     values = np.asarray(values, dtype=np.float64)
     back, front = back_front_masks(azimuth, phi_o)
@@ -300,43 +402,69 @@ def back_front_ratio(values, azimuth, phi_o: float = RELEASED["phi_o"]):
 
 
 def back_front_means(values, azimuth, phi_o: float = RELEASED["phi_o"]) -> dict:
-    """{"back", "front"}: the mean of ``values`` (P,) over back and front views (None if none)."""
+    """The mean of ``values`` over back and over front views.
+
+    Args:
+        values, azimuth, phi_o: as in ``back_front_ratio``.
+
+    Returns:
+        {"back", "front"}: floats, None where there are no such views.
+    """
     values = np.asarray(values, dtype=np.float64)
     back, front = back_front_masks(azimuth, phi_o)
-    return {"back": float(values[back].mean()) if back.any() else None,
-            "front": float(values[front].mean()) if front.any() else None}
+    return {
+        "back": float(values[back].mean()) if back.any() else None,
+        "front": float(values[front].mean()) if front.any() else None,
+    }
 
 
 def coverage_scores(samples: torch.Tensor, alternatives: torch.Tensor, true_index: int) -> dict:
     """How K samples of one image spread over the alternatives of a hidden attribute.
 
-    samples: (K, N, 3); alternatives: (A, N, 3), alternatives[true_index] is
-    the true shape. Each sample is assigned to the alternative nearest to it
-    by the table's Chamfer. Returns {"coverage": the share of the A
-    alternatives that some sample is nearest to (1/A: one answer; 1: all
-    covered), "best_of_k": min over samples of Chamfer x100 to the true
-    shape, "nearest": [K] alternative indices}.
+    Args:
+        samples: (K, N, 3) tensor.
+        alternatives: (A, N, 3); alternatives[true_index] is the true shape.
+        true_index: the index of the true shape.
+
+    Returns:
+        {"coverage": the share of the A alternatives that some sample is nearest to (1/A: one answer; 1: all
+        covered), "best_of_k": min over samples of Chamfer x100 to the true shape, "nearest": [K] alternative
+        indices}.
+
+    Each sample is assigned to the alternative nearest to it by the table's Chamfer.
     """
     alternatives = torch.as_tensor(alternatives)
     k, a = samples.shape[0], alternatives.shape[0]
     distance = table_chamfer(samples.repeat_interleave(a, dim=0), alternatives.repeat(k, 1, 1)).view(k, a)
     nearest = distance.argmin(dim=1)
-    return {"coverage": len(set(nearest.tolist())) / a, "best_of_k": float(distance[:, true_index].min()),
-            "nearest": nearest.tolist()}
+    return {
+        "coverage": len(set(nearest.tolist())) / a,
+        "best_of_k": float(distance[:, true_index].min()),
+        "nearest": nearest.tolist(),
+    }
 
 
-def hidden_attribute_coverage(alternatives, dataset, indices, samples_by_variant: dict, azimuth,
-                              phi_o: float) -> dict | None:
+def hidden_attribute_coverage(
+    alternatives, dataset, indices, samples_by_variant: dict, azimuth, phi_o: float
+) -> dict | None:
     """Coverage and best-of-K of each variant's samples, per azimuth bin and back / front.
 
-    alternatives: (model record of ``dataset.models``, n_points) -> the
-    model's hidden-attribute alternatives {"attribute", "values", "true",
-    "clouds": (A, n_points, 3)}, or None for a model without any (the
-    synthetic data's ``synthetic.shapenet.alternatives_of`` knows them).
-    dataset / indices: the chair items whose samples are in
-    ``samples_by_variant`` ({name: (P, K, N, 3)}, in the order of indices).
-    Only chairs with a hidden attribute count. Returns None when no
-    evaluated chair has one (as on real ShapeNet).
+    Args:
+        alternatives: (model record of ``dataset.models``, n_points) -> the model's hidden-attribute alternatives
+            {"attribute", "values", "true", "clouds": (A, n_points, 3)}, or None for a model without any (the
+            synthetic data's ``synthetic.shapenet.alternatives_of`` knows them).
+        dataset, indices: the chair items whose samples are in ``samples_by_variant``.
+        samples_by_variant: {name: (P, K, N, 3)}, in the order of indices.
+        azimuth: (P,) radians of the items.
+        phi_o: radians, the most occluded view.
+
+    Returns:
+        {"images", "models": the images and models with a hidden attribute, "attributes": their names,
+        "single_answer": the mean of 1 / (the attribute's values), the coverage of one answer, and per variant
+        name {"coverage_by_azimuth", "best_of_k_by_azimuth": ``azimuth_bins``, "coverage", "best_of_k":
+        ``back_front_means``}}; None when no evaluated chair has one (as on real ShapeNet).
+
+    Only chairs with a hidden attribute count.
     """
     n_points = next(iter(samples_by_variant.values())).shape[2]
     per_model, chosen = {}, []  # model index -> alternatives (built once per model)
@@ -349,17 +477,22 @@ def hidden_attribute_coverage(alternatives, dataset, indices, samples_by_variant
     if not chosen:
         return None
     azimuth = np.asarray(azimuth, dtype=np.float64)[[position for position, _ in chosen]]
-    result = {"images": len(chosen), "models": sum(v is not None for v in per_model.values()),
-              "attributes": sorted({alt["attribute"] for _, alt in chosen}),
-              "single_answer": float(np.mean([1.0 / len(alt["values"]) for _, alt in chosen]))}
+    result = {
+        "images": len(chosen),
+        "models": sum(v is not None for v in per_model.values()),
+        "attributes": sorted({alt["attribute"] for _, alt in chosen}),
+        "single_answer": float(np.mean([1.0 / len(alt["values"]) for _, alt in chosen])),
+    }
     for name, samples in samples_by_variant.items():
         scores = [coverage_scores(samples[position], alt["clouds"], alt["true"]) for position, alt in chosen]
         coverage = np.array([score["coverage"] for score in scores])
         best = np.array([score["best_of_k"] for score in scores])
-        result[name] = {"coverage_by_azimuth": azimuth_bins(azimuth, coverage),
-                        "best_of_k_by_azimuth": azimuth_bins(azimuth, best),
-                        "coverage": back_front_means(coverage, azimuth, phi_o),
-                        "best_of_k": back_front_means(best, azimuth, phi_o)}
+        result[name] = {
+            "coverage_by_azimuth": azimuth_bins(azimuth, coverage),
+            "best_of_k_by_azimuth": azimuth_bins(azimuth, best),
+            "coverage": back_front_means(coverage, azimuth, phi_o),
+            "best_of_k": back_front_means(best, azimuth, phi_o),
+        }
     return result
 
 
@@ -372,12 +505,18 @@ def _margin(a, b, sd_a=None, sd_b=None):
 def compute_findings(results: dict) -> list:
     """The paper's findings, each checked against our numbers.
 
-    Returns [{"finding": str, "held": bool | None, "detail": str,
-    "margin_exceeds_spread": bool | None}]; "held" is None when the numbers
-    needed are missing. With several seeds the numbers are seed means and
-    "margin_exceeds_spread" says whether the smallest margin behind the
-    finding is larger than the spread over seeds (the larger standard
-    deviation of the two numbers compared); None with one seed.
+    Args:
+        results: {"table1", "table2"} (``evaluate_table1``) and optionally "diversity" (``evaluate_diversity``);
+            with several seeds, seed means beside "<metric>_sd" spreads.
+
+    Returns:
+        [{"finding": str, "held": bool | None, "detail": str, "margin_exceeds_spread": bool | None}]; "held" is
+        None when the numbers needed are missing.
+
+    With several seeds the numbers are seed means and "margin_exceeds_spread" says whether the smallest margin
+    behind the finding is larger than the spread over seeds (the larger standard deviation of the two numbers
+    compared); None with one seed.
+
     Taught in notebooks/03_latent_matching.ipynb, section 8.
     """
     findings = []
@@ -390,8 +529,14 @@ def compute_findings(results: dict) -> list:
             exceeds = all(m > s for m, s in spreads)
             smallest = min(spreads, key=lambda ms: ms[0] - ms[1])
             detail += f"; smallest margin {smallest[0]:.3g} vs seed sd {smallest[1]:.3g}"
-        findings.append({"finding": text, "held": None if held is None else bool(held), "detail": detail,
-                         "margin_exceeds_spread": exceeds})
+        findings.append(
+            {
+                "finding": text,
+                "held": None if held is None else bool(held),
+                "detail": detail,
+                "margin_exceeds_spread": exceeds,
+            }
+        )
 
     def compare(a_name, b_name, metric):
         a, b = table1[a_name], table1[b_name]
@@ -400,31 +545,49 @@ def compute_findings(results: dict) -> list:
     ae = table1["AE"]
     others = [name for name in table1 if name != "AE"]
     best_other = {m: min(others, key=lambda n: table1[n][m]) for m in ("chamfer", "emd")}
-    add("The autoencoder (an empirical reference, not a bound) is best in both metrics",
+    add(
+        "The autoencoder (an empirical reference, not a bound) is best in both metrics",
         all(ae[m] < table1[n][m] for n in others for m in ("chamfer", "emd")),
         f"AE CD {ae['chamfer']:.2f} EMD {ae['emd']:.2f}; best other CD "
         f"{table1[best_other['chamfer']]['chamfer']:.2f} EMD {table1[best_other['emd']]['emd']:.2f}",
-        [compare("AE", best_other[m], m) for m in ("chamfer", "emd")])
+        [compare("AE", best_other[m], m) for m in ("chamfer", "emd")],
+    )
     for name in ("LM-L1", "LM-L2"):
         better = all(table1[name][m] < table1["LM-Chamfer"][m] for m in ("chamfer", "emd"))
-        add(f"{name} is better than LM-Chamfer in both Chamfer and EMD", better,
+        add(
+            f"{name} is better than LM-Chamfer in both Chamfer and EMD",
+            better,
             f"{name} {table1[name]['chamfer']:.2f}/{table1[name]['emd']:.2f} vs LM-Chamfer "
             f"{table1['LM-Chamfer']['chamfer']:.2f}/{table1['LM-Chamfer']['emd']:.2f}",
-            [compare(name, "LM-Chamfer", m) for m in ("chamfer", "emd")])
-    add("Latent matching (LM-L1) beats the end-to-end baseline in both metrics",
+            [compare(name, "LM-Chamfer", m) for m in ("chamfer", "emd")],
+        )
+    add(
+        "Latent matching (LM-L1) beats the end-to-end baseline in both metrics",
         all(table1["LM-L1"][m] < table1["Baseline"][m] for m in ("chamfer", "emd")),
         f"LM-L1 {table1['LM-L1']['chamfer']:.2f}/{table1['LM-L1']['emd']:.2f} vs Baseline "
         f"{table1['Baseline']['chamfer']:.2f}/{table1['Baseline']['emd']:.2f}",
-        [compare("LM-L1", "Baseline", m) for m in ("chamfer", "emd")])
+        [compare("LM-L1", "Baseline", m) for m in ("chamfer", "emd")],
+    )
     table2 = results["table2"]
-    ratios = {name: min(table2["LM-Chamfer"][e] / max(table2[name][e], 1e-12) for e in ("l1", "l2"))
-              for name in ("LM-L1", "LM-L2")}
-    add("The latent errors of LM-L1 and LM-L2 are far below LM-Chamfer's (at least 2x lower in L1 and L2)",
+    ratios = {
+        name: min(table2["LM-Chamfer"][e] / max(table2[name][e], 1e-12) for e in ("l1", "l2"))
+        for name in ("LM-L1", "LM-L2")
+    }
+    add(
+        "The latent errors of LM-L1 and LM-L2 are far below LM-Chamfer's (at least 2x lower in L1 and L2)",
         all(r >= 2 for r in ratios.values()),
         ", ".join(f"LM-Chamfer / {n} >= {r:.1f}x" for n, r in ratios.items()),
-        [_margin(table2["LM-Chamfer"][e], 2 * table2[n][e], table2["LM-Chamfer"].get(f"{e}_sd"),
-                 None if table2[n].get(f"{e}_sd") is None else 2 * table2[n][f"{e}_sd"])
-         for n in ("LM-L1", "LM-L2") for e in ("l1", "l2")])
+        [
+            _margin(
+                table2["LM-Chamfer"][e],
+                2 * table2[n][e],
+                table2["LM-Chamfer"].get(f"{e}_sd"),
+                None if table2[n].get(f"{e}_sd") is None else 2 * table2[n][f"{e}_sd"],
+            )
+            for n in ("LM-L1", "LM-L2")
+            for e in ("l1", "l2")
+        ],
+    )
     diversity = results.get("diversity")
     if diversity:
         bins = diversity["sigma_by_azimuth"]
@@ -432,85 +595,141 @@ def compute_findings(results: dict) -> list:
         peak = max(valid, key=lambda cm: cm[1])[0]
         phi_o = diversity["phi_o_deg"]
         off = abs(math.degrees(azimuth_difference(math.radians(peak), math.radians(phi_o))))
-        add("The predicted sigma peaks near phi_o (the peak azimuth bin within 30 deg of phi_o)", off <= 30,
-            f"peak at the {peak:.0f} deg bin, {off:.0f} deg from phi_o = {phi_o:.0f} deg")
+        add(
+            "The predicted sigma peaks near phi_o (the peak azimuth bin within 30 deg of phi_o)",
+            off <= 30,
+            f"peak at the {peak:.0f} deg bin, {off:.0f} deg from phi_o = {phi_o:.0f} deg",
+        )
         ratio = diversity["back_front_spread_ratio"]
-        add("Sampled reconstructions spread at least 3x more for back views than for front views",
+        add(
+            "Sampled reconstructions spread at least 3x more for back views than for front views",
             None if ratio is None else ratio >= 3,
             "no front or back views" if ratio is None else f"back / front spread ratio {ratio:.2f}",
-            [] if ratio is None else [_margin(ratio, 3.0, diversity.get("back_front_spread_ratio_sd"))])
+            [] if ratio is None else [_margin(ratio, 3.0, diversity.get("back_front_spread_ratio_sd"))],
+        )
         variants = diversity["variants"]
         if "Variant I" in variants and "Variant II" in variants:
             v1, v2 = variants["Variant I"], variants["Variant II"]
-            add("Variant II (diversity loss) is no worse than Variant I on chairs in both metrics (one sampled z each)",
+            add(
+                "Variant II (diversity loss) is no worse than Variant I on chairs in both metrics (one sampled z each)",
                 v2["chamfer"] <= v1["chamfer"] and v2["emd"] <= v1["emd"],
                 f"Variant II {v2['chamfer']:.2f}/{v2['emd']:.2f} vs Variant I {v1['chamfer']:.2f}/{v1['emd']:.2f}",
-                [_margin(v1[m], v2[m], v1.get(f"{m}_sd"), v2.get(f"{m}_sd")) for m in ("chamfer", "emd")])
+                [_margin(v1[m], v2[m], v1.get(f"{m}_sd"), v2.get(f"{m}_sd")) for m in ("chamfer", "emd")],
+            )
         coverage = diversity.get("coverage")
         if coverage and "Variant II" in coverage:
             c2 = coverage["Variant II"]["coverage"]
             if c2["back"] is not None and c2["front"] is not None:
-                add("From behind, Variant II's samples cover more of the hidden alternatives than from the front",
+                add(
+                    "From behind, Variant II's samples cover more of the hidden alternatives than from the front",
                     c2["back"] > c2["front"],
                     f"coverage back {c2['back']:.2f} vs front {c2['front']:.2f} (one answer: "
-                    f"{coverage['single_answer']:.2f}; Variant I back {coverage['Variant I']['coverage']['back']:.2f})")
+                    f"{coverage['single_answer']:.2f}; Variant I back {coverage['Variant I']['coverage']['back']:.2f})",
+                )
     return findings
 
 
 def icp_direction_effect(pred: torch.Tensor, gt: torch.Tensor, seed: int = 0) -> dict:
-    """How much the direction of ICP changes the table's numbers: (P, N, 3), (P, M, 3).
+    """How much the direction of ICP changes the table's numbers.
 
-    ``metrics.evaluate`` aligns the prediction onto the ground truth. The
-    other choice aligns the ground truth onto the prediction (scoring the
-    same way afterwards). Returns {"pairs", "chamfer_max", "chamfer_mean",
-    "emd_max", "emd_mean"}: absolute differences, x100.
+    Args:
+        pred: (P, N, 3) tensor.
+        gt: (P, M, 3) tensor.
+        seed: as in ``metrics.evaluate``.
+
+    Returns:
+        {"pairs": P, "chamfer_max", "chamfer_mean", "emd_max", "emd_mean"}: absolute differences, x100.
+
+    ``metrics.evaluate`` aligns the prediction onto the ground truth. The other choice aligns the ground truth
+    onto the prediction (scoring the same way afterwards).
     """
     ours = evaluate(pred, gt, n_points=1024, align=True, seed=seed, workers=2)
     # Swap the roles: the ground truth is moved onto the prediction.
     swapped = evaluate(gt, pred, n_points=1024, align=True, seed=seed, workers=2)
     chamfer = np.abs(ours["chamfer"] - swapped["chamfer"])
     emd = np.abs(ours["emd"] - swapped["emd"])
-    return {"pairs": int(len(chamfer)), "chamfer_max": float(chamfer.max()), "chamfer_mean": float(chamfer.mean()),
-            "emd_max": float(emd.max()), "emd_mean": float(emd.mean())}
+    return {
+        "pairs": int(len(chamfer)),
+        "chamfer_max": float(chamfer.max()),
+        "chamfer_mean": float(chamfer.mean()),
+        "emd_max": float(emd.max()),
+        "emd_mean": float(emd.mean()),
+    }
 
 
 def load_splits(data_root: Path, model_cfg: ModelConfig) -> dict:
-    """{"train", "val"}: the whole splits decoded into memory once, for every stage."""
-    return {split: InMemoryShapeNet.load(ShapeNetDataset(data_root, split, image_size=model_cfg.image_size,
-                                                         n_points=model_cfg.n_points, background=BACKGROUND))
-            for split in ("train", "val")}
+    """The whole train and val splits decoded into memory once, for every stage.
+
+    Args:
+        data_root: the dataset folder.
+        model_cfg: its ``image_size`` and ``n_points``.
+
+    Returns:
+        {"train", "val"}: ``InMemoryShapeNet`` datasets.
+    """
+    return {
+        split: InMemoryShapeNet.load(
+            ShapeNetDataset(
+                data_root, split, image_size=model_cfg.image_size, n_points=model_cfg.n_points, background=BACKGROUND
+            )
+        )
+        for split in ("train", "val")
+    }
 
 
 def table1_indices(val, settings: ReproductionSettings) -> list:
-    """The val items of Table 1: one view per model (rotating over the views), every model."""
+    """The val items of Table 1: one view per model (rotating over the views), every model.
+
+    Args:
+        val: the val split.
+        settings: its ``eval_views``, ``eval_max_models`` and ``eval_max_items``.
+
+    Returns:
+        A list of item indices.
+    """
     indices = per_category_subset(val, settings.eval_views, settings.eval_max_models)
-    return indices[:settings.eval_max_items]
+    return indices[: settings.eval_max_items]
 
 
 def table_ground_truth(dataset, indices, gt: torch.Tensor) -> torch.Tensor:
-    """The ground truth the tables score ``dataset[indices]`` against: (P, 1024, 3).
+    """The ground truth the tables score ``dataset[indices]`` against.
 
-    The released evaluation compares with the stored 1024-point FPS cloud of
-    each model (``pointcloud_1024.npy``), whatever size the network was
-    trained on. gt: the items' training clouds (P, N, 3), as
-    ``predict_split`` returns them; kept when N is already 1024 (the course
-    size), else each item's 1024-point file is read beside its N-point one
-    (at the paper's 2048 points, ``metrics.evaluate`` would otherwise keep a
-    random half of the 2048-point cloud).
+    Args:
+        dataset: the dataset of the items.
+        indices: the item indices.
+        gt: the items' training clouds (P, N, 3), as ``predict_split`` returns them.
+
+    Returns:
+        (P, 1024, 3) tensor: ``gt`` when N is already 1024 (the course size), else each item's 1024-point file,
+        read beside its N-point one.
+
+    The released evaluation compares with the stored 1024-point FPS cloud of each model
+    (``pointcloud_1024.npy``), whatever size the network was trained on (at the paper's 2048 points,
+    ``metrics.evaluate`` would otherwise keep a random half of the 2048-point cloud).
     """
     if gt.shape[1] == EVAL_POINTS:
         return gt
-    paths = [Path(dataset.models[dataset.items[i][0]]["points"]).with_name(f"pointcloud_{EVAL_POINTS}.npy") for i in indices]
+    paths = [
+        Path(dataset.models[dataset.items[i][0]]["points"]).with_name(f"pointcloud_{EVAL_POINTS}.npy") for i in indices
+    ]
     return torch.stack([torch.from_numpy(load_points(path, EVAL_POINTS)) for path in paths])
 
 
 def evaluate_table1(load_stage, val, settings: ReproductionSettings, seed: int = 0, workers: int = 2) -> dict:
     """Table 1, Table 2 and the per-category table of the five Table 1 models.
 
-    load_stage: stage name -> trained StageModel (a run's best.pt, or a
-    shipped model). val: the val split (``InMemoryShapeNet`` or dataset).
-    Returns {"table1", "table2", "per_category", "indices", "examples",
-    "lm_l1_chairs": (pred, gt) of LM-L1 on the chairs}.
+    Args:
+        load_stage: stage name -> trained StageModel (a run's best.pt, or a shipped model).
+        val: the val split (``InMemoryShapeNet`` or dataset).
+        settings: the ``ReproductionSettings`` (the items: ``table1_indices``).
+        seed, workers: as in ``table1_row``.
+
+    Returns:
+        {"table1", "table2", "per_category", "indices", "examples", "lm_l1_chairs": (pred, gt) of LM-L1 on the
+        chairs}: "table1" {row: ``table1_row`` less its "per_category"}, "table2" {row: ``latent_errors``} for
+        the latent-matching rows, "per_category" {row: the rows' "per_category"}, "examples" the first two
+        images, ground truths and image stages' predictions.
+
     Taught in notebooks/03_latent_matching.ipynb, section 7.
     """
     indices = table1_indices(val, settings)
@@ -531,21 +750,36 @@ def evaluate_table1(load_stage, val, settings: ReproductionSettings, seed: int =
             examples["pred"][name] = out.pred[:2].numpy()
             examples["images"] = [val[i]["image"] for i in indices[:2]]
             examples["gt"] = out.gt[:2].numpy()
-    return {"table1": table1, "table2": table2, "per_category": per_category, "indices": indices,
-            "examples": examples, "lm_l1_chairs": lm_l1_chairs}
+    return {
+        "table1": table1,
+        "table2": table2,
+        "per_category": per_category,
+        "indices": indices,
+        "examples": examples,
+        "lm_l1_chairs": lm_l1_chairs,
+    }
 
 
-def evaluate_diversity(load_stage, val, settings: ReproductionSettings, seed: int = 0, workers: int = 2,
-                       alternatives=None) -> tuple:
+def evaluate_diversity(
+    load_stage, val, settings: ReproductionSettings, seed: int = 0, workers: int = 2, alternatives=None
+) -> tuple:
     """The diversity experiment of Variant II ("plm") and Variant I ("plm-lambda0") on the chairs of ``val``.
 
-    load_stage: stage name -> trained StageModel. alternatives: the chairs'
-    hidden-attribute alternatives for the coverage (see
-    ``hidden_attribute_coverage``); None: no coverage (real data). Returns
-    (diversity, data): the dict results.json keeps (sigma and sample spread
-    per azimuth bin, the back / front spread ratio, both variants scored on
-    the chairs' Table 1 views, the hidden-attribute coverage) and the
-    per-image arrays {"azimuth", "sigma", "spread", "spread_variant1"}.
+    Args:
+        load_stage: stage name -> trained StageModel.
+        val: the val split.
+        settings: the ``ReproductionSettings`` (views, models, samples, evaluated items).
+        seed: seeds the samples and the table protocol.
+        workers: as in ``table1_row``.
+        alternatives: the chairs' hidden-attribute alternatives for the coverage (see
+            ``hidden_attribute_coverage``); None: no coverage (real data).
+
+    Returns:
+        (diversity, data): the dict results.json keeps (sigma and sample spread per azimuth bin, the back /
+        front spread ratio, both variants scored on the chairs' Table 1 views, the hidden-attribute coverage)
+        and the per-image arrays {"azimuth", "sigma", "spread", "spread_variant1"}, with the samples
+        ("samples", "samples_variant1") and the item "indices".
+
     Taught in notebooks/04_diversity_loss.ipynb, section 7.
     """
     chairs = val.select(["chair"])
@@ -561,14 +795,24 @@ def evaluate_diversity(load_stage, val, settings: ReproductionSettings, seed: in
     # one sampled z each (the released evaluation), and z = mu.
     chosen = set(per_category_subset(chairs, "rotate", None))
     eval_chairs = [i for i, index in enumerate(chair_indices) if index in chosen] or list(range(len(chair_indices)))
-    eval_chairs = eval_chairs[:settings.eval_max_items]
+    eval_chairs = eval_chairs[: settings.eval_max_items]
     variants, variants_mu = {}, {}
     eval_gt = table_ground_truth(chairs, [chair_indices[i] for i in eval_chairs], variant2.gt[eval_chairs])
     for name, out in (("Variant I", variant1), ("Variant II", variant2)):
         variants[name] = table1_row(out.pred_sampled[eval_chairs], eval_gt, seed=seed, workers=workers)
         variants_mu[name] = table1_row(out.pred[eval_chairs], eval_gt, seed=seed, workers=workers)
-    coverage = None if alternatives is None else hidden_attribute_coverage(
-        alternatives, chairs, chair_indices, {"Variant II": variant2.samples, "Variant I": variant1.samples}, azimuth, phi_o)
+    coverage = (
+        None
+        if alternatives is None
+        else hidden_attribute_coverage(
+            alternatives,
+            chairs,
+            chair_indices,
+            {"Variant II": variant2.samples, "Variant I": variant1.samples},
+            azimuth,
+            phi_o,
+        )
+    )
     diversity = {
         "phi_o_deg": math.degrees(phi_o),
         "samples": settings.samples,
@@ -586,6 +830,13 @@ def evaluate_diversity(load_stage, val, settings: ReproductionSettings, seed: in
         "paper_variants": PAPER_VARIANTS,
         "coverage": coverage,
     }
-    data = {"azimuth": azimuth, "sigma": variant2.sigma_mean.numpy(), "spread": spread2, "spread_variant1": spread1,
-            "samples": variant2.samples, "samples_variant1": variant1.samples, "indices": chair_indices}
+    data = {
+        "azimuth": azimuth,
+        "sigma": variant2.sigma_mean.numpy(),
+        "spread": spread2,
+        "spread_variant1": spread1,
+        "samples": variant2.samples,
+        "samples_variant1": variant1.samples,
+        "indices": chair_indices,
+    }
     return diversity, data

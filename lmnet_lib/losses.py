@@ -1,21 +1,11 @@
 """Training losses of 3D-LMNet.
 
-- ``chamfer_loss``: reconstruction loss (ae, baseline, lm-chamfer).
-- ``latent_l1`` / ``latent_l2``: latent matching between z_I and z_P (Sec. 3.2).
-- ``diversity_loss``: the view-specific constraint on sigma (Eq. 2, Variant II).
-
-Reductions. The paper writes L1 = |z_I - z_P| and L2 = ||z_I - z_P||^2 per
-example. The released code averages over *both* the batch and the latent
-dimensions (``tf.reduce_mean``); we do the same by default
-(``reduction="mean"``), which keeps the loss scale independent of k.
-``reduction="sum"`` sums over the latent dimensions and averages over the
-batch (the paper's per-example formula); it is k times larger.
-
-Training Chamfer: squared nearest-neighbour distances, *mean* over the points
-in each direction, the two directions summed, mean over the batch. The
-released AE instead trained on PSGN's ``(fwd + bwd / 2) * 10000`` of
-square-rooted mean distances; we keep the symmetric, squared form (Eq. 1 up
-to the 1/N) because it is what Eq. 1 says and its scale does not depend on N.
+- ``chamfer_loss``: reconstruction loss (ae, baseline, lm-chamfer); how it stands to Eq. 1 and to the
+  released code's Chamfer is told there.
+- ``latent_l1`` / ``latent_l2``: latent matching between z_I and z_P (Sec. 3.2); their reductions (the
+  released code's mean by default, the paper's per-example sum) are told in ``latent_l1``.
+- ``diversity_loss``: the view-specific constraint on sigma (Eq. 2, Variant II); its target is
+  ``target_sigma``, the wrapped azimuth difference ``azimuth_difference``.
 """
 
 from __future__ import annotations
@@ -24,7 +14,7 @@ import math
 
 import torch
 
-from lmnet_lib.metrics import chamfer_distance
+from lmnet_lib.metrics import chamfer_unchecked
 from lmnet_lib.paper import RELEASED
 
 
@@ -38,28 +28,43 @@ def chamfer_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     Returns:
         0-d tensor.
 
+    Raises:
+        ValueError: pred and gt are not (B, N, 3) and (B, M, 3) tensors of the same batch size.
+
     Eq. 1 of the paper: d_CD(X, Y) = sum_x min_y ||x - y||^2
     + sum_y min_x ||x - y||^2 (squared nearest-neighbour distances); we
-    average over the points instead of summing, which only rescales the
-    gradient. This is the loss of our ae, baseline and lm-chamfer stages.
+    average over the points of each direction instead of summing (Eq. 1 up to
+    the 1/N), which only rescales the gradient and makes the scale independent
+    of N; the two directions are summed, then averaged over the batch. This is
+    the loss of our ae, baseline and lm-chamfer stages.
 
     The released code differs: at HEAD its AE and LM-Chamfer stages train on
-    PSGN's form with square-rooted (Euclidean) distances,
+    PSGN's form with square-rooted (Euclidean) mean distances,
     ``(forward + backward / 2) * 10000`` against the 2048-point ground truth;
-    its first commit used squared distances, as here. We keep the squared form
-    because it is the paper's equation and its gradient vanishes smoothly at a
-    match (the Euclidean form's gradient has length 1 however close the points
-    are).
+    its first commit used squared distances, as here. We keep the symmetric,
+    squared form because it is the paper's equation and its gradient vanishes
+    smoothly at a match (the Euclidean form's gradient has length 1 however
+    close the points are).
 
     Taught in notebooks/02_autoencoder.ipynb, section 3.
     """
-    return chamfer_distance(pred, gt, squared=True, reduction="mean").mean()
+    if not (
+        isinstance(pred, torch.Tensor)
+        and isinstance(gt, torch.Tensor)
+        and pred.ndim == gt.ndim == 3
+        and pred.shape[0] == gt.shape[0]
+        and pred.shape[2] == gt.shape[2] == 3
+    ):
+        shapes = [tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__ for t in (pred, gt)]
+        raise ValueError(f"pred and gt: expected (B, N, 3) and (B, M, 3) tensors, got {shapes[0]} and {shapes[1]}")
+    return chamfer_unchecked(pred, gt, squared=True, reduction="mean").mean()
 
 
 def _check_latents(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str) -> None:
     if z_image.ndim != 2 or z_image.shape != z_points.shape:
         raise ValueError(
-            f"z_image and z_points: expected the same shape (B, k), got {tuple(z_image.shape)} and {tuple(z_points.shape)}"
+            f"z_image and z_points: expected the same shape (B, k), "
+            f"got {tuple(z_image.shape)} and {tuple(z_points.shape)}"
         )
     if reduction not in ("mean", "sum"):
         raise ValueError(f"reduction: expected 'mean' or 'sum', got {reduction!r}")
@@ -71,13 +76,20 @@ def latent_l1(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "m
     Args:
         z_image: (B, k) the image latents (the paper's z_I).
         z_points: (B, k) the point-cloud latents (the paper's z_P).
-        reduction: "mean": mean over batch and latent dims (released code);
-            "sum": sum over latent dims, mean over the batch.
+        reduction: "mean" (the default, as the released code) or "sum" (the paper's per-example formula); see
+            below.
 
     Returns:
         0-d tensor.
 
-    Sec. 3.2 of the paper: L_1(z_I - z_P) = |z_I - z_P| (3D-LMNet-L1).
+    Sec. 3.2 of the paper: L_1(z_I - z_P) = |z_I - z_P| (3D-LMNet-L1), written
+    per example, as L_2 = ||z_I - z_P||^2 (``latent_l2``).
+
+    Reductions, of ``latent_l2`` too. The released code averages over *both*
+    the batch and the latent dimensions (``tf.reduce_mean``);
+    ``reduction="mean"`` does the same, which keeps the loss scale independent
+    of k. ``reduction="sum"`` sums over the latent dimensions and averages over
+    the batch (the paper's per-example formula); it is k times larger.
 
     Taught in notebooks/03_latent_matching.ipynb, section 2.
     """
@@ -135,8 +147,13 @@ def azimuth_difference(azimuth, phi_o: float = RELEASED["phi_o"], wrap: bool = T
     return math.pi if wrapped == -math.pi else wrapped
 
 
-def target_sigma(azimuth, eta: float = RELEASED["eta"], delta: float = RELEASED["delta"], phi_o: float = RELEASED["phi_o"],
-                 wrap: bool = True):
+def target_sigma(
+    azimuth,
+    eta: float = RELEASED["eta"],
+    delta: float = RELEASED["delta"],
+    phi_o: float = RELEASED["phi_o"],
+    wrap: bool = True,
+):
     """The sigma the diversity loss pulls towards: eta * exp(-d^2 / delta^2).
 
     Args:
@@ -150,10 +167,10 @@ def target_sigma(azimuth, eta: float = RELEASED["eta"], delta: float = RELEASED[
     Returns:
         The target, the same type and shape as ``azimuth``.
 
-    The target of Eq. 2 of the paper, with d = azimuth_difference(azimuth,
-    phi_o, wrap): large (eta) at the most occluded view phi_o, near 0 for
-    informative views. The defaults phi_o = 180 deg and delta = 20 deg are the
-    paper's (Sec. 4.3). For plots.
+    The target of Eq. 2 of the paper (``diversity_loss``), with d =
+    azimuth_difference(azimuth, phi_o, wrap): large (eta) at the most occluded
+    view phi_o, near 0 for informative views. The defaults phi_o = 180 deg and
+    delta = 20 deg are the paper's (Sec. 4.3). For plots.
 
     Taught in notebooks/04_diversity_loss.ipynb, section 3.
     """
@@ -161,8 +178,8 @@ def target_sigma(azimuth, eta: float = RELEASED["eta"], delta: float = RELEASED[
         raise ValueError(f"delta: expected a positive angle in radians, got {delta}")
     diff = azimuth_difference(azimuth, phi_o, wrap)
     if isinstance(diff, torch.Tensor):
-        return eta * torch.exp(-(diff ** 2) / delta ** 2)
-    return eta * math.exp(-(diff ** 2) / delta ** 2)
+        return eta * torch.exp(-(diff**2) / delta**2)
+    return eta * math.exp(-(diff**2) / delta**2)
 
 
 def diversity_loss(
@@ -186,9 +203,10 @@ def diversity_loss(
     Eq. 2 of the paper: L_div = (sigma - eta * exp(-(azimuth - phi_o)^2 / delta^2))^2
     (Sec. 3.3, Variant II), added to the latent matching loss with a weight
     lambda in Eq. 3, L = L_lm + lambda * L_div. Here d = azimuth - phi_o,
-    wrapped into (-pi, pi] (``wrap=False``: the released code's plain
-    difference). Like the released code, sigma is averaged over the latent
-    dims first, so the loss constrains the overall spread, not each dimension.
+    wrapped into (-pi, pi] unless ``wrap=False`` (the released code's plain
+    difference; see ``azimuth_difference``). Like the released code, sigma is
+    averaged over the latent dims first, so the loss constrains the overall
+    spread, not each dimension.
 
     Taught in notebooks/04_diversity_loss.ipynb, section 3.
     """

@@ -15,7 +15,9 @@ The loop, in three functions a student can read top to bottom:
 steps of one epoch's batches) and ``fit`` (seed, build, epochs, validate,
 keep the best). ``lmnet_lib.trainer`` runs this same ``fit`` with ``Hooks``
 for what a long run needs besides: checkpoints, exact resume, several GPUs
-and the command line. Taught in notebooks/02, section "Training" and notebooks/03.
+and the command line.
+
+Taught in notebooks/02, section "Training" and notebooks/03.
 """
 
 from __future__ import annotations
@@ -40,18 +42,20 @@ from lmnet_lib.models import ImageEncoder, PointDecoder, PointEncoder, Probabili
 from lmnet_lib.utils.cli import DataError
 from lmnet_lib.utils.validation import check_points
 
-
 # ---------------------------------------------------------------- the stages
 
 
 class Stage(NamedTuple):
     """What one stage trains, freezes and minimises.
 
-    input: "points" (the autoencoder) or "image". trains: the networks it
-    learns. frozen: the networks copied from the trained autoencoder and
-    kept fixed. loss: "chamfer" (on the decoded cloud), "latent_l2",
-    "latent_l1" or "latent_l2+diversity". image_encoder: "deterministic",
-    "probabilistic" or None.
+    Attributes:
+        input: "points" (the autoencoder) or "image".
+        trains: the networks it learns (``StageModel`` attribute names: "point_encoder", "decoder",
+            "image_encoder").
+        frozen: the networks copied from the trained autoencoder and kept fixed.
+        loss: "chamfer" (on the decoded cloud), "latent_l2", "latent_l1" or "latent_l2+diversity".
+        image_encoder: "deterministic", "probabilistic" or None.
+
     Taught in notebooks/03_latent_matching.ipynb, section 2.
     """
 
@@ -78,25 +82,48 @@ class Stage(NamedTuple):
 
     @property
     def trains_batchnorm(self) -> bool:
-        """Whether it trains a network with BatchNorm layers (E_P and D_P have them, E_I has none),
-        so that every batch needs at least 2 items."""
+        """Whether it trains a network with BatchNorm layers, so that every batch needs at least 2 items.
+
+        E_P and D_P have them, E_I has none.
+        """
         return any(name in AUTOENCODER for name in self.trains)
 
 
 AUTOENCODER = ("point_encoder", "decoder")
 STAGE_TABLE = {
     "ae": Stage("points", trains=AUTOENCODER, frozen=(), loss="chamfer", image_encoder=None),
-    "baseline": Stage("image", trains=("image_encoder", "decoder"), frozen=(), loss="chamfer", image_encoder="deterministic"),
-    "lm-chamfer": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="chamfer", image_encoder="deterministic"),
-    "lm-l2": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l2", image_encoder="deterministic"),
-    "lm-l1": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l1", image_encoder="deterministic"),
-    "plm": Stage("image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l2+diversity",
-                 image_encoder="probabilistic"),
+    "baseline": Stage(
+        "image", trains=("image_encoder", "decoder"), frozen=(), loss="chamfer", image_encoder="deterministic"
+    ),
+    "lm-chamfer": Stage(
+        "image", trains=("image_encoder",), frozen=AUTOENCODER, loss="chamfer", image_encoder="deterministic"
+    ),
+    "lm-l2": Stage(
+        "image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l2", image_encoder="deterministic"
+    ),
+    "lm-l1": Stage(
+        "image", trains=("image_encoder",), frozen=AUTOENCODER, loss="latent_l1", image_encoder="deterministic"
+    ),
+    "plm": Stage(
+        "image",
+        trains=("image_encoder",),
+        frozen=AUTOENCODER,
+        loss="latent_l2+diversity",
+        image_encoder="probabilistic",
+    ),
 }
 
 
 def run_name(stage: str, train_config: TrainConfig) -> str:
-    """Folder name of a run: the stage, ``plm-lambda0`` for Variant I."""
+    """Folder name of a run.
+
+    Args:
+        stage: a key of ``STAGE_TABLE``.
+        train_config: the run's ``TrainConfig`` (its ``lambda_div``).
+
+    Returns:
+        The stage, or ``plm-lambda0`` for Variant I (the probabilistic stage with ``lambda_div == 0``).
+    """
     if STAGE_TABLE[stage].image_encoder == "probabilistic" and train_config.lambda_div == 0:
         return VARIANT_I_RUN
     return stage
@@ -108,12 +135,14 @@ def run_name(stage: str, train_config: TrainConfig) -> str:
 class StageOutput(NamedTuple):
     """What ``StageModel`` returns; None where the stage has no such output.
 
-    points: (B, N, 3) decoded cloud (None with ``decode=False``); D_P
-    decodes z_points for ae, z_image for every image stage.
-    z_image: (B, k) z_I = E_I(image), the image stages' prediction (None for ae).
-    z_points: (B, k) z_P = E_P(points): the ae's own latent, and the latent
-    stages' target from the frozen E_P (None for the baseline, which has no E_P).
-    mu, sigma: (B, k) plm's mean and standard deviation.
+    Attributes:
+        points: (B, N, 3) decoded cloud (None with ``decode=False``); D_P decodes z_points for ae, z_image for
+            every image stage.
+        z_image: (B, k) z_I = E_I(image), the image stages' prediction (None for ae).
+        z_points: (B, k) z_P = E_P(points): the ae's own latent, and the latent stages' target from the frozen E_P
+            (None for the baseline, which has no E_P).
+        mu: (B, k) plm's mean.
+        sigma: (B, k) plm's standard deviation.
     """
 
     points: torch.Tensor | None
@@ -126,10 +155,17 @@ class StageOutput(NamedTuple):
 class StageModel(nn.Module):
     """The networks one stage trains or uses (``STAGE_TABLE``), the frozen ones frozen.
 
-    Args: stage: a key of ``STAGE_TABLE``; config: the network sizes.
-    forward(batch) -> StageOutput. Frozen means requires_grad False *and* BatchNorm in inference mode:
-    ``train()`` puts the frozen modules back into eval mode every time, so
-    their running statistics never move.
+    Args:
+        stage: a key of ``STAGE_TABLE`` (ValueError otherwise).
+        config: a ``ModelConfig``, the network sizes.
+
+    forward(batch, generator=None, sample=True, decode=True, image_dtype=None):
+        batch: the stage's inputs (see ``StageModel.forward``).
+        Returns: a ``StageOutput``.
+
+    Frozen means requires_grad False *and* BatchNorm in inference mode: ``train()`` puts the frozen modules back
+    into eval mode every time, so their running statistics never move.
+
     Taught in notebooks/03_latent_matching.ipynb, sections 2 and 3.
     """
 
@@ -161,26 +197,44 @@ class StageModel(nn.Module):
         return [p for p in self.parameters() if p.requires_grad]
 
     def load_autoencoder(self, state: dict) -> None:
-        """Copy E_P and D_P weights (a StageModel('ae') state dict) into this model."""
+        """Copy E_P and D_P weights into this model.
+
+        Args:
+            state: a StageModel('ae') state dict; only the networks this model has are copied.
+
+        Raises:
+            ValueError: the state dict has no weights for one of them.
+        """
         for name in AUTOENCODER:
             if not hasattr(self, name):
                 continue
             prefix = name + "."
-            part = {key[len(prefix):]: value for key, value in state.items() if key.startswith(prefix)}
+            part = {key[len(prefix) :]: value for key, value in state.items() if key.startswith(prefix)}
             if not part:
                 raise ValueError(f"autoencoder checkpoint: has no '{name}' weights")
             getattr(self, name).load_state_dict(part)
 
-    def forward(self, batch: dict, generator: torch.Generator | None = None, sample: bool = True,
-                decode: bool = True, image_dtype: torch.dtype | None = None) -> StageOutput:
+    def forward(
+        self,
+        batch: dict,
+        generator: torch.Generator | None = None,
+        sample: bool = True,
+        decode: bool = True,
+        image_dtype: torch.dtype | None = None,
+    ) -> StageOutput:
         """Run the stage's networks on a batch.
 
-        batch: {"image": (B, 3, H, W) or, for ae, "points": (B, N, 3); the
-        latent stages also read "points" or "z_points": (B, k) computed
-        before (see ``latent_targets``)}. ``sample=False`` uses z = mu for
-        plm; eps comes from ``generator``. ``image_dtype``: run the image
-        encoder under autocast in that dtype (bfloat16 while training, see
-        TrainConfig.precision); its outputs come back as float32.
+        Args:
+            batch: {"image": (B, 3, H, W)} or, for ae, {"points": (B, N, 3)}; the latent stages also read "points"
+                or "z_points": (B, k) computed before (see ``latent_targets``).
+            generator: where eps comes from (plm).
+            sample: False uses z = mu for plm.
+            decode: run D_P (False: ``points`` is None).
+            image_dtype: run the image encoder under autocast in that dtype (bfloat16 while training, see
+                TrainConfig.precision); its outputs come back as float32.
+
+        Returns:
+            A ``StageOutput``.
         """
         spec = STAGE_TABLE[self.stage]
         mu = sigma = z_image = z_points = None
@@ -188,7 +242,9 @@ class StageModel(nn.Module):
             z_points = self.point_encoder(batch["points"])
         else:
             images = batch["image"]
-            with torch.autocast(images.device.type, dtype=image_dtype or torch.bfloat16, enabled=image_dtype is not None):
+            with torch.autocast(
+                images.device.type, dtype=image_dtype or torch.bfloat16, enabled=image_dtype is not None
+            ):
                 if spec.image_encoder == "probabilistic":
                     z_image, mu, sigma = self.image_encoder(images, generator=generator, sample=sample)
                     mu, sigma = mu.float(), sigma.float()
@@ -209,11 +265,19 @@ class StageModel(nn.Module):
 def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainConfig) -> torch.Tensor:
     """The training loss of a stage, as ``STAGE_TABLE`` names it.
 
-    Args: out: the StageModel's output on ``batch`` (points (B, N, 3), z and
-    z_points (B, k), sigma (B, k)); batch: "points" (B, N, 3), "azimuth" (B,).
-    Returns: a 0-d tensor. "chamfer": Eq. 1 on the decoded cloud;
-    "latent_l2" / "latent_l1": Sec. 3.2, between z_I and z_P;
-    "latent_l2+diversity": Eq. 3, the L2 loss + lambda * L_div (Eq. 2).
+    Args:
+        stage: a key of ``STAGE_TABLE``.
+        out: the StageModel's output on ``batch`` (points (B, N, 3), z_image and z_points (B, k), sigma (B, k)).
+        batch: "points" (B, N, 3), "azimuth" (B,).
+        train_config: the run's ``TrainConfig`` (lambda_div, eta, delta, phi_o and wrap of the diversity loss).
+
+    Returns:
+        0-d tensor.
+
+    "chamfer": Eq. 1 on the decoded cloud; "latent_l2" / "latent_l1": Sec. 3.2, between z_I and z_P;
+    "latent_l2+diversity": Eq. 3, the L2 loss + lambda * L_div (Eq. 2), the L2 loss alone when ``lambda_div``
+    is 0 (Variant I).
+
     Taught in notebooks/03_latent_matching.ipynb, section 2.
     """
     loss_name = STAGE_TABLE[stage].loss
@@ -229,12 +293,24 @@ def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainCon
     return loss
 
 
-def build_stage_model(stage: str, model_config: ModelConfig, train_config: TrainConfig,
-                      autoencoder: dict | None = None) -> StageModel:
+def build_stage_model(
+    stage: str, model_config: ModelConfig, train_config: TrainConfig, autoencoder: dict | None = None
+) -> StageModel:
     """A fresh StageModel, seeded (same seed, same weights), with the autoencoder's weights copied in.
 
-    autoencoder: a trained StageModel("ae") state dict; needed by the stages
-    whose ``STAGE_TABLE`` entry ``needs_autoencoder``.
+    Args:
+        stage: a key of ``STAGE_TABLE``.
+        model_config: the network sizes.
+        train_config: its ``seed`` seeds torch, numpy and python; for plm the starting sigma is ``sigma_init``,
+            or ``eta`` when sigma_init is None and eta > 0 (``ProbabilisticImageEncoder.start_sigma_at``).
+        autoencoder: a trained StageModel("ae") state dict; needed by the stages whose ``STAGE_TABLE`` entry
+            ``needs_autoencoder``.
+
+    Returns:
+        The ``StageModel``.
+
+    Raises:
+        ValueError: the stage needs the autoencoder and ``autoencoder`` is None.
     """
     if STAGE_TABLE[stage].needs_autoencoder and autoencoder is None:
         raise ValueError(f"autoencoder: stage {stage!r} needs the trained autoencoder's weights")
@@ -242,8 +318,12 @@ def build_stage_model(stage: str, model_config: ModelConfig, train_config: Train
     np.random.seed(train_config.seed % 2**32)
     random.seed(train_config.seed)
     model = StageModel(stage, model_config)
-    if STAGE_TABLE[stage].image_encoder == "probabilistic" and (train_config.sigma_init is not None or train_config.eta > 0):
-        model.image_encoder.start_sigma_at(train_config.eta if train_config.sigma_init is None else train_config.sigma_init)
+    if STAGE_TABLE[stage].image_encoder == "probabilistic" and (
+        train_config.sigma_init is not None or train_config.eta > 0
+    ):
+        model.image_encoder.start_sigma_at(
+            train_config.eta if train_config.sigma_init is None else train_config.sigma_init
+        )
     if autoencoder is not None and STAGE_TABLE[stage].needs_autoencoder:
         model.load_autoencoder(autoencoder)
     return model
@@ -256,11 +336,18 @@ def build_stage_model(stage: str, model_config: ModelConfig, train_config: Train
 def predict(model: StageModel, inputs: torch.Tensor, n_samples: int = 1, seed: int = 0) -> torch.Tensor:
     """Point clouds from a trained model.
 
-    inputs: (B, 3, H, W) images in [0, 1] for the image stages, (B, N, 3)
-    clouds for ``ae``; unbatched inputs are accepted too.
-    Returns (B, N, 3); for plm with n_samples > 1, (B, n_samples, N, 3), one
-    cloud per eps ~ N(0, 1) drawn from a generator seeded with ``seed``
-    (n_samples=1 gives the mean prediction z = mu).
+    Args:
+        model: a trained ``StageModel`` (put in eval mode).
+        inputs: (B, 3, H, W) images in [0, 1] for the image stages, (B, N, 3) clouds for ``ae``; unbatched
+            inputs are accepted too.
+        n_samples: plm only, the clouds per input.
+        seed: seeds the generator of eps.
+
+    Returns:
+        (B, N, 3) tensor; for plm with n_samples > 1, (B, n_samples, N, 3), one cloud per eps ~ N(0, 1) drawn
+        from a generator seeded with ``seed`` (n_samples=1 gives the mean prediction z = mu). Without the B
+        axis for unbatched inputs.
+
     Taught in notebooks/02_autoencoder.ipynb, section 6.
     """
     key = STAGE_TABLE[model.stage].input
@@ -279,7 +366,17 @@ def predict(model: StageModel, inputs: torch.Tensor, n_samples: int = 1, seed: i
 
 
 def select_device(device: str = "auto") -> torch.device:
-    """"auto": CUDA when present, else CPU; or "cpu" / "cuda" / "cuda:N"."""
+    """The torch device to run on.
+
+    Args:
+        device: "auto" (CUDA when present, else CPU), "cpu", "cuda" or "cuda:N".
+
+    Returns:
+        A ``torch.device``.
+
+    Raises:
+        ValueError: another name, or CUDA requested where it is not available.
+    """
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if not (device == "cpu" or device.startswith("cuda")):
@@ -292,9 +389,16 @@ def select_device(device: str = "auto") -> torch.device:
 def load_checkpoint(path) -> dict:
     """A checkpoint written by ``lmnet_lib.trainer.save_checkpoint``, on the CPU.
 
-    Raises ValueError for a missing file, ``lmnet_lib.utils.cli.DataError`` (a
-    ValueError naming the path) for a file that does not load (truncated,
-    damaged) or is not one of our checkpoints.
+    Args:
+        path: the checkpoint file (best.pt / last.pt).
+
+    Returns:
+        The checkpoint's dict, with at least "stage", "model_config" and "model".
+
+    Raises:
+        ValueError: a missing file.
+        lmnet_lib.utils.cli.DataError: (a ValueError naming the path) a file that does not load (truncated,
+            damaged) or is not one of our checkpoints.
     """
     path = Path(path)
     if not path.is_file():
@@ -303,18 +407,26 @@ def load_checkpoint(path) -> dict:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError, ... for a damaged file
         reason = str(error).strip().split(". ")[0].splitlines()[0] if str(error).strip() else type(error).__name__
-        raise DataError(f"{path}: cannot load the checkpoint, it is truncated or damaged ({reason}); "
-                        f"delete it to train from the start") from None
+        raise DataError(
+            f"{path}: cannot load the checkpoint, it is truncated or damaged ({reason}); "
+            f"delete it to train from the start"
+        ) from None
     if not isinstance(state, dict) or not {"stage", "model_config", "model"} <= state.keys():
-        raise DataError(f"{path}: not a checkpoint of lmnet_lib.trainer (expected a dict with 'stage', "
-                        f"'model_config' and 'model')")
+        raise DataError(
+            f"{path}: not a checkpoint of lmnet_lib.trainer (expected a dict with 'stage', 'model_config' and 'model')"
+        )
     return state
 
 
 def load_model(checkpoint_path, device: str = "cpu") -> StageModel:
     """Rebuild a trained StageModel (eval mode) from best.pt / last.pt.
 
-    ``model.stage`` and ``model.config`` say what it is.
+    Args:
+        checkpoint_path: the checkpoint file (``load_checkpoint``).
+        device: as in ``select_device``.
+
+    Returns:
+        The ``StageModel``, in eval mode on ``device``; ``model.stage`` and ``model.config`` say what it is.
     """
     state = load_checkpoint(checkpoint_path)
     model = StageModel(state["stage"], ModelConfig.from_dict(state["model_config"]))
@@ -325,35 +437,68 @@ def load_model(checkpoint_path, device: str = "cpu") -> StageModel:
 # ---------------------------------------------------------------- batches
 
 
-def shuffled_index_batches(n_items: int, batch_size: int, seed: int, epoch: int, rank: int = 0,
-                           world_size: int = 1) -> list:
+def shuffled_index_batches(
+    n_items: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1
+) -> list:
     """This process's batches of one epoch, as lists of item indices.
 
-    The permutation is torch.randperm with a generator seeded by seed + epoch,
-    the rule of ``torch.utils.data.DistributedSampler`` (which we use), so it
-    depends only on (seed, epoch): a resumed run finds the same batches.
-    Incomplete last batches are dropped (BatchNorm needs > 1 item); a split
-    smaller than one batch gives one batch of all its items.
+    Args:
+        n_items: the items of the split.
+        batch_size: items per batch (at most this process's share of the split).
+        seed: the run's seed.
+        epoch: the epoch, 0-based.
+        rank: this process.
+        world_size: the number of processes.
+
+    Returns:
+        A list of batches, each a list of item indices.
+
+    The permutation is torch.randperm with a generator seeded by seed + epoch, the rule of
+    ``torch.utils.data.DistributedSampler`` (which we use), so it depends only on (seed, epoch): a resumed run
+    finds the same batches. Incomplete last batches are dropped (BatchNorm needs > 1 item); a split smaller
+    than one batch gives one batch of all its items.
     """
     per_process = max(1, n_items // world_size)
     batch_size = min(batch_size, per_process)
-    sampler = DistributedSampler(range(n_items), num_replicas=world_size, rank=rank, shuffle=True, seed=seed,
-                                 drop_last=True)
+    sampler = DistributedSampler(
+        range(n_items), num_replicas=world_size, rank=rank, shuffle=True, seed=seed, drop_last=True
+    )
     sampler.set_epoch(epoch)
     order = list(sampler)
     n_batches = len(order) // batch_size
-    return [order[i * batch_size:(i + 1) * batch_size] for i in range(n_batches)]
+    return [order[i * batch_size : (i + 1) * batch_size] for i in range(n_batches)]
 
 
-def epoch_index_batches(n_items: int, train_config: TrainConfig, epoch: int, rank: int = 0,
-                        world_size: int = 1) -> list:
-    """A run's ``shuffled_index_batches`` of epoch ``epoch`` (0-based), cut to ``train_config.steps_per_epoch``."""
+def epoch_index_batches(
+    n_items: int, train_config: TrainConfig, epoch: int, rank: int = 0, world_size: int = 1
+) -> list:
+    """A run's ``shuffled_index_batches`` of one epoch, cut to ``train_config.steps_per_epoch``.
+
+    Args:
+        n_items: the items of the split.
+        train_config: the run's ``TrainConfig`` (batch_size, seed, steps_per_epoch).
+        epoch: the epoch, 0-based.
+        rank, world_size: as in ``shuffled_index_batches``.
+
+    Returns:
+        A list of batches of item indices (all of them when ``steps_per_epoch`` is None).
+    """
     batches = shuffled_index_batches(n_items, train_config.batch_size, train_config.seed, epoch, rank, world_size)
-    return batches if train_config.steps_per_epoch is None else batches[:train_config.steps_per_epoch]
+    return batches if train_config.steps_per_epoch is None else batches[: train_config.steps_per_epoch]
 
 
 def collated_batches(dataset, index_batches: list, num_workers: int = 0) -> Iterator[dict]:
-    """The collated batches (dicts of tensors) of ``dataset`` for lists of item indices."""
+    """The collated batches of ``dataset`` for lists of item indices.
+
+    Args:
+        dataset: an in-memory dataset (``InMemoryShapeNet``, indexed once per batch) or one read through a
+            DataLoader.
+        index_batches: lists of item indices, one per batch.
+        num_workers: the DataLoader's worker processes (a dataset read from disk only).
+
+    Returns:
+        An iterator of batches, dicts of tensors.
+    """
     if hasattr(dataset, "batch"):  # in memory: one indexing per batch
         return (dataset.batch(indices) for indices in index_batches)
     return iter(DataLoader(dataset, batch_sampler=index_batches, num_workers=num_workers))
@@ -365,15 +510,25 @@ def to_device(batch: dict, device) -> dict:
 
 @torch.no_grad()
 def latent_targets(point_encoder, dataset, device, batch_size: int = 64) -> torch.Tensor:
-    """z_P of every model of an in-memory dataset: (n_models, k).
+    """z_P of every model of an in-memory dataset.
 
-    The frozen E_P (eval mode) gives the same z_P for all 24 views of a
-    model, so the latent stages compute it once per model instead of once
-    per image and step.
+    Args:
+        point_encoder: the frozen E_P (run in eval mode; its mode is restored afterwards).
+        dataset: an in-memory dataset, its ``points`` one cloud per model.
+        device: where E_P runs.
+        batch_size: models per forward pass.
+
+    Returns:
+        (n_models, k) tensor.
+
+    The frozen E_P (eval mode) gives the same z_P for all 24 views of a model, so the latent stages compute it
+    once per model instead of once per image and step.
     """
     was_training = point_encoder.training
     point_encoder.eval()
-    parts = [point_encoder(dataset.points[i:i + batch_size].to(device)) for i in range(0, len(dataset.points), batch_size)]
+    parts = [
+        point_encoder(dataset.points[i : i + batch_size].to(device)) for i in range(0, len(dataset.points), batch_size)
+    ]
     point_encoder.train(was_training)
     return torch.cat(parts)
 
@@ -381,17 +536,38 @@ def latent_targets(point_encoder, dataset, device, batch_size: int = 64) -> torc
 def z_table_for(model: StageModel, train_set, device) -> torch.Tensor | None:
     """z_P of the frozen E_P once per model (in memory only; else computed per batch).
 
-    LM-Chamfer's loss does not use z_P, but without the table its forward
-    pass would run E_P on every batch for nothing.
+    Args:
+        model: the run's StageModel.
+        train_set: the training set; only an in-memory one (with ``points``) gets a table.
+        device: where E_P runs.
+
+    Returns:
+        (n_models, k) tensor (``latent_targets``), or None for a stage without the autoencoder or a dataset
+        read from disk.
+
+    LM-Chamfer's loss does not use z_P, but without the table its forward pass would run E_P on every batch for
+    nothing.
     """
     if STAGE_TABLE[model.stage].needs_autoencoder and hasattr(train_set, "points"):
         return latent_targets(model.point_encoder, train_set, device)
     return None
 
 
-def device_batches(dataset, index_batches: list, device, z_table: torch.Tensor | None = None,
-                   num_workers: int = 0) -> Iterator[dict]:
-    """The collated batches of one epoch on ``device``, with "z_points" from ``z_table`` when given."""
+def device_batches(
+    dataset, index_batches: list, device, z_table: torch.Tensor | None = None, num_workers: int = 0
+) -> Iterator[dict]:
+    """The collated batches of one epoch on ``device``, with "z_points" from ``z_table`` when given.
+
+    Args:
+        dataset: the training set.
+        index_batches: the epoch's lists of item indices.
+        device: where the batches go.
+        z_table: (n_models, k) z_P per model (``z_table_for``), or None.
+        num_workers: as in ``collated_batches``.
+
+    Yields:
+        Batches, dicts of tensors on ``device``.
+    """
     for batch in collated_batches(dataset, index_batches, num_workers):
         if z_table is not None:
             batch["z_points"] = z_table[batch["model_index"].to(device)]
@@ -402,10 +578,18 @@ def device_batches(dataset, index_batches: list, device, z_table: torch.Tensor |
 
 
 def learning_rate(train_config: TrainConfig, step: int, total_steps: int) -> float:
-    """The learning rate of step ``step`` (0-based) of a run of ``total_steps``.
+    """The learning rate of one step of a run.
 
-    "constant": lr. "cosine": lr * (1 + cos(pi * step / total_steps)) / 2,
-    from lr at the first step down towards 0 at the last.
+    Args:
+        train_config: its ``lr`` and ``lr_schedule``.
+        step: the step, 0-based.
+        total_steps: the run's steps.
+
+    Returns:
+        The learning rate, a float.
+
+    "constant": lr. "cosine": lr * (1 + cos(pi * step / total_steps)) / 2, from lr at the first step down
+    towards 0 at the last.
     """
     if train_config.lr_schedule == "constant":
         return train_config.lr
@@ -413,7 +597,16 @@ def learning_rate(train_config: TrainConfig, step: int, total_steps: int) -> flo
 
 
 def training_dtype(train_config: TrainConfig, device: torch.device):
-    """The image encoder's autocast dtype while training (None: float32); see TrainConfig.precision."""
+    """The image encoder's autocast dtype while training; see TrainConfig.precision.
+
+    Args:
+        train_config: its ``precision``.
+        device: the training device.
+
+    Returns:
+        torch.bfloat16, or None for float32: "auto" gives bfloat16 where the hardware does it natively (a CUDA
+        GPU with bf16, a CPU with AMX or AVX512-BF16).
+    """
     if train_config.precision == "float32":
         return None
     if train_config.precision == "bfloat16":
@@ -429,16 +622,36 @@ def unwrap(model: nn.Module) -> nn.Module:
     return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
 
 
-def train_step(model: nn.Module, batch: dict, optimizer: torch.optim.Optimizer, train_config: TrainConfig,
-               generator: torch.Generator, lr: float, step: int, image_dtype: torch.dtype | None = None) -> float:
+def train_step(
+    model: nn.Module,
+    batch: dict,
+    optimizer: torch.optim.Optimizer,
+    train_config: TrainConfig,
+    generator: torch.Generator,
+    lr: float,
+    step: int,
+    image_dtype: torch.dtype | None = None,
+) -> float:
     """One optimisation step on one batch.
 
-    Args: model: a StageModel (or its DistributedDataParallel wrapper);
-    batch: the stage's inputs on the model's device ("image" (B, 3, H, W),
-    "points" (B, N, 3), ...); lr: this step's learning rate; step: the run's
-    step count (named in the error of a non-finite loss).
-    Returns: the loss (a float). Forward (without the decoder when the loss
-    is on latents), the stage's loss, backward, one Adam step.
+    Args:
+        model: a StageModel (or its DistributedDataParallel wrapper).
+        batch: the stage's inputs on the model's device ("image" (B, 3, H, W), "points" (B, N, 3), ...).
+        optimizer: the Adam of the trained parameters.
+        train_config: the run's ``TrainConfig`` (the loss's settings).
+        generator: the eps of plm.
+        lr: this step's learning rate.
+        step: the run's step count (named in the error of a non-finite loss).
+        image_dtype: the image encoder's autocast dtype (``training_dtype``; None: float32).
+
+    Returns:
+        The loss, a float.
+
+    Raises:
+        FloatingPointError: a non-finite prediction or loss.
+
+    Forward (without the decoder when the loss is on latents), the stage's loss, backward, one Adam step.
+
     Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
     stage = unwrap(model).stage
@@ -456,15 +669,30 @@ def train_step(model: nn.Module, batch: dict, optimizer: torch.optim.Optimizer, 
     return loss.item()
 
 
-def train_one_epoch(model: nn.Module, batches: Iterable[dict], optimizer: torch.optim.Optimizer,
-                    train_config: TrainConfig, generator: torch.Generator, first_step: int, total_steps: int,
-                    image_dtype: torch.dtype | None = None) -> Iterator[float]:
-    """Train on every batch of one epoch; yields each step's loss (a float).
+def train_one_epoch(
+    model: nn.Module,
+    batches: Iterable[dict],
+    optimizer: torch.optim.Optimizer,
+    train_config: TrainConfig,
+    generator: torch.Generator,
+    first_step: int,
+    total_steps: int,
+    image_dtype: torch.dtype | None = None,
+) -> Iterator[float]:
+    """Train on every batch of one epoch.
 
-    Args: batches: the epoch's batches on the model's device
-    (``device_batches``); first_step: the run's step count before these
-    batches (it sets the learning rate of each step); total_steps: the run's steps.
+    Args:
+        model: a StageModel (or its DistributedDataParallel wrapper), put in training mode.
+        batches: the epoch's batches on the model's device (``device_batches``).
+        optimizer, train_config, generator, image_dtype: as in ``train_step``.
+        first_step: the run's step count before these batches (it sets the learning rate of each step).
+        total_steps: the run's steps.
+
+    Yields:
+        Each step's loss, a float.
+
     ``fit`` reads the losses one by one, so its hooks can act between steps.
+
     Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
     model.train()
@@ -478,21 +706,31 @@ VAL_FSCORE_TAU = 0.02  # the F-score threshold of the training curves (a share o
 
 @torch.no_grad()
 def validation_scores(model: StageModel, dataset, device, batch_size: int = 32, max_items: int | None = None) -> tuple:
-    """(mean validation Chamfer x100, mean F-score at tau = 0.02) on bounding-box-normalised clouds.
+    """Mean validation Chamfer x100 and mean F-score at tau = 0.02, on bounding-box-normalised clouds.
 
-    The Chamfer is ``metrics.table_chamfer`` without ICP and without EMD
-    (cheap): Euclidean NN distances, mean per direction, both directions
-    summed; the F-score (``metrics.f_score``) is the share of the surface hit
-    within 2 % of the box's side, which a blob near the mean shape does not
-    get. plm uses z = mu. ``max_items``: a subset spread over every category
-    and model of the split (``data.stratified_items``), not the first items,
-    which would all be of one category; None = the whole split (the released code).
+    Args:
+        model: the StageModel (put in eval mode; plm uses z = mu).
+        dataset: the validation set.
+        device: the model's device.
+        batch_size: items per forward pass.
+        max_items: a subset spread over every category and model of the split (``data.stratified_items``), not
+            the first items, which would all be of one category; None = the whole split (the released code).
+
+    Returns:
+        (chamfer, fscore), two floats.
+
+    Raises:
+        ValueError: the validation set has no items.
+
+    The Chamfer is ``metrics.table_chamfer`` without ICP and without EMD (cheap): Euclidean NN distances, mean
+    per direction, both directions summed; the F-score (``metrics.f_score``) is the share of the surface hit
+    within 2 % of the box's side, which a blob near the mean shape does not get.
     """
     model.eval()
     chosen = stratified_items(dataset, max_items)
     if not chosen:
         raise ValueError(f"validate: the validation set has no items ({dataset!r})")
-    index_batches = [chosen[i:i + batch_size] for i in range(0, len(chosen), batch_size)]
+    index_batches = [chosen[i : i + batch_size] for i in range(0, len(chosen), batch_size)]
     chamfer, fscore, count = 0.0, 0.0, 0
     for batch in collated_batches(dataset, index_batches):
         batch = to_device(batch, device)
@@ -504,24 +742,52 @@ def validation_scores(model: StageModel, dataset, device, batch_size: int = 32, 
 
 
 def validate(model: StageModel, dataset, device, batch_size: int = 32, max_items: int | None = None) -> float:
-    """Mean validation Chamfer on bounding-box-normalised clouds (x100, a float): see ``validation_scores``."""
+    """Mean validation Chamfer on bounding-box-normalised clouds.
+
+    Args:
+        model, dataset, device, batch_size, max_items: as in ``validation_scores``.
+
+    Returns:
+        The Chamfer x100, a float (the first of ``validation_scores``).
+    """
     return validation_scores(model, dataset, device, batch_size, max_items)[0]
 
 
 def is_validated(train_config: TrainConfig, epoch: int) -> bool:
-    """Whether epoch ``epoch`` (1-based) ends with a validation score (every ``val_every``-th and the last)."""
+    """Whether an epoch ends with a validation score (every ``val_every``-th and the last).
+
+    Args:
+        train_config: its ``val_every`` and ``epochs``.
+        epoch: the epoch, 1-based.
+
+    Returns:
+        A bool.
+    """
     return epoch % train_config.val_every == 0 or epoch == train_config.epochs
 
 
 def becomes_selected(train_config: TrainConfig, score: float | None, best: float | None) -> bool:
-    """Whether this epoch's weights replace the selected ones: always under
-    ``select_checkpoint="last"``, else when ``score`` beats ``best`` (or there is none yet)."""
+    """Whether this epoch's weights replace the selected ones.
+
+    Args:
+        train_config: its ``select_checkpoint``.
+        score: this epoch's validation Chamfer.
+        best: the best score so far (None: there is none yet).
+
+    Returns:
+        True always under ``select_checkpoint="last"``, else when ``score`` beats ``best`` (or there is none yet).
+    """
     return train_config.select_checkpoint == "last" or best is None or score < best
 
 
 @contextlib.contextmanager
 def deterministic(enabled: bool):
-    """Turn torch's deterministic algorithms on for the block (CPU runs: same seed, same weights)."""
+    """Turn torch's deterministic algorithms on for the block (CPU runs: same seed, same weights).
+
+    Args:
+        enabled: turn them on (warn only); False leaves them as they are. The previous setting comes back after
+            the block.
+    """
     previous = torch.are_deterministic_algorithms_enabled()
     previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
     if enabled:
@@ -534,19 +800,31 @@ def deterministic(enabled: bool):
 
 def new_history() -> dict:
     """An empty training history (see ``fit``)."""
-    return {"epochs": [], "train_loss": [], "val_chamfer": [], "val_fscore": [], "best_epoch": None,
-            "best_val_chamfer": None, "steps": 0}
+    return {
+        "epochs": [],
+        "train_loss": [],
+        "val_chamfer": [],
+        "val_fscore": [],
+        "best_epoch": None,
+        "best_val_chamfer": None,
+        "steps": 0,
+    }
 
 
 @dataclasses.dataclass
 class Loop:
     """Where a run of ``fit`` stands: what its hooks read, and what a checkpoint must keep to resume it.
 
-    model: the StageModel (never a DDP wrapper); optimizer: its Adam;
-    generator: the eps of plm. epoch: epochs finished; batch: batches of the
-    current epoch done; step: optimisation steps done; loss_sum / loss_count:
-    the current epoch's step losses so far; history: see ``fit``; selected:
-    a copy of the selected weights (None until an epoch has ended).
+    Attributes:
+        model: the StageModel (never a DDP wrapper).
+        optimizer: its Adam.
+        generator: the eps of plm.
+        epoch: epochs finished.
+        batch: batches of the current epoch done.
+        step: optimisation steps done.
+        loss_sum, loss_count: the current epoch's step losses so far (their sum and number).
+        history: see ``fit``.
+        selected: a copy of the selected weights (None until an epoch has ended).
     """
 
     model: nn.Module
@@ -572,33 +850,66 @@ class Hooks:
         """Before the first step (a resumed run restores ``loop`` here)."""
 
     def before_epoch(self, loop: Loop, n_batches: int) -> None:
-        """Before the batches of epoch ``loop.epoch`` (0-based); ``loop.batch`` of them are done."""
+        """Before the batches of an epoch.
+
+        Args:
+            loop: the run; the epoch is ``loop.epoch`` (0-based), of which ``loop.batch`` batches are done.
+            n_batches: the epoch's batches.
+        """
 
     def after_step(self, loop: Loop) -> bool:
-        """After each step; return True to stop the run here, mid-epoch."""
+        """After each step.
+
+        Args:
+            loop: the run, its counters counting this step.
+
+        Returns:
+            True to stop the run here, mid-epoch.
+        """
         return False
 
     def after_epoch(self, loop: Loop, selected: bool) -> None:
-        """After an epoch's validation; ``selected``: its weights became the selected ones."""
+        """After an epoch's validation.
+
+        Args:
+            loop: the run, ``loop.epoch`` counting this epoch.
+            selected: its weights became the selected ones.
+        """
 
 
-def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config: TrainConfig,
-        autoencoder: dict | None = None, device: str = "cpu", hooks: Hooks | None = None,
-        rank: int = 0, world_size: int = 1) -> tuple:
+def fit(
+    stage: str,
+    train_set,
+    val_set,
+    model_config: ModelConfig,
+    train_config: TrainConfig,
+    autoencoder: dict | None = None,
+    device: str = "cpu",
+    hooks: Hooks | None = None,
+    rank: int = 0,
+    world_size: int = 1,
+) -> tuple:
     """Train one stage: seed, build, run the epochs, validate, keep the selected weights.
 
-    Args: train_set / val_set: datasets (``data.InMemoryShapeNet`` or
-    ``data.ShapeNetDataset``) narrowed to the stage's categories and views
-    (val_set None: no validation, as on the other processes of a DDP run);
-    autoencoder: the trained ae's state dict, for the stages whose ``STAGE_TABLE`` entry ``needs_autoencoder``;
-    hooks: what runs around the loop (``Hooks``; ``lmnet_lib.trainer`` adds
-    checkpoints and resume); rank / world_size: this process's share of each
-    epoch's batches under DistributedDataParallel.
-    Returns: (the StageModel with the selected weights, in eval mode,
-    history {"epochs": [1, 2, ...], "train_loss": [per epoch], "val_chamfer"
-    and "val_fscore": [per epoch, None when not validated], "best_epoch",
-    "best_val_chamfer", "steps"}). A run its hooks stopped mid-way keeps its
-    current weights.
+    Args:
+        stage: a key of ``STAGE_TABLE``.
+        train_set, val_set: datasets (``data.InMemoryShapeNet`` or ``data.ShapeNetDataset``) narrowed to the
+            stage's categories and views (val_set None: no validation, as on the other processes of a DDP run).
+        model_config: the network sizes.
+        train_config: the run's ``TrainConfig``.
+        autoencoder: the trained ae's state dict, for the stages whose ``STAGE_TABLE`` entry
+            ``needs_autoencoder``.
+        device: where to train.
+        hooks: what runs around the loop (``Hooks``; ``lmnet_lib.trainer`` adds checkpoints and resume).
+        rank, world_size: this process's share of each epoch's batches under DistributedDataParallel.
+
+    Returns:
+        (model, history): the StageModel with the selected weights, in eval mode, and history {"epochs":
+        [1, 2, ...], "train_loss": [per epoch], "val_chamfer" and "val_fscore": [per epoch, None when not
+        validated], "best_epoch", "best_val_chamfer", "steps"}.
+
+    A run its hooks stopped mid-way keeps its current weights.
+
     Taught in notebooks/02_autoencoder.ipynb, section 5.
     """
     hooks = hooks or Hooks()
@@ -613,7 +924,9 @@ def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config:
         image_dtype = training_dtype(train_config, device)
         net = model  # what the steps run: the model, or its DDP wrapper that averages gradients
         if world_size > 1:
-            net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+            net = nn.parallel.DistributedDataParallel(
+                model, device_ids=[device.index] if device.type == "cuda" else None
+            )
         n_batches = len(epoch_index_batches(len(train_set), train_config, 0, rank, world_size))
         total_steps = train_config.epochs * n_batches
         history = loop.history
@@ -622,10 +935,11 @@ def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config:
             if loop.batch == 0:
                 loop.loss_sum, loop.loss_count = 0.0, 0
             hooks.before_epoch(loop, len(index_batches))
-            batches = device_batches(train_set, index_batches[loop.batch:], device, z_table, train_config.num_workers)
+            batches = device_batches(train_set, index_batches[loop.batch :], device, z_table, train_config.num_workers)
             stopped = False
-            for loss in train_one_epoch(net, batches, optimizer, train_config, generator, loop.step, total_steps,
-                                        image_dtype):
+            for loss in train_one_epoch(
+                net, batches, optimizer, train_config, generator, loop.step, total_steps, image_dtype
+            ):
                 loop.batch, loop.step = loop.batch + 1, loop.step + 1
                 loop.loss_sum, loop.loss_count = loop.loss_sum + loss, loop.loss_count + 1
                 if hooks.after_step(loop):
@@ -634,8 +948,11 @@ def fit(stage: str, train_set, val_set, model_config: ModelConfig, train_config:
             if stopped:
                 break
             validated = val_set is not None and is_validated(train_config, epoch + 1)
-            score, fscore = validation_scores(model, val_set, device, train_config.batch_size,
-                                              train_config.val_max_items) if validated else (None, None)
+            score, fscore = (
+                validation_scores(model, val_set, device, train_config.batch_size, train_config.val_max_items)
+                if validated
+                else (None, None)
+            )
             history["epochs"].append(epoch + 1)
             history["train_loss"].append(loop.loss_sum / max(loop.loss_count, 1))
             history["val_chamfer"].append(score)

@@ -45,19 +45,46 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from lmnet_lib.config import STAGES, ModelConfig, TrainConfig, check_stage, course_train_config, model_config, reference_train_config
+from lmnet_lib.config import (
+    STAGES,
+    ModelConfig,
+    TrainConfig,
+    check_stage,
+    course_train_config,
+    model_config,
+    reference_train_config,
+)
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset, category_names, load_split, resolve_categories, split_path
 from lmnet_lib.train import STAGE_TABLE, Hooks, Loop, fit, load_checkpoint, run_name, select_device
-from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, DataError, UsageError, check_input_folder,
-                                 check_output_folder, one_line, report)
+from lmnet_lib.utils.cli import (
+    EXIT_DATA,
+    EXIT_OK,
+    ArgumentParser,
+    DataError,
+    UsageError,
+    check_input_folder,
+    check_output_folder,
+    one_line,
+    report,
+)
 from lmnet_lib.utils.fileio import atomic_open, write_text_atomic
-
 
 # ---------------------------------------------------------------- data
 
 
 def stage_dataset(data_root, split: str, model_cfg: ModelConfig, train_config: TrainConfig, views):
-    """The ShapeNet-renderings dataset of ``split`` at the model's sizes."""
+    """The ShapeNet-renderings dataset of ``split`` at the model's sizes.
+
+    Args:
+        data_root: the dataset folder.
+        split: a split name of ``data_root`` ("train", "val", ...).
+        model_cfg: its ``image_size`` and ``n_points``.
+        train_config: its ``categories`` (None: all) and ``background``.
+        views: the view indices to keep (None: all).
+
+    Returns:
+        A ``ShapeNetDataset``.
+    """
     return ShapeNetDataset(
         data_root,
         split=split,
@@ -69,13 +96,20 @@ def stage_dataset(data_root, split: str, model_cfg: ModelConfig, train_config: T
     )
 
 
-def in_memory(dataset, max_bytes: int = 2 * 1024 ** 3):
-    """The dataset decoded into memory (``InMemoryShapeNet``) when its images
-    fit in ``max_bytes`` as uint8, else the dataset itself (read from disk
-    batch by batch: the real ShapeNet renderings are ~40 GB decoded)."""
+def in_memory(dataset, max_bytes: int = 2 * 1024**3):
+    """The dataset decoded into memory (``InMemoryShapeNet``) when its images fit.
+
+    Args:
+        dataset: a dataset; None or an ``InMemoryShapeNet`` comes back as it is.
+        max_bytes: the most bytes its images may take as uint8.
+
+    Returns:
+        An ``InMemoryShapeNet`` when the images fit in ``max_bytes`` as uint8, else the dataset itself (read from
+        disk batch by batch: the real ShapeNet renderings are ~40 GB decoded).
+    """
     if dataset is None or isinstance(dataset, InMemoryShapeNet):
         return dataset
-    if len(dataset) * 3 * dataset.image_size ** 2 > max_bytes:
+    if len(dataset) * 3 * dataset.image_size**2 > max_bytes:
         return dataset
     return InMemoryShapeNet.load(dataset)
 
@@ -89,8 +123,13 @@ def rng_state() -> dict:
     version, internal, gauss = random.getstate()
     return {
         "torch": torch.get_rng_state(),
-        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                  "has_gauss": int(has_gauss), "cached": float(cached)},
+        "numpy": {
+            "kind": kind,
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached": float(cached),
+        },
         "python": {"version": version, "internal": list(internal), "gauss": gauss},
     }
 
@@ -98,14 +137,28 @@ def rng_state() -> dict:
 def set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
     numpy_state = state["numpy"]
-    np.random.set_state((numpy_state["kind"], numpy_state["keys"].numpy().astype(np.uint32), numpy_state["pos"],
-                         numpy_state["has_gauss"], numpy_state["cached"]))
+    np.random.set_state(
+        (
+            numpy_state["kind"],
+            numpy_state["keys"].numpy().astype(np.uint32),
+            numpy_state["pos"],
+            numpy_state["has_gauss"],
+            numpy_state["cached"],
+        )
+    )
     python_state = state["python"]
     random.setstate((python_state["version"], tuple(python_state["internal"]), python_state["gauss"]))
 
 
 def save_checkpoint(path, state: dict) -> None:
-    """torch.save to a temporary file, renamed over ``path`` when complete."""
+    """Write a checkpoint atomically.
+
+    Args:
+        path: the file to write.
+        state: the checkpoint's dict.
+
+    torch.save to a temporary file, renamed over ``path`` when complete.
+    """
     with atomic_open(path, "wb") as handle:
         torch.save(state, handle)
 
@@ -121,7 +174,15 @@ def missing_ae_message(stage: str, ae_path: Path, data_root, out_dir) -> str:
 
 
 def distributed_env(environ=None) -> tuple:
-    """(rank, world_size, local_rank) from torchrun's variables; (0, 1, 0) without."""
+    """This process's place in a torchrun run.
+
+    Args:
+        environ: the environment variables (None: ``os.environ``).
+
+    Returns:
+        (rank, world_size, local_rank) from torchrun's variables (RANK, WORLD_SIZE, LOCAL_RANK); (0, 1, 0)
+        without (WORLD_SIZE unset or 1).
+    """
     environ = os.environ if environ is None else environ
     world_size = int(environ.get("WORLD_SIZE", "1"))
     if world_size <= 1:
@@ -143,17 +204,33 @@ def _comparable(train_config: dict) -> dict:
 class RunHooks(Hooks):
     """What ``train_stage`` adds to ``train.fit``: files, exact resume, the bar, the print, the barrier.
 
-    start: a new history naming the run's files, or, resuming, the weights,
-    optimiser, generator, RNG states, counters and history of ``last.pt``
-    (and the selected weights of ``best.pt``). after_step: the progress bar;
-    ``last.pt`` every ``checkpoint_every`` steps and at ``stop_after_steps``,
-    which ends the run there. after_epoch: ``last.pt``, ``best.pt`` when the
-    epoch's weights are selected, one line on stderr, the DDP barrier. Only
-    rank 0 writes and prints.
+    Args:
+        stage: a key of ``STAGE_TABLE``.
+        run_dir: the run's folder, where ``last.pt`` and ``best.pt`` go.
+        model_cfg, train_cfg: the run's configs, written into the checkpoints (a resumed run must match them,
+            see ``restore``).
+        resume: continue from ``last.pt`` when it exists.
+        progress: show the progress bar and print one line per epoch.
+        rank, world_size: this process and the number of processes.
+
+    start: a new history naming the run's files, or, resuming, the weights, optimiser, generator, RNG states,
+    counters and history of ``last.pt`` (and the selected weights of ``best.pt``). after_step: the progress bar;
+    ``last.pt`` every ``checkpoint_every`` steps and at ``stop_after_steps``, which ends the run there.
+    after_epoch: ``last.pt``, ``best.pt`` when the epoch's weights are selected, one line on stderr, the DDP
+    barrier. Only rank 0 writes and prints.
     """
 
-    def __init__(self, stage: str, run_dir: Path, model_cfg: ModelConfig, train_cfg: TrainConfig, resume: bool,
-                 progress: bool, rank: int, world_size: int):
+    def __init__(
+        self,
+        stage: str,
+        run_dir: Path,
+        model_cfg: ModelConfig,
+        train_cfg: TrainConfig,
+        resume: bool,
+        progress: bool,
+        rank: int,
+        world_size: int,
+    ):
         self.stage, self.model_cfg, self.train_cfg = stage, model_cfg, train_cfg
         self.last_path, self.best_path = run_dir / "last.pt", run_dir / "best.pt"
         self.resume, self.progress, self.rank, self.world_size = resume, progress, rank, world_size
@@ -165,21 +242,38 @@ class RunHooks(Hooks):
         return self.seconds_before + time.perf_counter() - self.started
 
     def start(self, loop: Loop) -> None:
-        loop.history = {"stage": self.stage, "run": self.last_path.parent.name, **loop.history,
-                        "checkpoint": str(self.best_path), "last_checkpoint": str(self.last_path), "seconds": 0.0}
+        loop.history = {
+            "stage": self.stage,
+            "run": self.last_path.parent.name,
+            **loop.history,
+            "checkpoint": str(self.best_path),
+            "last_checkpoint": str(self.last_path),
+            "seconds": 0.0,
+        }
         if self.resume and self.last_path.exists():
             self.restore(loop, load_checkpoint(self.last_path))
         self.seconds_before, self.started = loop.history["seconds"], time.perf_counter()
 
     def restore(self, loop: Loop, state: dict) -> None:
-        """Put an interrupted run's ``last.pt`` back into ``loop``, refusing another stage or other settings."""
+        """Put an interrupted run's ``last.pt`` back into ``loop``.
+
+        Args:
+            loop: the run to restore.
+            state: the ``last.pt`` checkpoint (``load_checkpoint``).
+
+        Raises:
+            ValueError: a checkpoint of another stage or model config, or trained with other settings (those a
+                resumed run must share, ``_comparable``).
+        """
         if state["stage"] != self.stage or ModelConfig.from_dict(state["model_config"]) != self.model_cfg:
             raise ValueError(f"resume: {self.last_path} is a {state['stage']!r} run with another model config")
         saved, current = _comparable(state["train_config"]), _comparable(self.train_cfg.to_dict())
         if saved != current:
             changed = sorted(key for key in current if saved.get(key) != current[key])
-            raise ValueError(f"resume: {self.last_path} was trained with other settings ({', '.join(changed)}); "
-                             "use another --out folder")
+            raise ValueError(
+                f"resume: {self.last_path} was trained with other settings ({', '.join(changed)}); "
+                "use another --out folder"
+            )
         loop.model.load_state_dict(state["model"])
         loop.optimizer.load_state_dict(state["optimizer"])
         loop.generator.set_state(state["generator"].to(loop.generator.get_state().device))
@@ -191,22 +285,42 @@ class RunHooks(Hooks):
             loop.selected = load_checkpoint(self.best_path)["model"]
 
     def checkpoint(self, loop: Loop) -> dict:
-        """Write ``last.pt``: everything ``restore`` needs to continue exactly; returns what it wrote."""
+        """Write ``last.pt``: everything ``restore`` needs to continue exactly.
+
+        Args:
+            loop: the run (its ``history["seconds"]`` is brought up to date first).
+
+        Returns:
+            The state dict it wrote.
+        """
         loop.history["seconds"] = self.seconds()
         state = {
-            "stage": self.stage, "model_config": self.model_cfg.to_dict(), "train_config": self.train_cfg.to_dict(),
-            "model": loop.model.state_dict(), "optimizer": loop.optimizer.state_dict(),
-            "generator": loop.generator.get_state(), "rng": rng_state(),
-            "epoch": loop.epoch, "batch": loop.batch, "global_step": loop.step,
-            "epoch_loss_sum": loop.loss_sum, "epoch_loss_count": loop.loss_count, "history": loop.history,
+            "stage": self.stage,
+            "model_config": self.model_cfg.to_dict(),
+            "train_config": self.train_cfg.to_dict(),
+            "model": loop.model.state_dict(),
+            "optimizer": loop.optimizer.state_dict(),
+            "generator": loop.generator.get_state(),
+            "rng": rng_state(),
+            "epoch": loop.epoch,
+            "batch": loop.batch,
+            "global_step": loop.step,
+            "epoch_loss_sum": loop.loss_sum,
+            "epoch_loss_count": loop.loss_count,
+            "history": loop.history,
         }
         save_checkpoint(self.last_path, state)
         return state
 
     def before_epoch(self, loop: Loop, n_batches: int) -> None:
         if self.progress:
-            self.bar = tqdm(total=n_batches, initial=loop.batch, desc=f"{self.stage} epoch {loop.epoch + 1}/"
-                            f"{self.train_cfg.epochs}", leave=False, dynamic_ncols=True)
+            self.bar = tqdm(
+                total=n_batches,
+                initial=loop.batch,
+                desc=f"{self.stage} epoch {loop.epoch + 1}/{self.train_cfg.epochs}",
+                leave=False,
+                dynamic_ncols=True,
+            )
 
     def after_step(self, loop: Loop) -> bool:
         if self.bar is not None:
@@ -230,8 +344,11 @@ class RunHooks(Hooks):
                 history = loop.history
                 score = history["val_chamfer"][-1]
                 score = "not validated" if score is None else f"val chamfer x100 {score:.3f}"
-                print(f"{self.stage} epoch {loop.epoch}: train loss {history['train_loss'][-1]:.5g}, "
-                      f"{score}{' (best)' if selected else ''}", file=sys.stderr)
+                print(
+                    f"{self.stage} epoch {loop.epoch}: train loss {history['train_loss'][-1]:.5g}, "
+                    f"{score}{' (best)' if selected else ''}",
+                    file=sys.stderr,
+                )
         if self.world_size > 1:
             torch.distributed.barrier()
 
@@ -246,7 +363,9 @@ def _stage_datasets(stage_datasets, data_root, model_cfg, train_cfg, rank):
     views, or read from ``data_root`` and held in memory when they fit."""
     if stage_datasets is None:
         train_set = in_memory(stage_dataset(data_root, "train", model_cfg, train_cfg, train_cfg.train_views))
-        val_set = in_memory(stage_dataset(data_root, "val", model_cfg, train_cfg, train_cfg.val_views)) if rank == 0 else None
+        val_set = (
+            in_memory(stage_dataset(data_root, "val", model_cfg, train_cfg, train_cfg.val_views)) if rank == 0 else None
+        )
         return train_set, val_set
     categories = None if train_cfg.categories is None else list(train_cfg.categories)
     train_set = stage_datasets["train"].select(categories, train_cfg.train_views)
@@ -259,8 +378,10 @@ def _autoencoder_weights(ae_path: Path, model_cfg: ModelConfig) -> dict:
     ae_state = load_checkpoint(ae_path)
     ae_model_cfg = ModelConfig.from_dict(ae_state["model_config"])
     if ae_model_cfg != model_cfg:
-        raise ValueError(f"ae_checkpoint: {ae_path} was trained with config {ae_model_cfg.name!r} "
-                         f"({ae_model_cfg}), not {model_cfg.name!r}")
+        raise ValueError(
+            f"ae_checkpoint: {ae_path} was trained with config {ae_model_cfg.name!r} "
+            f"({ae_model_cfg}), not {model_cfg.name!r}"
+        )
     return ae_state["model"]
 
 
@@ -276,24 +397,32 @@ def train_stage(
     resume: bool = False,
     datasets: dict | None = None,
 ) -> dict:
-    """Train one stage with ``train.fit`` and ``RunHooks``; returns its history.
+    """Train one stage with ``train.fit`` and ``RunHooks``.
 
     Args:
+        stage: a key of ``STAGE_TABLE``.
         data_root: the dataset folder (ShapeNetRendering / ShapeNet_pointclouds / splits).
         out_dir: runs folder; this stage writes ``out_dir/<run_name>/``.
-        ae_checkpoint: the autoencoder for lm-* / plm (default ``out_dir/ae/best.pt``).
-        resume: continue from ``out_dir/<run_name>/last.pt`` (exactly); without it
-            an existing run folder with a checkpoint is refused, never overwritten.
+        model_config: the network sizes.
+        train_config: the run's ``TrainConfig``.
+        device: as in ``train.select_device``; under torchrun each process takes cuda:LOCAL_RANK.
         progress: a tqdm bar with the running loss; False prints nothing.
-        datasets: optional {"train": ..., "val": ...} already built (for example
-            ``InMemoryShapeNet`` shared by several stages, decoded once); they are
-            narrowed to the stage's categories and views. Default: read from
-            ``data_root``, held in memory when they fit (``in_memory``).
+        ae_checkpoint: the autoencoder for lm-* / plm (default ``out_dir/ae/best.pt``).
+        resume: continue from ``out_dir/<run_name>/last.pt`` (exactly); without it an existing run folder with a
+            checkpoint is refused, never overwritten.
+        datasets: optional {"train": ..., "val": ...} already built (for example ``InMemoryShapeNet`` shared by
+            several stages, decoded once); they are narrowed to the stage's categories and views. Default: read
+            from ``data_root``, held in memory when they fit (``in_memory``).
 
     Returns:
-        {"stage", "run", "epochs": [...], "train_loss": [...], "val_chamfer": [...], "val_fscore": [...],
-        "best_epoch", "best_val_chamfer", "checkpoint" (best.pt), "last_checkpoint", "steps", "seconds"},
+        The history {"stage", "run", "epochs": [...], "train_loss": [...], "val_chamfer": [...], "val_fscore":
+        [...], "best_epoch", "best_val_chamfer", "checkpoint" (best.pt), "last_checkpoint", "steps", "seconds"},
         also written to ``history.json``.
+
+    Raises:
+        FileNotFoundError: the autoencoder checkpoint is missing (the message says how to train it).
+        ValueError: an existing run without ``resume``, an autoencoder of other sizes, no training items, or a
+            stage that trains BatchNorm with fewer than 2 items per batch and process.
     """
     check_stage(stage)
     rank, world_size, local_rank = distributed_env()
@@ -312,7 +441,9 @@ def train_stage(
             if not ae_path.is_file():
                 raise FileNotFoundError(missing_ae_message(stage, ae_path, data_root, out_dir))
         if not resume and (run_dir / "last.pt").exists():
-            raise ValueError(f"out_dir: {run_dir} already holds a run; pass resume=True (--resume) or choose another folder")
+            raise ValueError(
+                f"out_dir: {run_dir} already holds a run; pass resume=True (--resume) or choose another folder"
+            )
         if STAGE_TABLE[stage].needs_autoencoder:
             autoencoder = _autoencoder_weights(ae_path, model_config)
         train_set, val_set = _stage_datasets(datasets, data_root, model_config, train_config, rank)
@@ -320,11 +451,14 @@ def train_stage(
             raise ValueError(f"data_root: {data_root} has no training items for categories {train_config.categories}")
         smallest_batch = min(train_config.batch_size, max(1, len(train_set) // world_size))
         if smallest_batch < 2 and STAGE_TABLE[stage].trains_batchnorm:
-            raise ValueError(f"batch_size: the {stage} stage trains BatchNorm layers and needs at least 2 items per "
-                             f"batch and process; {len(train_set)} training items for {world_size} process(es)")
+            raise ValueError(
+                f"batch_size: the {stage} stage trains BatchNorm layers and needs at least 2 items per "
+                f"batch and process; {len(train_set)} training items for {world_size} process(es)"
+            )
         hooks = RunHooks(stage, run_dir, model_config, train_config, resume, progress and rank == 0, rank, world_size)
-        _, history = fit(stage, train_set, val_set, model_config, train_config, autoencoder, device, hooks, rank,
-                         world_size)
+        _, history = fit(
+            stage, train_set, val_set, model_config, train_config, autoencoder, device, hooks, rank, world_size
+        )
         history["seconds"] = hooks.seconds()
         if rank == 0:
             write_text_atomic(run_dir / "history.json", json.dumps(history, indent=2) + "\n")
@@ -338,19 +472,28 @@ def train_stage(
 
 
 def build_parser() -> ArgumentParser:
-    parser = ArgumentParser(prog="python -m lmnet_lib.trainer", description="Train one stage of 3D-LMNet.",
-                            epilog="Exit status: 0 done, 1 a data problem (dataset, splits, checkpoint) or a loss "
-                                   "that became non-finite, 2 a usage error; each reported in one line.")
+    parser = ArgumentParser(
+        prog="python -m lmnet_lib.trainer",
+        description="Train one stage of 3D-LMNet.",
+        epilog="Exit status: 0 done, 1 a data problem (dataset, splits, checkpoint) or a loss "
+        "that became non-finite, 2 a usage error; each reported in one line.",
+    )
     parser.add_argument("stage", choices=STAGES)
     parser.add_argument("--data", required=True, help="dataset folder")
     parser.add_argument("--config", default="course", choices=("course", "paper", "tiny"))
     parser.add_argument("--out", required=True, help="runs folder; the stage writes OUT/<stage>/")
-    parser.add_argument("--settings", default=None, choices=("course", "paper"),
-                        help="training defaults (default: the same as --config)")
+    parser.add_argument(
+        "--settings",
+        default=None,
+        choices=("course", "paper"),
+        help="training defaults (default: the same as --config)",
+    )
     parser.add_argument("--epochs", type=int)
     parser.add_argument("--batch-size", type=int)
     parser.add_argument("--lr", type=float)
-    parser.add_argument("--lr-schedule", choices=("constant", "cosine"), help="constant (released code) or cosine decay to 0")
+    parser.add_argument(
+        "--lr-schedule", choices=("constant", "cosine"), help="constant (released code) or cosine decay to 0"
+    )
     parser.add_argument("--seed", type=int)
     parser.add_argument("--lambda", dest="lambda_div", type=float, help="diversity loss weight (plm; 0 = Variant I)")
     parser.add_argument("--categories", help="comma-separated category names, e.g. chair,sofa")
@@ -367,19 +510,47 @@ def build_parser() -> ArgumentParser:
 
 
 def config_from_args(args) -> tuple:
-    """(ModelConfig, TrainConfig) from the parsed options; UsageError naming the option for a bad value."""
+    """The configs of a run from the parsed command line options.
+
+    Args:
+        args: the namespace of ``build_parser``.
+
+    Returns:
+        (ModelConfig, TrainConfig): the ``--config`` sizes and the ``--settings`` defaults, changed by the options
+        given.
+
+    Raises:
+        UsageError: a bad value, naming the option.
+    """
     model_cfg = model_config(args.config)
     settings = args.settings or ("paper" if args.config == "paper" else "course")
     train_cfg = reference_train_config(args.stage) if settings == "paper" else course_train_config(args.stage)
-    changes = {key: getattr(args, key) for key in ("epochs", "batch_size", "lr", "lr_schedule", "seed", "lambda_div", "steps_per_epoch",
-                                                     "checkpoint_every", "val_max_items", "num_workers")
-               if getattr(args, key) is not None}
+    changes = {
+        key: getattr(args, key)
+        for key in (
+            "epochs",
+            "batch_size",
+            "lr",
+            "lr_schedule",
+            "seed",
+            "lambda_div",
+            "steps_per_epoch",
+            "checkpoint_every",
+            "val_max_items",
+            "num_workers",
+        )
+        if getattr(args, key) is not None
+    }
     if args.train_views:
         try:
-            changes["train_views"] = None if args.train_views == "all" else tuple(int(v) for v in args.train_views.split(","))
+            changes["train_views"] = (
+                None if args.train_views == "all" else tuple(int(v) for v in args.train_views.split(","))
+            )
         except ValueError:
-            raise UsageError(f"--train-views: expected 'all' or comma-separated view indices such as 0,6,12, "
-                             f"got {args.train_views!r}") from None
+            raise UsageError(
+                f"--train-views: expected 'all' or comma-separated view indices such as 0,6,12, "
+                f"got {args.train_views!r}"
+            ) from None
     if args.categories:
         changes["categories"] = tuple(name.strip() for name in args.categories.split(",") if name.strip())
     try:
@@ -393,7 +564,14 @@ def config_from_args(args) -> tuple:
 
 
 def main(argv=None) -> int:
-    """The command line; returns the exit status (0 done, 1 data problem or non-finite loss, 2 usage error)."""
+    """The command line.
+
+    Args:
+        argv: the arguments (None: ``sys.argv``).
+
+    Returns:
+        The exit status: 0 done, 1 data problem or non-finite loss, 2 usage error.
+    """
     args = build_parser().parse_args(argv)
     try:
         model_cfg, train_cfg = config_from_args(args)
@@ -402,27 +580,44 @@ def main(argv=None) -> int:
         # Validation must cover every category the run trains on: an empty or
         # partial val split would report a perfect (0.000) or partial score.
         train_split, val_split = load_split(data, "train"), load_split(data, "val")
-        trained = resolve_categories(train_cfg.categories, train_split, category_names(data),
-                                     str(split_path(data, "train")))
+        trained = resolve_categories(
+            train_cfg.categories, train_split, category_names(data), str(split_path(data, "train"))
+        )
         unvalidated = [synset for synset in trained if synset not in val_split]
         if unvalidated:
-            raise DataError(f"{split_path(data, 'val')}: no val models for synset(s) {', '.join(unvalidated)}, "
-                            f"which the run trains on; expected val models for every trained category")
-        history = train_stage(args.stage, args.data, args.out, model_cfg, train_cfg, device=args.device,
-                              progress=not args.no_progress, ae_checkpoint=args.ae_checkpoint, resume=args.resume)
+            raise DataError(
+                f"{split_path(data, 'val')}: no val models for synset(s) {', '.join(unvalidated)}, "
+                f"which the run trains on; expected val models for every trained category"
+            )
+        history = train_stage(
+            args.stage,
+            args.data,
+            args.out,
+            model_cfg,
+            train_cfg,
+            device=args.device,
+            progress=not args.no_progress,
+            ae_checkpoint=args.ae_checkpoint,
+            resume=args.resume,
+        )
     except FloatingPointError as error:
         # The training loop raises "<stage>: the loss became nan at step N"; a
         # Chamfer stage can fail one step earlier, on the NaN prediction
         # (validation.NonFiniteError), where the step is not known.
         found = re.search(r"became (\S+) at step (\d+)", str(error))
         where = f"at step {found.group(2)} ({found.group(1)})" if found else f"({one_line(error)})"
-        print(f"error: {args.stage}: loss became non-finite {where}; try a smaller --lr "
-              f"(this run: {train_cfg.lr:g}) or check the data", file=sys.stderr)
+        print(
+            f"error: {args.stage}: loss became non-finite {where}; try a smaller --lr "
+            f"(this run: {train_cfg.lr:g}) or check the data",
+            file=sys.stderr,
+        )
         return EXIT_DATA
     except (ValueError, OSError) as error:  # one line; 1 for data problems, 2 for usage errors
         return report(error)
     if distributed_env()[0] == 0 and not args.no_progress:
-        print(json.dumps({key: history[key] for key in ("run", "best_epoch", "best_val_chamfer", "checkpoint", "steps")}))
+        print(
+            json.dumps({key: history[key] for key in ("run", "best_epoch", "best_val_chamfer", "checkpoint", "steps")})
+        )
     return EXIT_OK
 
 
