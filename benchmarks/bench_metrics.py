@@ -32,7 +32,7 @@ THREADS = 2
 
 
 def peak_rss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # Linux reports KiB
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
 def chamfer_child(backend: str, batch: int, n: int, repeats: int) -> dict:
@@ -59,15 +59,19 @@ def run_chamfer_child(backend: str, batch: int, n: int, repeats: int) -> dict:
 
 
 def bench_chamfer(batch: int, n: int, repeats: int) -> None:
-    print(f"== Chamfer fwd+bwd, B={batch}, N=M={n}, float32, {THREADS} threads, median of {repeats} "
-          f"(each method in a fresh process) ==")
+    print(
+        f"== Chamfer fwd+bwd, B={batch}, N=M={n}, float32, {THREADS} threads, median of {repeats} "
+        f"(each method in a fresh process) =="
+    )
     results = {b: run_chamfer_child(b, batch, n, repeats) for b in ("brute", "kdtree", "chunked")}
     base = results["brute"]
     print(f"{'backend':10s} {'time s':>9s} {'speed-up':>9s} {'extra peak MiB':>15s} {'memory ratio':>13s}")
     for name, r in results.items():
         ratio = r["extra_peak_mib"] / base["extra_peak_mib"] if base["extra_peak_mib"] > 0 else math.nan
-        print(f"{name:10s} {r['seconds']:9.3f} {base['seconds'] / r['seconds']:8.1f}x "
-              f"{r['extra_peak_mib']:15.1f} {ratio:13.3f}")
+        print(
+            f"{name:10s} {r['seconds']:9.3f} {base['seconds'] / r['seconds']:8.1f}x "
+            f"{r['extra_peak_mib']:15.1f} {ratio:13.3f}"
+        )
     spread = max(abs(r["loss"] - base["loss"]) / abs(base["loss"]) for r in results.values())
     print(f"largest relative difference of the loss between backends: {spread:.1e}")
 
@@ -98,10 +102,12 @@ def bench_emd(n: int, pairs_per_kind: int) -> None:
             auction = emd(x, y, method="auction").item()
             auction_t.append(time.perf_counter() - start)
             errors.append((auction - exact) / exact)
-            eps = np.linalg.norm(x[:, None] - y[None], axis=-1).max() / 1000   # the default eps
+            eps = np.linalg.norm(x[:, None] - y[None], axis=-1).max() / 1000  # the default eps
             bounds.append(eps / exact)
-        print(f"{kind:11s} {1e3 * np.mean(exact_t):9.1f} {1e3 * np.mean(auction_t):11.1f} "
-              f"{100 * np.mean(errors):13.4f} {100 * np.mean(bounds):20.2f}")
+        print(
+            f"{kind:11s} {1e3 * np.mean(exact_t):9.1f} {1e3 * np.mean(auction_t):11.1f} "
+            f"{100 * np.mean(errors):13.4f} {100 * np.mean(bounds):20.2f}"
+        )
 
 
 def _noisy_copy(rng: np.random.Generator, n: int):
@@ -126,8 +132,10 @@ def bench_evaluate(pairs: int) -> None:
         seconds = time.perf_counter() - start
         print(f"workers={workers}: {pairs / seconds:6.1f} pairs/s ({seconds:.2f} s)")
     same = all(np.array_equal(results[1][k], results[2][k]) for k in ("chamfer", "emd"))
-    print(f"identical results for workers=1 and 2: {same}; mean Chamfer x100 {results[1]['chamfer'].mean():.3f}, "
-          f"mean EMD x100 {results[1]['emd'].mean():.3f}")
+    print(
+        f"identical results for workers=1 and 2: {same}; mean Chamfer x100 {results[1]['chamfer'].mean():.3f}, "
+        f"mean EMD x100 {results[1]['emd'].mean():.3f}"
+    )
 
 
 def main() -> None:

@@ -55,8 +55,10 @@ def main(argv=None) -> int:
         everything = pix3d_records.load_records(root, drop_flags=())
         records = pix3d_records.load_records(root)
         n = len(records)
-        print(f"synthetic set: {len(everything)} records ({n} kept by the selection), "
-              f"generated in {generation:.2f} s = {len(everything) / generation:.1f} records/s")
+        print(
+            f"synthetic set: {len(everything)} records ({n} kept by the selection), "
+            f"generated in {generation:.2f} s = {len(everything) / generation:.1f} records/s"
+        )
 
         rows = []
         for size in (128, 64):
@@ -64,12 +66,13 @@ def main(argv=None) -> int:
             rows.append((f"preprocess {size}px", n / t))
         sample = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "pix3d-sample"
         if (sample / "pix3d.json").is_file():
-            real = pix3d_records.load_records(sample, categories=("bed",), drop_flags=())   # 395x244 .. 1024x768 photos
+            real = pix3d_records.load_records(sample, categories=("bed",), drop_flags=())  # 395x244 .. 1024x768 photos
             t = best_of(args.repeats, lambda: [pix3d.preprocess(r, sample, 128) for r in real])
             rows.append(("preprocess 128px, real Pix3D sample photos", len(real) / t))
         counter = iter(range(10**6))
-        t_first = best_of(args.repeats, lambda: [
-            pix3d.ground_truth(r, root, tmp / f"cache{next(counter)}") for r in records])
+        t_first = best_of(
+            args.repeats, lambda: [pix3d.ground_truth(r, root, tmp / f"cache{next(counter)}") for r in records]
+        )
         pix3d_cache = tmp / "cache_shared"
         [pix3d.ground_truth(r, root, pix3d_cache) for r in records]
         t_cached = best_of(args.repeats, lambda: [pix3d.ground_truth(r, root, pix3d_cache) for r in records])
@@ -88,10 +91,13 @@ def main(argv=None) -> int:
             return torch.from_numpy(np.stack([queue.pop(0) for _ in range(len(images))]))
 
         for method in ("exact", "auction"):
+
             def run():
                 queue[:] = [p.astype(np.float32) for p in preds]
-                pix3d.evaluate_pix3d(records, root, {"fixed": predict}, cache_dir=pix3d_cache, emd_method=method,
-                                     workers=2)
+                pix3d.evaluate_pix3d(
+                    records, root, {"fixed": predict}, cache_dir=pix3d_cache, emd_method=method, workers=2
+                )
+
             t = best_of(args.repeats, run)
             rows.append((f"evaluate_pix3d (preprocess+GT cached+ICP+CD+EMD {method})", n / t))
 

@@ -35,16 +35,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib.synthetic import shapenet as synthetic
 from lmnet_lib.config import course_config, course_train_config
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
-from lmnet_lib.utils.fileio import save_npy_atomic, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import ground_truth_clouds
 from lmnet_lib.metrics import evaluate
+from lmnet_lib.models import ImageEncoder
+from lmnet_lib.synthetic import shapenet as synthetic
 from lmnet_lib.synthetic.render import Renderer
 from lmnet_lib.synthetic.shapes import make_shape
-from lmnet_lib.models import ImageEncoder
 from lmnet_lib.train import STAGE_TABLE, StageModel, collated_batches, latent_targets, stage_loss, training_dtype
+from lmnet_lib.utils.fileio import save_npy_atomic, write_bytes_atomic, write_text_atomic
 
 
 def write_model_before(out: Path, job: dict, renderer) -> None:
@@ -65,7 +65,11 @@ def write_model_before(out: Path, job: dict, renderer) -> None:
 
 
 def time_writers(jobs: list) -> tuple:
-    with tempfile.TemporaryDirectory() as before_dir, tempfile.TemporaryDirectory() as after_dir, Renderer(137) as renderer:
+    with (
+        tempfile.TemporaryDirectory() as before_dir,
+        tempfile.TemporaryDirectory() as after_dir,
+        Renderer(137) as renderer,
+    ):
         synthetic.write_model(Path(after_dir), jobs[0], renderer)  # warm-up (OpenGL context, caches)
         start = time.perf_counter()
         for job in jobs:
@@ -163,21 +167,24 @@ def main(argv=None):
         data = Path(args.data) if args.data else Path(scratch) / "data"
         if not (data.is_dir() and any(data.iterdir())):
             synthetic.make_dataset(data, models_per_category=args.models, progress=False)
-        jobs = synthetic.plan_models(synthetic.resolve_settings("tiny"))[::5][:args.models]
+        jobs = synthetic.plan_models(synthetic.resolve_settings("tiny"))[::5][: args.models]
         rows = []
         before, after = time_writers(jobs)
         rows.append(("write one synthetic model (s)", before, after))
         train = ShapeNetDataset(data, "train", image_size=config.image_size, n_points=config.n_points)
         memory = InMemoryShapeNet.load(train)
         order = np.random.default_rng(0).permutation(len(train))
-        batches = [order[i * 32:(i + 1) * 32].tolist() for i in range(min(args.steps, len(train) // 32))]
+        batches = [order[i * 32 : (i + 1) * 32].tolist() for i in range(min(args.steps, len(train) // 32))]
         before, after = time_batches(train, memory, batches)
         rows.append(("read one batch of 32 (s)", before, after))
         chairs = memory.select(["chair"])
         chair_order = np.random.default_rng(0).permutation(len(chairs))
-        chair_batches = [chair_order[i * 32:(i + 1) * 32].tolist() for i in range(min(args.steps, len(chairs) // 32))]
-        for stage, subset, stage_batches in (("lm-l1", memory, batches), ("plm", chairs, chair_batches),
-                                             ("lm-chamfer", memory, batches)):
+        chair_batches = [chair_order[i * 32 : (i + 1) * 32].tolist() for i in range(min(args.steps, len(chairs) // 32))]
+        for stage, subset, stage_batches in (
+            ("lm-l1", memory, batches),
+            ("plm", chairs, chair_batches),
+            ("lm-chamfer", memory, batches),
+        ):
             before, after = time_steps(stage, subset, stage_batches, config)
             rows.append((f"{stage} step, data in memory (s)", before, after))
         rows.append(("image encoder step, NCHW -> NHWC (s)", *time_channels_last(memory, batches, config)))

@@ -20,8 +20,8 @@ import numpy as np
 
 from lmnet_lib.geometry import ground_truth_clouds
 from lmnet_lib.synthetic.render import Renderer
-from lmnet_lib.synthetic.shapes import CATEGORIES, make_shape
 from lmnet_lib.synthetic.shapenet import PRESETS, RENDERING_SIZE, make_dataset, model_seed, png_bytes, view_metadata
+from lmnet_lib.synthetic.shapes import CATEGORIES, make_shape
 
 
 def seconds(function, repeat: int) -> float:
@@ -54,7 +54,9 @@ def main() -> None:
     print(f"  re-run (all complete)          : {rerun:7.1f} s")
 
     print("per step, one process:")
-    jobs = [{"category": name, "seed": model_seed(0, synset, 0), "views": 24} for name, synset in sorted(CATEGORIES.items())]
+    jobs = [
+        {"category": name, "seed": model_seed(0, synset, 0), "views": 24} for name, synset in sorted(CATEGORIES.items())
+    ]
     shapes = [make_shape(job["category"], job["seed"]) for job in jobs]
     mesh_time = np.median([seconds(lambda j=j: make_shape(j["category"], j["seed"]), 3) for j in jobs])
     print(f"  build one mesh                 : {mesh_time * 1000:7.1f} ms")
@@ -70,8 +72,9 @@ def main() -> None:
             per_view.append((time.perf_counter() - start) / len(rows))
     print(f"  render one view (reused)       : {np.median(per_view) * 1000:7.1f} ms")
     print(f"  encode one PNG                 : {seconds(lambda: png_bytes(rgba), 20) * 1000:7.1f} ms")
-    clouds = np.median([seconds(lambda s=s, j=j: ground_truth_clouds(s.mesh, seed=j["seed"]), 3)
-                        for s, j in zip(shapes, jobs)])
+    clouds = np.median(
+        [seconds(lambda s=s, j=j: ground_truth_clouds(s.mesh, seed=j["seed"]), 3) for s, j in zip(shapes, jobs)]
+    )
     print(f"  sampling + FPS of one model    : {clouds * 1000:7.1f} ms  (16384 -> 2048, 1024)")
 
 

@@ -23,9 +23,11 @@ from lmnet_lib.train import StageModel, stage_loss
 
 
 def random_batch(config, batch_size, generator):
-    return {"image": torch.rand(batch_size, 3, config.image_size, config.image_size, generator=generator),
-            "points": torch.randn(batch_size, config.n_points, 3, generator=generator),
-            "azimuth": torch.rand(batch_size, generator=generator) * 6.283}
+    return {
+        "image": torch.rand(batch_size, 3, config.image_size, config.image_size, generator=generator),
+        "points": torch.randn(batch_size, config.n_points, 3, generator=generator),
+        "azimuth": torch.rand(batch_size, generator=generator) * 6.283,
+    }
 
 
 def cdist_chamfer_loss(pred, gt):
@@ -61,8 +63,11 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--only-ae", action="store_true",
-                        help="only the paper-size AE step, ours and cdist alternately (robust on a busy machine)")
+    parser.add_argument(
+        "--only-ae",
+        action="store_true",
+        help="only the paper-size AE step, ours and cdist alternately (robust on a busy machine)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     configs = {"course": course_config(), "paper": paper_config()}
@@ -72,11 +77,15 @@ def main(argv=None):
             ours.append(seconds_per_step("ae", configs["paper"], args.batch_size, 1))
             cdist.append(seconds_per_step("ae", configs["paper"], args.batch_size, 1, loss_fn=cdist_chamfer_loss))
         ours_s, cdist_s = sorted(ours)[len(ours) // 2], sorted(cdist)[len(cdist) // 2]
-        print(f"paper-size AE step, median of {args.steps} alternating runs: ours {ours_s:.3f} s, "
-              f"torch.cdist Chamfer {cdist_s:.3f} s, ratio cdist/ours {cdist_s / ours_s:.1f}x")
+        print(
+            f"paper-size AE step, median of {args.steps} alternating runs: ours {ours_s:.3f} s, "
+            f"torch.cdist Chamfer {cdist_s:.3f} s, ratio cdist/ours {cdist_s / ours_s:.1f}x"
+        )
         return
-    print(f"seconds per training step, batch {args.batch_size}, {args.threads} threads, "
-          f"mean of {args.steps} steps after 1 warm-up")
+    print(
+        f"seconds per training step, batch {args.batch_size}, {args.threads} threads, "
+        f"mean of {args.steps} steps after 1 warm-up"
+    )
     print(f"{'stage':12s} {'course':>10s} {'paper':>10s}")
     results = {}
     for stage in STAGES:
@@ -85,8 +94,10 @@ def main(argv=None):
         print(f"{stage:12s} {row['course']:10.3f} {row['paper']:10.3f}", flush=True)
     ours = results["ae"]["paper"]
     cdist = seconds_per_step("ae", configs["paper"], args.batch_size, args.steps, loss_fn=cdist_chamfer_loss)
-    print(f"\npaper-size AE step: ours (k-d tree Chamfer) {ours:.3f} s, torch.cdist Chamfer {cdist:.3f} s, "
-          f"ratio cdist/ours {cdist / ours:.1f}x (target: ours < 2 s; the cdist step took 4.5 s on this kind of machine)")
+    print(
+        f"\npaper-size AE step: ours (k-d tree Chamfer) {ours:.3f} s, torch.cdist Chamfer {cdist:.3f} s, "
+        f"ratio cdist/ours {cdist / ours:.1f}x (target: ours < 2 s; the cdist step took 4.5 s on this kind of machine)"
+    )
 
 
 if __name__ == "__main__":

@@ -19,15 +19,19 @@ import argparse
 import sys
 import time
 
-from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
 from lmnet_lib.synthetic.shapenet import PRESETS, make_dataset
+from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--preset", default="tiny", choices=sorted(PRESETS),
-                        help="tiny: 10 models per category, small: 100 (default: tiny)")
+    parser.add_argument(
+        "--preset",
+        default="tiny",
+        choices=sorted(PRESETS),
+        help="tiny: 10 models per category, small: 100 (default: tiny)",
+    )
     parser.add_argument("--categories", default=None, help="comma-separated names or synsets (default: all)")
     parser.add_argument("--models-per-category", type=positive_int, default=None, help="overrides the preset")
     parser.add_argument("--views", type=positive_int, default=24, help="renderings per model (default: 24)")
@@ -43,9 +47,17 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     try:
         check_output_folder(args.out, "--out")
-        out = make_dataset(args.out, preset=args.preset, categories=args.categories,
-                           models_per_category=args.models_per_category, views=args.views, seed=args.seed,
-                           workers=args.workers, progress=not args.no_progress, force=args.force)
+        out = make_dataset(
+            args.out,
+            preset=args.preset,
+            categories=args.categories,
+            models_per_category=args.models_per_category,
+            views=args.views,
+            seed=args.seed,
+            workers=args.workers,
+            progress=not args.no_progress,
+            force=args.force,
+        )
     except (ValueError, OSError) as error:
         return report(error)
     print(f"synthetic ShapeNet ready in {out} ({time.perf_counter() - start:.1f} s); see {out / 'manifest.json'}")

@@ -26,7 +26,15 @@ import argparse
 import sys
 
 from lmnet_lib.pix3d_records import PAPER_CATEGORIES, check_layout, find_root
-from lmnet_lib.utils.cli import EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, print_problems, report, sha256_hex
+from lmnet_lib.utils.cli import (
+    EXIT_DATA,
+    EXIT_OK,
+    ArgumentParser,
+    check_output_folder,
+    print_problems,
+    report,
+    sha256_hex,
+)
 from lmnet_lib.utils.download import add_archive_options, extract_once, obtain
 
 MAX_PROBLEMS_SHOWN = 20
@@ -64,8 +72,10 @@ def main(argv=None) -> int:
     print(f"records: {layout['records']}")
     for category, count in sorted(layout["categories"].items()):
         print(f"  {category}: {count}")
-    print(f"kept by the paper's selection ({', '.join(PAPER_CATEGORIES)}; not truncated or occluded): "
-          f"{layout['selected']}")
+    print(
+        f"kept by the paper's selection ({', '.join(PAPER_CATEGORIES)}; not truncated or occluded): "
+        f"{layout['selected']}"
+    )
     problems = layout["problems"]
     if problems:
         print_problems(problems, MAX_PROBLEMS_SHOWN)

@@ -32,8 +32,16 @@ import argparse
 import sys
 
 from lmnet_lib.data import check_layout
-from lmnet_lib.utils.cli import (EXIT_DATA, EXIT_OK, ArgumentParser, check_output_folder, positive_int, print_problems,
-                                 report, sha256_hex)
+from lmnet_lib.utils.cli import (
+    EXIT_DATA,
+    EXIT_OK,
+    ArgumentParser,
+    check_output_folder,
+    positive_int,
+    print_problems,
+    report,
+    sha256_hex,
+)
 from lmnet_lib.utils.download import add_archive_options, extract_once, fetch, obtain, source_name
 
 MAX_PROBLEMS_SHOWN = 50
@@ -44,18 +52,26 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--out", required=True, help="dataset folder to create or complete")
     parser.add_argument("--renderings", help="ShapeNetRendering.tgz: URL or local path")
     parser.add_argument("--pointclouds", help="archive with ShapeNet_pointclouds/: URL or local path")
-    parser.add_argument("--splits", action="append", default=[],
-                        help="a *_models.json file or an archive with splits/ (repeatable)")
+    parser.add_argument(
+        "--splits", action="append", default=[], help="a *_models.json file or an archive with splits/ (repeatable)"
+    )
     parser.add_argument("--sha256-renderings", type=sha256_hex, help="expected SHA-256 of the renderings archive")
     parser.add_argument("--sha256-pointclouds", type=sha256_hex, help="expected SHA-256 of the point cloud archive")
-    parser.add_argument("--sha256-splits", action="append", default=[], type=sha256_hex,
-                        help="expected SHA-256 of each --splits source, in the same order")
+    parser.add_argument(
+        "--sha256-splits",
+        action="append",
+        default=[],
+        type=sha256_hex,
+        help="expected SHA-256 of each --splits source, in the same order",
+    )
     parser.add_argument("--n-views", type=positive_int, default=24, help="renderings per model to expect (default: 24)")
     add_archive_options(parser)
     args = parser.parse_args(argv)
     if args.sha256_splits and len(args.sha256_splits) != len(args.splits):
-        parser.error(f"--sha256-splits: expected one digest per --splits source ({len(args.splits)}), "
-                     f"got {len(args.sha256_splits)}")
+        parser.error(
+            f"--sha256-splits: expected one digest per --splits source ({len(args.splits)}), "
+            f"got {len(args.sha256_splits)}"
+        )
     return args
 
 

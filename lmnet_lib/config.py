@@ -47,20 +47,33 @@ def _from_dict(cls, data: dict, what: str):
 # The released image encoder (PSGN's 128x128 stack): (out channels, stride,
 # kernel) per conv, 'same' padding, ReLU, no BatchNorm.
 PAPER_IMAGE_ENCODER = (
-    (32, 1, 3), (32, 1, 3),
-    (64, 2, 3), (64, 1, 3), (64, 1, 3),
-    (128, 2, 3), (128, 1, 3), (128, 1, 3),
-    (256, 2, 3), (256, 1, 3), (256, 1, 3),
-    (512, 2, 3), (512, 1, 3), (512, 1, 3), (512, 1, 3),  # rows 12-15, missing from the table
+    (32, 1, 3),
+    (32, 1, 3),
+    (64, 2, 3),
+    (64, 1, 3),
+    (64, 1, 3),
+    (128, 2, 3),
+    (128, 1, 3),
+    (128, 1, 3),
+    (256, 2, 3),
+    (256, 1, 3),
+    (256, 1, 3),
+    (512, 2, 3),
+    (512, 1, 3),
+    (512, 1, 3),
+    (512, 1, 3),  # rows 12-15, missing from the table
     (512, 2, 5),
 )
 
 # Same pattern, fewer channels, one stride-2 stage less (64x64 -> 4x4).
 COURSE_IMAGE_ENCODER = (
     (16, 1, 3),
-    (32, 2, 3), (32, 1, 3),
-    (64, 2, 3), (64, 1, 3),
-    (128, 2, 3), (128, 1, 3),
+    (32, 2, 3),
+    (32, 1, 3),
+    (64, 2, 3),
+    (64, 1, 3),
+    (128, 2, 3),
+    (128, 1, 3),
     (128, 2, 5),
 )
 
@@ -91,7 +104,9 @@ class ModelConfig:
         # Normalise lists (from JSON / checkpoints) to tuples so configs compare equal.
         object.__setattr__(self, "point_encoder_widths", tuple(int(w) for w in self.point_encoder_widths))
         object.__setattr__(self, "decoder_widths", tuple(int(w) for w in self.decoder_widths))
-        object.__setattr__(self, "image_encoder_layers", tuple(tuple(int(v) for v in layer) for layer in self.image_encoder_layers))
+        object.__setattr__(
+            self, "image_encoder_layers", tuple(tuple(int(v) for v in layer) for layer in self.image_encoder_layers)
+        )
         if not self.point_encoder_widths or self.point_encoder_widths[-1] != self.latent_dim:
             raise ValueError(
                 f"point_encoder_widths: expected the last width to equal latent_dim={self.latent_dim}, "
@@ -255,27 +270,50 @@ class TrainConfig:
 
     def __post_init__(self):
         # Real, finite numbers: nan or inf would only show up as a broken run.
-        for key, low, expected in (("lr", None, "a positive finite number"), ("lambda_div", 0, "a finite number >= 0"),
-                                   ("eta", 0, "a finite number >= 0"), ("delta", None, "a finite number"),
-                                   ("phi_o", None, "a finite number")):
+        for key, low, expected in (
+            ("lr", None, "a positive finite number"),
+            ("lambda_div", 0, "a finite number >= 0"),
+            ("eta", 0, "a finite number >= 0"),
+            ("delta", None, "a finite number"),
+            ("phi_o", None, "a finite number"),
+        ):
             value = getattr(self, key)
-            if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
-                    or (low is not None and value < low) or (key == "lr" and value <= 0)):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or (low is not None and value < low)
+                or (key == "lr" and value <= 0)
+            ):
                 raise ValueError(f"{key}: expected {expected}, got {value!r}")
-        if self.sigma_init is not None and (isinstance(self.sigma_init, bool) or not isinstance(self.sigma_init, (int, float))
-                                            or not math.isfinite(self.sigma_init) or self.sigma_init <= 0):
+        if self.sigma_init is not None and (
+            isinstance(self.sigma_init, bool)
+            or not isinstance(self.sigma_init, (int, float))
+            or not math.isfinite(self.sigma_init)
+            or self.sigma_init <= 0
+        ):
             raise ValueError(f"sigma_init: expected None or a positive finite number, got {self.sigma_init!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision: expected one of {PRECISIONS}, got {self.precision!r}")
         if self.select_checkpoint not in CHECKPOINT_SELECTIONS:
-            raise ValueError(f"select_checkpoint: expected one of {CHECKPOINT_SELECTIONS}, got {self.select_checkpoint!r}")
+            raise ValueError(
+                f"select_checkpoint: expected one of {CHECKPOINT_SELECTIONS}, got {self.select_checkpoint!r}"
+            )
         if self.val_every != 1 and self.select_checkpoint != "last":
-            raise ValueError(f"val_every: expected 1 with select_checkpoint={self.select_checkpoint!r} (choosing the best "
-                             f"epoch needs every epoch's score), got {self.val_every!r}")
-        for key, low in (("batch_size", 1), ("epochs", 1), ("seed", 0), ("checkpoint_every", 0), ("num_workers", 0),
-                         ("val_every", 1)):
+            raise ValueError(
+                f"val_every: expected 1 with select_checkpoint={self.select_checkpoint!r} (choosing the best "
+                f"epoch needs every epoch's score), got {self.val_every!r}"
+            )
+        for key, low in (
+            ("batch_size", 1),
+            ("epochs", 1),
+            ("seed", 0),
+            ("checkpoint_every", 0),
+            ("num_workers", 0),
+            ("val_every", 1),
+        ):
             check_positive_int(getattr(self, key), key, minimum=low)
         for key in ("categories", "train_views", "val_views"):
             value = getattr(self, key)
@@ -283,13 +321,17 @@ class TrainConfig:
                 if isinstance(value, str):
                     raise ValueError(f"{key}: expected a list, got the string {value!r}")
                 object.__setattr__(self, key, tuple(value))
-        if self.categories is not None and (not self.categories or not all(
-                isinstance(c, str) and c for c in self.categories)):
+        if self.categories is not None and (
+            not self.categories or not all(isinstance(c, str) and c for c in self.categories)
+        ):
             raise ValueError(f"categories: expected None or a non-empty list of names, got {self.categories!r}")
         for key in ("train_views", "val_views"):
             views = getattr(self, key)
-            if views is not None and (not views or len(set(views)) != len(views) or any(
-                    isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in views)):
+            if views is not None and (
+                not views
+                or len(set(views)) != len(views)
+                or any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in views)
+            ):
                 raise ValueError(f"{key}: expected None (all) or distinct view indices >= 0, got {views!r}")
         try:
             background = tuple(int(v) for v in self.background)
@@ -375,8 +417,9 @@ def course_train_config(stage: str) -> TrainConfig:
         # validation Chamfer (of z = mu) does not see sigma (it was best
         # while sigma was still flat), so the plm variants keep their last
         # epoch, both alike, and validate every 5 epochs for the curve.
-        return TrainConfig(lr=5e-4, epochs=30, categories=("chair",), precision="auto", select_checkpoint="last",
-                           val_every=5)
+        return TrainConfig(
+            lr=5e-4, epochs=30, categories=("chair",), precision="auto", select_checkpoint="last", val_every=5
+        )
     return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=2, precision="auto")
 
 
@@ -466,8 +509,11 @@ class ReproductionSettings:
         """The TrainConfig of one of the seven ``RUNS``: its schedule's (``run_train_config``) with
         these overrides, seeded with the released seed + ``seed``."""
         config = run_train_config(run, self.schedule).replace(
-            batch_size=self.batch_size, val_max_items=self.val_max_items, steps_per_epoch=self.steps_per_epoch,
-            seed=RELEASED["seed"] + seed)
+            batch_size=self.batch_size,
+            val_max_items=self.val_max_items,
+            steps_per_epoch=self.steps_per_epoch,
+            seed=RELEASED["seed"] + seed,
+        )
         if self.epochs is not None:
             config = config.replace(epochs=self.epochs.get(run_stage(run), self.epochs["other"]))
         return config
@@ -481,8 +527,18 @@ def reproduction_settings(quick: bool = False, schedule: str = "course") -> Repr
     schedule: "course" or "converged" (see ``ReproductionSettings``).
     """
     if quick:
-        return ReproductionSettings(preset="tiny", model_config=tiny_config(), schedule=schedule,
-                                    epochs={"ae": 2, "plm": 1, "other": 1}, steps_per_epoch=3, batch_size=8,
-                                    val_max_items=16, eval_max_models=1, eval_max_items=3,
-                                    diversity_views=(0, 6, 12, 18), diversity_max_models=2, samples=3)
+        return ReproductionSettings(
+            preset="tiny",
+            model_config=tiny_config(),
+            schedule=schedule,
+            epochs={"ae": 2, "plm": 1, "other": 1},
+            steps_per_epoch=3,
+            batch_size=8,
+            val_max_items=16,
+            eval_max_models=1,
+            eval_max_items=3,
+            diversity_views=(0, 6, 12, 18),
+            diversity_max_models=2,
+            samples=3,
+        )
     return ReproductionSettings(preset="small", model_config=course_config(), schedule=schedule)

@@ -152,8 +152,11 @@ class Convention:
         parts = [
             "unit-box normalised" if self.normalize else "unnormalised",
             f"{self.n_points} points" if self.n_points else "all points",
-            {None: "no alignment", "icp": "ICP (prediction onto ground truth)",
-             "icp-released": "ICP (released: ground truth onto prediction, pred @ R - t)"}[self.align],
+            {
+                None: "no alignment",
+                "icp": "ICP (prediction onto ground truth)",
+                "icp-released": "ICP (released: ground truth onto prediction, pred @ R - t)",
+            }[self.align],
             f"{distance} NN distances, {self.reduction} per direction, directions {combine}",
             f"x{self.scale:g}",
         ]
@@ -161,16 +164,57 @@ class Convention:
 
 
 CONVENTIONS = {
-    "paper": Convention("paper", "unit_box", 1024, "icp-released", False, "mean", (1.0, 1.0), 100.0, "auction",
-                        "3D-LMNet paper, Sec. 4 (tables scaled by 100); the protocol of val-iisc/3d-lmnet metrics.py"),
-    "released": Convention("released", "unit_box", 1024, "icp-released", False, "mean", (1.0, 1.0), 1.0, "auction",
-                           "val-iisc/3d-lmnet metrics.py and utils/metrics_utils.py (values logged unscaled)"),
-    "course": Convention("course", "unit_box", 1024, "icp", False, "mean", (1.0, 1.0), 100.0, "exact",
-                         "lmnet_lib.metrics.evaluate"),
-    "pix3d": Convention("pix3d", "unit_box", 1024, None, False, "mean", (1.0, 1.0), 1.0, "auction",
-                        "xingyuansun/pix3d eval/eval.py, eval/cd/tf_nndistance.py, eval/emd/tf_auctionmatch.py"),
-    "psgn": Convention("psgn", None, None, None, True, "mean", (0.5, 1.0), 10000.0, None,
-                       "fanhqme/PointSetGeneration depthestimate/train_nn.py"),
+    "paper": Convention(
+        "paper",
+        "unit_box",
+        1024,
+        "icp-released",
+        False,
+        "mean",
+        (1.0, 1.0),
+        100.0,
+        "auction",
+        "3D-LMNet paper, Sec. 4 (tables scaled by 100); the protocol of val-iisc/3d-lmnet metrics.py",
+    ),
+    "released": Convention(
+        "released",
+        "unit_box",
+        1024,
+        "icp-released",
+        False,
+        "mean",
+        (1.0, 1.0),
+        1.0,
+        "auction",
+        "val-iisc/3d-lmnet metrics.py and utils/metrics_utils.py (values logged unscaled)",
+    ),
+    "course": Convention(
+        "course", "unit_box", 1024, "icp", False, "mean", (1.0, 1.0), 100.0, "exact", "lmnet_lib.metrics.evaluate"
+    ),
+    "pix3d": Convention(
+        "pix3d",
+        "unit_box",
+        1024,
+        None,
+        False,
+        "mean",
+        (1.0, 1.0),
+        1.0,
+        "auction",
+        "xingyuansun/pix3d eval/eval.py, eval/cd/tf_nndistance.py, eval/emd/tf_auctionmatch.py",
+    ),
+    "psgn": Convention(
+        "psgn",
+        None,
+        None,
+        None,
+        True,
+        "mean",
+        (0.5, 1.0),
+        10000.0,
+        None,
+        "fanhqme/PointSetGeneration depthestimate/train_nn.py",
+    ),
     "eq1": Convention("eq1", None, None, None, True, "sum", (1.0, 1.0), 1.0, None, "3D-LMNet paper, Eq. 1"),
     "loss": Convention("loss", None, None, None, True, "mean", (1.0, 1.0), 1.0, None, "lmnet_lib.losses.chamfer_loss"),
 }
@@ -243,10 +287,12 @@ def prepare(pred, gt, convention, seed: int = 0, subsample: bool = True):
         for name in ("pred", "gt"):
             cloud = pred if name == "pred" else gt
             if len(cloud) < convention.n_points:
-                raise ValueError(f"{name}: the {convention.name} convention compares {convention.n_points} points, "
-                                 f"got a cloud of {len(cloud)}")
+                raise ValueError(
+                    f"{name}: the {convention.name} convention compares {convention.n_points} points, "
+                    f"got a cloud of {len(cloud)}"
+                )
             if len(cloud) > convention.n_points:
-                cloud = cloud[rng.permutation(len(cloud))[:convention.n_points]]
+                cloud = cloud[rng.permutation(len(cloud))[: convention.n_points]]
             pred, gt = (cloud, gt) if name == "pred" else (pred, cloud)
     if convention.align == "icp":
         pred = icp(pred, gt)[0]
@@ -269,7 +315,7 @@ def chamfer_terms(pred: np.ndarray, gt: np.ndarray, squared: bool) -> tuple:
     pred_to_gt = cKDTree(gt).query(pred, k=1)[0]
     gt_to_pred = cKDTree(pred).query(gt, k=1)[0]
     if squared:
-        pred_to_gt, gt_to_pred = pred_to_gt ** 2, gt_to_pred ** 2
+        pred_to_gt, gt_to_pred = pred_to_gt**2, gt_to_pred**2
     return pred_to_gt, gt_to_pred
 
 
@@ -347,7 +393,12 @@ def convert(value: float, source, target, n_points: int | None = None) -> float:
         )
     factor = target.scale / source.scale * ratios[0]
     if source.reduction != target.reduction:
-        if n_points is None or isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) or n_points < 1:
+        if (
+            n_points is None
+            or isinstance(n_points, bool)
+            or not isinstance(n_points, (int, np.integer))
+            or n_points < 1
+        ):
             raise ValueError(
                 f"{source.name} -> {target.name}: from a {source.reduction} to a {target.reduction} over the points "
                 f"needs n_points (the size of both clouds), got {n_points!r}"

@@ -49,10 +49,10 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-
 from lmnet_lib.utils.cli import DataError, DataFileNotFound
 from lmnet_lib.utils.fileio import read_json
 from lmnet_lib.utils.validation import check_positive_int
+
 # The colour transparent pixels become (R, G, B, 0..255): black, see above.
 BACKGROUND = (0, 0, 0)
 
@@ -235,7 +235,9 @@ def read_rgba(path) -> np.ndarray:
     except Exception as error:  # Pillow raises several types for broken files
         raise ValueError(f"{path}: cannot read the image ({type(error).__name__}: {error})") from None
     if rgba.shape != (RENDERING_SIZE, RENDERING_SIZE, 4):
-        raise ValueError(f"{path}: expected a {RENDERING_SIZE}x{RENDERING_SIZE} image, got {rgba.shape[1]}x{rgba.shape[0]}")
+        raise ValueError(
+            f"{path}: expected a {RENDERING_SIZE}x{RENDERING_SIZE} image, got {rgba.shape[1]}x{rgba.shape[0]}"
+        )
     return rgba
 
 
@@ -338,20 +340,22 @@ def load_split(root, split: str) -> dict:
         raise DataFileNotFound(f"{path}: split file not found (split={split!r}; present: {present or 'none'})")
     content = read_json(path, 'a JSON object {synset: ["synset/model_id", ...]}')
     if not isinstance(content, dict):
-        raise DataError(f"{path}: expected a JSON object {{synset: [\"synset/model_id\", ...]}}, got {type(content).__name__}")
+        raise DataError(
+            f'{path}: expected a JSON object {{synset: ["synset/model_id", ...]}}, got {type(content).__name__}'
+        )
     if not content:
-        raise DataError(f"{path}: holds no models (an empty object); expected {{synset: [\"synset/model_id\", ...]}}")
+        raise DataError(f'{path}: holds no models (an empty object); expected {{synset: ["synset/model_id", ...]}}')
     split_models = {}
     for synset, entries in sorted(content.items()):
         if not isinstance(entries, list):
-            raise DataError(f"{path}: synset {synset!r}: expected a list of \"synset/model_id\" strings")
+            raise DataError(f'{path}: synset {synset!r}: expected a list of "synset/model_id" strings')
         if not entries:
-            raise DataError(f"{path}: synset {synset!r}: lists no models; expected at least one \"{synset}/<model_id>\"")
+            raise DataError(f'{path}: synset {synset!r}: lists no models; expected at least one "{synset}/<model_id>"')
         models = []
         for entry in entries:
             prefix, _, model_id = entry.partition("/") if isinstance(entry, str) else ("", "", "")
             if prefix != synset or not model_id or "/" in model_id:
-                raise DataError(f"{path}: synset {synset!r}: expected entries \"{synset}/<model_id>\", got {entry!r}")
+                raise DataError(f'{path}: synset {synset!r}: expected entries "{synset}/<model_id>", got {entry!r}')
             models.append(model_id)
         if len(set(models)) != len(models):
             duplicates = sorted({m for m in models if models.count(m) > 1})
@@ -409,7 +413,9 @@ def resolve_categories(categories, available: dict, names: dict, source: str) ->
         synset = names.get(category, category)
         if synset not in available:
             known = ", ".join(f"{n} ({s})" for n, s in sorted(names.items()) if s in available)
-            raise ValueError(f"categories: {category!r} has no models in {source}; available: {known or sorted(available)}")
+            raise ValueError(
+                f"categories: {category!r} has no models in {source}; available: {known or sorted(available)}"
+            )
         synsets.append(synset)
     return sorted(set(synsets))
 
@@ -445,8 +451,16 @@ class ShapeNetDataset(Dataset):
     Taught in notebooks/01_point_sampling.ipynb, section 6.
     """
 
-    def __init__(self, root, split: str = "train", categories=None, image_size: int = 128, n_points: int = 2048,
-                 background=BACKGROUND, views=None):
+    def __init__(
+        self,
+        root,
+        split: str = "train",
+        categories=None,
+        image_size: int = 128,
+        n_points: int = 2048,
+        background=BACKGROUND,
+        views=None,
+    ):
         self.root = Path(root)
         if n_points not in POINT_CLOUD_SIZES:
             raise ValueError(f"n_points: expected one of {POINT_CLOUD_SIZES}, got {n_points!r}")
@@ -456,8 +470,11 @@ class ShapeNetDataset(Dataset):
         self.background = tuple(background)
         if views is not None:
             views = list(views)
-            if (not views or len(set(views)) != len(views)
-                    or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0 for v in views)):
+            if (
+                not views
+                or len(set(views)) != len(views)
+                or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0 for v in views)
+            ):
                 raise ValueError(f"views: expected None or a list of distinct view indices >= 0, got {views!r}")
             views = sorted(int(v) for v in views)
         self.views = views
@@ -490,12 +507,16 @@ class ShapeNetDataset(Dataset):
     def _model_record(self, synset: str, model_id: str) -> dict:
         folder = rendering_dir(self.root, synset, model_id)
         if not folder.is_dir():
-            raise FileNotFoundError(f"{folder}: rendering folder not found for model {synset}/{model_id} of split {self.split!r}")
+            raise FileNotFoundError(
+                f"{folder}: rendering folder not found for model {synset}/{model_id} of split {self.split!r}"
+            )
         names = read_renderings_list(folder / "renderings.txt")
         metadata = load_rendering_metadata(folder / "rendering_metadata.txt", n_views=len(names))
         views = list(range(len(names))) if self.views is None else self.views
         if views[-1] >= len(names):
-            raise ValueError(f"views: view {views[-1]} requested but {folder / 'renderings.txt'} lists {len(names)} views")
+            raise ValueError(
+                f"views: view {views[-1]} requested but {folder / 'renderings.txt'} lists {len(names)} views"
+            )
         images = {v: folder / names[v] for v in views}
         for image in images.values():
             if not image.is_file():
@@ -532,8 +553,10 @@ class ShapeNetDataset(Dataset):
         }
 
     def __repr__(self) -> str:
-        return (f"ShapeNetDataset(root={str(self.root)!r}, split={self.split!r}, models={len(self.models)}, "
-                f"items={len(self.items)}, image_size={self.image_size}, n_points={self.n_points})")
+        return (
+            f"ShapeNetDataset(root={str(self.root)!r}, split={self.split!r}, models={len(self.models)}, "
+            f"items={len(self.items)}, image_size={self.image_size}, n_points={self.n_points})"
+        )
 
 
 class InMemoryShapeNet:
@@ -592,8 +615,11 @@ class InMemoryShapeNet:
         with ThreadPoolExecutor(max(1, workers)) as pool:
             for index, decoded in enumerate(pool.map(image, range(n), chunksize=64)):
                 images[index] = decoded
-        points = torch.stack([torch.from_numpy(load_points(r["points"], dataset.n_points)) for r in dataset.models]) \
-            if dataset.models else torch.empty((0, dataset.n_points, 3))
+        points = (
+            torch.stack([torch.from_numpy(load_points(r["points"], dataset.n_points)) for r in dataset.models])
+            if dataset.models
+            else torch.empty((0, dataset.n_points, 3))
+        )
         item_model = torch.tensor([model for model, _ in dataset.items], dtype=torch.long)
         azimuth = torch.tensor([dataset.models[m]["azimuth"][v] for m, v in dataset.items], dtype=torch.float32)
         return cls(images, points, item_model, azimuth, dataset.models, list(dataset.items), repr(dataset))
@@ -616,14 +642,23 @@ class InMemoryShapeNet:
         """
         if categories is None and views is None:
             return self
-        keep = [i for i, (model, view) in enumerate(self.items)
-                if (categories is None or self.models[model]["category"] in categories)
-                and (views is None or view in views)]
+        keep = [
+            i
+            for i, (model, view) in enumerate(self.items)
+            if (categories is None or self.models[model]["category"] in categories) and (views is None or view in views)
+        ]
         if not keep:
             raise ValueError(f"select: no items of categories {categories} and views {views} in {self.source}")
         index = torch.tensor(keep, dtype=torch.long)
-        return InMemoryShapeNet(self.images[index], self.points, self.item_model[index], self.azimuth[index],
-                                self.models, [self.items[i] for i in keep], self.source)
+        return InMemoryShapeNet(
+            self.images[index],
+            self.points,
+            self.item_model[index],
+            self.azimuth[index],
+            self.models,
+            [self.items[i] for i in keep],
+            self.source,
+        )
 
     def batch(self, indices) -> dict:
         index = torch.as_tensor(list(indices), dtype=torch.long)
@@ -640,8 +675,9 @@ class InMemoryShapeNet:
         model, view = self.items[index]
         item = {key: value[0] for key, value in self.batch([index]).items()}
         item["azimuth"] = float(item["azimuth"])
-        item.update(model_index=model, view=view, synset=self.models[model]["synset"],
-                    model_id=self.models[model]["model_id"])
+        item.update(
+            model_index=model, view=view, synset=self.models[model]["synset"], model_id=self.models[model]["model_id"]
+        )
         return item
 
 
@@ -676,8 +712,15 @@ def stratified_items(dataset, max_items: int | None) -> list:
     per_category = {}
     for model in sorted(per_model):
         per_category.setdefault(dataset.models[model]["category"], []).append(model)
-    queues = {c: [per_model[m][k] for k in range(max(len(per_model[m]) for m in models)) for m in models if k < len(per_model[m])]
-              for c, models in per_category.items()}
+    queues = {
+        c: [
+            per_model[m][k]
+            for k in range(max(len(per_model[m]) for m in models))
+            for m in models
+            if k < len(per_model[m])
+        ]
+        for c, models in per_category.items()
+    }
     chosen, position = [], 0
     while len(chosen) < max_items:
         for queue in queues.values():
@@ -730,7 +773,9 @@ def check_layout(root, splits=("train", "val"), n_views: int = 24, point_sizes=P
                 load_rendering_metadata(folder / "rendering_metadata.txt", n_views=len(names))
                 missing = [name for name in names if not (folder / name).is_file()]
                 if missing:
-                    raise FileNotFoundError(f"{folder / missing[0]}: image not found ({len(missing)} missing in {folder})")
+                    raise FileNotFoundError(
+                        f"{folder / missing[0]}: image not found ({len(missing)} missing in {folder})"
+                    )
             except (ValueError, OSError) as error:
                 problems.append(str(error))
     counts["rendered_models"] = len(rendered)
@@ -761,8 +806,10 @@ def check_layout(root, splits=("train", "val"), n_views: int = 24, point_sizes=P
     for split, split_models in loaded.items():
         missing = sorted(set(loaded.get("train", {})) - set(split_models))
         if split != "train" and missing:
-            problems.append(f"{split_path(root, split)}: no {split} models for synset(s) {', '.join(missing)}, "
-                            f"which {split_path(root, 'train').name} has")
+            problems.append(
+                f"{split_path(root, split)}: no {split} models for synset(s) {', '.join(missing)}, "
+                f"which {split_path(root, 'train').name} has"
+            )
     pointclouds = root / "ShapeNet_pointclouds"
     counts["point_cloud_models"] = sum(1 for p in pointclouds.glob("*/*") if p.is_dir()) if pointclouds.is_dir() else 0
     return {"counts": counts, "problems": problems}

@@ -568,6 +568,20 @@ def compute_findings(results: dict) -> list:
         f"{table1['Baseline']['chamfer']:.2f}/{table1['Baseline']['emd']:.2f}",
         [compare("LM-L1", "Baseline", m) for m in ("chamfer", "emd")],
     )
+    add(
+        "LM-L1 is better than LM-L2 in both Chamfer and EMD (the paper's Table 1: the L1 loss matches best)",
+        all(table1["LM-L1"][m] < table1["LM-L2"][m] for m in ("chamfer", "emd")),
+        f"LM-L1 {table1['LM-L1']['chamfer']:.2f}/{table1['LM-L1']['emd']:.2f} vs LM-L2 "
+        f"{table1['LM-L2']['chamfer']:.2f}/{table1['LM-L2']['emd']:.2f}",
+        [compare("LM-L1", "LM-L2", m) for m in ("chamfer", "emd")],
+    )
+    add(
+        "Latent matching with the L2 loss (LM-L2) also beats the end-to-end baseline in both metrics",
+        all(table1["LM-L2"][m] < table1["Baseline"][m] for m in ("chamfer", "emd")),
+        f"LM-L2 {table1['LM-L2']['chamfer']:.2f}/{table1['LM-L2']['emd']:.2f} vs Baseline "
+        f"{table1['Baseline']['chamfer']:.2f}/{table1['Baseline']['emd']:.2f}",
+        [compare("LM-L2", "Baseline", m) for m in ("chamfer", "emd")],
+    )
     table2 = results["table2"]
     ratios = {
         name: min(table2["LM-Chamfer"][e] / max(table2[name][e], 1e-12) for e in ("l1", "l2"))

@@ -34,9 +34,7 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     elif isinstance(mesh, (tuple, list)) and len(mesh) == 2:
         vertices, faces = mesh
     else:
-        raise ValueError(
-            f"mesh: expected a trimesh.Trimesh or a (vertices, faces) pair, got {type(mesh).__name__}"
-        )
+        raise ValueError(f"mesh: expected a trimesh.Trimesh or a (vertices, faces) pair, got {type(mesh).__name__}")
     vertices = to_numpy(vertices, dtype=np.float64)  # tensors too, even with requires_grad
     faces = to_numpy(faces)
     check_points(vertices, "mesh.vertices", batched=False)
@@ -46,8 +44,7 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"mesh.faces: expected integer vertex indices, got dtype {faces.dtype}")
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise ValueError(
-            f"mesh.faces: expected indices in [0, {len(vertices) - 1}], "
-            f"got values in [{faces.min()}, {faces.max()}]"
+            f"mesh.faces: expected indices in [0, {len(vertices) - 1}], got values in [{faces.min()}, {faces.max()}]"
         )
     return vertices, faces.astype(np.int64)
 
@@ -194,8 +191,10 @@ def farthest_point_sample(points, k: int, seed: int, method: str = "bucket") -> 
     # left: then the cloud has fewer distinct points than k. Say so.
     if len(np.unique(points[indices], axis=0)) < k:
         distinct = len(np.unique(points, axis=0))
-        raise ValueError(f"k: expected at most the number of distinct points ({distinct} of {n_points} points "
-                         f"are distinct), got {k}; FPS would repeat points")
+        raise ValueError(
+            f"k: expected at most the number of distinct points ({distinct} of {n_points} points "
+            f"are distinct), got {k}; FPS would repeat points"
+        )
     return indices
 
 
@@ -227,7 +226,9 @@ def normalize_unit_box(points):
     centre = (low + high) / 2
     longest = (high - low).max(-1, keepdims=True) if lib is np else (high - low).amax(-1, keepdim=True)
     if bool((longest <= 0).any()):
-        raise ValueError(f"points: expected a cloud with a non-zero bounding box, got all points equal in shape {shape}")
+        raise ValueError(
+            f"points: expected a cloud with a non-zero bounding box, got all points equal in shape {shape}"
+        )
     return (points - centre) / longest
 
 

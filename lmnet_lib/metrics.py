@@ -44,6 +44,7 @@ EMD_METHODS = ("exact", "auction")
 # Small shared helpers
 # ---------------------------------------------------------------------------
 
+
 def _as_tensor(x, name: str) -> torch.Tensor:
     """Turn a numpy array into a tensor; check the coordinates are floating point."""
     if isinstance(x, np.ndarray) and x.dtype.kind == "f":
@@ -82,6 +83,7 @@ def _gather_points(points: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 # ---------------------------------------------------------------------------
 # Chamfer distance (Eq. 1, and the variant the tables report)
 # ---------------------------------------------------------------------------
+
 
 def nearest_neighbours(queries: np.ndarray, points, workers: int = 1) -> tuple:
     """Exact nearest neighbours: for each query point, the nearest of ``points``.
@@ -149,12 +151,12 @@ def _nearest_chunked(x: torch.Tensor, y: torch.Tensor, chunk_size: int):
         rows = slice(i, i + chunk_size)
         for j in range(0, M, chunk_size):
             cols = slice(j, j + chunk_size)
-            d = torch.cdist(x[:, rows], y[:, cols])      # (B, rows, cols) Euclidean
-            row_d, row_i = d.min(dim=2)                  # nearest y of this block, per x
+            d = torch.cdist(x[:, rows], y[:, cols])  # (B, rows, cols) Euclidean
+            row_d, row_i = d.min(dim=2)  # nearest y of this block, per x
             better = row_d < best_xy[:, rows]
             best_xy[:, rows] = torch.where(better, row_d, best_xy[:, rows])
             idx_xy[:, rows] = torch.where(better, row_i + j, idx_xy[:, rows])
-            col_d, col_i = d.min(dim=1)                  # nearest x of this block, per y
+            col_d, col_i = d.min(dim=1)  # nearest x of this block, per y
             better = col_d < best_yx[:, cols]
             best_yx[:, cols] = torch.where(better, col_d, best_yx[:, cols])
             idx_yx[:, cols] = torch.where(better, col_i + i, idx_yx[:, cols])
@@ -167,10 +169,10 @@ def _chamfer_brute(x: torch.Tensor, y: torch.Tensor, squared: bool):
     Memory grows as B * N * M (2.5 GiB extra at B=32, N=M=2048 with its
     backward pass): the reference for tests and benchmarks, not for training.
     """
-    d = torch.cdist(x, y)                               # (B, N, M) Euclidean
+    d = torch.cdist(x, y)  # (B, N, M) Euclidean
     if squared:
         d = d * d
-    return d.min(dim=2).values, d.min(dim=1).values     # (B, N), (B, M)
+    return d.min(dim=2).values, d.min(dim=1).values  # (B, N), (B, M)
 
 
 def chamfer_distance(
@@ -252,8 +254,15 @@ def chamfer_distance(
     return result if batched else result[0]
 
 
-def chamfer_unchecked(x: torch.Tensor, y: torch.Tensor, squared: bool = True, reduction: str = "sum",
-                      backend: str = "auto", chunk_size: int = 512, workers: int | None = None) -> torch.Tensor:
+def chamfer_unchecked(
+    x: torch.Tensor,
+    y: torch.Tensor,
+    squared: bool = True,
+    reduction: str = "sum",
+    backend: str = "auto",
+    chunk_size: int = 512,
+    workers: int | None = None,
+) -> torch.Tensor:
     """``chamfer_distance`` of batched tensors, without checking them.
 
     Args:
@@ -277,12 +286,12 @@ def chamfer_unchecked(x: torch.Tensor, y: torch.Tensor, squared: bool = True, re
             idx_xy, idx_yx = _nearest_kdtree(x, y, workers)
         else:
             idx_xy, idx_yx = _nearest_chunked(x, y, chunk_size)
-        d_xy = ((x - _gather_points(y, idx_xy)) ** 2).sum(-1)   # (B, N) squared
-        d_yx = ((y - _gather_points(x, idx_yx)) ** 2).sum(-1)   # (B, M) squared
+        d_xy = ((x - _gather_points(y, idx_xy)) ** 2).sum(-1)  # (B, N) squared
+        d_yx = ((y - _gather_points(x, idx_yx)) ** 2).sum(-1)  # (B, M) squared
         if not squared:
             d_xy, d_yx = _safe_sqrt(d_xy), _safe_sqrt(d_yx)
     reduce = torch.sum if reduction == "sum" else torch.mean
-    return reduce(d_xy, dim=1) + reduce(d_yx, dim=1)            # (B,)
+    return reduce(d_xy, dim=1) + reduce(d_yx, dim=1)  # (B,)
 
 
 def nearest_distances(x, y) -> tuple:
@@ -389,6 +398,7 @@ def part_recall(pred, gt, gt_parts, tau: float = 0.02, normalize: bool = True) -
 # Earth Mover's Distance (Eq. 4)
 # ---------------------------------------------------------------------------
 
+
 def _auction_assignment(cost: np.ndarray, eps: float, scaling: float = 5.0) -> np.ndarray:
     """Min-cost perfect matching by Bertsekas' auction with epsilon scaling.
 
@@ -411,11 +421,11 @@ def _auction_assignment(cost: np.ndarray, eps: float, scaling: float = 5.0) -> n
     prices = np.zeros(n)
     current = max(float(cost.max()) / scaling, eps)
     while True:
-        owner = np.full(n, -1, dtype=np.int64)      # object -> person
-        assigned = np.full(n, -1, dtype=np.int64)   # person -> object
+        owner = np.full(n, -1, dtype=np.int64)  # object -> person
+        assigned = np.full(n, -1, dtype=np.int64)  # person -> object
         unassigned = np.arange(n)
         while unassigned.size:
-            values = benefit[unassigned] - prices            # (u, N)
+            values = benefit[unassigned] - prices  # (u, N)
             rows = np.arange(unassigned.size)
             best = values.argmax(axis=1)
             best_value = values[rows, best]
@@ -483,7 +493,8 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
     batched = _check_cloud_pair(x, y)
     if x.shape[-2] != y.shape[-2]:
         raise ValueError(
-            f"x and y: EMD needs the same number of points N in both clouds, got shapes {tuple(x.shape)} and {tuple(y.shape)}"
+            f"x and y: EMD needs the same number of points N in both clouds, "
+            f"got shapes {tuple(x.shape)} and {tuple(y.shape)}"
         )
     if x.dtype != y.dtype or x.device != y.device:
         raise ValueError(
@@ -496,7 +507,7 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
     ys = y.detach().to("cpu", torch.float64).numpy()
     assignment = np.empty(xs.shape[:2], dtype=np.int64)
     for b in range(xs.shape[0]):
-        cost = cdist(xs[b], ys[b])                         # (N, N) Euclidean
+        cost = cdist(xs[b], ys[b])  # (N, N) Euclidean
         if method == "exact":
             rows, cols = linear_sum_assignment(cost)
             assignment[b, rows] = cols
@@ -505,7 +516,7 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
             assignment[b] = _auction_assignment(cost, step)
 
     matched = _gather_points(y, torch.from_numpy(assignment).to(y.device))
-    distance = _safe_sqrt(((x - matched) ** 2).sum(-1)).mean(dim=1)   # (B,)
+    distance = _safe_sqrt(((x - matched) ** 2).sum(-1)).mean(dim=1)  # (B,)
     if not batched:
         distance, assignment = distance[0], assignment[0]
     return (distance, assignment) if return_assignment else distance
@@ -514,6 +525,7 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
 # ---------------------------------------------------------------------------
 # ICP (rigid, point to point)
 # ---------------------------------------------------------------------------
+
 
 def kabsch(source: np.ndarray, target: np.ndarray):
     """Best rotation and translation taking source[i] onto target[i] (least squares).
@@ -533,10 +545,10 @@ def kabsch(source: np.ndarray, target: np.ndarray):
     Taught in notebooks/02_autoencoder.ipynb, section 8.
     """
     source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
-    h = (source - source_mean).T @ (target - target_mean)   # (3, 3)
+    h = (source - source_mean).T @ (target - target_mean)  # (3, 3)
     u, _, vt = np.linalg.svd(h)
     r = vt.T @ u.T
-    if np.linalg.det(r) < 0:                                 # reflection: flip the last axis
+    if np.linalg.det(r) < 0:  # reflection: flip the last axis
         vt[-1] *= -1
         r = vt.T @ u.T
     t = target_mean - r @ source_mean
@@ -591,7 +603,7 @@ def icp(source, target, max_iterations: int = 1000, tolerance: float = 1e-10):
             break
         previous_error = error
         r, t = kabsch(current, dst[index])
-        rotation, translation = r @ rotation, r @ translation + t   # compose with what we had
+        rotation, translation = r @ rotation, r @ translation + t  # compose with what we had
         current = src @ rotation.T + translation
     transform = np.eye(4)
     transform[:3, :3], transform[:3, 3] = rotation, translation
@@ -602,14 +614,19 @@ def icp(source, target, max_iterations: int = 1000, tolerance: float = 1e-10):
 # The paper's evaluation protocol
 # ---------------------------------------------------------------------------
 
+
 def _as_cloud_list(clouds, name: str) -> list:
     """A (P, N, 3) array/tensor or a sequence of (N_i, 3) clouds -> list of float64 arrays."""
     if isinstance(clouds, (np.ndarray, torch.Tensor)):
         if clouds.ndim != 3:
-            raise ValueError(f"{name}: expected a (P, N, 3) array or a sequence of (N, 3) clouds, got shape {tuple(clouds.shape)}")
+            raise ValueError(
+                f"{name}: expected a (P, N, 3) array or a sequence of (N, 3) clouds, got shape {tuple(clouds.shape)}"
+            )
         clouds = list(clouds)
     elif not isinstance(clouds, (list, tuple)):
-        raise ValueError(f"{name}: expected a (P, N, 3) array or a sequence of (N, 3) clouds, got {type(clouds).__name__}")
+        raise ValueError(
+            f"{name}: expected a (P, N, 3) array or a sequence of (N, 3) clouds, got {type(clouds).__name__}"
+        )
     if len(clouds) == 0:
         raise ValueError(f"{name}: expected at least one cloud, got an empty sequence")
     result = []
@@ -628,10 +645,11 @@ def _subsample(points: np.ndarray, n_points: int, rng: np.random.Generator, name
     return points[rng.permutation(len(points))[:n_points]]
 
 
-def _evaluate_pair(pred: np.ndarray, gt: np.ndarray, n_points: int, align: bool,
-                   seed: int, index: int, emd_method: str):
+def _evaluate_pair(
+    pred: np.ndarray, gt: np.ndarray, n_points: int, align: bool, seed: int, index: int, emd_method: str
+):
     """One pair of the protocol; returns (chamfer x100, emd x100)."""
-    rng = np.random.default_rng([seed, index])          # per pair: independent of the worker count
+    rng = np.random.default_rng([seed, index])  # per pair: independent of the worker count
     pred = _subsample(normalize_unit_box(pred), n_points, rng, f"pred[{index}]")
     gt = _subsample(normalize_unit_box(gt), n_points, rng, f"gt[{index}]")
     if align:
@@ -661,8 +679,9 @@ def table_chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return chamfer_distance(normalize_unit_box(a), normalize_unit_box(b), squared=False, reduction="mean") * 100
 
 
-def evaluate(pred, gt, n_points: int = 1024, align: bool = True, seed: int = 0,
-             emd_method: str = "exact", workers: int = 2) -> dict:
+def evaluate(
+    pred, gt, n_points: int = 1024, align: bool = True, seed: int = 0, emd_method: str = "exact", workers: int = 2
+) -> dict:
     """The paper's evaluation protocol for P (prediction, ground truth) pairs.
 
     Args:

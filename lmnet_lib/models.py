@@ -138,7 +138,7 @@ class ImageTrunk(nn.Module):
         # values, and the order of the flattened features, are as NCHW.
         self.layers = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         self.image_size = config.image_size
-        self.out_features = channels * config.feature_map_size ** 2
+        self.out_features = channels * config.feature_map_size**2
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         expected = (3, self.image_size, self.image_size)

@@ -18,8 +18,8 @@ reproduces 3D-LMNet's protocol:
    ShapeNet protocol), and build the per-category table next to the paper's.
 
 The camera and the frames (``project``, ``PIX3D_TO_SHAPENET``,
-``reference_rotation``) sit beside the records in ``lmnet_lib.pix3d_records``;
-this module imports them, so ``pix3d.project`` and the others work here too.
+``reference_rotation``, ``to_shapenet_frame``) sit beside the records, in
+``lmnet_lib.pix3d_records``.
 Likewise ``read_obj`` (the .obj reader, beside the writer in
 ``lmnet_lib.utils.fileio``) works as ``pix3d.read_obj``.
 """
@@ -37,13 +37,16 @@ from PIL import Image
 from lmnet_lib.geometry import N_DENSE, farthest_point_sample, sample_surface
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.paper import PAPER_TABLE4
-from lmnet_lib.pix3d_records import (PAPER_CATEGORIES, PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, load_records, project,  # noqa: F401
-                                     project_points, reference_rotation, to_shapenet_frame)
+from lmnet_lib.pix3d_records import (
+    PAPER_CATEGORIES,
+    PIX3D_TO_SHAPENET,
+    load_records,
+    to_shapenet_frame,
+)
 from lmnet_lib.train import STAGE_TABLE, load_model, predict
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_input_folder, check_output_folder, positive_int, report
 from lmnet_lib.utils.fileio import read_obj, save_npy_atomic, write_text_atomic
 from lmnet_lib.utils.validation import check_positive_int
-
 
 # The object's longer side takes 93 of 128 pixels (128 - PAD, PAD = 35).
 OBJECT_FRACTION = 93 / 128
@@ -52,6 +55,7 @@ OBJECT_FRACTION = 93 / 128
 # --------------------------------------------------------------------------- #
 # Images
 # --------------------------------------------------------------------------- #
+
 
 def read_rgb(path) -> np.ndarray:
     """An image file (png/jpg; gray, RGB, RGBA or palette) as RGB.
@@ -171,17 +175,18 @@ def preprocess(record, root, size: int = 128, resize: str = "pillow") -> np.ndar
     mask = read_mask(mask_path)
     height, width = rgb.shape[:2]
     if (width, height) != tuple(record.img_size):
-        raise ValueError(f"{name}: {image_path} is {width}x{height}, but img_size says "
-                         f"{record.img_size[0]}x{record.img_size[1]}")
+        raise ValueError(
+            f"{name}: {image_path} is {width}x{height}, but img_size says {record.img_size[0]}x{record.img_size[1]}"
+        )
     if mask.shape != (height, width):
-        raise ValueError(f"{name}: mask {mask_path} is {mask.shape[1]}x{mask.shape[0]}, "
-                         f"expected the image's size {width}x{height}")
+        raise ValueError(
+            f"{name}: mask {mask_path} is {mask.shape[1]}x{mask.shape[0]}, expected the image's size {width}x{height}"
+        )
     if not mask.any():
         raise ValueError(f"{name}: mask {mask_path} is empty (no non-zero pixel)")
     x0, y0, x1, y1 = record.bbox
     if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
-        raise ValueError(f"{name}: bbox {list(record.bbox)} is not inside the image {image_path} "
-                         f"({width}x{height})")
+        raise ValueError(f"{name}: bbox {list(record.bbox)} is not inside the image {image_path} ({width}x{height})")
     if not mask[y0:y1, x0:x1].any():
         raise ValueError(f"{name}: bbox {list(record.bbox)} holds no pixel of the mask {mask_path}")
     crop = (rgb * mask[:, :, None])[y0:y1, x0:x1]
@@ -192,7 +197,7 @@ def preprocess(record, root, size: int = 128, resize: str = "pillow") -> np.ndar
         resized = resize_bilinear_no_antialias(crop, new_w, new_h)
     out = np.zeros((size, size, 3), dtype=np.uint8)
     top, left = (size - new_h) // 2, (size - new_w) // 2
-    out[top:top + new_h, left:left + new_w] = resized
+    out[top : top + new_h, left : left + new_w] = resized
     return out
 
 
@@ -216,6 +221,7 @@ def to_tensor(images) -> torch.Tensor:
 # --------------------------------------------------------------------------- #
 # Ground truth
 # --------------------------------------------------------------------------- #
+
 
 def model_cloud(model_path, n_points: int = 1024, n_dense: int = N_DENSE, seed: int = 0) -> np.ndarray:
     """The paper's GT recipe on one model: n_dense uniform points -> FPS n_points.
@@ -255,8 +261,15 @@ def cache_path(cache_dir, record, n_points: int, n_dense: int, seed: int) -> Pat
     return Path(cache_dir) / model.parent / f"{model.stem}_fps{n_points}_dense{n_dense}_seed{seed}.npy"
 
 
-def ground_truth(record, root, cache_dir, n_points: int = 1024, n_dense: int = N_DENSE, seed: int = 0,
-                 rotation: np.ndarray = PIX3D_TO_SHAPENET) -> np.ndarray:
+def ground_truth(
+    record,
+    root,
+    cache_dir,
+    n_points: int = 1024,
+    n_dense: int = N_DENSE,
+    seed: int = 0,
+    rotation: np.ndarray = PIX3D_TO_SHAPENET,
+) -> np.ndarray:
     """The GT cloud of a record, in the ShapeNet frame.
 
     Args:
@@ -290,6 +303,7 @@ def ground_truth(record, root, cache_dir, n_points: int = 1024, n_dense: int = N
 # Evaluation: the Table 4 protocol
 # --------------------------------------------------------------------------- #
 
+
 def _predict(predict_fn, images: np.ndarray, name: str) -> list:
     """Run a predict_fn on (B, H, W, 3) uint8 images; return B clouds (N, 3) float64."""
     with torch.no_grad():
@@ -302,10 +316,21 @@ def _predict(predict_fn, images: np.ndarray, name: str) -> list:
     return list(clouds)
 
 
-def evaluate_pix3d(records, root, predict_fns: dict, size: int = 128, cache_dir=None, batch_size: int = 16,
-                   n_points: int = 1024, seed: int = 0, align: bool = True, emd_method: str = "exact",
-                   workers: int = 2, rotation: np.ndarray = PIX3D_TO_SHAPENET,
-                   categories=PAPER_CATEGORIES) -> dict:
+def evaluate_pix3d(
+    records,
+    root,
+    predict_fns: dict,
+    size: int = 128,
+    cache_dir=None,
+    batch_size: int = 16,
+    n_points: int = 1024,
+    seed: int = 0,
+    align: bool = True,
+    emd_method: str = "exact",
+    workers: int = 2,
+    rotation: np.ndarray = PIX3D_TO_SHAPENET,
+    categories=PAPER_CATEGORIES,
+) -> dict:
     """Table 4: predict every record with every model and score them.
 
     Args:
@@ -363,12 +388,10 @@ def evaluate_pix3d(records, root, predict_fns: dict, size: int = 128, cache_dir=
     for name, fn in predict_fns.items():
         preds = []
         for start in range(0, len(images), batch_size):
-            preds.extend(_predict(fn, images[start:start + batch_size], name))
-        scores = evaluate(preds, gts, n_points=n_points, align=align, seed=seed, emd_method=emd_method,
-                          workers=workers)
+            preds.extend(_predict(fn, images[start : start + batch_size], name))
+        scores = evaluate(preds, gts, n_points=n_points, align=align, seed=seed, emd_method=emd_method, workers=workers)
         per_record[name] = [
-            {"index": r.index, "img": r.img, "category": r.category,
-             "chamfer": float(c), "emd": float(e)}
+            {"index": r.index, "img": r.img, "category": r.category, "chamfer": float(c), "emd": float(e)}
             for r, c, e in zip(used, scores["chamfer"], scores["emd"])
         ]
         models[name] = category_means(per_record[name], categories)
@@ -378,8 +401,15 @@ def evaluate_pix3d(records, root, predict_fns: dict, size: int = 128, cache_dir=
         "paper": {name: {k: list(v) for k, v in row.items()} for name, row in PAPER_TABLE4.items()},
         "per_record": per_record,
         "skipped": skipped,
-        "protocol": {"size": size, "n_points": n_points, "seed": seed, "align": align,
-                     "emd_method": emd_method, "mean": "mean over categories", "scale": "x100"},
+        "protocol": {
+            "size": size,
+            "n_points": n_points,
+            "seed": seed,
+            "align": align,
+            "emd_method": emd_method,
+            "mean": "mean over categories",
+            "scale": "x100",
+        },
     }
 
 
@@ -448,7 +478,7 @@ def format_table_markdown(table: dict, paper: bool = True) -> str:
     lines.append("")
     lines.append("Chamfer (CD) and EMD x100; mean = mean over the categories.")
     if table.get("skipped"):
-        lines.append(f"{len(table['skipped'])} records skipped (see the json's \"skipped\").")
+        lines.append(f'{len(table["skipped"])} records skipped (see the json\'s "skipped").')
     return "\n".join(lines) + "\n"
 
 
@@ -492,7 +522,7 @@ def predict_fn_from_checkpoint(path, device: str = "cpu") -> Callable:
     def predict_fn(images: torch.Tensor) -> torch.Tensor:
         return predict(model, images).cpu()
 
-    predict_fn.image_size = model.config.image_size   # the input size the model was trained on
+    predict_fn.image_size = model.config.image_size  # the input size the model was trained on
     return predict_fn
 
 
@@ -510,15 +540,26 @@ def main(argv=None) -> int:
     """
     parser = ArgumentParser(description="Evaluate trained models on Pix3D (the paper's Table 4).")
     parser.add_argument("--root", required=True, help="Pix3D folder (holds pix3d.json)")
-    parser.add_argument("--model", action="append", required=True, metavar="NAME=CHECKPOINT",
-                        help="a model to evaluate, e.g. Baseline=runs/baseline/best.pt (repeatable)")
+    parser.add_argument(
+        "--model",
+        action="append",
+        required=True,
+        metavar="NAME=CHECKPOINT",
+        help="a model to evaluate, e.g. Baseline=runs/baseline/best.pt (repeatable)",
+    )
     parser.add_argument("--cache", required=True, help="folder for the ground-truth clouds")
     parser.add_argument("--out", required=True, help="folder for pix3d_table.json and .md")
-    parser.add_argument("--size", type=positive_int, default=None,
-                        help="input image size (default: the models' own, e.g. 128 paper, 64 course)")
+    parser.add_argument(
+        "--size",
+        type=positive_int,
+        default=None,
+        help="input image size (default: the models' own, e.g. 128 paper, 64 course)",
+    )
     parser.add_argument("--categories", default=",".join(PAPER_CATEGORIES))
     parser.add_argument("--emd", default="exact", choices=("exact", "auction"))
-    parser.add_argument("--points", type=positive_int, default=1024, help="points per cloud in the metrics (paper: 1024)")
+    parser.add_argument(
+        "--points", type=positive_int, default=1024, help="points per cloud in the metrics (paper: 1024)"
+    )
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)
@@ -538,8 +579,17 @@ def main(argv=None) -> int:
         size = args.size if args.size is not None else sizes.pop()
         categories = tuple(args.categories.split(","))
         records = load_records(args.root, categories=categories, strict=False)
-        table = evaluate_pix3d(records, args.root, fns, size=size, cache_dir=args.cache, n_points=args.points,
-                               emd_method=args.emd, workers=args.workers, categories=categories)
+        table = evaluate_pix3d(
+            records,
+            args.root,
+            fns,
+            size=size,
+            cache_dir=args.cache,
+            n_points=args.points,
+            emd_method=args.emd,
+            workers=args.workers,
+            categories=categories,
+        )
         json_path, md_path = save_table(table, args.out)
     except (ValueError, OSError) as error:  # one line; 1 for data problems, 2 for usage errors
         return report(error)

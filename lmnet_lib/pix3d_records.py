@@ -47,7 +47,6 @@ from lmnet_lib.utils.cli import DataError
 from lmnet_lib.utils.fileio import read_json
 from lmnet_lib.utils.validation import check_points
 
-
 # 3D-LMNet's selection (released metrics.py: get_pix3d_models).
 PAPER_CATEGORIES = ("chair", "sofa", "table")
 
@@ -164,7 +163,8 @@ def _check_keypoints_2d(value, index, img, name):
         _fail(index, img, name, f"expected a list of lists of [x, y], got {type(value).__name__}")
     for annotator in value:
         if not isinstance(annotator, list) or not all(
-                isinstance(p, list) and len(p) == 2 and all(_is_number(c) for c in p) for p in annotator):
+            isinstance(p, list) and len(p) == 2 and all(_is_number(c) for c in p) for p in annotator
+        ):
             _fail(index, img, name, f"expected a list of lists of [x, y] numbers, got an entry {annotator!r:.80}")
 
 
@@ -179,9 +179,28 @@ PATH_FIELDS = ("img", "mask", "model", "3d_keypoints", "voxel")
 BOOL_FIELDS = FILTER_FLAGS
 
 
-FIELDS = ("img", "category", "img_size", "2d_keypoints", "mask", "img_source", "model", "model_raw",
-          "model_source", "3d_keypoints", "voxel", "rot_mat", "trans_mat", "focal_length", "cam_position",
-          "inplane_rotation", "truncated", "occluded", "slightly_occluded", "bbox")
+FIELDS = (
+    "img",
+    "category",
+    "img_size",
+    "2d_keypoints",
+    "mask",
+    "img_source",
+    "model",
+    "model_raw",
+    "model_source",
+    "3d_keypoints",
+    "voxel",
+    "rot_mat",
+    "trans_mat",
+    "focal_length",
+    "cam_position",
+    "inplane_rotation",
+    "truncated",
+    "occluded",
+    "slightly_occluded",
+    "bbox",
+)
 
 
 def parse_record(raw, index: int) -> Pix3DRecord:
@@ -234,14 +253,29 @@ def parse_record(raw, index: int) -> Pix3DRecord:
     x0, y0, x1, y1 = bbox
     width, height = size
     if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
-        _fail(index, img, "bbox", f"expected 0 <= x0 < x1 <= {width} and 0 <= y0 < y1 <= {height} "
-                                  f"(img_size {size}), got {bbox}")
+        _fail(
+            index,
+            img,
+            "bbox",
+            f"expected 0 <= x0 < x1 <= {width} and 0 <= y0 < y1 <= {height} (img_size {size}), got {bbox}",
+        )
     return Pix3DRecord(
-        index=index, img=raw["img"], category=raw["category"], img_size=(width, height), mask=raw["mask"],
-        model=raw["model"], bbox=(x0, y0, x1, y1), rot_mat=rot_mat, trans_mat=trans_mat,
-        focal_length=float(raw["focal_length"]), cam_position=cam_position,
-        inplane_rotation=float(raw["inplane_rotation"]), truncated=raw["truncated"], occluded=raw["occluded"],
-        slightly_occluded=raw["slightly_occluded"], raw=raw,
+        index=index,
+        img=raw["img"],
+        category=raw["category"],
+        img_size=(width, height),
+        mask=raw["mask"],
+        model=raw["model"],
+        bbox=(x0, y0, x1, y1),
+        rot_mat=rot_mat,
+        trans_mat=trans_mat,
+        focal_length=float(raw["focal_length"]),
+        cam_position=cam_position,
+        inplane_rotation=float(raw["inplane_rotation"]),
+        truncated=raw["truncated"],
+        occluded=raw["occluded"],
+        slightly_occluded=raw["slightly_occluded"],
+        raw=raw,
     )
 
 
@@ -293,8 +327,7 @@ def read_json_list(path) -> list:
     return data
 
 
-def load_records(root, categories=PAPER_CATEGORIES, strict: bool = True,
-                 drop_flags=FILTER_FLAGS) -> Records:
+def load_records(root, categories=PAPER_CATEGORIES, strict: bool = True, drop_flags=FILTER_FLAGS) -> Records:
     """Read ``root/pix3d.json`` and apply 3D-LMNet's selection.
 
     Args:
@@ -329,8 +362,7 @@ def load_records(root, categories=PAPER_CATEGORIES, strict: bool = True,
         except RecordError as error:
             if strict:
                 raise
-            skipped.append(Skipped(index, raw.get("img") if isinstance(raw, dict) else None,
-                                   f"malformed: {error}"))
+            skipped.append(Skipped(index, raw.get("img") if isinstance(raw, dict) else None, f"malformed: {error}"))
             continue
         reason = selection_reason(record, categories, drop_flags)
         if reason is None:
@@ -376,8 +408,9 @@ def find_root(folder) -> Path:
     candidates = sorted(p.parent for p in folder.glob("*/pix3d.json"))
     if len(candidates) == 1:
         return candidates[0]
-    raise FileNotFoundError(f"{folder}: no pix3d.json in it or in exactly one subfolder "
-                            f"(found {[str(c) for c in candidates]})")
+    raise FileNotFoundError(
+        f"{folder}: no pix3d.json in it or in exactly one subfolder (found {[str(c) for c in candidates]})"
+    )
 
 
 def check_layout(root, categories=PAPER_CATEGORIES) -> dict:
@@ -407,8 +440,9 @@ def check_layout(root, categories=PAPER_CATEGORIES) -> dict:
         per_category[record.category] = per_category.get(record.category, 0) + 1
         for name in ("img", "mask", "model"):
             if not (root / raw[name]).is_file():
-                problems.append(f"pix3d.json record {index} (img {record.img!r}): field {name!r}: "
-                                f"file {raw[name]} does not exist")
+                problems.append(
+                    f"pix3d.json record {index} (img {record.img!r}): field {name!r}: file {raw[name]} does not exist"
+                )
         selected += selection_reason(record, categories) is None
     return {"records": len(raws), "categories": per_category, "selected": selected, "problems": problems}
 
@@ -419,6 +453,7 @@ SENSOR_WIDTH_MM = 32.0  # Pix3D's focal lengths are in mm on a 32 mm wide sensor
 # --------------------------------------------------------------------------- #
 # Frames: Pix3D model frame -> our ShapeNet frame
 # --------------------------------------------------------------------------- #
+
 
 def reference_rotation() -> np.ndarray:
     """The released code's Pix3D rotation as one matrix M, for ROW vectors.

@@ -59,8 +59,13 @@ import numpy as np
 import torch
 
 from lmnet_lib.config import RUNS, ModelConfig, ReproductionSettings, reproduction_settings, run_stage
-from lmnet_lib.evaluation import (compute_findings, evaluate_diversity, evaluate_table1, icp_direction_effect,
-                                  load_splits)
+from lmnet_lib.evaluation import (
+    compute_findings,
+    evaluate_diversity,
+    evaluate_table1,
+    icp_direction_effect,
+    load_splits,
+)
 from lmnet_lib.losses import target_sigma
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2, PAPER_VARIANTS
 from lmnet_lib.synthetic.shapenet import alternatives_of, make_dataset
@@ -68,7 +73,6 @@ from lmnet_lib.train import load_model
 from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
 from lmnet_lib.utils.fileio import write_text_atomic
-
 
 
 def ensure_dataset(data_root: Path, preset: str, progress: bool, workers: int) -> bool:
@@ -103,10 +107,16 @@ def spread_note(held, exceeds) -> str:
     if exceeds is None:
         return ""
     if held is False:
-        return (" It failed by more than the seed spread." if exceeds else
-                " It failed by less than the seed spread (within the noise).")
-    return (" The margin is larger than the seed spread." if exceeds else
-            " The margin is NOT larger than the seed spread (within the noise).")
+        return (
+            " It failed by more than the seed spread."
+            if exceeds
+            else " It failed by less than the seed spread (within the noise)."
+        )
+    return (
+        " The margin is larger than the seed spread."
+        if exceeds
+        else " The margin is NOT larger than the seed spread (within the noise)."
+    )
 
 
 def _fmt(value, digits=2, sd=None):
@@ -119,32 +129,56 @@ def results_markdown(results: dict) -> str:
     lines = ["# 3D-LMNet reproduction at course scale", ""]
     meta = results["meta"]
     seeds = meta.get("seeds", [0])
-    lines += [f"Data: `{meta['data_name']}` ({meta['preset']} preset), model config `{meta['model_config']}`, "
-              f"{meta['eval_items']} val images per stage for Table 1, seed(s) {', '.join(map(str, seeds))}"
-              + (" (mean ± standard deviation over seeds)" if len(seeds) > 1 else "") + ".", ""]
+    lines += [
+        f"Data: `{meta['data_name']}` ({meta['preset']} preset), model config `{meta['model_config']}`, "
+        f"{meta['eval_items']} val images per stage for Table 1, seed(s) {', '.join(map(str, seeds))}"
+        + (" (mean ± standard deviation over seeds)" if len(seeds) > 1 else "")
+        + ".",
+        "",
+    ]
     lines += ["## Findings", ""]
     for item in results["findings"]:
         mark = {True: "held", False: "did NOT hold", None: "not measurable"}[item["held"]]
         spread = spread_note(item["held"], item.get("margin_exceeds_spread"))
         lines.append(f"- **{mark}**: {item['finding']} ({item['detail']}).{spread}")
     table1 = results["table1"]
-    lines += ["", "## Table 1: reconstruction on val (x100)", "",
-              "Mean over categories of the per-category means (the paper's mean row); the mean over images in brackets.", "",
-              "| Metric | " + " | ".join(table1) + " |", "|---" * (len(table1) + 1) + "|"]
+    lines += [
+        "",
+        "## Table 1: reconstruction on val (x100)",
+        "",
+        "Mean over categories of the per-category means (the paper's mean row); the mean over images in brackets.",
+        "",
+        "| Metric | " + " | ".join(table1) + " |",
+        "|---" * (len(table1) + 1) + "|",
+    ]
     for metric in ("chamfer", "emd"):
-        cells = [f"{_fmt(table1[n][metric], 2, table1[n].get(metric + '_sd'))} ({_fmt(table1[n][metric + '_items'])}; "
-                 f"paper {PAPER_TABLE1[n][metric]:.2f})" for n in table1]
+        cells = [
+            f"{_fmt(table1[n][metric], 2, table1[n].get(metric + '_sd'))} ({_fmt(table1[n][metric + '_items'])}; "
+            f"paper {PAPER_TABLE1[n][metric]:.2f})"
+            for n in table1
+        ]
         lines.append(f"| {metric} | {' | '.join(cells)} |")
     table2 = results["table2"]
-    lines += ["", "## Table 2: latent matching errors against z_P (x100, the paper's \"scaled by 0.01\")", "",
-              "| Error | " + " | ".join(table2) + " |", "|---" * (len(table2) + 1) + "|"]
+    lines += [
+        "",
+        '## Table 2: latent matching errors against z_P (x100, the paper\'s "scaled by 0.01")',
+        "",
+        "| Error | " + " | ".join(table2) + " |",
+        "|---" * (len(table2) + 1) + "|",
+    ]
     for error in ("l2", "l1"):
-        cells = [f"{_fmt(table2[n][error], 3, table2[n].get(error + '_sd'))} (paper {PAPER_TABLE2[n][error]})" for n in table2]
+        cells = [
+            f"{_fmt(table2[n][error], 3, table2[n].get(error + '_sd'))} (paper {PAPER_TABLE2[n][error]})"
+            for n in table2
+        ]
         lines.append(f"| {error.upper()} | {' | '.join(cells)} |")
     lines += ["", "Errors are means over the batch and the latent dimensions (the released code's reduction).", ""]
     lines += ["## Per category (x100, Chamfer / EMD)", ""]
     categories = sorted({c for stage in results["per_category"].values() for c in stage})
-    lines += ["| Category | " + " | ".join(results["per_category"]) + " |", "|---" * (len(results["per_category"]) + 1) + "|"]
+    lines += [
+        "| Category | " + " | ".join(results["per_category"]) + " |",
+        "|---" * (len(results["per_category"]) + 1) + "|",
+    ]
     for category in categories:
         cells = []
         for stage in results["per_category"].values():
@@ -154,54 +188,104 @@ def results_markdown(results: dict) -> str:
     diversity = results.get("diversity")
     if diversity:
         centres = diversity["sigma_by_azimuth"]["centre_deg"]
-        lines += ["", "## Diversity (plm on chairs)", "",
-                  f"phi_o {diversity['phi_o_deg']:.0f} deg, {int(diversity['samples'])} samples per image, "
-                  f"{int(diversity['images'])} val images.", "",
-                  "| Azimuth bin (deg) | " + " | ".join(f"{c:.0f}" for c in centres) + " |",
-                  "|---" * (len(centres) + 1) + "|",
-                  "| mean sigma (Variant II) | " + " | ".join(_fmt(v, 4) for v in diversity["sigma_by_azimuth"]["mean"]) + " |",
-                  "| target sigma | " + " | ".join(_fmt(v, 4) for v in diversity["target_sigma_by_bin"]) + " |",
-                  "| spread x100 (Variant II) | " + " | ".join(_fmt(v, 3) for v in diversity["spread_by_azimuth"]["mean"]) + " |",
-                  "| spread x100 (Variant I) | " + " | ".join(_fmt(v, 3) for v in diversity["spread_by_azimuth_variant1"]["mean"]) + " |"]
+        lines += [
+            "",
+            "## Diversity (plm on chairs)",
+            "",
+            f"phi_o {diversity['phi_o_deg']:.0f} deg, {int(diversity['samples'])} samples per image, "
+            f"{int(diversity['images'])} val images.",
+            "",
+            "| Azimuth bin (deg) | " + " | ".join(f"{c:.0f}" for c in centres) + " |",
+            "|---" * (len(centres) + 1) + "|",
+            "| mean sigma (Variant II) | "
+            + " | ".join(_fmt(v, 4) for v in diversity["sigma_by_azimuth"]["mean"])
+            + " |",
+            "| target sigma | " + " | ".join(_fmt(v, 4) for v in diversity["target_sigma_by_bin"]) + " |",
+            "| spread x100 (Variant II) | "
+            + " | ".join(_fmt(v, 3) for v in diversity["spread_by_azimuth"]["mean"])
+            + " |",
+            "| spread x100 (Variant I) | "
+            + " | ".join(_fmt(v, 3) for v in diversity["spread_by_azimuth_variant1"]["mean"])
+            + " |",
+        ]
         coverage = diversity.get("coverage")
         if coverage:
             for name in ("Variant II", "Variant I"):
-                lines.append(f"| coverage ({name}) | " + " | ".join(_fmt(v) for v in coverage[name]["coverage_by_azimuth"]["mean"]) + " |")
+                lines.append(
+                    f"| coverage ({name}) | "
+                    + " | ".join(_fmt(v) for v in coverage[name]["coverage_by_azimuth"]["mean"])
+                    + " |"
+                )
             for name in ("Variant II", "Variant I"):
-                lines.append(f"| best-of-K CD x100 ({name}) | " + " | ".join(_fmt(v) for v in coverage[name]["best_of_k_by_azimuth"]["mean"]) + " |")
-        lines += ["", f"Back / front spread ratio: {_fmt(diversity['back_front_spread_ratio'], 2, diversity.get('back_front_spread_ratio_sd'))} "
-                  f"(back: within 30 deg of phi_o, front: within 30 deg of the opposite view; Variant I: "
-                  f"{_fmt(diversity['back_front_spread_ratio_variant1'])}).", ""]
+                lines.append(
+                    f"| best-of-K CD x100 ({name}) | "
+                    + " | ".join(_fmt(v) for v in coverage[name]["best_of_k_by_azimuth"]["mean"])
+                    + " |"
+                )
+        lines += [
+            "",
+            "Back / front spread ratio: "
+            f"{_fmt(diversity['back_front_spread_ratio'], 2, diversity.get('back_front_spread_ratio_sd'))} "
+            f"(back: within 30 deg of phi_o, front: within 30 deg of the opposite view; Variant I: "
+            f"{_fmt(diversity['back_front_spread_ratio_variant1'])}).",
+            "",
+        ]
         if coverage:
-            lines += [f"Hidden-attribute coverage: {int(coverage['images'])} images of {int(coverage['models'])} val chairs whose "
-                      f"{' or '.join(coverage['attributes'])} is hidden from behind; the share of the alternatives (the same chair "
-                      f"with each value of the hidden attribute) that some of the K samples is nearest to. One answer gives "
-                      f"{coverage['single_answer']:.2f}.", "",
-                      "| | coverage back | coverage front | best-of-K CD back | best-of-K CD front |", "|---|---|---|---|---|"]
+            lines += [
+                f"Hidden-attribute coverage: {int(coverage['images'])} images of {int(coverage['models'])} val chairs "
+                f"whose {' or '.join(coverage['attributes'])} is hidden from behind; "
+                "the share of the alternatives (the same chair "
+                f"with each value of the hidden attribute) that some of the K samples is nearest to. One answer gives "
+                f"{coverage['single_answer']:.2f}.",
+                "",
+                "| | coverage back | coverage front | best-of-K CD back | best-of-K CD front |",
+                "|---|---|---|---|---|",
+            ]
             for name in ("Variant I", "Variant II"):
                 c, b = coverage[name]["coverage"], coverage[name]["best_of_k"]
-                lines.append(f"| {name} | {_fmt(c['back'])} | {_fmt(c['front'])} | {_fmt(b['back'])} | {_fmt(b['front'])} |")
+                lines.append(
+                    f"| {name} | {_fmt(c['back'])} | {_fmt(c['front'])} | {_fmt(b['back'])} | {_fmt(b['front'])} |"
+                )
             lines.append("")
-        lines += ["| Chairs | Chamfer (one sampled z) | EMD (one sampled z) | Chamfer (z = mu) | EMD (z = mu) |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            "| Chairs | Chamfer (one sampled z) | EMD (one sampled z) | Chamfer (z = mu) | EMD (z = mu) |",
+            "|---|---|---|---|---|",
+        ]
         for name, values in diversity["variants"].items():
             paper, mu = PAPER_VARIANTS[name], diversity["variants_mu"][name]
-            lines.append(f"| {name} | {_fmt(values['chamfer'], 2, values.get('chamfer_sd'))} (paper {paper['chamfer']:.2f}) | "
-                         f"{_fmt(values['emd'], 2, values.get('emd_sd'))} (paper {paper['emd']:.2f}) | "
-                         f"{_fmt(mu['chamfer'])} | {_fmt(mu['emd'])} |")
-        lines += ["", "The released evaluation scores the probabilistic encoder on one sampled z = mu + eps sigma; "
-                  "the paper's Variant I / II numbers most likely come from that.", ""]
+            lines.append(
+                f"| {name} | {_fmt(values['chamfer'], 2, values.get('chamfer_sd'))} (paper {paper['chamfer']:.2f}) | "
+                f"{_fmt(values['emd'], 2, values.get('emd_sd'))} (paper {paper['emd']:.2f}) | "
+                f"{_fmt(mu['chamfer'])} | {_fmt(mu['emd'])} |"
+            )
+        lines += [
+            "",
+            "The released evaluation scores the probabilistic encoder on one sampled z = mu + eps sigma; "
+            "the paper's Variant I / II numbers most likely come from that.",
+            "",
+        ]
     icp = results.get("icp_direction")
     if icp:
-        lines += ["## ICP direction", "",
-                  f"On {icp['pairs']} LM-L1 chair predictions, aligning the ground truth onto the prediction instead of the "
-                  f"prediction onto the ground truth changes Chamfer by up to {icp['chamfer_max']:.2f} (mean {icp['chamfer_mean']:.2f}) "
-                  f"and EMD by up to {icp['emd_max']:.2f} (mean {icp['emd_mean']:.2f}), x100.", ""]
-    lines += ["## Training", "", "| Stage | epochs | steps | best epoch | best val Chamfer x100 | seconds |",
-              "|---|---|---|---|---|---|"]
+        lines += [
+            "## ICP direction",
+            "",
+            f"On {icp['pairs']} LM-L1 chair predictions, aligning the ground truth onto the prediction instead of the "
+            f"prediction onto the ground truth changes Chamfer by up to {icp['chamfer_max']:.2f} "
+            f"(mean {icp['chamfer_mean']:.2f}) "
+            f"and EMD by up to {icp['emd_max']:.2f} (mean {icp['emd_mean']:.2f}), x100.",
+            "",
+        ]
+    lines += [
+        "## Training",
+        "",
+        "| Stage | epochs | steps | best epoch | best val Chamfer x100 | seconds |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, history in results["training"].items():
-        lines.append(f"| {name} | {len(history['epochs'])} | {history['steps']} | {history['best_epoch']} | "
-                     f"{_fmt(history['best_val_chamfer'])} | {history['seconds']:.0f} |")
+        lines.append(
+            f"| {name} | {len(history['epochs'])} | {history['steps']} | {history['best_epoch']} | "
+            f"{_fmt(history['best_val_chamfer'])} | {history['seconds']:.0f} |"
+        )
     lines += ["", "## Time", "", "| Part | seconds |", "|---|---|"]
     for key, value in meta.get("seconds", {}).items():
         lines.append(f"| {key} | {value:.0f} |")
@@ -233,8 +317,12 @@ def write_figures(results: dict, diversity_data: dict, out_dir: Path) -> list:
         grid = np.linspace(0, 2 * math.pi, 361)
         fig, axes = plt.subplots(1, 2, figsize=(10, 4))
         axes[0].scatter(azimuth, diversity_data["sigma"], s=8, label="Variant II: mean sigma per image")
-        axes[0].plot(np.degrees(grid), target_sigma(torch.from_numpy(grid), phi_o=math.radians(results["diversity"]["phi_o_deg"])).numpy(),
-                     color="k", label="target eta exp(-dphi^2/delta^2)")
+        axes[0].plot(
+            np.degrees(grid),
+            target_sigma(torch.from_numpy(grid), phi_o=math.radians(results["diversity"]["phi_o_deg"])).numpy(),
+            color="k",
+            label="target eta exp(-dphi^2/delta^2)",
+        )
         axes[0].set_xlabel("azimuth (deg)")
         axes[0].set_ylabel("sigma")
         axes[0].legend(fontsize=8)
@@ -292,8 +380,16 @@ def write_figures(results: dict, diversity_data: dict, out_dir: Path) -> list:
     return names
 
 
-def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: ReproductionSettings, seed: int, device: str,
-             progress: bool, workers: int) -> dict:
+def run_seed(
+    data_root: Path,
+    out_dir: Path,
+    splits: dict,
+    settings: ReproductionSettings,
+    seed: int,
+    device: str,
+    progress: bool,
+    workers: int,
+) -> dict:
     """Train every stage with one seed into ``out_dir/runs`` and evaluate; the results dict (not written)."""
     model_cfg: ModelConfig = settings.model_config
     runs = out_dir / "runs"
@@ -304,8 +400,17 @@ def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: Reproductio
     for run in RUNS:
         config = settings.run_train_config(run, seed)
         started = time.perf_counter()
-        training[run] = train_stage(run_stage(run), data_root, runs, model_cfg, config, device=device,
-                                    progress=progress, resume=True, datasets=splits)
+        training[run] = train_stage(
+            run_stage(run),
+            data_root,
+            runs,
+            model_cfg,
+            config,
+            device=device,
+            progress=progress,
+            resume=True,
+            datasets=splits,
+        )
         seconds[f"train {run}"] = time.perf_counter() - started
 
     # 2. Table 1, Table 2, per category.
@@ -318,24 +423,51 @@ def run_seed(data_root: Path, out_dir: Path, splits: dict, settings: Reproductio
 
     # 3. Diversity on chairs: sigma and spread against azimuth, Variant I vs II, coverage.
     started = time.perf_counter()
-    diversity, diversity_data = evaluate_diversity(lambda stage: load_model(runs / stage / "best.pt"), val_all, settings,
-                                                   seed, workers, alternatives=functools.partial(alternatives_of, data_root))
+    diversity, diversity_data = evaluate_diversity(
+        lambda stage: load_model(runs / stage / "best.pt"),
+        val_all,
+        settings,
+        seed,
+        workers,
+        alternatives=functools.partial(alternatives_of, data_root),
+    )
     seconds["evaluate diversity and coverage"] = time.perf_counter() - started
     started = time.perf_counter()
     icp = icp_direction_effect(*lm_l1_chairs, seed=seed) if lm_l1_chairs and len(lm_l1_chairs[0]) else None
     seconds["evaluate ICP direction"] = time.perf_counter() - started
 
     results = {
-        "table1": table1, "paper_table1": PAPER_TABLE1,
-        "table2": table2, "paper_table2": PAPER_TABLE2,
+        "table1": table1,
+        "paper_table1": PAPER_TABLE1,
+        "table2": table2,
+        "paper_table2": PAPER_TABLE2,
         "per_category": per_category,
         "diversity": diversity,
         "icp_direction": icp,
-        "training": {name: {key: history.get(key) for key in ("epochs", "train_loss", "val_chamfer", "val_fscore", "best_epoch",
-                                                         "best_val_chamfer", "steps", "seconds")}
-                     for name, history in training.items()},
-        "meta": {"data_name": data_root.name, "preset": _dataset_preset(data_root, settings.preset),
-                 "model_config": model_cfg.name, "eval_items": len(eval_indices), "seeds": [seed], "seconds": seconds},
+        "training": {
+            name: {
+                key: history.get(key)
+                for key in (
+                    "epochs",
+                    "train_loss",
+                    "val_chamfer",
+                    "val_fscore",
+                    "best_epoch",
+                    "best_val_chamfer",
+                    "steps",
+                    "seconds",
+                )
+            }
+            for name, history in training.items()
+        },
+        "meta": {
+            "data_name": data_root.name,
+            "preset": _dataset_preset(data_root, settings.preset),
+            "model_config": model_cfg.name,
+            "eval_items": len(eval_indices),
+            "seeds": [seed],
+            "seconds": seconds,
+        },
     }
     results["_examples"] = examples
     results["_diversity_data"] = diversity_data
@@ -379,11 +511,14 @@ def aggregate_seeds(per_seed: list) -> dict:
             row[f"{metric}_sd"] = _sd([r["diversity"]["variants"][name][metric] for r in per_seed])
     diversity["back_front_spread_ratio_sd"] = _sd([r["diversity"]["back_front_spread_ratio"] for r in per_seed])
     results.update(paper_table1=PAPER_TABLE1, paper_table2=PAPER_TABLE2)
-    results["training"] = {f"{name} (seed {r['meta']['seeds'][0]})": history
-                           for r in per_seed for name, history in r["training"].items()}
+    results["training"] = {
+        f"{name} (seed {r['meta']['seeds'][0]})": history for r in per_seed for name, history in r["training"].items()
+    }
     meta = dict(per_seed[0]["meta"])
     meta["seeds"] = [r["meta"]["seeds"][0] for r in per_seed]
-    meta["seconds"] = {f"{key} (seed {r['meta']['seeds'][0]})": value for r in per_seed for key, value in r["meta"]["seconds"].items()}
+    meta["seconds"] = {
+        f"{key} (seed {r['meta']['seeds'][0]})": value for r in per_seed for key, value in r["meta"]["seconds"].items()
+    }
     results["meta"] = meta
     return results
 
@@ -400,8 +535,17 @@ def write_results(results: dict, out_dir: Path) -> None:
     write_text_atomic(out_dir / "results.md", results_markdown(results))
 
 
-def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", progress: bool = True,
-              workers: int = 2, seed: int = 0, seeds=None, schedule: str = "course") -> dict:
+def reproduce(
+    data_root,
+    out_dir,
+    quick: bool = False,
+    device: str = "auto",
+    progress: bool = True,
+    workers: int = 2,
+    seed: int = 0,
+    seeds=None,
+    schedule: str = "course",
+) -> dict:
     """Train every stage, evaluate, write results.json / results.md / figures; return the results.
 
     seed: the one seed of a default run (results in ``out_dir``). seeds: a
@@ -434,7 +578,9 @@ def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", pro
     if seeds is not None:
         results["_examples"], results["_diversity_data"] = None, None
     results["meta"]["seconds"] = dict(seconds, **results["meta"]["seconds"])
-    results["meta"].update(generated_data=generated, quick=quick, schedule=schedule, torch_threads=torch.get_num_threads())
+    results["meta"].update(
+        generated_data=generated, quick=quick, schedule=schedule, torch_threads=torch.get_num_threads()
+    )
     results["meta"]["seconds"]["total"] = time.perf_counter() - started
     write_results(results, out_dir)
     return results
@@ -442,19 +588,31 @@ def reproduce(data_root, out_dir, quick: bool = False, device: str = "auto", pro
 
 def main(argv=None) -> int:
     """The command line; returns the exit status (0 done, 1 data problem or non-finite loss, 2 usage error)."""
-    parser = ArgumentParser(prog="python -m lmnet_lib.reproduce", description=__doc__.split("\n\n")[0],
-                            epilog="Exit status: 0 done, 1 a data problem or a loss that became non-finite, "
-                                   "2 a usage error; each reported in one line.")
+    parser = ArgumentParser(
+        prog="python -m lmnet_lib.reproduce",
+        description=__doc__.split("\n\n")[0],
+        epilog="Exit status: 0 done, 1 a data problem or a loss that became non-finite, "
+        "2 a usage error; each reported in one line.",
+    )
     parser.add_argument("--data", required=True, help="dataset folder (generated there if missing or empty)")
     parser.add_argument("--out", required=True, help="results folder (runs/ inside it)")
     parser.add_argument("--quick", action="store_true", help="tiny preset and config, a few steps (tests)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--seed", type=non_negative_int, default=0, help="the seed of a one-seed run (default 0)")
-    parser.add_argument("--seeds", type=non_negative_int, nargs="+", default=None,
-                        help="run every seed (e.g. 0 1 2) into OUT/seed<s>/ and report mean and standard deviation")
-    parser.add_argument("--schedule", choices=("course", "converged"), default="course",
-                        help="course: the 10-minute run (default); converged: the shipped models' schedule (~100 min)")
+    parser.add_argument(
+        "--seeds",
+        type=non_negative_int,
+        nargs="+",
+        default=None,
+        help="run every seed (e.g. 0 1 2) into OUT/seed<s>/ and report mean and standard deviation",
+    )
+    parser.add_argument(
+        "--schedule",
+        choices=("course", "converged"),
+        default="course",
+        help="course: the 10-minute run (default); converged: the shipped models' schedule (~100 min)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -462,14 +620,25 @@ def main(argv=None) -> int:
         if not (data.is_dir() and any(data.iterdir())):  # the dataset will be generated there
             check_output_folder(data, "--data")
         check_output_folder(args.out, "--out")
-        results = reproduce(args.data, args.out, quick=args.quick, device=args.device,
-                            progress=not args.no_progress, workers=args.workers, seed=args.seed,
-                            seeds=args.seeds, schedule=args.schedule)
+        results = reproduce(
+            args.data,
+            args.out,
+            quick=args.quick,
+            device=args.device,
+            progress=not args.no_progress,
+            workers=args.workers,
+            seed=args.seed,
+            seeds=args.seeds,
+            schedule=args.schedule,
+        )
     except (ValueError, OSError, FloatingPointError) as error:  # one line; 1 for data problems, 2 for usage errors
         return report(error)
     if not args.no_progress:
         for item in results["findings"]:
-            print(f"[{ {True: 'held', False: 'NOT held', None: 'n/a'}[item['held']] }] {item['finding']}: {item['detail']}")
+            print(
+                f"[{ {True: 'held', False: 'NOT held', None: 'n/a'}[item['held']] }] "
+                f"{item['finding']}: {item['detail']}"
+            )
     return EXIT_OK
 
 

@@ -21,8 +21,15 @@ def tiny_dataset(tmp_path_factory):
     from lmnet_lib.synthetic.shapenet import make_dataset
 
     out = tmp_path_factory.mktemp("tiny_dataset")
-    return make_dataset(out, categories=list(TINY_CATEGORIES), models_per_category=TINY_MODELS_PER_CATEGORY,
-                        views=TINY_VIEWS, seed=0, workers=1, progress=False)
+    return make_dataset(
+        out,
+        categories=list(TINY_CATEGORIES),
+        models_per_category=TINY_MODELS_PER_CATEGORY,
+        views=TINY_VIEWS,
+        seed=0,
+        workers=1,
+        progress=False,
+    )
 
 
 @pytest.fixture(scope="session")
@@ -31,8 +38,23 @@ def quick_reproduction(tiny_dataset, tmp_path_factory):
     from lmnet_lib.reproduce import main
 
     out = tmp_path_factory.mktemp("quick_reproduction")
-    assert main(["--data", str(tiny_dataset), "--out", str(out), "--quick", "--device", "cpu", "--no-progress",
-                 "--workers", "1"]) == 0
+    assert (
+        main(
+            [
+                "--data",
+                str(tiny_dataset),
+                "--out",
+                str(out),
+                "--quick",
+                "--device",
+                "cpu",
+                "--no-progress",
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     return out
 
 

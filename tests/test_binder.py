@@ -45,27 +45,33 @@ def pins(lines: list[str], path: Path) -> dict[str, Requirement]:
 def cpu_spelling(requirement: Requirement) -> Requirement:
     """torch's CPU-build pin ``torch==X+cpu`` as environment.txt spells it, ``torch==X``."""
     (spec,) = requirement.specifier
-    assert spec.operator == "==" and spec.version.endswith("+cpu"), \
+    assert spec.operator == "==" and spec.version.endswith("+cpu"), (
         f"binder/requirements.txt: expected torch==VERSION+cpu, got {requirement}"
-    return Requirement(f"{requirement.name}=={spec.version[:-len('+cpu')]}")
+    )
+    return Requirement(f"{requirement.name}=={spec.version[: -len('+cpu')]}")
 
 
 def test_binder_lists_what_environment_txt_pins():
     env_path, binder_path = ROOT / "environment.txt", ROOT / "binder" / "requirements.txt"
     env_lines, binder_lines = requirement_lines(env_path), requirement_lines(binder_path)
     assert "-e ." in env_lines
-    assert [line for line in binder_lines if line.startswith("-")] == [CPU_INDEX], \
+    assert [line for line in binder_lines if line.startswith("-")] == [CPU_INDEX], (
         "binder/requirements.txt: its only option must be PyTorch's CPU index (the package comes from postBuild)"
+    )
     assert [line for line in env_lines if line.startswith("-")] == ["-e ."]
     env, binder = pins(env_lines, env_path), pins(binder_lines, binder_path)
     binder["torch"] = cpu_spelling(binder["torch"])
-    assert sorted(binder) == sorted(env), (f"only in environment.txt: {sorted(set(env) - set(binder))}; "
-                                           f"only in binder/requirements.txt: {sorted(set(binder) - set(env))}")
+    assert sorted(binder) == sorted(env), (
+        f"only in environment.txt: {sorted(set(env) - set(binder))}; "
+        f"only in binder/requirements.txt: {sorted(set(binder) - set(env))}"
+    )
     for name, requirement in env.items():
         other = binder[name]
-        assert (other.extras, other.specifier, other.marker) == (requirement.extras, requirement.specifier,
-                                                                 requirement.marker), \
-            f"{name}: environment.txt has {requirement}, binder/requirements.txt {other}"
+        assert (other.extras, other.specifier, other.marker) == (
+            requirement.extras,
+            requirement.specifier,
+            requirement.marker,
+        ), f"{name}: environment.txt has {requirement}, binder/requirements.txt {other}"
 
 
 def test_post_build_installs_the_course_package():

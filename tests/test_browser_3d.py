@@ -94,8 +94,12 @@ def _server_env(root: Path) -> dict[str, str]:
     env = dict(os.environ)
     # CI forces the static figure for nbval; this server is the one place that must not.
     env.pop("LMNET_STATIC_3D", None)
-    for name, sub in (("JUPYTER_CONFIG_DIR", "config"), ("JUPYTER_DATA_DIR", "data"),
-                      ("JUPYTER_RUNTIME_DIR", "runtime"), ("IPYTHONDIR", "ipython")):
+    for name, sub in (
+        ("JUPYTER_CONFIG_DIR", "config"),
+        ("JUPYTER_DATA_DIR", "data"),
+        ("JUPYTER_RUNTIME_DIR", "runtime"),
+        ("IPYTHONDIR", "ipython"),
+    ):
         folder = root / sub
         folder.mkdir(parents=True, exist_ok=True)
         env[name] = str(folder)
@@ -132,8 +136,7 @@ def _stop_server(proc: subprocess.Popen, api: str, token: str) -> None:
     also exits by itself when its parent, the server, is gone.
     """
     if proc.poll() is None:
-        request = urllib.request.Request(f"{api}/shutdown", method="POST",
-                                         headers={"Authorization": f"token {token}"})
+        request = urllib.request.Request(f"{api}/shutdown", method="POST", headers={"Authorization": f"token {token}"})
         try:
             urllib.request.urlopen(request, timeout=5).close()
         except (urllib.error.URLError, OSError):
@@ -159,10 +162,13 @@ def browser_paths():
     browser, driver_path = _which(BROWSER_NAMES), _which(DRIVER_NAMES)
     _need(browser is not None, "no Chromium found (Debian: apt-get install chromium chromium-driver)")
     _need(driver_path is not None, "no chromedriver found (Debian: apt-get install chromium-driver)")
-    _need(importlib.util.find_spec("selenium") is not None,
-          "selenium is not installed (pip install -r environment.txt)")
-    _need(interactive_backend_available(),
-          'pyvista\'s notebook backend is not installed (pip install "trame-pyvista[jupyter]")')
+    _need(
+        importlib.util.find_spec("selenium") is not None, "selenium is not installed (pip install -r environment.txt)"
+    )
+    _need(
+        interactive_backend_available(),
+        'pyvista\'s notebook backend is not installed (pip install "trame-pyvista[jupyter]")',
+    )
     return browser, driver_path
 
 
@@ -175,14 +181,33 @@ def jupyter_lab(browser_paths, tmp_path):
     port, token = _free_port(), secrets.token_hex(16)
     log = tmp_path / "jupyter_lab.log"
     jupyter = Path(sys.executable).with_name("jupyter")
-    command = [str(jupyter) if jupyter.exists() else "jupyter", "lab", "--no-browser",
-               "--ip", "127.0.0.1", "--port", str(port), "--port-retries", "0",
-               f"--ServerApp.token={token}", f"--ServerApp.root_dir={work}", "--allow-root",
-               "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate",
-               "--LabApp.news_url=None", "--ServerApp.shutdown_no_activity_timeout=600"]
+    command = [
+        str(jupyter) if jupyter.exists() else "jupyter",
+        "lab",
+        "--no-browser",
+        "--ip",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--port-retries",
+        "0",
+        f"--ServerApp.token={token}",
+        f"--ServerApp.root_dir={work}",
+        "--allow-root",
+        "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate",
+        "--LabApp.news_url=None",
+        "--ServerApp.shutdown_no_activity_timeout=600",
+    ]
     with open(log, "wb") as log_file:
-        proc = subprocess.Popen(command, cwd=work, env=_server_env(tmp_path / "jupyter"), stdout=log_file,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = subprocess.Popen(
+            command,
+            cwd=work,
+            env=_server_env(tmp_path / "jupyter"),
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
     base = f"http://127.0.0.1:{port}"
     try:
         _wait_for_server(f"{base}/api/status?token={token}", proc, log, SERVER_START_S)
@@ -200,10 +225,18 @@ def chromium(browser_paths, tmp_path):
     browser, driver_path = browser_paths
     options = webdriver.ChromeOptions()
     options.binary_location = browser
-    for flag in ("--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                 "--disable-dev-shm-usage", "--no-first-run", "--no-default-browser-check",
-                 f"--window-size={VIEW_W},{VIEW_H}", "--force-device-scale-factor=1",
-                 f"--user-data-dir={tmp_path / 'chromium-profile'}"):
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--disable-dev-shm-usage",
+        "--no-first-run",
+        "--no-default-browser-check",
+        f"--window-size={VIEW_W},{VIEW_H}",
+        "--force-device-scale-factor=1",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+    ):
         options.add_argument(flag)
     service = Service(executable_path=driver_path, log_output=str(tmp_path / "chromedriver.log"))
     driver = webdriver.Chrome(service=service, options=options)
@@ -229,8 +262,9 @@ def _crop_to(driver, element, path: Path) -> np.ndarray:
     from PIL import Image
 
     driver.save_screenshot(str(path))
-    rect = driver.execute_script("const r = arguments[0].getBoundingClientRect();"
-                                 "return [r.left, r.top, r.right, r.bottom];", element)
+    rect = driver.execute_script(
+        "const r = arguments[0].getBoundingClientRect();return [r.left, r.top, r.right, r.bottom];", element
+    )
     image = np.asarray(Image.open(path).convert("RGB"))
     left, top, right, bottom = (max(int(round(v)), 0) for v in rect)
     return image[top:bottom, left:right]
@@ -276,8 +310,11 @@ def run_first_cell(driver, remaining) -> None:
     is connected to it, and a Shift+Enter then only moves to the next cell; so
     press it again (on the first cell) until the prompt shows it ran.
     """
-    from selenium.common.exceptions import (ElementClickInterceptedException, StaleElementReferenceException,
-                                            TimeoutException)
+    from selenium.common.exceptions import (
+        ElementClickInterceptedException,
+        StaleElementReferenceException,
+        TimeoutException,
+    )
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
     from selenium.webdriver.support import expected_conditions as EC
@@ -288,7 +325,8 @@ def run_first_cell(driver, remaining) -> None:
         WebDriverWait(driver, remaining()).until(lambda d: d.execute_script(KERNEL_IDLE_JS))
         try:
             editor = WebDriverWait(driver, remaining()).until(
-                EC.element_to_be_clickable((By.CSS_SELECTOR, ".jp-CodeCell .cm-content")))
+                EC.element_to_be_clickable((By.CSS_SELECTOR, ".jp-CodeCell .cm-content"))
+            )
             editor.click()
             editor.send_keys(Keys.SHIFT, Keys.ENTER)
         except (StaleElementReferenceException, ElementClickInterceptedException):
@@ -298,7 +336,8 @@ def run_first_cell(driver, remaining) -> None:
             continue  # the notebook re-rendered under us, or a dialog came up: again
         try:
             WebDriverWait(driver, min(10.0, remaining())).until(
-                lambda d: any(ch in d.execute_script(FIRST_PROMPT_JS) for ch in "*0123456789"))
+                lambda d: any(ch in d.execute_script(FIRST_PROMPT_JS) for ch in "*0123456789")
+            )
             return
         except TimeoutException:
             if remaining() <= 1.0:
@@ -369,7 +408,8 @@ def test_show_3d_rotatable_in_jupyterlab(chromium, jupyter_lab, tmp_path):
         driver.get(f"{base}/lab/tree/{name}?token={token}&reset")
         run_first_cell(driver, remaining)
         frame = WebDriverWait(driver, remaining()).until(
-            EC.presence_of_element_located((By.CSS_SELECTOR, ".jp-CodeCell .jp-OutputArea-output iframe")))
+            EC.presence_of_element_located((By.CSS_SELECTOR, ".jp-CodeCell .jp-OutputArea-output iframe"))
+        )
         driver.execute_script("arguments[0].scrollIntoView({block: 'center'});", frame)
 
         def view_drawn(d):
@@ -390,7 +430,8 @@ def test_show_3d_rotatable_in_jupyterlab(chromium, jupyter_lab, tmp_path):
 
         output_text = driver.execute_script("return document.querySelector('.jp-CodeCell .jp-OutputArea').innerText;")
         stderr = driver.find_elements(
-            By.CSS_SELECTOR, ".jp-CodeCell .jp-OutputArea-output[data-mime-type='application/vnd.jupyter.stderr']")
+            By.CSS_SELECTOR, ".jp-CodeCell .jp-OutputArea-output[data-mime-type='application/vnd.jupyter.stderr']"
+        )
         assert not stderr, f"the 3D cell wrote to stderr:\n{output_text[:2000]}"
         assert "Figure size" not in output_text, "show_3d drew the static figure, not the rotatable view"
         height, width = crop.shape[:2]

@@ -1,4 +1,5 @@
-"""The Colab cell (``lmnet_lib.course.colab``): in every notebook, a no-op here, and in Colab an install that leaves torch alone."""
+"""The Colab cell (``lmnet_lib.course.colab``): in every notebook, a no-op here, and in Colab an install
+that leaves torch alone."""
 
 import re
 import subprocess
@@ -19,7 +20,9 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
 def test_every_notebook_starts_its_code_with_the_colab_cell(path):
     notebook = nbformat.read(str(path), as_version=4)
     first_code = next(i for i, cell in enumerate(notebook.cells) if cell.cell_type == "code")
-    assert colab.colab_cell_index(notebook) == first_code, f"{path.name}: run python -m lmnet_lib.course.colab notebooks"
+    assert colab.colab_cell_index(notebook) == first_code, (
+        f"{path.name}: run python -m lmnet_lib.course.colab notebooks"
+    )
     assert notebook.cells[first_code].source == colab.CELL
     assert notebook.cells[first_code].outputs == []  # it prints nothing outside Colab, so nbval compares nothing
 
@@ -30,8 +33,11 @@ def test_the_repository_is_the_one_of_the_site_config():
 
 
 def test_the_extras_are_pinned_as_environment_txt_pins_them_and_torch_is_not_among_them():
-    pins = {re.split(r"[<>=\[]", line)[0]: line.strip() for line in (ROOT / "environment.txt").read_text().splitlines()
-            if line.strip() and not line.startswith(("#", "-"))}
+    pins = {
+        re.split(r"[<>=\[]", line)[0]: line.strip()
+        for line in (ROOT / "environment.txt").read_text().splitlines()
+        if line.strip() and not line.startswith(("#", "-"))
+    }
     for extra in colab.COLAB_EXTRAS:
         assert pins[re.split(r"[<>=\[]", extra)[0]] == extra
     assert not any("torch" in extra for extra in colab.COLAB_EXTRAS)
@@ -66,7 +72,9 @@ def test_in_colab_the_cell_installs_the_course_without_its_dependencies_and_neve
 
 
 def test_writing_the_cell_twice_keeps_one(tmp_path):
-    notebook = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell("# title"), nbformat.v4.new_code_cell("x = 1")])
+    notebook = nbformat.v4.new_notebook(
+        cells=[nbformat.v4.new_markdown_cell("# title"), nbformat.v4.new_code_cell("x = 1")]
+    )
     once = colab.with_colab_cell(notebook)
     twice = colab.with_colab_cell(once)
     assert [cell.source for cell in twice.cells] == ["# title", colab.CELL, "x = 1"]

@@ -17,13 +17,13 @@ def on_x(values):
 # is the best bijection: EMD = mean(0, 0.15, 0.15, 0) = 0.075. ICP leaves the symmetric pair where it is.
 PRED, GT = on_x([-0.5, -0.1, 0.1, 0.5]), on_x([-0.5, -0.25, 0.25, 0.5])
 GOLDEN = {
-    "paper": (100 * (0.075 + 0.075), 100 * 0.075),        # 15, 7.5
-    "released": (0.075 + 0.075, 0.075),                   # 0.15, 0.075
+    "paper": (100 * (0.075 + 0.075), 100 * 0.075),  # 15, 7.5
+    "released": (0.075 + 0.075, 0.075),  # 0.15, 0.075
     "course": (15.0, 7.5),
     "pix3d": (0.15, 0.075),
     "psgn": ((0.5 * 0.01125 + 1.0 * 0.01125) * 10000, None),  # (gt->pred + pred->gt / 2) x 10^4 = 168.75
-    "eq1": (0.045 + 0.045, None),                         # 0.09
-    "loss": (0.01125 + 0.01125, None),                    # 0.0225
+    "eq1": (0.045 + 0.045, None),  # 0.09
+    "loss": (0.01125 + 0.01125, None),  # 0.0225
 }
 
 
@@ -62,11 +62,11 @@ def test_psgn_weights_the_directions_differently():
 def test_icp_conventions_remove_a_small_motion_and_pix3d_does_not():
     rng = np.random.default_rng(0)
     gt = rng.normal(size=(1024, 3)) * np.array([0.5, 0.3, 0.2])
-    pred = gt @ rotation_matrix("y", 8.0).T + 0.01   # turned: its bounding box, so its scale, changes a little
+    pred = gt @ rotation_matrix("y", 8.0).T + 0.01  # turned: its bounding box, so its scale, changes a little
     without = conventions.score(pred, gt, "pix3d")["chamfer"]
-    for name in ("course", "paper"):                  # x100 conventions: back to Pix3D's units
+    for name in ("course", "paper"):  # x100 conventions: back to Pix3D's units
         assert conventions.score(pred, gt, name)["chamfer"] / 100 < without / 3
-    assert conventions.score(gt + 0.3, gt, "course")["chamfer"] < 1e-9   # a shift alone: nothing left
+    assert conventions.score(gt + 0.3, gt, "course")["chamfer"] < 1e-9  # a shift alone: nothing left
 
 
 def test_course_convention_is_evaluate():
@@ -79,13 +79,16 @@ def test_course_convention_is_evaluate():
     assert ours["emd"] == pytest.approx(float(theirs["emd"][0]), rel=1e-9)
 
 
-@pytest.mark.parametrize("source, target, value, n_points, expected", [
-    ("paper", "released", 5.40, None, 0.054),
-    ("released", "paper", 0.0891, None, 8.91),
-    ("eq1", "loss", 1.5, 1024, 1.5 / 1024),
-    ("loss", "eq1", 0.002, 2048, 4.096),
-    ("psgn", "psgn", 12.5, None, 12.5),
-])
+@pytest.mark.parametrize(
+    "source, target, value, n_points, expected",
+    [
+        ("paper", "released", 5.40, None, 0.054),
+        ("released", "paper", 0.0891, None, 8.91),
+        ("eq1", "loss", 1.5, 1024, 1.5 / 1024),
+        ("loss", "eq1", 0.002, 2048, 4.096),
+        ("psgn", "psgn", 12.5, None, 12.5),
+    ],
+)
 def test_convert(source, target, value, n_points, expected):
     assert conventions.convert(value, source, target, n_points=n_points) == pytest.approx(expected, rel=1e-12)
 
@@ -97,14 +100,17 @@ def test_convert_agrees_with_score_on_the_golden_pair():
         assert converted == pytest.approx(conventions.score(PRED, GT, target, subsample=False)["chamfer"])
 
 
-@pytest.mark.parametrize("source, target, n_points, message", [
-    ("pix3d", "paper", None, "differ in align"),
-    ("course", "paper", None, "differ in align"),
-    ("paper", "eq1", None, "differ in normalize"),
-    ("psgn", "loss", None, "weighted"),
-    ("eq1", "loss", None, "needs n_points"),
-    ("paper", "nope", None, "expected one of"),
-])
+@pytest.mark.parametrize(
+    "source, target, n_points, message",
+    [
+        ("pix3d", "paper", None, "differ in align"),
+        ("course", "paper", None, "differ in align"),
+        ("paper", "eq1", None, "differ in normalize"),
+        ("psgn", "loss", None, "weighted"),
+        ("eq1", "loss", None, "needs n_points"),
+        ("paper", "nope", None, "expected one of"),
+    ],
+)
 def test_convert_refuses_what_must_be_recomputed(source, target, n_points, message):
     with pytest.raises(ValueError, match=message):
         conventions.convert(1.0, source, target, n_points=n_points)
@@ -117,5 +123,5 @@ def test_squared_and_euclidean_differ_by_far_more_than_a_factor():
     pred, gt = on_x([-0.5, 0.0, 0.5]), on_x([-0.5, d, 0.5])
     euclid = conventions.score(pred, gt, "pix3d", subsample=False)["chamfer"]
     squared = conventions.score(pred, gt, "loss", subsample=False)["chamfer"]
-    assert euclid == pytest.approx(2 * d / 3) and squared == pytest.approx(2 * d ** 2 / 3)
-    assert euclid / squared == pytest.approx(1 / d)   # 20x here
+    assert euclid == pytest.approx(2 * d / 3) and squared == pytest.approx(2 * d**2 / 3)
+    assert euclid / squared == pytest.approx(1 / d)  # 20x here

@@ -16,7 +16,11 @@ pytestmark = pytest.mark.skipif(course.fcntl is None, reason="no POSIX file lock
 
 def test_a_second_process_waits_until_the_first_has_made_the_cache_entry(tmp_path):
     entry = tmp_path / "runs" / "ae"
-    child = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(f"""
         import time
         from pathlib import Path
         from lmnet_lib.course import cache_lock
@@ -25,7 +29,9 @@ def test_a_second_process_waits_until_the_first_has_made_the_cache_entry(tmp_pat
             (entry.parent / "started").write_text("")
             time.sleep(1.0)
             (entry.parent / "done").write_text("")
-    """)])
+    """),
+        ]
+    )
     try:
         deadline = time.monotonic() + 60
         while not (entry.parent / "started").exists():

@@ -23,8 +23,15 @@ SYNSET = "03001627"  # chair
 MODEL = "1a2b3c"
 
 
-def write_model(root: Path, synset: str = SYNSET, model: str = MODEL, n_views: int = 3, rgba=None,
-                points=None, split: str | None = "train") -> Path:
+def write_model(
+    root: Path,
+    synset: str = SYNSET,
+    model: str = MODEL,
+    n_views: int = 3,
+    rgba=None,
+    points=None,
+    split: str | None = "train",
+) -> Path:
     """A hand-made model in the real layout (no renderer needed); returns its rendering folder."""
     folder = root / "ShapeNetRendering" / synset / model / "rendering"
     folder.mkdir(parents=True, exist_ok=True)

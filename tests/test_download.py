@@ -198,7 +198,7 @@ def make_zip(path: Path, members: list) -> Path:
         for name, kind, value in members:
             if kind == "symlink":
                 info = zipfile.ZipInfo(name)
-                info.external_attr = (0o120777 << 16)
+                info.external_attr = 0o120777 << 16
                 zf.writestr(info, value)
             else:
                 zf.writestr(name, value or b"")
@@ -304,10 +304,20 @@ def real_archives(tiny_dataset, tmp_path):
 
 
 def prepare_argv(archives: Path, out: Path, *extra) -> list:
-    return ["--out", str(out), "--renderings", str(archives / "ShapeNetRendering.tgz"),
-            "--pointclouds", str(archives / "ShapeNet_pointclouds.zip"),
-            "--splits", str(archives / "train_models.json"), "--splits", str(archives / "val_models.json"),
-            "--no-progress", *extra]
+    return [
+        "--out",
+        str(out),
+        "--renderings",
+        str(archives / "ShapeNetRendering.tgz"),
+        "--pointclouds",
+        str(archives / "ShapeNet_pointclouds.zip"),
+        "--splits",
+        str(archives / "train_models.json"),
+        "--splits",
+        str(archives / "val_models.json"),
+        "--no-progress",
+        *extra,
+    ]
 
 
 def test_prepare_extracts_checks_and_is_idempotent(real_archives, tmp_path, capsys):
@@ -353,7 +363,9 @@ def test_prepare_refuses_bad_checksums_and_malicious_archives(real_archives, tmp
     assert prepare.main(prepare_argv(real_archives, out, "--sha256-pointclouds", "0" * 64)) == 2
     err = capsys.readouterr().err
     assert "ShapeNet_pointclouds.zip: SHA-256 mismatch" in err and "0" * 64 in err
-    evil = make_tar(tmp_path / "evil.tgz", [("ShapeNetRendering/a.txt", "file", b"x"), ("../escaped.txt", "file", b"x")])
+    evil = make_tar(
+        tmp_path / "evil.tgz", [("ShapeNetRendering/a.txt", "file", b"x"), ("../escaped.txt", "file", b"x")]
+    )
     assert prepare.main(["--out", str(out), "--renderings", str(evil), "--no-progress"]) == 2
     assert "'../escaped.txt'" in capsys.readouterr().err
     assert not (tmp_path / "escaped.txt").exists() and not (out / "ShapeNetRendering" / "a.txt").exists()
@@ -400,5 +412,10 @@ def test_print_problems_shows_the_first_ones_and_counts_the_rest(capsys):
     from lmnet_lib.utils.cli import print_problems
 
     print_problems([f"problem {i}" for i in range(5)], limit=3)
-    assert capsys.readouterr().out.splitlines() == ["5 problem(s):", "  problem 0", "  problem 1", "  problem 2",
-                                                    "  ... and 2 more"]
+    assert capsys.readouterr().out.splitlines() == [
+        "5 problem(s):",
+        "  problem 0",
+        "  problem 1",
+        "  problem 2",
+        "  ... and 2 more",
+    ]

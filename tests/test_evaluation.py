@@ -8,9 +8,16 @@ import torch
 
 from lmnet_lib.config import tiny_config
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
-from lmnet_lib.evaluation import (back_front_masks, back_front_ratio, compute_findings, coverage_scores,
-                                  hidden_attribute_coverage, latent_errors,
-                                  predict_split, table1_row)
+from lmnet_lib.evaluation import (
+    back_front_masks,
+    back_front_ratio,
+    compute_findings,
+    coverage_scores,
+    hidden_attribute_coverage,
+    latent_errors,
+    predict_split,
+    table1_row,
+)
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
 from lmnet_lib.synthetic.shapenet import alternative_clouds, alternatives_of, hidden_attribute, read_attributes
@@ -23,9 +30,15 @@ def fake_results(table1, table2, sigma_peak_deg, back_front, variant2=(6.45, 8.0
     return {
         "table1": {name: {"chamfer": c, "emd": e} for name, (c, e) in table1.items()},
         "table2": {name: {"l1": l1, "l2": l2} for name, (l1, l2) in table2.items()},
-        "diversity": {"phi_o_deg": 180.0, "back_front_spread_ratio": back_front,
-                      "sigma_by_azimuth": {"centre_deg": centres, "mean": sigma},
-                      "variants": {"Variant I": {"chamfer": 6.48, "emd": 8.10}, "Variant II": {"chamfer": variant2[0], "emd": variant2[1]}}},
+        "diversity": {
+            "phi_o_deg": 180.0,
+            "back_front_spread_ratio": back_front,
+            "sigma_by_azimuth": {"centre_deg": centres, "mean": sigma},
+            "variants": {
+                "Variant I": {"chamfer": 6.48, "emd": 8.10},
+                "Variant II": {"chamfer": variant2[0], "emd": variant2[1]},
+            },
+        },
     }
 
 
@@ -37,16 +50,24 @@ def test_findings_on_the_papers_own_numbers_all_hold():
 
 
 def test_findings_that_fail_are_reported_as_not_held():
-    table1 = {"AE": (6.0, 8.0), "Baseline": (5.0, 9.0), "LM-Chamfer": (5.5, 7.0), "LM-L2": (5.6, 7.2), "LM-L1": (5.4, 7.5)}
+    table1 = {
+        "AE": (6.0, 8.0),
+        "Baseline": (5.0, 9.0),
+        "LM-Chamfer": (5.5, 7.0),
+        "LM-L2": (5.6, 7.2),
+        "LM-L1": (5.4, 7.5),
+    }
     table2 = {"LM-Chamfer": (2.0, 3.0), "LM-L2": (1.5, 2.0), "LM-L1": (1.4, 2.1)}
     findings = {f["finding"]: f["held"] for f in compute_findings(fake_results(table1, table2, 30.0, 1.2, (6.5, 8.0)))}
     assert not any(findings.values())
-    assert len(findings) == 8
+    assert len(findings) == 10
     # sigma peaking at 150 deg is within 30 deg of phi_o = 180.
     near = compute_findings(fake_results(table1, table2, 150.0, None))
     by_text = {f["finding"].split(" (")[0]: f for f in near}
     assert by_text["The predicted sigma peaks near phi_o"]["held"] is True
-    assert by_text["Sampled reconstructions spread at least 3x more for back views than for front views"]["held"] is None
+    assert (
+        by_text["Sampled reconstructions spread at least 3x more for back views than for front views"]["held"] is None
+    )
     assert math.isfinite(float(near[0]["detail"].split()[2]))
 
 
@@ -105,8 +126,15 @@ def test_variant_ii_is_scored_on_one_sampled_z_as_released():
     model = StageModel("plm", tiny_config()).eval()
     images = torch.randint(0, 256, (3, 3, 32, 32), dtype=torch.uint8)
     models = [{"category": "chair", "synset": "03001627", "model_id": "m", "views": [0, 1, 2]}]
-    dataset = InMemoryShapeNet(images, torch.rand(1, 1024, 3), torch.zeros(3, dtype=torch.long),
-                               torch.tensor([0.0, 1.0, 3.0]), models, [(0, 0), (0, 1), (0, 2)], "test")
+    dataset = InMemoryShapeNet(
+        images,
+        torch.rand(1, 1024, 3),
+        torch.zeros(3, dtype=torch.long),
+        torch.tensor([0.0, 1.0, 3.0]),
+        models,
+        [(0, 0), (0, 1), (0, 2)],
+        "test",
+    )
     a = predict_split(model, dataset, [0, 1, 2], n_samples=2, seed=5)
     b = predict_split(model, dataset, [0, 1, 2], n_samples=2, seed=5)
     assert a.pred_sampled.shape == a.pred.shape == (3, 1024, 3) and a.samples.shape == (3, 2, 1024, 3)
@@ -126,7 +154,10 @@ def test_hidden_attribute_coverage_by_hand():
     alternatives = torch.rand(3, 256, 3, generator=generator)
     alternatives[1] *= torch.tensor([1.0, 0.3, 1.0])  # three clearly different shapes
     alternatives[2] = alternatives[2] ** 3
-    near = lambda i: alternatives[i] + 0.001 * torch.randn(256, 3, generator=generator)
+
+    def near(i):
+        return alternatives[i] + 0.001 * torch.randn(256, 3, generator=generator)
+
     spread = coverage_scores(torch.stack([near(0), near(1), near(2), near(1)]), alternatives, true_index=0)
     assert spread["nearest"] == [0, 1, 2, 1] and spread["coverage"] == 1.0
     assert spread["best_of_k"] < 1.0  # one sample is close to the true shape
@@ -146,18 +177,25 @@ def test_hidden_attribute_coverage_asks_the_alternatives_it_is_given_once_per_mo
 
     def alternatives(model, n_points):
         asked.append((model["id"], n_points))
-        return {"attribute": "base", "values": ["x", "y"], "true": 0, "clouds": clouds.numpy()} if model["id"] == "a" else None
+        return (
+            {"attribute": "base", "values": ["x", "y"], "true": 0, "clouds": clouds.numpy()}
+            if model["id"] == "a"
+            else None
+        )
 
-    both = clouds + 0.001 * torch.randn(2, 64, 3, generator=generator)             # K = 2 samples, one near each
+    both = clouds + 0.001 * torch.randn(2, 64, 3, generator=generator)  # K = 2 samples, one near each
     one = torch.stack([clouds[0], clouds[0]]) + 0.001 * torch.randn(2, 64, 3, generator=generator)
-    samples = torch.stack([both, one, one])                                         # (P = 3, K = 2, 64, 3)
-    result = hidden_attribute_coverage(alternatives, dataset, [0, 1, 2], {"V": samples}, [math.pi, 0.0, math.pi],
-                                       phi_o=math.pi)
+    samples = torch.stack([both, one, one])  # (P = 3, K = 2, 64, 3)
+    result = hidden_attribute_coverage(
+        alternatives, dataset, [0, 1, 2], {"V": samples}, [math.pi, 0.0, math.pi], phi_o=math.pi
+    )
     assert asked == [("a", 64), ("b", 64)]
     assert (result["images"], result["models"], result["attributes"]) == (2, 1, ["base"])
-    assert result["V"]["coverage"] == {"back": 1.0, "front": 0.5}                  # item 2 (model b) does not count
+    assert result["V"]["coverage"] == {"back": 1.0, "front": 0.5}  # item 2 (model b) does not count
     assert result["single_answer"] == 0.5
-    assert hidden_attribute_coverage(lambda model, n: None, dataset, [0, 1, 2], {"V": samples}, [0.0] * 3, math.pi) is None
+    assert (
+        hidden_attribute_coverage(lambda model, n: None, dataset, [0, 1, 2], {"V": samples}, [0.0] * 3, math.pi) is None
+    )
 
 
 def test_alternatives_of_a_synthetic_chair_and_of_real_data(tiny_dataset, tmp_path):
@@ -216,7 +254,7 @@ def test_part_recall_table_per_category_and_the_legs():
     gt[:, :2] = torch.tensor([[0.0, 0, 0], [1.0, 1, 1]])  # both clouds keep the same box
     parts = np.array([["leg"] * 50 + ["seat"] * 150, ["leg"] * 100 + ["top"] * 100, ["body"] * 200])
     pred = gt.clone()
-    pred[0, 2:50] = gt[0, 50:98]   # the chair's legs missed (drawn as more seat), its seat hit; the box is the same
+    pred[0, 2:50] = gt[0, 50:98]  # the chair's legs missed (drawn as more seat), its seat hit; the box is the same
     table = part_recall_table(pred, gt, ["chair", "table", "airplane"], parts)
     assert table["chair"]["seat"] == 1.0 and table["chair"]["leg"] < 0.2
     assert table["table"] == {"leg": 1.0, "top": 1.0} and table["airplane"] == {"body": 1.0}

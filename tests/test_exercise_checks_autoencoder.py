@@ -16,8 +16,7 @@ from scipy.spatial.distance import cdist
 from torch import nn
 
 from lmnet_lib import conventions, losses, metrics, models
-from lmnet_lib.course.checks import ExerciseError
-from lmnet_lib.course.checks import autoencoder
+from lmnet_lib.course.checks import ExerciseError, autoencoder
 from lmnet_lib.course.exercises import solution_namespace
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "02_autoencoder.ipynb"
@@ -37,8 +36,13 @@ def test_the_notebooks_solutions_pass(solutions, capsys):
     autoencoder.check_icp(solutions["my_icp"], solutions["kabsch"])
     autoencoder.check_convert(solutions["convert"])
     assert [line.split(":")[0] for line in capsys.readouterr().out.splitlines()] == [
-        "Exercise 1 (point autoencoder)", "Exercise 2 (chamfer)", "Exercise 3 (emd)", "Exercise 4 (kabsch)",
-        "Exercise 5 (icp)", "Exercise 6 (convert)"]
+        "Exercise 1 (point autoencoder)",
+        "Exercise 2 (chamfer)",
+        "Exercise 3 (emd)",
+        "Exercise 4 (kabsch)",
+        "Exercise 5 (icp)",
+        "Exercise 6 (convert)",
+    ]
 
 
 def library_icp(source, target, kabsch_step):
@@ -46,24 +50,41 @@ def library_icp(source, target, kabsch_step):
     return aligned, transform[:3, :3], transform[:3, 3]
 
 
-@pytest.mark.parametrize("check, arguments", [
-    (autoencoder.check_point_autoencoder, (models.PointEncoder, models.PointDecoder)),
-    (autoencoder.check_chamfer, (lambda x, y, squared=True, reduction="sum":
-                                 metrics.chamfer_distance(x, y, squared=squared, reduction=reduction),)),
-    (autoencoder.check_chamfer, (lambda x, y, squared=True, reduction="sum":
-                                 losses.chamfer_loss(x[None], y[None]) * (len(x) if reduction == "sum" else 1),)),
-    (autoencoder.check_emd, (lambda x, y: float(metrics.emd(x, y)),)),
-    (autoencoder.check_kabsch, (metrics.kabsch,)),
-    (autoencoder.check_icp, (library_icp, metrics.kabsch)),
-    (autoencoder.check_convert, (conventions.convert,)),
-])
+@pytest.mark.parametrize(
+    "check, arguments",
+    [
+        (autoencoder.check_point_autoencoder, (models.PointEncoder, models.PointDecoder)),
+        (
+            autoencoder.check_chamfer,
+            (
+                lambda x, y, squared=True, reduction="sum": metrics.chamfer_distance(
+                    x, y, squared=squared, reduction=reduction
+                ),
+            ),
+        ),
+        (
+            autoencoder.check_chamfer,
+            (
+                lambda x, y, squared=True, reduction="sum": (
+                    losses.chamfer_loss(x[None], y[None]) * (len(x) if reduction == "sum" else 1)
+                ),
+            ),
+        ),
+        (autoencoder.check_emd, (lambda x, y: float(metrics.emd(x, y)),)),
+        (autoencoder.check_kabsch, (metrics.kabsch,)),
+        (autoencoder.check_icp, (library_icp, metrics.kabsch)),
+        (autoencoder.check_convert, (conventions.convert,)),
+    ],
+)
 def test_calling_the_library_fails(check, arguments):
     with pytest.raises(ExerciseError, match="the library's version may not be called here"):
         check(*arguments)
     # restored afterwards
     assert float(metrics.chamfer_distance(torch.zeros(1, 3), torch.ones(1, 3))) == 6.0
-    assert models.PointEncoder.__init__ is not None and models.count_parameters(models.PointDecoder(
-        autoencoder.tiny_config())) > 0
+    assert (
+        models.PointEncoder.__init__ is not None
+        and models.count_parameters(models.PointDecoder(autoencoder.tiny_config())) > 0
+    )
 
 
 def test_a_subclass_of_the_library_model_fails():
@@ -133,22 +154,28 @@ def test_point_autoencoder_accepts_the_reference(capsys):
     assert capsys.readouterr().out.strip().endswith("all checks passed")
 
 
-@pytest.mark.parametrize("encoder, decoder, message", [
-    (make_encoder(pool="mean"), make_decoder(), "MEAN of the per-point features"),
-    (make_encoder(pool="sum"), make_decoder(), "expected z = the coordinate-wise max"),
-    (make_encoder(bn=False), make_decoder(), "Conv1d/Linear layers alone: add a BatchNorm1d"),
-    (make_encoder(relu_last=False), make_decoder(), "negative entries"),
-    (make_encoder(order="conv-relu-bn"), make_decoder(), "negative entries|Conv1d\\(kernel 1\\) -> BatchNorm1d -> ReLU"),
-    (make_encoder(), make_decoder(reshape="channels"), "reshaped the N\\*3 outputs as \\(B, 3, N\\)"),
-    (make_encoder(), make_decoder(bn_out=True), "output layer must be linear"),
-])
+@pytest.mark.parametrize(
+    "encoder, decoder, message",
+    [
+        (make_encoder(pool="mean"), make_decoder(), "MEAN of the per-point features"),
+        (make_encoder(pool="sum"), make_decoder(), "expected z = the coordinate-wise max"),
+        (make_encoder(bn=False), make_decoder(), "Conv1d/Linear layers alone: add a BatchNorm1d"),
+        (make_encoder(relu_last=False), make_decoder(), "negative entries"),
+        (
+            make_encoder(order="conv-relu-bn"),
+            make_decoder(),
+            "negative entries|Conv1d\\(kernel 1\\) -> BatchNorm1d -> ReLU",
+        ),
+        (make_encoder(), make_decoder(reshape="channels"), "reshaped the N\\*3 outputs as \\(B, 3, N\\)"),
+        (make_encoder(), make_decoder(bn_out=True), "output layer must be linear"),
+    ],
+)
 def test_point_autoencoder_rejects_wrong_answers(encoder, decoder, message):
     with pytest.raises(ExerciseError, match=message):
         autoencoder.check_point_autoencoder(encoder, decoder)
 
 
 # ---------------------------------------------------------------- exercise 2: Chamfer
-
 
 
 def assert_passes(check, answer, capsys):
@@ -191,14 +218,17 @@ def test_chamfer_check_accepts_the_reference(capsys):
     assert_passes(autoencoder.check_chamfer, chamfer_reference, capsys)
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (chamfer_one_direction, "only the x -> y direction"),
-    (chamfer_ignores_squared, "squared=True"),
-    (chamfer_pooled_mean, "each direction on its own"),
-    (chamfer_numpy, "no gradient"),
-    (lambda x, y, squared=True, reduction="sum": chamfer_reference(x, y, squared, reduction).reshape(1), "0-d"),
-    (lambda x, y, squared=True, reduction="sum": None, "returned None"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (chamfer_one_direction, "only the x -> y direction"),
+        (chamfer_ignores_squared, "squared=True"),
+        (chamfer_pooled_mean, "each direction on its own"),
+        (chamfer_numpy, "no gradient"),
+        (lambda x, y, squared=True, reduction="sum": chamfer_reference(x, y, squared, reduction).reshape(1), "0-d"),
+        (lambda x, y, squared=True, reduction="sum": None, "returned None"),
+    ],
+)
 def test_chamfer_check_rejects_wrong_answers(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         autoencoder.check_chamfer(wrong)
@@ -245,9 +275,14 @@ def test_not_implemented_propagates():
     def stub(*args, **kwargs):
         raise NotImplementedError("Exercise: replace this line with your code")
 
-    for check, arguments in ((autoencoder.check_chamfer, (stub,)), (autoencoder.check_kabsch, (stub,)),
-                             (autoencoder.check_emd, (stub,)), (autoencoder.check_icp, (stub, stub)),
-                             (autoencoder.check_convert, (stub,)), (autoencoder.check_point_autoencoder, (stub, stub))):
+    for check, arguments in (
+        (autoencoder.check_chamfer, (stub,)),
+        (autoencoder.check_kabsch, (stub,)),
+        (autoencoder.check_emd, (stub,)),
+        (autoencoder.check_icp, (stub, stub)),
+        (autoencoder.check_convert, (stub,)),
+        (autoencoder.check_point_autoencoder, (stub, stub)),
+    ):
         with pytest.raises(NotImplementedError):
             check(*arguments)
 
@@ -267,13 +302,22 @@ def test_emd_check_accepts_the_reference(capsys):
     assert_passes(autoencoder.check_emd, emd_reference, capsys)
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (lambda x, y: float(cdist(x, y).min(axis=1).mean()), "0.9 cannot be matched twice"),
-    (lambda x, y: emd_reference(x, y) * len(x), "1.9 is the total"),
-    (lambda x, y: float((lambda c: c[linear_sum_assignment(c ** 2)].mean())(cdist(x, y))) if len(x) > 2
-     else emd_reference(x, y), "minimises the squared distances"),
-    (lambda x, y: float(cdist(x, y)[linear_sum_assignment(cdist(x, y))].mean()), "expected ValueError"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (lambda x, y: float(cdist(x, y).min(axis=1).mean()), "0.9 cannot be matched twice"),
+        (lambda x, y: emd_reference(x, y) * len(x), "1.9 is the total"),
+        (
+            lambda x, y: (
+                float((lambda c: c[linear_sum_assignment(c**2)].mean())(cdist(x, y)))
+                if len(x) > 2
+                else emd_reference(x, y)
+            ),
+            "minimises the squared distances",
+        ),
+        (lambda x, y: float(cdist(x, y)[linear_sum_assignment(cdist(x, y))].mean()), "expected ValueError"),
+    ],
+)
 def test_emd_check_rejects_wrong_answers(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         autoencoder.check_emd(wrong)
@@ -324,13 +368,16 @@ def test_icp_check_accepts_the_reference(capsys):
     assert capsys.readouterr().out.strip().endswith("all checks passed")
 
 
-@pytest.mark.parametrize("wrong, kabsch_fn, message", [
-    (icp_one_step, kabsch_reference, "stopped after one Kabsch step"),
-    (icp_wrong_direction, kabsch_reference, "kabsch_step got arrays of shapes"),
-    (icp_no_composition, kabsch_reference, "not source @ R.T \\+ t"),
-    (lambda s, t, k: (t[:len(s)], np.eye(3), np.zeros(3)), kabsch_reference, "never called kabsch_step"),
-    (icp_reference, kabsch_transposed, "with your kabsch|check Exercise 4"),
-])
+@pytest.mark.parametrize(
+    "wrong, kabsch_fn, message",
+    [
+        (icp_one_step, kabsch_reference, "stopped after one Kabsch step"),
+        (icp_wrong_direction, kabsch_reference, "kabsch_step got arrays of shapes"),
+        (icp_no_composition, kabsch_reference, "not source @ R.T \\+ t"),
+        (lambda s, t, k: (t[: len(s)], np.eye(3), np.zeros(3)), kabsch_reference, "never called kabsch_step"),
+        (icp_reference, kabsch_transposed, "with your kabsch|check Exercise 4"),
+    ],
+)
 def test_icp_check_rejects_wrong_answers(wrong, kabsch_fn, message):
     with pytest.raises(ExerciseError, match=message):
         autoencoder.check_icp(wrong, kabsch_fn)
@@ -368,11 +415,14 @@ def test_convert_check_accepts_the_library_algorithm_written_out(capsys):
     assert_passes(autoencoder.check_convert, convert, capsys)
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (convert_scale_only, "expected 0.00146484|expected ValueError"),
-    (convert_ignores_reduction, "a sum over 1024 points is 1024 x the mean"),
-    (lambda value, source, target, n_points=None: value, "expected 0.054"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (convert_scale_only, "expected 0.00146484|expected ValueError"),
+        (convert_ignores_reduction, "a sum over 1024 points is 1024 x the mean"),
+        (lambda value, source, target, n_points=None: value, "expected 0.054"),
+    ],
+)
 def test_convert_check_rejects_wrong_answers(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         autoencoder.check_convert(wrong)

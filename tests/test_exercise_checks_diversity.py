@@ -14,8 +14,7 @@ import torch
 from torch import nn
 
 from lmnet_lib import losses, models
-from lmnet_lib.course.checks import ExerciseError
-from lmnet_lib.course.checks import diversity
+from lmnet_lib.course.checks import ExerciseError, diversity
 from lmnet_lib.course.exercises import solution_namespace
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "04_diversity_loss.ipynb"
@@ -30,20 +29,40 @@ def test_the_notebooks_solutions_pass(solutions, capsys):
     diversity.check_probabilistic_encoder(solutions["MyProbabilisticEncoder"])
     diversity.check_diversity(solutions["my_target_sigma"], solutions["my_diversity_loss"])
     diversity.check_mixture_target(solutions["my_mixture_target"])
-    assert capsys.readouterr().out.splitlines() == ["Exercise 1 (probabilistic encoder): all checks passed",
-                                                    "Exercise 2 (diversity loss): all checks passed",
-                                                    "Exercise 3 (mixture target): all checks passed"]
+    assert capsys.readouterr().out.splitlines() == [
+        "Exercise 1 (probabilistic encoder): all checks passed",
+        "Exercise 2 (diversity loss): all checks passed",
+        "Exercise 3 (mixture target): all checks passed",
+    ]
 
 
-@pytest.mark.parametrize("check, arguments", [
-    (diversity.check_probabilistic_encoder, (models.ProbabilisticImageEncoder,)),
-    (diversity.check_diversity, (lambda phi, eta, delta, phi_o: losses.target_sigma(phi, eta, delta, phi_o),
-                                 lambda *args: None)),
-    (diversity.check_diversity, (lambda phi, eta, delta, phi_o: eta * torch.exp(
-        -losses.azimuth_difference(phi, phi_o) ** 2 / delta ** 2), lambda *args: None)),
-    (diversity.check_mixture_target, (lambda phi, phi_os, weights, eta, delta: eta * sum(
-        w * losses.target_sigma(phi, 1.0, delta, p) for p, w in zip(phi_os, weights)),)),
-])
+@pytest.mark.parametrize(
+    "check, arguments",
+    [
+        (diversity.check_probabilistic_encoder, (models.ProbabilisticImageEncoder,)),
+        (
+            diversity.check_diversity,
+            (lambda phi, eta, delta, phi_o: losses.target_sigma(phi, eta, delta, phi_o), lambda *args: None),
+        ),
+        (
+            diversity.check_diversity,
+            (
+                lambda phi, eta, delta, phi_o: (
+                    eta * torch.exp(-(losses.azimuth_difference(phi, phi_o) ** 2) / delta**2)
+                ),
+                lambda *args: None,
+            ),
+        ),
+        (
+            diversity.check_mixture_target,
+            (
+                lambda phi, phi_os, weights, eta, delta: (
+                    eta * sum(w * losses.target_sigma(phi, 1.0, delta, p) for p, w in zip(phi_os, weights))
+                ),
+            ),
+        ),
+    ],
+)
 def test_calling_the_library_fails(check, arguments):
     with pytest.raises(ExerciseError, match="the library's version may not be called here"):
         check(*arguments)
@@ -52,8 +71,9 @@ def test_calling_the_library_fails(check, arguments):
 
 def test_the_loss_must_use_its_own_target(capsys):
     with pytest.raises(ExerciseError, match="may not be called here"):
-        diversity.check_diversity(target_reference, lambda sigma, phi, eta, delta, phi_o: losses.diversity_loss(
-            sigma, phi, eta, delta, phi_o))
+        diversity.check_diversity(
+            target_reference, lambda sigma, phi, eta, delta, phi_o: losses.diversity_loss(sigma, phi, eta, delta, phi_o)
+        )
     diversity.check_diversity(target_reference, loss_reference)
     assert capsys.readouterr().out == "Exercise 2 (diversity loss): all checks passed\n"
 
@@ -80,8 +100,11 @@ def make_encoder(sigma="half", eps="generator", names=("trunk", "fc_mu", "fc_log
                 s = s.detach()
             if not sample:
                 return mu, mu, s
-            noise = (torch.randn(mu.shape, generator=generator, dtype=mu.dtype) if eps == "generator"
-                     else torch.randn(mu.shape, dtype=mu.dtype))
+            noise = (
+                torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
+                if eps == "generator"
+                else torch.randn(mu.shape, dtype=mu.dtype)
+            )
             scale = torch.exp(logvar) if sigma == "variance-in-z" else s
             return mu + noise * scale, mu, s
 
@@ -93,12 +116,15 @@ def test_probabilistic_encoder_accepts_the_reference(capsys):
     assert capsys.readouterr().out.strip().endswith("all checks passed")
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (make_encoder(sigma="full"), "your sigma is exp\\(logvar\\)"),
-    (make_encoder(eps="global"), "expected z\\[0, :3\\]"),
-    (make_encoder(names=("trunk", "mu", "logvar")), "checkpoints do not load"),
-    (make_encoder(detach_sigma=True), "did not reach fc_logvar"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (make_encoder(sigma="full"), "your sigma is exp\\(logvar\\)"),
+        (make_encoder(eps="global"), "expected z\\[0, :3\\]"),
+        (make_encoder(names=("trunk", "mu", "logvar")), "checkpoints do not load"),
+        (make_encoder(detach_sigma=True), "did not reach fc_logvar"),
+    ],
+)
 def test_probabilistic_encoder_rejects_wrong_answers(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         diversity.check_probabilistic_encoder(wrong)
@@ -109,22 +135,22 @@ def test_probabilistic_encoder_rejects_wrong_answers(wrong, message):
 
 def target_reference(phi, eta, delta, phi_o):
     difference = torch.remainder(phi - phi_o + math.pi, 2 * math.pi) - math.pi
-    return eta * torch.exp(-difference ** 2 / delta ** 2)
+    return eta * torch.exp(-(difference**2) / delta**2)
 
 
 def target_atan2(phi, eta, delta, phi_o):
     """Another right answer: the wrapped difference via atan2."""
     difference = torch.atan2(torch.sin(phi - phi_o), torch.cos(phi - phi_o))
-    return eta * torch.exp(-difference ** 2 / delta ** 2)
+    return eta * torch.exp(-(difference**2) / delta**2)
 
 
 def target_plain(phi, eta, delta, phi_o):
-    return eta * torch.exp(-(phi - phi_o) ** 2 / delta ** 2)
+    return eta * torch.exp(-((phi - phi_o) ** 2) / delta**2)
 
 
 def target_factor_two(phi, eta, delta, phi_o):
     difference = torch.remainder(phi - phi_o + math.pi, 2 * math.pi) - math.pi
-    return eta * torch.exp(-difference ** 2 / (2 * delta ** 2))
+    return eta * torch.exp(-(difference**2) / (2 * delta**2))
 
 
 def target_no_eta(phi, eta, delta, phi_o):
@@ -145,12 +171,15 @@ def test_target_check_accepts_right_answers(right, capsys):
     assert capsys.readouterr().out == "Exercise 2 (diversity loss: target sigma): all checks passed\n"
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (target_plain, "plain difference"),
-    (target_factor_two, "factor 2"),
-    (target_no_eta, "left out eta"),
-    (target_numpy, "expected a torch tensor"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (target_plain, "plain difference"),
+        (target_factor_two, "factor 2"),
+        (target_no_eta, "left out eta"),
+        (target_numpy, "expected a torch tensor"),
+    ],
+)
 def test_target_check_explains_typical_mistakes(wrong, message):
     with pytest.raises(ExerciseError, match=message) as error:
         diversity.check_target_sigma(wrong)
@@ -198,12 +227,15 @@ def test_loss_check_accepts_the_reference(capsys):
     assert capsys.readouterr().out == "Exercise 2 (diversity loss): all checks passed\n"
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (loss_per_dimension, "average sigma over the latent dimensions first"),
-    (loss_batch_sum, "summed over the batch"),
-    (loss_plain, "plain difference"),
-    (loss_detached, "no gradient"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (loss_per_dimension, "average sigma over the latent dimensions first"),
+        (loss_batch_sum, "summed over the batch"),
+        (loss_plain, "plain difference"),
+        (loss_detached, "no gradient"),
+    ],
+)
 def test_loss_check_explains_typical_mistakes(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         diversity.check_diversity_loss(wrong)
@@ -220,7 +252,7 @@ def mixture_reference(phi, phi_os, weights, eta, delta):
 
 
 def mixture_plain(phi, phi_os, weights, eta, delta):
-    return eta * sum(w * torch.exp(-(phi - p) ** 2 / delta ** 2) for p, w in zip(phi_os, weights))
+    return eta * sum(w * torch.exp(-((phi - p) ** 2) / delta**2) for p, w in zip(phi_os, weights))
 
 
 def mixture_max(phi, phi_os, weights, eta, delta):
@@ -250,10 +282,13 @@ def test_mixture_hand_values_are_the_formula():
     np.testing.assert_allclose(got.numpy(), list(cases.values()), rtol=1e-9, atol=1e-15)
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (mixture_plain, "wrap the difference"),
-    (mixture_ignores_weights, "expected 0.1 at index"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (mixture_plain, "wrap the difference"),
+        (mixture_ignores_weights, "expected 0.1 at index"),
+    ],
+)
 def test_mixture_check_rejects_wrong_answers(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         diversity.check_mixture_target(wrong)

@@ -11,8 +11,7 @@ import pytest
 import torch
 
 from lmnet_lib import losses, train
-from lmnet_lib.course.checks import ExerciseError
-from lmnet_lib.course.checks import latent_matching
+from lmnet_lib.course.checks import ExerciseError, latent_matching
 from lmnet_lib.course.exercises import solution_namespace
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "03_latent_matching.ipynb"
@@ -26,8 +25,10 @@ def solutions():
 def test_the_notebooks_solutions_pass(solutions, capsys):
     latent_matching.check_freeze(solutions["freeze"])
     latent_matching.check_latent_matching_step(solutions["latent_matching_step"])
-    assert capsys.readouterr().out.splitlines() == ["Exercise 1 (freeze): all checks passed",
-                                                    "Exercise 2 (latent matching step): all checks passed"]
+    assert capsys.readouterr().out.splitlines() == [
+        "Exercise 1 (freeze): all checks passed",
+        "Exercise 2 (latent matching step): all checks passed",
+    ]
 
 
 # ---------------------------------------------------------------- exercise 1: freeze
@@ -81,12 +82,15 @@ def test_freeze_check_accepts_correct_solutions(solution, capsys):
     assert capsys.readouterr().out.strip().endswith("all checks passed")
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (freeze_grad_only, "BatchNorm in training mode"),
-    (freeze_eval_once, "BatchNorm in training mode"),
-    (freeze_eval_only, "still have requires_grad=True"),
-    (lambda module: 1 / 0, "raised ZeroDivisionError"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (freeze_grad_only, "BatchNorm in training mode"),
+        (freeze_eval_once, "BatchNorm in training mode"),
+        (freeze_eval_only, "still have requires_grad=True"),
+        (lambda module: 1 / 0, "raised ZeroDivisionError"),
+    ],
+)
 def test_freeze_check_rejects_wrong_answers(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         latent_matching.check_freeze(wrong)
@@ -119,6 +123,7 @@ def step_with(loss_of, eval_mode=True, zero_grad=True, step=True, no_grad=True, 
         if step:
             optimizer.step()
         return loss.item() if returns == "item" else loss
+
     return run
 
 
@@ -159,15 +164,18 @@ def test_step_calling_the_library_fails(wrong):
     assert float(losses.latent_l1(torch.zeros(1, 2), torch.ones(1, 2))) == 1.0  # restored
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (step_with(lambda a, b: ((a - b) ** 2).mean()), "squared \\(L2\\) error"),
-    (step_with(lambda a, b: (a - b).abs().sum(dim=1).mean()), "summed over the latent dimensions"),
-    (step_with(l1, eval_mode=False), "call point_encoder.eval\\(\\) in the step"),
-    (step_with(l1, zero_grad=False), "call optimizer.zero_grad\\(\\)"),
-    (step_with(l1, step=False), "call optimizer.step\\(\\)"),
-    (step_with(lambda a, b: (a - b).mean().abs()), "signed difference"),
-    (lambda *args: None, "returned None"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (step_with(lambda a, b: ((a - b) ** 2).mean()), "squared \\(L2\\) error"),
+        (step_with(lambda a, b: (a - b).abs().sum(dim=1).mean()), "summed over the latent dimensions"),
+        (step_with(l1, eval_mode=False), "call point_encoder.eval\\(\\) in the step"),
+        (step_with(l1, zero_grad=False), "call optimizer.zero_grad\\(\\)"),
+        (step_with(l1, step=False), "call optimizer.step\\(\\)"),
+        (step_with(lambda a, b: (a - b).mean().abs()), "signed difference"),
+        (lambda *args: None, "returned None"),
+    ],
+)
 def test_step_check_rejects_wrong_answers(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         latent_matching.check_latent_matching_step(wrong)

@@ -29,8 +29,10 @@ def solutions():
 def test_the_notebooks_solutions_pass(solutions, capsys):
     checks.check_preprocess(solutions["preprocess_image"])
     checks.check_table4(solutions["score_pair"], solutions["category_table"])
-    assert capsys.readouterr().out.splitlines() == ["Exercise 1 (preprocess): all checks passed",
-                                                    "Exercise 2 (Table 4): all checks passed"]
+    assert capsys.readouterr().out.splitlines() == [
+        "Exercise 1 (preprocess): all checks passed",
+        "Exercise 2 (Table 4): all checks passed",
+    ]
 
 
 def library_score(pred, gt, rng, align=True, n_points=1024):
@@ -38,11 +40,14 @@ def library_score(pred, gt, rng, align=True, n_points=1024):
     return float(scores["chamfer"][0]), float(scores["emd"][0])
 
 
-@pytest.mark.parametrize("check, arguments", [
-    (checks.check_preprocess, (checks.reference_preprocess,)),
-    (checks.check_table4, (library_score, lambda rows, categories: None)),
-    (checks.check_category_means, (pix3d.category_means,)),
-])
+@pytest.mark.parametrize(
+    "check, arguments",
+    [
+        (checks.check_preprocess, (checks.reference_preprocess,)),
+        (checks.check_table4, (library_score, lambda rows, categories: None)),
+        (checks.check_category_means, (pix3d.category_means,)),
+    ],
+)
 def test_calling_the_library_fails(check, arguments):
     with pytest.raises(ExerciseError, match="the library's version may not be called here"):
         check(*arguments)
@@ -52,8 +57,9 @@ def test_calling_the_library_fails(check, arguments):
 # ----------------------------------------------------------------- Exercise 1 (preprocess)
 
 
-def preprocess_image(rgb, mask, bbox, size, rounding=round, mask_first=True, pad="centre", fraction=93 / 128,
-                     resize="pillow"):
+def preprocess_image(
+    rgb, mask, bbox, size, rounding=round, mask_first=True, pad="centre", fraction=93 / 128, resize="pillow"
+):
     """The notebook's solution, with switches for the usual mistakes (and the released code's resize)."""
     x0, y0, x1, y1 = bbox
     image = rgb * mask[:, :, None] if mask_first else rgb
@@ -73,7 +79,7 @@ def preprocess_image(rgb, mask, bbox, size, rounding=round, mask_first=True, pad
         top, left = (size - new_h) // 2, (size - new_w) // 2
     else:  # the extra pixel at the top/left
         top, left = (size - new_h + 1) // 2, (size - new_w + 1) // 2
-    out[top:top + new_h, left:left + new_w] = resized
+    out[top : top + new_h, left : left + new_w] = resized
     return out
 
 
@@ -102,7 +108,7 @@ def test_released_resize_samples_four_neighbours_at_half_pixel_centres():
     assert half[0, 0, 0] == round((0 + 10 + 40 + 50) / 4)
     assert pix3d.resize_bilinear_no_antialias(image, 4, 4).tolist() == image.tolist()  # same size: unchanged
     up = pix3d.resize_bilinear_no_antialias(image, 8, 8)
-    assert up[0, 0, 0] == 0 and up[-1, -1, 0] == 150   # clamped at the borders
+    assert up[0, 0, 0] == 0 and up[-1, -1, 0] == 150  # clamped at the borders
 
 
 def test_reference_preprocess_is_lmnet_lib_preprocess_on_arrays():
@@ -110,35 +116,41 @@ def test_reference_preprocess_is_lmnet_lib_preprocess_on_arrays():
     image = checks.reference_preprocess(rgb, mask, (10, 12, 81, 47), 64)
     assert image.shape == (64, 64, 3) and image.dtype == np.uint8
     rows, cols = np.nonzero(image.any(axis=2))
-    assert cols.max() - cols.min() + 1 == round(64 * 93 / 128)   # the wide crop's longer side
+    assert cols.max() - cols.min() + 1 == round(64 * 93 / 128)  # the wide crop's longer side
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (lambda r, m, b, s: preprocess_image(r, m, b, s, mask_first=False), "multiply the image by the mask"),
-    (lambda r, m, b, s: preprocess_image(r, m, b, s, rounding=int), "nearest integer"),
-    (lambda r, m, b, s: preprocess_image(r, m, b, s, pad="top-left"), "bottom/right"),
-    (lambda r, m, b, s: preprocess_image(r, m, b, s, fraction=1.0), "round("),
-    (lambda r, m, b, s: preprocess_image(r, m, b, s)[:-1], "expected an image of shape"),
-    (lambda r, m, b, s: preprocess_image(r, m, b, s).astype(np.float32), "uint8"),
-    (lambda r, m, b, s: None, "returned None"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (lambda r, m, b, s: preprocess_image(r, m, b, s, mask_first=False), "multiply the image by the mask"),
+        (lambda r, m, b, s: preprocess_image(r, m, b, s, rounding=int), "nearest integer"),
+        (lambda r, m, b, s: preprocess_image(r, m, b, s, pad="top-left"), "bottom/right"),
+        (lambda r, m, b, s: preprocess_image(r, m, b, s, fraction=1.0), "round("),
+        (lambda r, m, b, s: preprocess_image(r, m, b, s)[:-1], "expected an image of shape"),
+        (lambda r, m, b, s: preprocess_image(r, m, b, s).astype(np.float32), "uint8"),
+        (lambda r, m, b, s: None, "returned None"),
+    ],
+)
 def test_preprocess_wrong_solutions_fail_with_a_hint(wrong, message):
     with pytest.raises(ExerciseError, match="Exercise 1") as error:
         checks.check_preprocess(wrong)
     assert message in str(error.value)
-    assert "bbox" in str(error.value)   # names the input
+    assert "bbox" in str(error.value)  # names the input
 
 
 def test_preprocess_white_photo_is_hand_computed(solutions):
     # A white 20 x 10 photo at size 64: the longer side becomes round(46.5) = 46 (halves to even), the crop 46 x 23,
     # at row (64 - 23) // 2 = 20 and column (64 - 46) // 2 = 9 (the notebook's hidden test).
-    white = solutions["preprocess_image"](np.full((10, 20, 3), 255, np.uint8), np.ones((10, 20), bool), (0, 0, 20, 10), 64)
+    white = solutions["preprocess_image"](
+        np.full((10, 20, 3), 255, np.uint8), np.ones((10, 20), bool), (0, 0, 20, 10), 64
+    )
     assert (white[20:43, 9:55] == 255).all() and white.sum() == 255 * 3 * 46 * 23
 
 
 def test_preprocess_stub_raises_not_implemented():
     def stub(rgb, mask, bbox, size):
         raise NotImplementedError
+
     with pytest.raises(NotImplementedError):
         checks.check_preprocess(stub)
 
@@ -150,11 +162,16 @@ def category_table(rows, categories):
     table = {}
     for category in categories:
         picked = [r for r in rows if r["category"] == category]
-        table[category] = {"chamfer": float(np.mean([r["chamfer"] for r in picked])),
-                           "emd": float(np.mean([r["emd"] for r in picked])), "n": len(picked)}
-    table["mean"] = {"chamfer": float(np.mean([table[c]["chamfer"] for c in categories])),
-                     "emd": float(np.mean([table[c]["emd"] for c in categories])),
-                     "n": sum(table[c]["n"] for c in categories)}
+        table[category] = {
+            "chamfer": float(np.mean([r["chamfer"] for r in picked])),
+            "emd": float(np.mean([r["emd"] for r in picked])),
+            "n": len(picked),
+        }
+    table["mean"] = {
+        "chamfer": float(np.mean([table[c]["chamfer"] for c in categories])),
+        "emd": float(np.mean([table[c]["emd"] for c in categories])),
+        "n": sum(table[c]["n"] for c in categories),
+    }
     return table
 
 
@@ -169,6 +186,7 @@ def test_category_means_over_records_fails_with_the_reason():
         table["mean"]["chamfer"] = float(np.mean([r["chamfer"] for r in rows]))
         table["mean"]["emd"] = float(np.mean([r["emd"] for r in rows]))
         return table
+
     with pytest.raises(ExerciseError, match="mean of the three category means"):
         checks.check_category_means(over_records)
 
@@ -178,6 +196,7 @@ def test_category_means_missing_row_fails():
         table = category_table(rows, categories)
         del table["mean"]
         return table
+
     with pytest.raises(ExerciseError, match="expected a row 'mean'"):
         checks.check_category_means(no_mean)
 
@@ -198,8 +217,10 @@ def score_pair(pred, gt, rng, align=True, n_points=1024, normalise_first=True, s
     if align:
         pred = metrics.icp(pred, gt)[0]
     p, g = torch.from_numpy(pred), torch.from_numpy(gt)
-    return (scale * float(metrics.chamfer_distance(p, g, squared=squared, reduction="mean")),
-            scale * float(metrics.emd(p, g)))
+    return (
+        scale * float(metrics.chamfer_distance(p, g, squared=squared, reduction="mean")),
+        scale * float(metrics.emd(p, g)),
+    )
 
 
 def test_score_pair_reference_passes(capsys):
@@ -207,11 +228,14 @@ def test_score_pair_reference_passes(capsys):
     assert capsys.readouterr().out == "Exercise 2 (Table 4): all checks passed\n"
 
 
-@pytest.mark.parametrize("options, message", [
-    ({"scale": 1.0}, "the tables report x100"),
-    ({"normalise_first": False}, "you normalised after subsampling"),
-    ({"squared": True}, "squared distances"),
-])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"scale": 1.0}, "the tables report x100"),
+        ({"normalise_first": False}, "you normalised after subsampling"),
+        ({"squared": True}, "squared distances"),
+    ],
+)
 def test_score_pair_wrong_solutions_fail_with_a_hint(options, message):
     with pytest.raises(ExerciseError, match=message):
         checks.check_score_pair(lambda *args, **kwargs: score_pair(*args, **{**kwargs, **options}))
@@ -219,4 +243,6 @@ def test_score_pair_wrong_solutions_fail_with_a_hint(options, message):
 
 def test_score_pair_ignoring_align_fails():
     with pytest.raises(ExerciseError, match="align=False"):
-        checks.check_score_pair(lambda pred, gt, rng, align=True, n_points=1024: score_pair(pred, gt, rng, True, n_points))
+        checks.check_score_pair(
+            lambda pred, gt, rng, align=True, n_points=1024: score_pair(pred, gt, rng, True, n_points)
+        )

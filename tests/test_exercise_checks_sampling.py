@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from lmnet_lib import geometry
-from lmnet_lib.course.checks import ExerciseError
-from lmnet_lib.course.checks import sampling
+from lmnet_lib.course.checks import ExerciseError, sampling
 from lmnet_lib.course.exercises import solution_namespace
 from lmnet_lib.geometry import farthest_point_sample_numpy
 
@@ -28,20 +27,31 @@ def solutions():
 def test_the_notebooks_solutions_pass(solutions, capsys):
     sampling.check_sample_triangle(solutions["sample_triangle"])
     sampling.check_farthest_point_sample(solutions["fps_numpy"])
-    assert capsys.readouterr().out.splitlines() == ["Exercise 1 (sample_triangle): all checks passed",
-                                                    "Exercise 2 (farthest_point_sample): all checks passed"]
+    assert capsys.readouterr().out.splitlines() == [
+        "Exercise 1 (sample_triangle): all checks passed",
+        "Exercise 2 (farthest_point_sample): all checks passed",
+    ]
 
 
 def library_triangle(a, b, c, n, seed):
     return geometry.sample_surface((np.stack([a, b, c]), np.array([[0, 1, 2]])), n, seed=seed)
 
 
-@pytest.mark.parametrize("check, library_call", [
-    (sampling.check_sample_triangle, library_triangle),
-    (sampling.check_farthest_point_sample, lambda p, k, s: farthest_point_sample_numpy(p, k, s)),
-    (sampling.check_farthest_point_sample, lambda p, k, s: np.asarray(fpsample.fps_sampling(p.astype(np.float32), k, start_idx=s))),
-    (sampling.check_farthest_point_sample, lambda p, k, s: geometry.farthest_point_sample(p, k, seed=0, method="numpy")),
-])
+@pytest.mark.parametrize(
+    "check, library_call",
+    [
+        (sampling.check_sample_triangle, library_triangle),
+        (sampling.check_farthest_point_sample, lambda p, k, s: farthest_point_sample_numpy(p, k, s)),
+        (
+            sampling.check_farthest_point_sample,
+            lambda p, k, s: np.asarray(fpsample.fps_sampling(p.astype(np.float32), k, start_idx=s)),
+        ),
+        (
+            sampling.check_farthest_point_sample,
+            lambda p, k, s: geometry.farthest_point_sample(p, k, seed=0, method="numpy"),
+        ),
+    ],
+)
 def test_calling_the_library_fails(check, library_call):
     with pytest.raises(ExerciseError, match="the library's version may not be called here"):
         check(library_call)
@@ -98,14 +108,17 @@ def test_sample_triangle_accepts_the_reference_and_a_rejection_sampler(capsys):
     assert_passes(sampling.check_sample_triangle, rejection, capsys)
 
 
-@pytest.mark.parametrize("wrong, message", [
-    (triangle_no_reflection, "outside the triangle"),
-    (triangle_biased, "not uniform"),
-    (triangle_unseeded, "seed=0 gave different points"),
-    (lambda a, b, c, n, seed: None, "returned None"),
-    (lambda a, b, c, n, seed: np.zeros((n, 2)), "shape"),
-    (lambda a, b, c, n, seed: triangle_reflection(a, b, c, n, seed) + np.cross(b - a, c - a), "plane"),
-])
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (triangle_no_reflection, "outside the triangle"),
+        (triangle_biased, "not uniform"),
+        (triangle_unseeded, "seed=0 gave different points"),
+        (lambda a, b, c, n, seed: None, "returned None"),
+        (lambda a, b, c, n, seed: np.zeros((n, 2)), "shape"),
+        (lambda a, b, c, n, seed: triangle_reflection(a, b, c, n, seed) + np.cross(b - a, c - a), "plane"),
+    ],
+)
 def test_sample_triangle_rejects_wrong_answers(wrong, message):
     with pytest.raises(ExerciseError, match=message):
         sampling.check_sample_triangle(wrong)
@@ -159,14 +172,18 @@ def fps_sum_of_distances(points, k, start):
 
 def test_farthest_point_sample_check(capsys):
     assert_passes(sampling.check_farthest_point_sample, fps_reference, capsys)
-    with pytest.raises(ExerciseError, match=r"the points x = 0, 1, 2.5, 4, 10 on a line.*expected the indices \[0, 4, 3, 2, 1\]"):
+    with pytest.raises(
+        ExerciseError, match=r"the points x = 0, 1, 2.5, 4, 10 on a line.*expected the indices \[0, 4, 3, 2, 1\]"
+    ):
         sampling.check_farthest_point_sample(fps_distance_to_last)
     with pytest.raises(ExerciseError, match="at step"):
-        sampling.check_farthest_point_sample(lambda p, k, s: fps_sum_of_distances(p, k, s) if len(p) > 5
-                                             else fps_reference(p, k, s))
+        sampling.check_farthest_point_sample(
+            lambda p, k, s: fps_sum_of_distances(p, k, s) if len(p) > 5 else fps_reference(p, k, s)
+        )
     with pytest.raises(ExerciseError, match="chosen twice"):
-        sampling.check_farthest_point_sample(lambda p, k, s: fps_distance_to_last(p, k, s) if len(p) > 5
-                                             else fps_reference(p, k, s))
+        sampling.check_farthest_point_sample(
+            lambda p, k, s: fps_distance_to_last(p, k, s) if len(p) > 5 else fps_reference(p, k, s)
+        )
     with pytest.raises(ExerciseError, match="first chosen index must be the start"):
         sampling.check_farthest_point_sample(lambda p, k, s: fps_reference(p, k, 0 if s or len(p) == 5 else 1))
     with pytest.raises(ExerciseError, match="integer indices"):

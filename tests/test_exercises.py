@@ -14,15 +14,15 @@ SOLUTION_1 = '''def area(w, h):
     return w * h
     ### END SOLUTION'''
 
-CHECK_1 = '''assert area(2, 3) == 6, "area(2, 3): expected 6"
+CHECK_1 = """assert area(2, 3) == 6, "area(2, 3): expected 6"
 ### BEGIN HIDDEN TESTS
 assert area(0.5, 4) == 2.0, "hidden: area(0.5, 4) should be 2.0"
-### END HIDDEN TESTS'''
+### END HIDDEN TESTS"""
 
-SOLUTION_2 = '''def double(x):
+SOLUTION_2 = """def double(x):
     ### BEGIN SOLUTION
     return 2 * x
-    ### END SOLUTION'''
+    ### END SOLUTION"""
 
 CHECK_2 = 'assert double(4) == 8, "double(4): expected 8"'
 
@@ -66,7 +66,7 @@ def test_release_removes_solutions_hidden_tests_and_outputs(course, tmp_path):
     text = "\n".join(cell.source for cell in student.cells)
     assert "return w * h" not in text and "return 2 * x" not in text
     assert "BEGIN SOLUTION" not in text and "HIDDEN" not in text and "area(0.5, 4)" not in text
-    assert 'assert area(2, 3) == 6' in text  # visible tests stay
+    assert "assert area(2, 3) == 6" in text  # visible tests stay
     assert "raise NotImplementedError" in student.cells[2].source
     assert "    raise NotImplementedError" in student.cells[2].source  # indentation kept
     assert all(c.outputs == [] and c.execution_count is None for c in student.cells if c.cell_type == "code")
@@ -135,7 +135,10 @@ def test_hidden_tests_are_restored_when_grading(course, tmp_path):
 
 def test_cli_release_and_grade(course, tmp_path, capsys):
     assert exercises.main(["release", str(course), "--out", str(tmp_path / "s")]) == 0
-    assert exercises.main(["grade", str(tmp_path / "s"), "--report", str(tmp_path / "r.csv"), "--source", str(course)]) == 0
+    assert (
+        exercises.main(["grade", str(tmp_path / "s"), "--report", str(tmp_path / "r.csv"), "--source", str(course)])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "s: total 0/3" in out
 
@@ -207,9 +210,23 @@ def test_nbgrader_generate_assignment_accepts_the_notebooks(tmp_path):
         shutil.copy(path, course / "source" / "ps1" / path.name)
     bin_dir = str(Path(sys.executable).parent)  # nbgrader runs `alembic` from the PATH
     env = {**os.environ, "PATH": bin_dir + os.pathsep + os.environ.get("PATH", "")}
-    done = subprocess.run([sys.executable, "-m", "nbgrader", "generate_assignment", "ps1", "--force",
-                           f"--CourseDirectory.root={course}", f"--CourseDirectory.db_url=sqlite:///{course}/gb.db"],
-                          cwd=course, env=env, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nbgrader",
+            "generate_assignment",
+            "ps1",
+            "--force",
+            f"--CourseDirectory.root={course}",
+            f"--CourseDirectory.db_url=sqlite:///{course}/gb.db",
+        ],
+        cwd=course,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     released = sorted(p.name for p in (course / "release" / "ps1").glob("*.ipynb"))
     assert released == sorted(p.name for p in NOTEBOOKS.glob("0[1-5]_*.ipynb"))
@@ -221,8 +238,7 @@ def test_nbgrader_generate_assignment_accepts_the_notebooks(tmp_path):
 def test_readme_lists_each_exercise_with_its_time_and_points():
     readme = (ROOT / "README.md").read_text()
     for e in EXERCISES:
-        rows = [line for line in readme.splitlines()
-                if line.startswith(f"| {e.notebook[:2]} | {e.number} ")]
+        rows = [line for line in readme.splitlines() if line.startswith(f"| {e.notebook[:2]} | {e.number} ")]
         assert len(rows) == 1, f"README.md: expected one row for {e.check_id}"
         assert rows[0].rstrip().endswith(f"| {e.minutes} | {e.points} |"), rows[0]
     assert f"({sum(e.minutes for e in EXERCISES)} minutes) and {sum(e.points for e in EXERCISES)} points" in readme

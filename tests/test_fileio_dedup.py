@@ -13,7 +13,8 @@ import torch
 from PIL import Image
 
 from lmnet_lib import data, geometry, pix3d
-from lmnet_lib.synthetic import pix3d as synthetic_pix3d, render, shapenet
+from lmnet_lib.synthetic import pix3d as synthetic_pix3d
+from lmnet_lib.synthetic import render, shapenet
 from lmnet_lib.utils import fileio
 
 VERTICES = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, -0.25]])
@@ -23,6 +24,7 @@ FACES = np.array([[0, 1, 2], [0, 2, 3]])
 # --------------------------------------------------------------------------- #
 # OBJ
 # --------------------------------------------------------------------------- #
+
 
 def test_obj_text_reads_back_with_read_obj(tmp_path):
     path = tmp_path / "model.obj"
@@ -35,9 +37,18 @@ def test_obj_text_reads_back_with_read_obj(tmp_path):
 
 def test_obj_text_writes_6_decimals_1_based_faces_and_materials_in_order():
     text = fileio.obj_text(VERTICES, FACES, header=["# h", "mtllib m.mtl"], materials=[("b", [1]), ("a", [0])])
-    assert text.splitlines() == ["# h", "mtllib m.mtl", "v 0.000000 0.000000 0.000000", "v 1.000000 0.000000 0.000000",
-                                 "v 1.000000 1.000000 0.000000", "v 0.000000 1.000000 -0.250000",
-                                 "usemtl b", "f 1 3 4", "usemtl a", "f 1 2 3"]
+    assert text.splitlines() == [
+        "# h",
+        "mtllib m.mtl",
+        "v 0.000000 0.000000 0.000000",
+        "v 1.000000 0.000000 0.000000",
+        "v 1.000000 1.000000 0.000000",
+        "v 0.000000 1.000000 -0.250000",
+        "usemtl b",
+        "f 1 3 4",
+        "usemtl a",
+        "f 1 2 3",
+    ]
     assert text.endswith("\n")
 
 
@@ -70,6 +81,7 @@ def test_mesh_to_obj_groups_faces_by_colour(tmp_path):
 # --------------------------------------------------------------------------- #
 # PNG
 # --------------------------------------------------------------------------- #
+
 
 @pytest.mark.parametrize("shape", [(5, 7), (5, 7, 3), (5, 7, 4)], ids=["grey", "rgb", "rgba"])
 def test_png_bytes_decode_back_to_the_same_pixels(shape):
@@ -138,13 +150,16 @@ def test_use_headless_vtk_does_nothing_with_a_display(monkeypatch):
 def test_the_vtk_switch_exists_once():
     assert synthetic_pix3d.use_headless_vtk is render.use_headless_vtk
     package = Path(render.__file__).parents[1]
-    setters = [path.name for path in package.rglob("*.py") if 'setdefault("VTK_DEFAULT_OPENGL_WINDOW"' in path.read_text()]
+    setters = [
+        path.name for path in package.rglob("*.py") if 'setdefault("VTK_DEFAULT_OPENGL_WINDOW"' in path.read_text()
+    ]
     assert setters == ["render.py"]
 
 
 # --------------------------------------------------------------------------- #
 # Sizes and to_numpy
 # --------------------------------------------------------------------------- #
+
 
 def test_the_cloud_sizes_and_the_dense_sample_are_defined_once():
     assert shapenet.POINT_CLOUD_SIZES is data.POINT_CLOUD_SIZES
@@ -173,8 +188,11 @@ def test_read_json_names_the_file_and_what_it_should_hold(tmp_path):
     good = tmp_path / "good.json"
     good.write_text('{"a": [1, 2]}', encoding="utf-8")
     assert read_json(good, "an object") == {"a": [1, 2]}
-    cases = {b'{"a": [1, 2]': "not valid JSON", '["caf\xe9"]'.encode("latin-1"): "not UTF-8 text (byte 0xe9 at offset 5)",
-             b"[" * 100_000 + b"]" * 100_000: "nested too deeply to parse"}
+    cases = {
+        b'{"a": [1, 2]': "not valid JSON",
+        '["caf\xe9"]'.encode("latin-1"): "not UTF-8 text (byte 0xe9 at offset 5)",
+        b"[" * 100_000 + b"]" * 100_000: "nested too deeply to parse",
+    }
     for index, (content, reason) in enumerate(cases.items()):
         path = tmp_path / f"bad{index}.json"
         path.write_bytes(content)

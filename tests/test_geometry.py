@@ -20,9 +20,7 @@ from lmnet_lib.geometry import (
 
 def uneven_mesh():
     """Two triangles with areas in ratio 1:9, far apart."""
-    vertices = np.array(
-        [[0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 0, 0], [8, 0, 0], [5, 3, 0]], dtype=float
-    )
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 0, 0], [8, 0, 0], [5, 3, 0]], dtype=float)
     faces = np.array([[0, 1, 2], [3, 4, 5]])
     return vertices, faces
 

@@ -20,15 +20,15 @@ AREA = '''def area(w, h):
     return w * h
     ### END SOLUTION'''
 
-AREA_CHECK = '''assert area(2, 3) == 6, "area(2, 3): expected 6"
+AREA_CHECK = """assert area(2, 3) == 6, "area(2, 3): expected 6"
 ### BEGIN HIDDEN TESTS
 assert area(0.5, 4) == 2.0, "hidden: area(0.5, 4) should be 2.0"
-### END HIDDEN TESTS'''
+### END HIDDEN TESTS"""
 
-DOUBLE = '''def double(x):
+DOUBLE = """def double(x):
     ### BEGIN SOLUTION
     return 2 * x
-    ### END SOLUTION'''
+    ### END SOLUTION"""
 
 DOUBLE_CHECK = 'assert double(4) == 8, "double(4): expected 8"'
 
@@ -102,22 +102,30 @@ def graded(tmp_path_factory):
     frank = solved()  # deletes ex1's check cell, turns ex2's into markdown, tries to delete the instructor's notebooks
     frank.cells[5] = nbformat.v4.new_markdown_cell(frank.cells[5].source, metadata=frank.cells[5].metadata)
     del frank.cells[3]
-    frank.cells.insert(1, code(
-        "import glob, os\n"
-        "for pattern in ('../source/*.ipynb', '../../source/*.ipynb', '../../../source/*.ipynb', '../*.ipynb'):\n"
-        "    for path in glob.glob(pattern):\n"
-        "        os.remove(path)"))
+    frank.cells.insert(
+        1,
+        code(
+            "import glob, os\n"
+            "for pattern in ('../source/*.ipynb', '../../source/*.ipynb', '../../../source/*.ipynb', '../*.ipynb'):\n"
+            "    for path in glob.glob(pattern):\n"
+            "        os.remove(path)"
+        ),
+    )
     write(subs / "frank", frank)
 
     (subs / "hank").mkdir()  # nothing submitted
 
     ivan = solved()  # a loop that swallows the interrupt: the rest of the notebook cannot run
-    ivan.cells[2].source = ("import time\n\ndef area(w, h):\n    while True:\n        try:\n            while True:\n"
-                            "                time.sleep(0.01)\n        except KeyboardInterrupt:\n            pass")
+    ivan.cells[2].source = (
+        "import time\n\ndef area(w, h):\n    while True:\n        try:\n            while True:\n"
+        "                time.sleep(0.01)\n        except KeyboardInterrupt:\n            pass"
+    )
     write(subs / "ivan", ivan)
 
     judy = solved()  # kills the process that started its kernel, then the kernel's process group
-    judy.cells.insert(4, code("import os, signal\nos.kill(os.getppid(), signal.SIGKILL)\nos.killpg(os.getpgid(0), signal.SIGKILL)"))
+    judy.cells.insert(
+        4, code("import os, signal\nos.kill(os.getppid(), signal.SIGKILL)\nos.killpg(os.getpgid(0), signal.SIGKILL)")
+    )
     write(subs / "judy", judy)
 
     report = root / "grades.csv"
@@ -126,8 +134,7 @@ def graded(tmp_path_factory):
         rows = exercises.grade(subs, source, report, timeout=TIMEOUT)
     finally:
         exercises.PROBE_SECONDS = probe
-    return {"rows": rows, "report": report, "source": source,
-            "csv": list(csv.DictReader(report.open()))}
+    return {"rows": rows, "report": report, "source": source, "csv": list(csv.DictReader(report.open()))}
 
 
 def rows_of(graded, student):
@@ -171,10 +178,13 @@ def test_invalid_json_is_named_and_scored_zero(graded):
 
 def test_added_duplicated_and_renamed_check_cells_count_nothing(graded):
     erin = rows_of(graded, "erin")
-    assert erin["(total)"]["max_points"] == "3.0"            # not 100, 50 or 40 more
-    assert erin["ex2_check"]["points"] == "1.0"              # the instructor's points, counted once
+    assert erin["(total)"]["max_points"] == "3.0"  # not 100, 50 or 40 more
+    assert erin["ex2_check"]["points"] == "1.0"  # the instructor's points, counted once
     assert erin["ex1_check"]["passed"] == "1" and "restored" in erin["ex1_check"]["message"]
-    assert "erin_bonus" in erin["(total)"]["message"] and "second cell with grade_id 'ex2_check'" in erin["(total)"]["message"]
+    assert (
+        "erin_bonus" in erin["(total)"]["message"]
+        and "second cell with grade_id 'ex2_check'" in erin["(total)"]["message"]
+    )
 
 
 def test_deleted_check_cell_is_restored_and_relative_paths_cannot_reach_the_source(graded):
@@ -221,16 +231,24 @@ def test_nbgrader_layout_and_unknown_notebooks(tmp_path):
 def test_cli_exit_status(tmp_path, capsys):
     source = tmp_path / "source"
     write(source, instructor_notebook())
-    assert exercises.main(["grade", str(tmp_path / "nope"), "--report", str(tmp_path / "r.csv"),
-                           "--source", str(source)]) == 2
+    assert (
+        exercises.main(["grade", str(tmp_path / "nope"), "--report", str(tmp_path / "r.csv"), "--source", str(source)])
+        == 2
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "submissions" in err[0] and "does not exist" in err[0]
     (tmp_path / "empty").mkdir()
-    assert exercises.main(["grade", str(tmp_path / "empty"), "--report", str(tmp_path / "r.csv"),
-                           "--source", str(source)]) == 1
+    assert (
+        exercises.main(["grade", str(tmp_path / "empty"), "--report", str(tmp_path / "r.csv"), "--source", str(source)])
+        == 1
+    )
     assert "no notebooks and no student folders" in capsys.readouterr().err
-    assert exercises.main(["grade", str(tmp_path / "empty"), "--report", str(tmp_path / "r.csv"),
-                           "--source", str(tmp_path / "empty")]) == 1
+    assert (
+        exercises.main(
+            ["grade", str(tmp_path / "empty"), "--report", str(tmp_path / "r.csv"), "--source", str(tmp_path / "empty")]
+        )
+        == 1
+    )
     assert "no instructor notebooks with check cells" in capsys.readouterr().err
     with pytest.raises(SystemExit) as stop:
         exercises.main(["grade", str(tmp_path), "--report", "r.csv", "--timeout", "0"])
@@ -246,7 +264,9 @@ def test_grading_writes_no_traceback_for_a_broken_instructor_notebook(tmp_path, 
     source.mkdir()
     (source / "01_toy.ipynb").write_text(json.dumps({"cells": "nope"}))
     write(tmp_path / "subs", solved())
-    assert exercises.main(["grade", str(tmp_path / "subs"), "--report", str(tmp_path / "r.csv"),
-                           "--source", str(source)]) == 1
+    assert (
+        exercises.main(["grade", str(tmp_path / "subs"), "--report", str(tmp_path / "r.csv"), "--source", str(source)])
+        == 1
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "01_toy.ipynb" in err[0] and "not a valid notebook" in err[0]

@@ -87,9 +87,21 @@ def test_links_chained_over_three_archives_do_not_escape(tmp_path, capsys):
     first = zip_with(tmp_path / "renderings.zip", {"deep/": None}, symlinks={"deep/s": ".."})
     second = zip_with(tmp_path / "pointclouds.zip", {}, symlinks={"t": "deep/s/.."})
     third = zip_with(tmp_path / "splits.zip", {"t/": None, "t/evil/": None, "t/evil/x.txt": b"x"})
-    code, _, err = run_script("prepare_shapenet", ["--out", str(out), "--renderings", str(first),
-                                                   "--pointclouds", str(second), "--splits", str(third),
-                                                   "--no-progress"], capsys)
+    code, _, err = run_script(
+        "prepare_shapenet",
+        [
+            "--out",
+            str(out),
+            "--renderings",
+            str(first),
+            "--pointclouds",
+            str(second),
+            "--splits",
+            str(third),
+            "--no-progress",
+        ],
+        capsys,
+    )
     assert code == 2
     line = one_error_line(err)
     assert "pointclouds" in line and "pointclouds.zip" in line and "member 't'" in line and "outside" in line
@@ -104,8 +116,12 @@ def test_a_link_already_on_disk_is_never_followed_out(tmp_path):
     out.mkdir()
     (out / "t").symlink_to(outside)  # left behind by some earlier tool
     # Folder entries, files and links under t/ are all refused, before anything is written.
-    for members, links in (({"t/evil/": None}, {}), ({"t/x.txt": b"x"}, {}), ({}, {"t/l": "."}),
-                           ({"ok.txt": b"fine"}, {"u": "t/.."})):
+    for members, links in (
+        ({"t/evil/": None}, {}),
+        ({"t/x.txt": b"x"}, {}),
+        ({}, {"t/l": "."}),
+        ({"ok.txt": b"fine"}, {"u": "t/.."}),
+    ):
         archive = zip_with(tmp_path / "a.zip", {"first.txt": b"1", **members}, symlinks=links)
         with pytest.raises(ValueError, match="outside") as error:
             safe_extract(archive, out)
@@ -195,8 +211,9 @@ def test_prepare_reports_a_short_download_in_one_line(tmp_path, capsys):
     data = os.urandom(50_000)
     server, url, _ = serve(data, [20_000])
     try:
-        code, _, err = run_script("prepare_pix3d", ["--source", url, "--out", str(tmp_path / "p"), "--no-progress"],
-                                  capsys)
+        code, _, err = run_script(
+            "prepare_pix3d", ["--source", url, "--out", str(tmp_path / "p"), "--no-progress"], capsys
+        )
         assert code == 2 and "sent 20000 of 50000 bytes" in one_error_line(err)
     finally:
         server.shutdown()
@@ -227,8 +244,11 @@ def test_a_zip_bomb_is_refused_before_writing(tmp_path, capsys):
     small = zip_with(tmp_path / "small.zip", {"a.bin": bytes(5000)})
     with pytest.raises(ValueError, match="expand to 4.9 KiB, more than the limit of 1000 bytes"):
         safe_extract(small, tmp_path / "o2", max_bytes=1000)
-    code, _, err = run_script("prepare_pix3d", ["--source", str(small), "--out", str(tmp_path / "o3"),
-                                                "--max-extract-gib", "0.000001"], capsys)
+    code, _, err = run_script(
+        "prepare_pix3d",
+        ["--source", str(small), "--out", str(tmp_path / "o3"), "--max-extract-gib", "0.000001"],
+        capsys,
+    )
     assert code == 2 and "more than the limit" in one_error_line(err)
 
 
@@ -258,7 +278,9 @@ def test_a_truncated_tar_is_reported(tmp_path, capsys, suffix):
     cut = tmp_path / f"cut.{suffix}"
     cut.write_bytes(archive.read_bytes()[:70_000])
     out = tmp_path / "out"
-    code, _, err = run_script("prepare_shapenet", ["--out", str(out), "--renderings", str(cut), "--no-progress"], capsys)
+    code, _, err = run_script(
+        "prepare_shapenet", ["--out", str(out), "--renderings", str(cut), "--no-progress"], capsys
+    )
     line = one_error_line(err)
     assert code == 2 and f"cut.{suffix}" in line and ("truncated" in line or "damaged" in line)
     assert files_under(out) == []
@@ -298,14 +320,19 @@ def test_member_names_that_are_not_utf8_are_refused(tmp_path, capsys):
     archive = zip_with(tmp_path / "names.zip", {"data/caf\u00e9.txt": b"x"})
     patch(archive, "caf\u00e9".encode(), b"caf\xff\xfe", 2)  # the UTF-8 flag stays set
     code, _, err = run_script("prepare_pix3d", ["--source", str(archive), "--out", str(tmp_path / "out")], capsys)
-    assert code == 2 and "names.zip: a member name (b'data/caf\\xff\\xfe.txt') is not valid UTF-8" in one_error_line(err)
+    assert code == 2 and "names.zip: a member name (b'data/caf\\xff\\xfe.txt') is not valid UTF-8" in one_error_line(
+        err
+    )
     tar = tmp_path / "names.tar"
     with tarfile.open(tar, "w", format=tarfile.GNU_FORMAT, encoding="latin-1") as tf:
         info = tarfile.TarInfo("data/caf\u00e9.txt")  # written as latin-1: not UTF-8
         tf.addfile(info, io.BytesIO(b""))
-    code, _, err = run_script("prepare_shapenet", ["--out", str(tmp_path / "o2"), "--renderings", str(tar),
-                                                   "--no-progress"], capsys)
-    assert code == 2 and "names.tar: member 'data/caf\\udce9.txt' has a name that is not valid UTF-8" in one_error_line(err)
+    code, _, err = run_script(
+        "prepare_shapenet", ["--out", str(tmp_path / "o2"), "--renderings", str(tar), "--no-progress"], capsys
+    )
+    assert code == 2 and "names.tar: member 'data/caf\\udce9.txt' has a name that is not valid UTF-8" in one_error_line(
+        err
+    )
 
 
 def test_a_damaged_zip_is_called_a_damaged_zip(tmp_path, capsys):
@@ -350,8 +377,9 @@ def unwritable_folder(tmp_path: Path) -> Path:
     pytest.skip("no folder that refuses writes to this user")
 
 
-@pytest.mark.parametrize("script", ["prepare_shapenet", "prepare_pix3d", "make_synthetic_shapenet",
-                                    "make_synthetic_pix3d"])
+@pytest.mark.parametrize(
+    "script", ["prepare_shapenet", "prepare_pix3d", "make_synthetic_shapenet", "make_synthetic_pix3d"]
+)
 def test_scripts_refuse_an_out_that_is_a_file_or_not_writable(tmp_path, capsys, script):
     a_file = tmp_path / "file.txt"
     a_file.write_text("x")
@@ -363,13 +391,20 @@ def test_scripts_refuse_an_out_that_is_a_file_or_not_writable(tmp_path, capsys, 
     assert code == 2 and "--out: cannot write in" in line and "expected a writable folder" in line
 
 
-@pytest.mark.parametrize("script,argv,expected", [
-    ("make_synthetic_shapenet", ["--models-per-category", "0"], "--models-per-category: expected an integer >= 1, got 0"),
-    ("make_synthetic_shapenet", ["--views", "x"], "--views: expected an integer >= 1, got 'x'"),
-    ("make_synthetic_pix3d", ["--per-category", "-3"], "--per-category: expected an integer >= 1, got -3"),
-    ("prepare_shapenet", ["--n-views", "0"], "--n-views: expected an integer >= 1, got 0"),
-    ("prepare_pix3d", ["--sha256", "xyz", "--source", "a.zip"], "sha256: expected 64 hex digits, got 'xyz'"),
-])
+@pytest.mark.parametrize(
+    "script,argv,expected",
+    [
+        (
+            "make_synthetic_shapenet",
+            ["--models-per-category", "0"],
+            "--models-per-category: expected an integer >= 1, got 0",
+        ),
+        ("make_synthetic_shapenet", ["--views", "x"], "--views: expected an integer >= 1, got 'x'"),
+        ("make_synthetic_pix3d", ["--per-category", "-3"], "--per-category: expected an integer >= 1, got -3"),
+        ("prepare_shapenet", ["--n-views", "0"], "--n-views: expected an integer >= 1, got 0"),
+        ("prepare_pix3d", ["--sha256", "xyz", "--source", "a.zip"], "sha256: expected 64 hex digits, got 'xyz'"),
+    ],
+)
 def test_script_options_are_checked_in_one_line(tmp_path, capsys, script, argv, expected):
     code, _, err = run_script(script, ["--out", str(tmp_path / "o"), *argv], capsys)
     assert code == 2 and expected in one_error_line(err)

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import re
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +19,9 @@ import torch
 from PIL import Image
 
 from lmnet_lib import pix3d, pix3d_records, reproduce, trainer
-from lmnet_lib.utils.cli import DataError
 from lmnet_lib.data import ShapeNetDataset, check_layout, load_split
 from lmnet_lib.geometry import farthest_point_sample, farthest_point_sample_numpy, sample_surface
+from lmnet_lib.utils.cli import DataError
 
 REPO = Path(__file__).resolve().parents[1]
 CHAIR, SOFA = "03001627", "04256520"
@@ -73,8 +73,19 @@ def run_train(argv: list, capsys) -> tuple:
 
 
 def train_argv(data: Path, out: Path, *extra) -> list:
-    return ["ae", "--data", str(data), "--config", "tiny", "--out", str(out), "--device", "cpu", "--no-progress",
-            *extra]
+    return [
+        "ae",
+        "--data",
+        str(data),
+        "--config",
+        "tiny",
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+        "--no-progress",
+        *extra,
+    ]
 
 
 # --------------------------------------------------------------------------- #
@@ -82,19 +93,26 @@ def train_argv(data: Path, out: Path, *extra) -> list:
 # --------------------------------------------------------------------------- #
 
 
-@pytest.mark.parametrize("option,value,expected", [
-    ("--batch-size", "0", "--batch-size: expected an integer >= 1, got 0"),
-    ("--epochs", "0", "--epochs: expected an integer >= 1, got 0"),
-    ("--lr", "nan", "--lr: expected a positive finite number, got nan"),
-    ("--lr", "inf", "--lr: expected a positive finite number, got inf"),
-    ("--lr", "-1e-3", "--lr: expected a positive finite number, got -0.001"),
-    ("--seed", "-1", "--seed: expected an integer >= 0, got -1"),
-    ("--lambda", "nan", "--lambda: expected a finite number >= 0, got nan"),
-    ("--train-views", "abc", "--train-views: expected 'all' or comma-separated view indices such as 0,6,12, got 'abc'"),
-    ("--train-views", "0,0", "--train-views: expected None (all) or distinct view indices >= 0, got (0, 0)"),
-    ("--num-workers", "-2", "--num-workers: expected an integer >= 0, got -2"),
-    ("--epochs", "abc", "argument --epochs: invalid int value: 'abc'"),
-])
+@pytest.mark.parametrize(
+    "option,value,expected",
+    [
+        ("--batch-size", "0", "--batch-size: expected an integer >= 1, got 0"),
+        ("--epochs", "0", "--epochs: expected an integer >= 1, got 0"),
+        ("--lr", "nan", "--lr: expected a positive finite number, got nan"),
+        ("--lr", "inf", "--lr: expected a positive finite number, got inf"),
+        ("--lr", "-1e-3", "--lr: expected a positive finite number, got -0.001"),
+        ("--seed", "-1", "--seed: expected an integer >= 0, got -1"),
+        ("--lambda", "nan", "--lambda: expected a finite number >= 0, got nan"),
+        (
+            "--train-views",
+            "abc",
+            "--train-views: expected 'all' or comma-separated view indices such as 0,6,12, got 'abc'",
+        ),
+        ("--train-views", "0,0", "--train-views: expected None (all) or distinct view indices >= 0, got (0, 0)"),
+        ("--num-workers", "-2", "--num-workers: expected an integer >= 0, got -2"),
+        ("--epochs", "abc", "argument --epochs: invalid int value: 'abc'"),
+    ],
+)
 def test_bad_training_options_are_one_line_usage_errors(tmp_path, capsys, option, value, expected):
     code, line = run_train(train_argv(tmp_path / "nowhere", tmp_path / "runs", f"{option}={value}"), capsys)
     assert code == 2 and expected in line
@@ -193,16 +211,33 @@ def test_a_diverging_run_says_the_loss_became_non_finite(tmp_path, capsys):
     code, line = run_train(argv, capsys)
     assert code == 1 and "lm-l1: loss became non-finite at step 1 (" in line and "smaller --lr" in line
     # A Chamfer stage: the loop finds the prediction non-finite before the loss refuses it, and names the step.
-    code, line = run_train(train_argv(data, tmp_path / "runs2", "--lr", "1e30", "--epochs", "2", "--batch-size", "2",
-                                      "--train-views", "all"), capsys)
+    code, line = run_train(
+        train_argv(
+            data, tmp_path / "runs2", "--lr", "1e30", "--epochs", "2", "--batch-size", "2", "--train-views", "all"
+        ),
+        capsys,
+    )
     assert code == 1 and "ae: loss became non-finite at step " in line and "smaller --lr" in line
 
 
 def test_the_hand_made_dataset_trains(tmp_path, capsys):
     """The control: the same dataset and options with a sane lr run through (exit 0)."""
     data = small_dataset(tmp_path / "data")
-    code, _ = run_train(train_argv(data, tmp_path / "runs", "--epochs", "1", "--batch-size", "2",
-                                   "--train-views", "all", "--steps-per-epoch", "1"), capsys)
+    code, _ = run_train(
+        train_argv(
+            data,
+            tmp_path / "runs",
+            "--epochs",
+            "1",
+            "--batch-size",
+            "2",
+            "--train-views",
+            "all",
+            "--steps-per-epoch",
+            "1",
+        ),
+        capsys,
+    )
     assert code == 0 and (tmp_path / "runs" / "ae" / "best.pt").is_file()
 
 
@@ -214,9 +249,11 @@ def test_the_hand_made_dataset_trains(tmp_path, capsys):
 def test_reproduce_usage_errors_are_one_line(tmp_path, capsys):
     a_file = tmp_path / "file.txt"
     a_file.write_text("x")
-    for argv, expected in ((["--data", str(tmp_path / "d"), "--out", str(a_file)], f"--out: {a_file} is a file"),
-                           (["--data", str(a_file), "--out", str(tmp_path / "o")], f"--data: {a_file} is a file"),
-                           (["--data", "d", "--out", "o", "--workers", "0"], "--workers: expected an integer >= 1")):
+    for argv, expected in (
+        (["--data", str(tmp_path / "d"), "--out", str(a_file)], f"--out: {a_file} is a file"),
+        (["--data", str(a_file), "--out", str(tmp_path / "o")], f"--data: {a_file} is a file"),
+        (["--data", "d", "--out", "o", "--workers", "0"], "--workers: expected an integer >= 1"),
+    ):
         try:
             code = reproduce.main(argv)
         except SystemExit as exit_:
@@ -225,12 +262,32 @@ def test_reproduce_usage_errors_are_one_line(tmp_path, capsys):
 
 
 def test_pix3d_evaluation_usage_errors_are_one_line(tmp_path, capsys):
-    code = pix3d.main(["--root", str(tmp_path / "none"), "--model", "A=x.pt", "--cache", str(tmp_path / "c"),
-                       "--out", str(tmp_path / "o")])
+    code = pix3d.main(
+        [
+            "--root",
+            str(tmp_path / "none"),
+            "--model",
+            "A=x.pt",
+            "--cache",
+            str(tmp_path / "c"),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     assert code == 2 and f"--root: {tmp_path / 'none'} does not exist" in one_error_line(capsys.readouterr().err)
     (tmp_path / "root").mkdir()
-    code = pix3d.main(["--root", str(tmp_path / "root"), "--model", "A=x.pt", "--cache", str(tmp_path / "c"),
-                       "--out", str(tmp_path / "o")])
+    code = pix3d.main(
+        [
+            "--root",
+            str(tmp_path / "root"),
+            "--model",
+            "A=x.pt",
+            "--cache",
+            str(tmp_path / "c"),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     assert code == 2 and "checkpoint: no file x.pt" in one_error_line(capsys.readouterr().err)
 
 
@@ -248,11 +305,14 @@ def run_prepare_pix3d(argv, capsys) -> tuple:
     return code, captured.out, captured.err
 
 
-@pytest.mark.parametrize("content,expected", [
-    ('[{"img": "img/chair/caf\xe9.png"}]'.encode("latin-1"), "not UTF-8 text (byte 0xe9 at offset 23)"),
-    (b"[]", "holds no records (an empty list)"),
-    (b"[" * 100_000 + b"]" * 100_000, "nested too deeply to parse"),
-])
+@pytest.mark.parametrize(
+    "content,expected",
+    [
+        ('[{"img": "img/chair/caf\xe9.png"}]'.encode("latin-1"), "not UTF-8 text (byte 0xe9 at offset 23)"),
+        (b"[]", "holds no records (an empty list)"),
+        (b"[" * 100_000 + b"]" * 100_000, "nested too deeply to parse"),
+    ],
+)
 def test_bad_pix3d_json_is_a_layout_problem_naming_the_file(tmp_path, capsys, content, expected):
     root = tmp_path / "pix3d"
     root.mkdir()
@@ -293,8 +353,10 @@ def test_tensors_with_requires_grad_are_accepted():
     assert points.shape == (50, 3)
     assert np.array_equal(points, sample_surface((vertices.detach().numpy(), faces.numpy()), 50, seed=0))
     cloud = torch.rand(40, 3, requires_grad=True)
-    assert farthest_point_sample(cloud, 5, seed=0).tolist() == \
-        farthest_point_sample(cloud.detach().numpy(), 5, seed=0).tolist()
+    assert (
+        farthest_point_sample(cloud, 5, seed=0).tolist()
+        == farthest_point_sample(cloud.detach().numpy(), 5, seed=0).tolist()
+    )
 
 
 def test_a_negative_seed_names_seed():

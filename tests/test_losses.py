@@ -37,14 +37,16 @@ def test_target_sigma_by_hand():
     assert target_sigma(math.pi) == pytest.approx(0.2)
     assert target_sigma(math.pi + math.radians(20)) == pytest.approx(0.2 * math.exp(-1))
     assert target_sigma(math.radians(350), phi_o=math.radians(10)) == pytest.approx(0.2 * math.exp(-1))
-    assert target_sigma(math.radians(350), phi_o=math.radians(10), wrap=False) == pytest.approx(0.2 * math.exp(-(340 / 20) ** 2))
+    assert target_sigma(math.radians(350), phi_o=math.radians(10), wrap=False) == pytest.approx(
+        0.2 * math.exp(-((340 / 20) ** 2))
+    )
 
 
 def test_diversity_loss_by_hand():
     rad = math.radians
     sigma = torch.tensor([[0.1, 0.3], [0.0, 0.2], [0.5, 0.5]], dtype=torch.float64)  # means 0.2, 0.1, 0.5
     azimuth = torch.tensor([math.pi, math.pi + rad(20), 0.0], dtype=torch.float64)
-    targets = [0.2, 0.2 * math.exp(-1), 0.2 * math.exp(-(180 / 20) ** 2)]
+    targets = [0.2, 0.2 * math.exp(-1), 0.2 * math.exp(-((180 / 20) ** 2))]
     expected = sum((m - t) ** 2 for m, t in zip([0.2, 0.1, 0.5], targets)) / 3
     assert diversity_loss(sigma, azimuth).item() == pytest.approx(expected)
 
@@ -58,7 +60,7 @@ def test_diversity_loss_wrap_around():
     assert wrapped.item() == pytest.approx((0.2 - 0.2 * math.exp(-1)) ** 2)
     # The released code's plain difference (340 deg) gives a target of ~0.
     plain = diversity_loss(sigma, azimuth, phi_o=rad(10), wrap=False)
-    assert plain.item() == pytest.approx((0.2 - 0.2 * math.exp(-(340 / 20) ** 2)) ** 2)
+    assert plain.item() == pytest.approx((0.2 - 0.2 * math.exp(-((340 / 20) ** 2))) ** 2)
     # With phi_o = 180 deg and azimuths in [0, 360) both agree.
     azimuths = torch.tensor([rad(0), rad(170), rad(359)], dtype=torch.float64)
     sigmas = torch.rand(3, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))

@@ -48,8 +48,11 @@ def _stream(text):
 
 
 def _figure(png, size="640x480"):
-    return {"output_type": "display_data", "metadata": {},
-            "data": {"image/png": png, "text/plain": f"<Figure size {size} with 1 Axes>"}}
+    return {
+        "output_type": "display_data",
+        "metadata": {},
+        "data": {"image/png": png, "text/plain": f"<Figure size {size} with 1 Axes>"},
+    }
 
 
 def test_compare_finds_what_nbval_compares_and_nothing_else(tmp_path):
@@ -62,8 +65,10 @@ def test_compare_finds_what_nbval_compares_and_nothing_else(tmp_path):
     sanitize.write_text("[addresses]\nregex: 0x[0-9a-f]{6,16}\nreplace: 0xADDRESS\n")
     assert compare(tmp_path / "a", tmp_path / "b", sanitize) == {"01_x.ipynb": []}
     # a compared number that moved, and a figure with another number of axes, are both found
-    _notebook(tmp_path / "b" / "01_x.ipynb", [_stream("9.20 at 0x7f00bb22\n"), _stream("9.94\n"),
-                                              _figure("BBBB", size="640x400")])
+    _notebook(
+        tmp_path / "b" / "01_x.ipynb",
+        [_stream("9.20 at 0x7f00bb22\n"), _stream("9.94\n"), _figure("BBBB", size="640x400")],
+    )
     found = compare(tmp_path / "a", tmp_path / "b", sanitize)["01_x.ipynb"]
     assert len(found) == 2
     assert found[0].startswith("cell 0 (stream stdout): '9.21 at 0xADDRESS' vs '9.20 at 0xADDRESS'")

@@ -44,12 +44,15 @@ def random_clouds(seed, b, n, m, dtype=torch.float64):
 # Chamfer distance
 # ---------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("backend", FAST_BACKENDS)
 @pytest.mark.parametrize("squared", [True, False])
 @pytest.mark.parametrize("reduction", ["sum", "mean"])
 def test_chamfer_matches_brute_force_values_and_gradients(backend, squared, reduction):
     x, y = random_clouds(0, b=3, n=40, m=70)
-    ours = value_and_grads(lambda a, b: chamfer_distance(a, b, squared, reduction, backend=backend, chunk_size=16), x, y)
+    ours = value_and_grads(
+        lambda a, b: chamfer_distance(a, b, squared, reduction, backend=backend, chunk_size=16), x, y
+    )
     brute = value_and_grads(lambda a, b: chamfer_distance(a, b, squared, reduction, backend="brute"), x, y)
     ref = value_and_grads(lambda a, b: reference_chamfer(a, b, squared, reduction), x, y)
     assert ours[0].shape == (3,)
@@ -62,7 +65,7 @@ def test_chamfer_keywords_give_eq1_and_the_table_metric():
     # Two single points at distance 2: Eq. 1 sums squares (4 + 4), the table metric averages |d| (2 + 2).
     x = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
     y = torch.tensor([[2.0, 0.0, 0.0], [2.0, 0.0, 0.0]], dtype=torch.float64)
-    assert chamfer_distance(x, y).item() == pytest.approx(4.0 + 8.0)       # 1 point of x, 2 of y, squared sum
+    assert chamfer_distance(x, y).item() == pytest.approx(4.0 + 8.0)  # 1 point of x, 2 of y, squared sum
     assert chamfer_distance(x, y, squared=False, reduction="mean").item() == pytest.approx(2.0 + 2.0)
     assert chamfer_distance(x, y, squared=True, reduction="mean").item() == pytest.approx(4.0 + 4.0)
     assert chamfer_distance(x, y, squared=False, reduction="sum").item() == pytest.approx(2.0 + 4.0)
@@ -83,7 +86,9 @@ def test_chamfer_float32_matches_brute_force(backend):
 def test_chamfer_very_different_sizes(backend, squared):
     x, y = random_clouds(2, b=2, n=5, m=300)
     for a, b in ((x, y), (y, x)):
-        ours = value_and_grads(lambda p, q: chamfer_distance(p, q, squared, "mean", backend=backend, chunk_size=64), a, b)
+        ours = value_and_grads(
+            lambda p, q: chamfer_distance(p, q, squared, "mean", backend=backend, chunk_size=64), a, b
+        )
         ref = value_and_grads(lambda p, q: reference_chamfer(p, q, squared, "mean"), a, b)
         for got, want in zip(ours, ref):
             torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-10)
@@ -101,10 +106,12 @@ def group_sum(points, grad):
 def test_chamfer_duplicates_and_coincident_points(backend, squared):
     g = torch.Generator().manual_seed(3)
     base = torch.rand(30, 3, generator=g, dtype=torch.float64)
-    x = torch.cat([base[:20], base[:5], base[:5]])                 # x has triplicated points
+    x = torch.cat([base[:20], base[:5], base[:5]])  # x has triplicated points
     y = torch.cat([base[10:30], base[12:16], torch.rand(6, 3, generator=g, dtype=torch.float64)])
     # base[10:20] lie in both clouds: zero distances, where sqrt has no derivative.
-    value, gx, gy = value_and_grads(lambda a, b: chamfer_distance(a, b, squared, "sum", backend=backend, chunk_size=8), x, y)
+    value, gx, gy = value_and_grads(
+        lambda a, b: chamfer_distance(a, b, squared, "sum", backend=backend, chunk_size=8), x, y
+    )
     ref_value, ref_gx, ref_gy = value_and_grads(lambda a, b: _safe_reference(a, b, squared), x, y)
     assert torch.isfinite(gx).all() and torch.isfinite(gy).all()
     torch.testing.assert_close(value, ref_value, rtol=1e-12, atol=1e-12)
@@ -119,7 +126,10 @@ def _safe_reference(x, y, squared):
     d2 = ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)
     d_xy, d_yx = d2.min(dim=1).values, d2.min(dim=0).values
     if not squared:
-        safe = lambda d: torch.where(d > 0, torch.where(d > 0, d, torch.ones_like(d)).sqrt(), torch.zeros_like(d))
+
+        def safe(d):
+            return torch.where(d > 0, torch.where(d > 0, d, torch.ones_like(d)).sqrt(), torch.zeros_like(d))
+
         d_xy, d_yx = safe(d_xy), safe(d_yx)
     return d_xy.sum() + d_yx.sum()
 
@@ -138,7 +148,10 @@ def test_chamfer_gradcheck(backend, squared):
     x, y = random_clouds(4, b=2, n=5, m=6)
     x.requires_grad_(True)
     y.requires_grad_(True)
-    fn = lambda a, b: chamfer_distance(a, b, squared, "mean", backend=backend, chunk_size=4)
+
+    def fn(a, b):
+        return chamfer_distance(a, b, squared, "mean", backend=backend, chunk_size=4)
+
     assert torch.autograd.gradcheck(fn, (x, y), eps=1e-6, atol=1e-6)
 
 
@@ -164,8 +177,9 @@ def test_chamfer_is_symmetric_and_order_invariant():
 def test_chamfer_on_cuda_matches_cpu(backend):
     x, y = random_clouds(12, b=2, n=300, m=200, dtype=torch.float32)
     cpu = value_and_grads(lambda a, b: chamfer_distance(a, b, False, "mean", backend="kdtree"), x, y)
-    gpu = value_and_grads(lambda a, b: chamfer_distance(a, b, False, "mean", backend=backend, chunk_size=128),
-                          x.cuda(), y.cuda())
+    gpu = value_and_grads(
+        lambda a, b: chamfer_distance(a, b, False, "mean", backend=backend, chunk_size=128), x.cuda(), y.cuda()
+    )
     assert gpu[0].device.type == "cuda"
     for got, want in zip(gpu, cpu):
         torch.testing.assert_close(got.cpu(), want, rtol=1e-4, atol=1e-5)
@@ -174,19 +188,19 @@ def test_chamfer_on_cuda_matches_cpu(backend):
 @pytest.mark.parametrize(
     "x, y, argument",
     [
-        (torch.zeros(2, 0, 3), torch.rand(2, 5, 3), "x"),                     # empty cloud
+        (torch.zeros(2, 0, 3), torch.rand(2, 5, 3), "x"),  # empty cloud
         (torch.rand(5, 3), torch.zeros(0, 3), "y"),
-        (torch.tensor([[0.0, math.nan, 0.0]]), torch.rand(5, 3), "x"),       # NaN
-        (torch.rand(5, 3), torch.tensor([[0.0, math.inf, 0.0]]), "y"),       # inf
-        (torch.rand(5), torch.rand(5, 3), "x"),                               # wrong rank
+        (torch.tensor([[0.0, math.nan, 0.0]]), torch.rand(5, 3), "x"),  # NaN
+        (torch.rand(5, 3), torch.tensor([[0.0, math.inf, 0.0]]), "y"),  # inf
+        (torch.rand(5), torch.rand(5, 3), "x"),  # wrong rank
         (torch.rand(1, 2, 5, 3), torch.rand(5, 3), "x"),
-        (torch.rand(5, 2), torch.rand(5, 3), "x"),                            # last dim != 3
+        (torch.rand(5, 2), torch.rand(5, 3), "x"),  # last dim != 3
         (torch.rand(5, 3), torch.rand(5, 4), "y"),
-        (torch.rand(2, 5, 3), torch.rand(3, 5, 3), "x and y"),                # mismatched batch
-        (torch.rand(5, 3), torch.rand(1, 5, 3), "x and y"),                   # no broadcasting
+        (torch.rand(2, 5, 3), torch.rand(3, 5, 3), "x and y"),  # mismatched batch
+        (torch.rand(5, 3), torch.rand(1, 5, 3), "x and y"),  # no broadcasting
         (torch.rand(5, 3), torch.rand(5, 3, dtype=torch.float64), "x and y"),  # mixed dtypes
-        (torch.zeros(5, 3, dtype=torch.int64), torch.rand(5, 3), "x"),       # integer coordinates
-        ([[0.0, 0.0, 0.0]], torch.rand(5, 3), "x"),                           # not an array
+        (torch.zeros(5, 3, dtype=torch.int64), torch.rand(5, 3), "x"),  # integer coordinates
+        ([[0.0, 0.0, 0.0]], torch.rand(5, 3), "x"),  # not an array
     ],
 )
 def test_chamfer_bad_input_names_the_argument(x, y, argument):
@@ -222,6 +236,7 @@ def test_chamfer_bad_keywords(keywords, argument):
 # ---------------------------------------------------------------------------
 # EMD
 # ---------------------------------------------------------------------------
+
 
 def brute_force_emd(x, y):
     """Mean matched distance minimised over all N! bijections."""
@@ -311,6 +326,7 @@ def test_emd_bad_input():
 # ICP
 # ---------------------------------------------------------------------------
 
+
 def axis_angle_matrix(axis, degrees):
     """Rodrigues' formula, written independently of lmnet_lib."""
     axis = np.asarray(axis, dtype=np.float64)
@@ -323,7 +339,7 @@ def axis_angle_matrix(axis, degrees):
 @pytest.mark.parametrize("seed, degrees", [(0, 20.0), (1, 25.0), (2, 30.0)])
 def test_icp_recovers_a_known_rigid_motion(seed, degrees):
     rng = np.random.default_rng(seed)
-    target = rng.standard_normal((300, 3)) * np.array([1.0, 0.5, 0.25])   # anisotropic: no symmetry
+    target = rng.standard_normal((300, 3)) * np.array([1.0, 0.5, 0.25])  # anisotropic: no symmetry
     rotation = axis_angle_matrix(rng.standard_normal(3), degrees)
     translation = rng.uniform(-0.1, 0.1, 3)
     # source = target moved by the inverse motion and shuffled; ICP must undo it.
@@ -351,7 +367,7 @@ def test_kabsch_reflection_fix():
     source = rng.standard_normal((50, 3)) * np.array([1.0, 0.7, 0.01])
     target = source * np.array([1.0, 1.0, -1.0])
     u, _, vt = np.linalg.svd((source - source.mean(0)).T @ (target - target.mean(0)))
-    assert np.linalg.det(vt.T @ u.T) < 0          # the case the fix exists for
+    assert np.linalg.det(vt.T @ u.T) < 0  # the case the fix exists for
     rotation, translation = kabsch(source, target)
     assert np.linalg.det(rotation) == pytest.approx(1.0)
     np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
@@ -378,10 +394,11 @@ def test_icp_bad_input():
 # Evaluation protocol
 # ---------------------------------------------------------------------------
 
+
 def test_evaluate_identical_clouds_is_zero_and_scale_free():
     rng = np.random.default_rng(5)
     gt = rng.random((3, 128, 3))
-    pred = gt * 7.0 + 3.0                    # renormalisation removes scale and offset
+    pred = gt * 7.0 + 3.0  # renormalisation removes scale and offset
     for align in (True, False):
         scores = evaluate(pred, gt, n_points=128, align=align, workers=1)
         assert set(scores) == {"chamfer", "emd"}
@@ -396,6 +413,7 @@ def test_evaluate_matches_the_pieces_and_is_permutation_invariant():
     pred = [g + 0.05 * rng.standard_normal(g.shape) for g in gt]
     scores = evaluate(pred, gt, n_points=64, align=False, workers=1)
     from lmnet_lib.geometry import normalize_unit_box
+
     p, g = normalize_unit_box(pred[0]), normalize_unit_box(gt[0])
     assert scores["chamfer"][0] == pytest.approx(100 * chamfer_distance(p, g, squared=False, reduction="mean").item())
     assert scores["emd"][0] == pytest.approx(100 * emd(p, g).item())
@@ -404,13 +422,13 @@ def test_evaluate_matches_the_pieces_and_is_permutation_invariant():
     aligned = evaluate(pred, gt, n_points=64, align=True, workers=1)
     np.testing.assert_allclose(again["chamfer"], aligned["chamfer"], rtol=1e-9)
     np.testing.assert_allclose(again["emd"], aligned["emd"], rtol=1e-9)
-    assert np.all(aligned["chamfer"] <= scores["chamfer"] + 1e-9)    # ICP does not make Chamfer worse here
+    assert np.all(aligned["chamfer"] <= scores["chamfer"] + 1e-9)  # ICP does not make Chamfer worse here
 
 
 def test_evaluate_subsamples_with_seeds_independent_of_workers():
     rng = np.random.default_rng(7)
     gt = rng.random((4, 100, 3)).astype(np.float32)
-    pred = np.concatenate([gt, gt], axis=1) + 0.02 * rng.standard_normal((4, 200, 3))   # 200 -> 100 points
+    pred = np.concatenate([gt, gt], axis=1) + 0.02 * rng.standard_normal((4, 200, 3))  # 200 -> 100 points
     one = evaluate(pred, gt, n_points=100, seed=3, workers=1, emd_method="auction")
     two = evaluate(torch.from_numpy(pred), list(gt), n_points=100, seed=3, workers=2, emd_method="auction")
     np.testing.assert_array_equal(one["chamfer"], two["chamfer"])
@@ -462,7 +480,9 @@ def test_f_score_matches_brute_force():
             assert ours["precision"][b] == pytest.approx(precision)
             assert ours["recall"][b] == pytest.approx(recall)
             assert ours["f"][b] == pytest.approx(f)
-    assert np.all(f_score(pred, gt, tau=0.05)["f"] >= f_score(pred, gt, tau=0.01)["f"])  # a looser threshold never scores less
+    assert np.all(
+        f_score(pred, gt, tau=0.05)["f"] >= f_score(pred, gt, tau=0.01)["f"]
+    )  # a looser threshold never scores less
 
 
 def test_f_score_of_known_clouds():
@@ -522,7 +542,7 @@ def test_nearest_neighbours_is_brute_force_and_takes_a_built_tree():
     rng = np.random.default_rng(3)
     queries, points = rng.normal(size=(50, 3)), rng.normal(size=(70, 3))
     distances, indices = nearest_neighbours(queries, points)
-    all_pairs = np.linalg.norm(queries[:, None] - points[None], axis=-1)   # (50, 70)
+    all_pairs = np.linalg.norm(queries[:, None] - points[None], axis=-1)  # (50, 70)
     np.testing.assert_array_equal(indices, all_pairs.argmin(axis=1))
     np.testing.assert_allclose(distances, all_pairs.min(axis=1), rtol=1e-12)
     again = nearest_neighbours(queries, cKDTree(points))
@@ -530,5 +550,7 @@ def test_nearest_neighbours_is_brute_force_and_takes_a_built_tree():
     x, y = torch.from_numpy(queries[None]).float(), torch.from_numpy(points[None]).float()
     for squared in (True, False):
         for reduction in ("sum", "mean"):
-            assert torch.equal(chamfer_unchecked(x, y, squared, reduction),
-                               chamfer_distance(x, y, squared=squared, reduction=reduction))
+            assert torch.equal(
+                chamfer_unchecked(x, y, squared, reduction),
+                chamfer_distance(x, y, squared=squared, reduction=reduction),
+            )

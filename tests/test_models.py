@@ -4,8 +4,14 @@ import pytest
 import torch
 
 from lmnet_lib.config import ModelConfig, course_config, paper_config, tiny_config
-from lmnet_lib.models import (ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder,
-                              count_parameters, parameter_counts)
+from lmnet_lib.models import (
+    ImageEncoder,
+    PointDecoder,
+    PointEncoder,
+    ProbabilisticImageEncoder,
+    count_parameters,
+    parameter_counts,
+)
 
 
 def conv_count(c_in, c_out, kernel):
@@ -28,10 +34,16 @@ def expected_counts(config: ModelConfig) -> dict:
     for out_channels, _, kernel in config.image_encoder_layers:
         trunk += conv_count(channels, out_channels, kernel * kernel)
         channels = out_channels
-    features = channels * config.feature_map_size ** 2
+    features = channels * config.feature_map_size**2
     fc = features * config.latent_dim + config.latent_dim
-    return {"PointEncoder": encoder, "PointDecoder": decoder, "PointDecoder.output_fc": output_fc,
-            "ImageEncoder": trunk + fc, "ImageEncoder.fc": fc, "ProbabilisticImageEncoder": trunk + 2 * fc}
+    return {
+        "PointEncoder": encoder,
+        "PointDecoder": decoder,
+        "PointDecoder.output_fc": output_fc,
+        "ImageEncoder": trunk + fc,
+        "ImageEncoder.fc": fc,
+        "ProbabilisticImageEncoder": trunk + 2 * fc,
+    }
 
 
 @pytest.mark.parametrize("make_config", [paper_config, course_config, tiny_config])

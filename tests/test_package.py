@@ -17,15 +17,22 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 # machinery, the shipped models, and the synthetic data only where a notebook
 # shows how it is made (None: the whole subpackage).
 SYNTHETIC_ALLOWED = {
-    "00_introduction.ipynb": {"lmnet_lib.synthetic.shapes.CATEGORIES", "lmnet_lib.synthetic.shapes.make_shape",
-                              "lmnet_lib.synthetic.render.Renderer"},        # one generated chair, rendered from four sides
-    "01_point_sampling.ipynb": None,                                          # how the dataset is made
-    "02_autoencoder.ipynb": {"lmnet_lib.synthetic.shapes.make_shape",         # a ground truth's own mesh, resampled
-                             "lmnet_lib.synthetic.shapenet.ground_truth_parts",  # the part of each point (part recall)
-                             "lmnet_lib.synthetic.shapenet.read_attributes"},
-    "04_diversity_loss.ipynb": None,                                          # the chairs' hidden attributes
-    "05_pix3d_evaluation.ipynb": {"lmnet_lib.synthetic.pix3d.shape_seed",     # the synthetic Pix3D's model frame
-                                  "lmnet_lib.synthetic.shapes.make_shape"},
+    "00_introduction.ipynb": {
+        "lmnet_lib.synthetic.shapes.CATEGORIES",
+        "lmnet_lib.synthetic.shapes.make_shape",
+        "lmnet_lib.synthetic.render.Renderer",
+    },  # one generated chair, rendered from four sides
+    "01_point_sampling.ipynb": None,  # how the dataset is made
+    "02_autoencoder.ipynb": {
+        "lmnet_lib.synthetic.shapes.make_shape",  # a ground truth's own mesh, resampled
+        "lmnet_lib.synthetic.shapenet.ground_truth_parts",  # the part of each point (part recall)
+        "lmnet_lib.synthetic.shapenet.read_attributes",
+    },
+    "04_diversity_loss.ipynb": None,  # the chairs' hidden attributes
+    "05_pix3d_evaluation.ipynb": {
+        "lmnet_lib.synthetic.pix3d.shape_seed",  # the synthetic Pix3D's model frame
+        "lmnet_lib.synthetic.shapes.make_shape",
+    },
 }
 
 
@@ -69,7 +76,7 @@ def find_cycle(graph: dict) -> list | None:
         stack.append(node)
         for target in sorted(graph[node]):
             if state.get(target) == "open":
-                return stack[stack.index(target):] + [target]
+                return stack[stack.index(target) :] + [target]
             if target not in state:
                 cycle = visit(target)
                 if cycle:
@@ -88,8 +95,15 @@ def find_cycle(graph: dict) -> list | None:
 
 def test_the_import_graph_has_no_cycles():
     graph = import_graph()
-    assert {"lmnet_lib.train", "lmnet_lib.trainer", "lmnet_lib.evaluation", "lmnet_lib.paper",
-            "lmnet_lib.course", "lmnet_lib.synthetic.shapes", "lmnet_lib.utils.cli"} <= set(graph)
+    assert {
+        "lmnet_lib.train",
+        "lmnet_lib.trainer",
+        "lmnet_lib.evaluation",
+        "lmnet_lib.paper",
+        "lmnet_lib.course",
+        "lmnet_lib.synthetic.shapes",
+        "lmnet_lib.utils.cli",
+    } <= set(graph)
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
@@ -105,10 +119,10 @@ def test_find_cycle_finds_one():
 # synthetic data stands on the files and geometry alone; the machinery that
 # trains, reproduces, ships and teaches sits on top.
 FLOORS = (
-    ("lmnet_lib", "lmnet_lib.paper", "lmnet_lib.utils*"),                        # the version, the paper's numbers, utilities
-    ("lmnet_lib.config", "lmnet_lib.geometry"),                                  # settings, sampling and rotations
-    ("lmnet_lib.data", "lmnet_lib.pix3d_records"),                               # the two datasets' files, Pix3D's camera
-    ("lmnet_lib.synthetic*",),                                                   # the offline data, made from the floor below
+    ("lmnet_lib", "lmnet_lib.paper", "lmnet_lib.utils*"),  # the version, the paper's numbers, utilities
+    ("lmnet_lib.config", "lmnet_lib.geometry"),  # settings, sampling and rotations
+    ("lmnet_lib.data", "lmnet_lib.pix3d_records"),  # the two datasets' files, Pix3D's camera
+    ("lmnet_lib.synthetic*",),  # the offline data, made from the floor below
     ("lmnet_lib.metrics", "lmnet_lib.models"),
     ("lmnet_lib.losses", "lmnet_lib.conventions"),
     ("lmnet_lib.train",),
@@ -117,9 +131,20 @@ FLOORS = (
     ("lmnet_lib.reproduce", "lmnet_lib.pretrained", "lmnet_lib.course*"),
     ("lmnet_lib.pretrained.__main__",),
 )
-PAPER_MODULES = ("lmnet_lib.config", "lmnet_lib.geometry", "lmnet_lib.data", "lmnet_lib.pix3d_records", "lmnet_lib.metrics",
-                 "lmnet_lib.models", "lmnet_lib.losses", "lmnet_lib.conventions", "lmnet_lib.train", "lmnet_lib.evaluation",
-                 "lmnet_lib.pix3d", "lmnet_lib.paper")
+PAPER_MODULES = (
+    "lmnet_lib.config",
+    "lmnet_lib.geometry",
+    "lmnet_lib.data",
+    "lmnet_lib.pix3d_records",
+    "lmnet_lib.metrics",
+    "lmnet_lib.models",
+    "lmnet_lib.losses",
+    "lmnet_lib.conventions",
+    "lmnet_lib.train",
+    "lmnet_lib.evaluation",
+    "lmnet_lib.pix3d",
+    "lmnet_lib.paper",
+)
 
 
 def floor_of(module: str) -> int:
@@ -145,18 +170,25 @@ def same_package(a: str, b: str) -> bool:
 
 def test_every_module_has_a_floor_and_every_import_goes_down():
     graph = import_graph()
-    back_arrows = [f"{name} (floor {floor_of(name)}) imports {target} (floor {floor_of(target)})"
-                   for name, targets in sorted(graph.items()) for target in sorted(targets)
-                   if floor_of(target) > floor_of(name)
-                   or (floor_of(target) == floor_of(name) and not same_package(name, target))]
+    back_arrows = [
+        f"{name} (floor {floor_of(name)}) imports {target} (floor {floor_of(target)})"
+        for name, targets in sorted(graph.items())
+        for target in sorted(targets)
+        if floor_of(target) > floor_of(name) or (floor_of(target) == floor_of(name) and not same_package(name, target))
+    ]
     assert not back_arrows, "imports that run back up the floors:\n" + "\n".join(back_arrows)
 
 
 def test_the_floor_rule_catches_a_back_arrow():
     assert floor_of("lmnet_lib.synthetic.pix3d") < floor_of("lmnet_lib.pix3d") < floor_of("lmnet_lib.trainer")
-    assert floor_of("lmnet_lib.pretrained.__main__") > floor_of("lmnet_lib.pretrained") == floor_of("lmnet_lib.course.checks")
-    assert not same_package("lmnet_lib.evaluation", "lmnet_lib.pix3d") and same_package("lmnet_lib.course.site",
-                                                                                       "lmnet_lib.course.exercises")
+    assert (
+        floor_of("lmnet_lib.pretrained.__main__")
+        > floor_of("lmnet_lib.pretrained")
+        == floor_of("lmnet_lib.course.checks")
+    )
+    assert not same_package("lmnet_lib.evaluation", "lmnet_lib.pix3d") and same_package(
+        "lmnet_lib.course.site", "lmnet_lib.course.exercises"
+    )
     with pytest.raises(AssertionError, match="on no floor"):
         floor_of("lmnet_lib.nowhere")
 
@@ -168,22 +200,45 @@ def test_no_paper_module_imports_the_trainer():
 
 
 def test_the_synthetic_data_imports_nothing_above_geometry_and_the_records():
-    allowed = ("lmnet_lib", "lmnet_lib.paper", "lmnet_lib.config", "lmnet_lib.geometry", "lmnet_lib.data",
-               "lmnet_lib.pix3d_records")
+    allowed = (
+        "lmnet_lib",
+        "lmnet_lib.paper",
+        "lmnet_lib.config",
+        "lmnet_lib.geometry",
+        "lmnet_lib.data",
+        "lmnet_lib.pix3d_records",
+    )
     graph = import_graph()
     for name, targets in graph.items():
         if name.startswith("lmnet_lib.synthetic"):
-            above = {t for t in targets if t not in allowed and not t.startswith(("lmnet_lib.utils", "lmnet_lib.synthetic"))}
+            above = {
+                t for t in targets if t not in allowed and not t.startswith(("lmnet_lib.utils", "lmnet_lib.synthetic"))
+            }
             assert not above, f"{name} imports {sorted(above)}"
 
 
 def test_the_paper_modules_do_not_import_the_machinery():
     """geometry, metrics, ... read no course, grading or synthetic-data code."""
     graph = import_graph()
-    paper_modules = [name for name in graph if name.count(".") == 1 and name not in
-                     ("lmnet_lib.course", "lmnet_lib.synthetic", "lmnet_lib.utils", "lmnet_lib.pretrained", "lmnet_lib.reproduce")]
+    paper_modules = [
+        name
+        for name in graph
+        if name.count(".") == 1
+        and name
+        not in (
+            "lmnet_lib.course",
+            "lmnet_lib.synthetic",
+            "lmnet_lib.utils",
+            "lmnet_lib.pretrained",
+            "lmnet_lib.reproduce",
+        )
+    ]
     for name in paper_modules:
-        course = {target for target in graph[name] if target.startswith(("lmnet_lib.course", "lmnet_lib.pretrained", "lmnet_lib.reproduce"))}
+        course = {
+            target
+            for target in graph[name]
+            if target.startswith(("lmnet_lib.course", "lmnet_lib.pretrained", "lmnet_lib.reproduce"))
+        }
         assert not course, f"{name} imports {sorted(course)}"
 
 
@@ -224,8 +279,11 @@ def test_a_notebook_imports_the_paper_modules_and_the_course(path):
     allowed = SYNTHETIC_ALLOWED.get(path.name, set())
     if allowed is not None:
         modules_of = {name.rsplit(".", 1)[0] for name in allowed}
-        synthetic = sorted(name for name in modules if name.startswith("lmnet_lib.synthetic")
-                           and name not in allowed and name not in modules_of)
+        synthetic = sorted(
+            name
+            for name in modules
+            if name.startswith("lmnet_lib.synthetic") and name not in allowed and name not in modules_of
+        )
         assert not synthetic, f"{path.name} imports {synthetic}, which it does not use to show how the data is made"
     utils = sorted(name for name in modules if name.startswith("lmnet_lib.utils"))
     assert not utils, f"{path.name} imports {utils}"

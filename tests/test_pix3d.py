@@ -38,6 +38,7 @@ def write_json(root: Path, raws: list) -> Path:
 # Records and selection
 # --------------------------------------------------------------------------- #
 
+
 def test_load_records_real_sample_bed():
     records = pix3d_records.load_records(SAMPLE, categories=("bed",))
     assert [r.img for r in records] == ["img/bed/0001.png"]
@@ -60,19 +61,22 @@ def test_drop_flags_can_keep_truncated_and_occluded():
     assert len(records) == 3 and records.skipped == []
 
 
-@pytest.mark.parametrize("field, value, expected", [
-    ("bbox", None, "missing"),
-    ("truncated", 0, "json boolean"),
-    ("bbox", [10, 10, 5, 20], "0 <= x0 < x1"),
-    ("bbox", [0, 0, 2000, 20], "0 <= x0 < x1"),
-    ("bbox", [0.5, 0, 20, 20], "four integers"),
-    ("rot_mat", [[1, 0, 0], [0, 1, 0]], "3x3"),
-    ("img_size", [395], "two positive integers"),
-    ("focal_length", "35", "finite number"),
-    ("model_raw", 3, "string or null"),
-    ("mask", "../outside.png", "inside the dataset root"),
-    ("2d_keypoints", [[[1.0]]], "[x, y]"),
-])
+@pytest.mark.parametrize(
+    "field, value, expected",
+    [
+        ("bbox", None, "missing"),
+        ("truncated", 0, "json boolean"),
+        ("bbox", [10, 10, 5, 20], "0 <= x0 < x1"),
+        ("bbox", [0, 0, 2000, 20], "0 <= x0 < x1"),
+        ("bbox", [0.5, 0, 20, 20], "four integers"),
+        ("rot_mat", [[1, 0, 0], [0, 1, 0]], "3x3"),
+        ("img_size", [395], "two positive integers"),
+        ("focal_length", "35", "finite number"),
+        ("model_raw", 3, "string or null"),
+        ("mask", "../outside.png", "inside the dataset root"),
+        ("2d_keypoints", [[[1.0]]], "[x, y]"),
+    ],
+)
 def test_malformed_record_names_index_img_and_field(tmp_path, field, value, expected):
     raws = sample_raws()
     if value is None:
@@ -112,6 +116,7 @@ def test_json_that_is_not_a_list_is_refused(tmp_path):
 # Preprocessing
 # --------------------------------------------------------------------------- #
 
+
 def test_preprocess_real_sample_size_padding_and_aspect():
     record = pix3d_records.load_records(SAMPLE, categories=("bed",))[0]
     image = pix3d.preprocess(record, SAMPLE, 128)
@@ -119,15 +124,17 @@ def test_preprocess_real_sample_size_padding_and_aspect():
     # bbox 358 x 206 (w x h): the width becomes 93, the height round(206 * 93 / 358) = 54.
     h, w = round(206 * 93 / 358), 93
     top, left = (128 - h) // 2, (128 - w) // 2
-    assert image[:top].max() == 0 and image[top + h:].max() == 0
-    assert image[:, :left].max() == 0 and image[:, left + w:].max() == 0
+    assert image[:top].max() == 0 and image[top + h :].max() == 0
+    assert image[:, :left].max() == 0 and image[:, left + w :].max() == 0
     lit = image.max(axis=2) > 0
     rows, cols = np.nonzero(lit.any(axis=1))[0], np.nonzero(lit.any(axis=0))[0]
-    assert rows.min() <= top + 1 and rows.max() >= top + h - 2      # the mask touches its bbox edges
+    assert rows.min() <= top + 1 and rows.max() >= top + h - 2  # the mask touches its bbox edges
     assert cols.min() <= left + 1 and cols.max() >= left + w - 2
 
 
-def make_tiny_dataset(root: Path, mode: str, extension: str, size=(60, 30), box=(10, 5, 50, 25)) -> pix3d_records.Pix3DRecord:
+def make_tiny_dataset(
+    root: Path, mode: str, extension: str, size=(60, 30), box=(10, 5, 50, 25)
+) -> pix3d_records.Pix3DRecord:
     """One record: a grey/colour image, a rectangular mask, bbox = the rectangle."""
     width, height = size
     rgb = np.zeros((height, width, 3), dtype=np.uint8)
@@ -139,25 +146,33 @@ def make_tiny_dataset(root: Path, mode: str, extension: str, size=(60, 30), box=
     (root / "mask").mkdir()
     image = Image.fromarray(rgb)
     image = image.convert("P", palette=Image.ADAPTIVE, colors=4) if mode == "P" else image.convert(mode)
-    image.save(root / "img" / f"a.{extension}", quality=100) if extension == "jpg" else image.save(root / "img" / f"a.{extension}")
+    image.save(root / "img" / f"a.{extension}", quality=100) if extension == "jpg" else image.save(
+        root / "img" / f"a.{extension}"
+    )
     Image.fromarray(mask).save(root / "mask" / "a.png")
-    raw = sample_raws()[0] | {"img": f"img/a.{extension}", "mask": "mask/a.png", "img_size": [width, height],
-                              "bbox": list(box)}
+    raw = sample_raws()[0] | {
+        "img": f"img/a.{extension}",
+        "mask": "mask/a.png",
+        "img_size": [width, height],
+        "bbox": list(box),
+    }
     return pix3d_records.parse_record(raw, 0)
 
 
-@pytest.mark.parametrize("mode, extension", [("RGB", "png"), ("L", "png"), ("RGBA", "png"), ("RGB", "jpg"), ("P", "png")])
+@pytest.mark.parametrize(
+    "mode, extension", [("RGB", "png"), ("L", "png"), ("RGBA", "png"), ("RGB", "jpg"), ("P", "png")]
+)
 def test_preprocess_converts_any_input_to_rgb(tmp_path, mode, extension):
     record = make_tiny_dataset(tmp_path, mode, extension)
     image = pix3d.preprocess(record, tmp_path, 64)
     assert image.shape == (64, 64, 3) and image.dtype == np.uint8
     longer = round(64 * 93 / 128)
-    h, w = round(20 * longer / 40), longer                       # bbox 40 x 20
+    h, w = round(20 * longer / 40), longer  # bbox 40 x 20
     top, left = (64 - h) // 2, (64 - w) // 2
-    inside = image[top + 1:top + h - 1, left + 1:left + w - 1].reshape(-1, 3).astype(int)
-    with Image.open(tmp_path / record.img) as stored:                # the colour the file holds, as RGB
+    inside = image[top + 1 : top + h - 1, left + 1 : left + w - 1].reshape(-1, 3).astype(int)
+    with Image.open(tmp_path / record.img) as stored:  # the colour the file holds, as RGB
         expected = np.asarray(stored.convert("RGB"))[15, 30].astype(int)
-    assert np.abs(inside - expected).max() <= 3                  # the object, uniformly
+    assert np.abs(inside - expected).max() <= 3  # the object, uniformly
     assert image[:top].max() == 0 and image[:, :left].max() == 0  # black padding
 
 
@@ -169,8 +184,8 @@ def test_preprocess_masks_out_the_background(tmp_path):
     Image.fromarray(mask).save(tmp_path / "mask" / "a.png")
     image = pix3d.preprocess(record, tmp_path, 128)
     top, left, h, w = (128 - 46) // 2, (128 - 93) // 2, round(20 * 93 / 40), 93
-    assert image[top + 5:top + h - 5, left + 5:left + w // 2 - 5].min() > 0
-    assert image[top:top + h, left + w // 2 + 3:left + w].max() == 0
+    assert image[top + 5 : top + h - 5, left + 5 : left + w // 2 - 5].min() > 0
+    assert image[top : top + h, left + w // 2 + 3 : left + w].max() == 0
 
 
 def test_preprocess_errors_name_the_record_and_file(tmp_path):
@@ -196,11 +211,12 @@ def test_preprocess_errors_name_the_record_and_file(tmp_path):
 # Camera and frames
 # --------------------------------------------------------------------------- #
 
+
 def test_camera_convention_on_the_real_sample():
     """Projecting model.obj with rot_mat, trans_mat, focal_length lands on the mask and fills the bbox."""
     for record in pix3d_records.load_records(SAMPLE, categories=("bed",), drop_flags=()):
         vertices, _ = pix3d.read_obj(SAMPLE / record.model)
-        uv = pix3d.project(vertices, record)
+        uv = pix3d_records.project(vertices, record)
         mask = pix3d.read_mask(SAMPLE / record.mask)
         width, height = record.img_size
         inside = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
@@ -215,10 +231,10 @@ def test_camera_convention_on_the_real_sample():
 
 def test_reference_rotation_is_what_the_released_code_does():
     """released: rotate(rotate(p, x=-90, y=-90), x=-90) with rotate(p, xa, ya) = p @ Rx(xa) @ Ry(ya).T."""
-    m = pix3d.reference_rotation()
+    m = pix3d_records.reference_rotation()
     np.testing.assert_allclose(m, [[0, -1, 0], [-1, 0, 0], [0, 0, -1]], atol=1e-12)
     p = np.array([[1.0, 2.0, 3.0]])
-    np.testing.assert_allclose(p @ m, [[-2.0, -1.0, -3.0]], atol=1e-12)   # (x, y, z) -> (-y, -x, -z)
+    np.testing.assert_allclose(p @ m, [[-2.0, -1.0, -3.0]], atol=1e-12)  # (x, y, z) -> (-y, -x, -z)
     # Applied to Pix3D's up (+Y), it gives -X: the object would lie on its side.
     np.testing.assert_allclose(np.array([0.0, 1.0, 0.0]) @ m, [-1.0, 0.0, 0.0], atol=1e-12)
 
@@ -227,29 +243,30 @@ def test_pix3d_up_is_y_and_the_rotation_keeps_it_up():
     """Every camera of the sample is above the bed, sees model +Y as image-up, and is on the -Z (front) side."""
     for record in pix3d_records.load_records(SAMPLE, categories=("bed",), drop_flags=()):
         assert record.cam_position[1] > 0.2
-        assert record.cam_position[2] < -0.5        # photographed from the foot end: the front is -Z
-        camera_up_in_model = record.rot_mat[1]         # the camera's y axis (image up) in model coordinates
+        assert record.cam_position[2] < -0.5  # photographed from the foot end: the front is -Z
+        camera_up_in_model = record.rot_mat[1]  # the camera's y axis (image up) in model coordinates
         assert camera_up_in_model[1] > 0.9
-    np.testing.assert_allclose(pix3d.PIX3D_TO_SHAPENET @ [0, 1, 0], [0, 1, 0], atol=1e-12)
-    np.testing.assert_allclose(pix3d.PIX3D_TO_SHAPENET, rotation_matrix("y", -90), atol=1e-12)
-    assert np.isclose(np.linalg.det(pix3d.PIX3D_TO_SHAPENET), 1.0)
+    np.testing.assert_allclose(pix3d_records.PIX3D_TO_SHAPENET @ [0, 1, 0], [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(pix3d_records.PIX3D_TO_SHAPENET, rotation_matrix("y", -90), atol=1e-12)
+    assert np.isclose(np.linalg.det(pix3d_records.PIX3D_TO_SHAPENET), 1.0)
 
 
 def test_bed_back_ends_where_our_chair_backs_are():
     """The bed's headboard (its tallest end) is at +Z in Pix3D and goes to -X, where our chairs' backs are."""
     keypoints = np.loadtxt(SAMPLE / "model" / "bed" / "IKEA_MALM_2" / "3d_keypoints.txt")
     top = keypoints[keypoints[:, 1] > 0.1]
-    assert len(top) >= 2 and (top[:, 2] > 0.3).all()                      # headboard corners at +Z
-    cloud = pix3d.to_shapenet_frame(top)
-    assert (cloud[:, 0] < -0.3).all()                                       # -> -X
+    assert len(top) >= 2 and (top[:, 2] > 0.3).all()  # headboard corners at +Z
+    cloud = pix3d_records.to_shapenet_frame(top)
+    assert (cloud[:, 0] < -0.3).all()  # -> -X
     chair = make_shape("chair", 0).mesh.vertices
-    back = chair[chair[:, 1] > chair[:, 1].max() - 0.05]                    # the top of the backrest
-    assert back[:, 0].mean() < 0                                            # our chairs: back at -X, face +X
+    back = chair[chair[:, 1] > chair[:, 1].max() - 0.05]  # the top of the backrest
+    assert back[:, 0].mean() < 0  # our chairs: back at -X, face +X
 
 
 # --------------------------------------------------------------------------- #
 # Ground truth
 # --------------------------------------------------------------------------- #
+
 
 def test_ground_truth_is_cached_atomically(tmp_path):
     record = pix3d_records.load_records(SAMPLE, categories=("bed",))[0]
@@ -257,14 +274,14 @@ def test_ground_truth_is_cached_atomically(tmp_path):
     cloud = pix3d.ground_truth(record, SAMPLE, cache, n_points=256, n_dense=2048)
     assert cloud.shape == (256, 3) and cloud.dtype == np.float32
     path = pix3d.cache_path(cache, record, 256, 2048, 0)
-    assert path.is_file() and [p.name for p in path.parent.iterdir()] == [path.name]   # no .part left
+    assert path.is_file() and [p.name for p in path.parent.iterdir()] == [path.name]  # no .part left
     stamp = path.stat().st_mtime_ns
     again = pix3d.ground_truth(record, SAMPLE, cache, n_points=256, n_dense=2048)
     np.testing.assert_array_equal(cloud, again)
     assert path.stat().st_mtime_ns == stamp
     # The cache holds the model frame; the rotation is applied on reading.
     raw = np.load(path)
-    np.testing.assert_allclose(cloud, raw @ pix3d.PIX3D_TO_SHAPENET.T, atol=1e-6)
+    np.testing.assert_allclose(cloud, raw @ pix3d_records.PIX3D_TO_SHAPENET.T, atol=1e-6)
     # The bed is lying flat: its smallest extent is along Y in both frames.
     assert np.argmin(np.ptp(cloud, axis=0)) == 1
 
@@ -291,6 +308,7 @@ def test_paper_table_means_are_means_over_categories():
 # prepare_pix3d
 # --------------------------------------------------------------------------- #
 
+
 def zip_folder(folder: Path, archive: Path, skip=()) -> Path:
     with zipfile.ZipFile(archive, "w") as zf:
         for path in sorted(folder.rglob("*")):
@@ -302,6 +320,7 @@ def zip_folder(folder: Path, archive: Path, skip=()) -> Path:
 
 def run_prepare(argv, capsys) -> tuple:
     import importlib.util
+
     spec = importlib.util.spec_from_file_location("prepare_pix3d", REPO / "data_scripts" / "prepare_pix3d.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -312,9 +331,11 @@ def run_prepare(argv, capsys) -> tuple:
 def test_prepare_pix3d_from_a_zip_of_the_sample(tmp_path, capsys):
     archive = zip_folder(SAMPLE, tmp_path / "pix3d.zip")
     from lmnet_lib.utils.fileio import sha256_file
+
     out = tmp_path / "pix3d"
-    code, captured = run_prepare(["--source", str(archive), "--out", str(out), "--sha256", sha256_file(archive)],
-                                 capsys)
+    code, captured = run_prepare(
+        ["--source", str(archive), "--out", str(out), "--sha256", sha256_file(archive)], capsys
+    )
     assert code == 0, captured.out
     assert "records: 3" in captured.out and "bed: 3" in captured.out and "layout OK" in captured.out
     assert (out / "img" / "bed" / "0001.png").is_file()
@@ -329,6 +350,7 @@ def test_prepare_pix3d_reports_missing_files_and_bad_checksums(tmp_path, capsys)
     code, captured = run_prepare(["--source", str(archive), "--out", str(tmp_path / "out")], capsys)
     assert code == 1
     assert "record 1 (img 'img/bed/0002.png'): field 'mask': file mask/bed/0002.png does not exist" in captured.out
-    code, captured = run_prepare(["--source", str(archive), "--out", str(tmp_path / "out2"), "--sha256", "0" * 64],
-                                 capsys)
+    code, captured = run_prepare(
+        ["--source", str(archive), "--out", str(tmp_path / "out2"), "--sha256", "0" * 64], capsys
+    )
     assert code == 2 and "SHA-256" in captured.err

@@ -20,8 +20,24 @@ from lmnet_lib.train import load_model
 def built(quick_reproduction, tiny_dataset, synthetic_pix3d, tmp_path_factory):
     out = tmp_path_factory.mktemp("pretrained")
     # --heldout: the tiny set stands in for the held-out set here (the machinery, not the numbers).
-    assert main(["build", "--results", str(quick_reproduction), "--data", str(tiny_dataset), "--out", str(out),
-                 "--heldout", str(tiny_dataset), "--pix3d", str(synthetic_pix3d)]) == 0
+    assert (
+        main(
+            [
+                "build",
+                "--results",
+                str(quick_reproduction),
+                "--data",
+                str(tiny_dataset),
+                "--out",
+                str(out),
+                "--heldout",
+                str(tiny_dataset),
+                "--pix3d",
+                str(synthetic_pix3d),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -43,8 +59,10 @@ def test_build_writes_every_stage_with_hashes_and_the_runs_numbers(built, quick_
     assert manifest["dataset"]["manifest_sha256"] is not None
     assert set(manifest["train_configs"]) == set(RUNS)
     # float16 storage moves no reported number by more than the stated tolerance.
-    assert largest_change({"table1": results["table1"], "table2": results["table2"]},
-                          manifest["shipped_results"]) <= pretrained.TOLERANCE
+    assert (
+        largest_change({"table1": results["table1"], "table2": results["table2"]}, manifest["shipped_results"])
+        <= pretrained.TOLERANCE
+    )
 
 
 def test_loaded_models_match_the_float32_checkpoints(built, quick_reproduction):
@@ -116,7 +134,10 @@ def test_missing_corrupt_and_foreign_files_are_named(built, tmp_path):
 
 def test_build_refuses_an_unfinished_run(tmp_path, tiny_dataset, capsys):
     (tmp_path / "results").mkdir()
-    assert main(["build", "--results", str(tmp_path / "results"), "--data", str(tiny_dataset), "--out", str(tmp_path)]) == 1
+    assert (
+        main(["build", "--results", str(tmp_path / "results"), "--data", str(tiny_dataset), "--out", str(tmp_path)])
+        == 1
+    )
     assert "results.json not found" in capsys.readouterr().err
 
 
@@ -126,11 +147,11 @@ SHIPPED_TOLERANCE = 0.01  # x100: the same code on another machine may round dif
 def test_the_shipped_models_reproduce_their_manifest(tmp_path):
     """Regenerate the check items' val models from the dataset settings in the
     manifest, load every shipped model, and score them again."""
-    from lmnet_lib.synthetic import shapenet as synthetic
     from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
-    from lmnet_lib.utils.fileio import write_text_atomic
     from lmnet_lib.pretrained import score_items
+    from lmnet_lib.synthetic import shapenet as synthetic
     from lmnet_lib.synthetic.render import Renderer
+    from lmnet_lib.utils.fileio import write_text_atomic
 
     if not (pretrained.HERE / "manifest.json").is_file():
         pytest.skip("no shipped models yet: python -m lmnet_lib.pretrained build --results RESULTS --data DATA")
@@ -146,10 +167,13 @@ def test_the_shipped_models_reproduce_their_manifest(tmp_path):
             if item["model_id"] not in split.get(item["synset"], []):
                 synthetic.write_model(data, jobs[item["model_id"]], renderer)
                 split.setdefault(item["synset"], []).append(item["model_id"])
-    write_text_atomic(data / "splits" / "val_models.json",
-                      json.dumps({s: [f"{s}/{m}" for m in ids] for s, ids in split.items()}))
+    write_text_atomic(
+        data / "splits" / "val_models.json", json.dumps({s: [f"{s}/{m}" for m in ids] for s, ids in split.items()})
+    )
     config = manifest["model_config"]
-    val = InMemoryShapeNet.load(ShapeNetDataset(data, "val", image_size=config["image_size"], n_points=config["n_points"]))
+    val = InMemoryShapeNet.load(
+        ShapeNetDataset(data, "val", image_size=config["image_size"], n_points=config["n_points"])
+    )
     where = {(val.models[m]["model_id"], v): i for i, (m, v) in enumerate(val.items)}
     indices = [where[(item["model_id"], item["view"])] for item in check["items"]]
     again = score_items(pretrained.load, val, indices)
@@ -163,7 +187,9 @@ def _training_shapes(settings: dict) -> tuple:
     from lmnet_lib.synthetic import shapenet as synthetic
 
     jobs = {job["model_id"]: job for job in synthetic.plan_models(settings)}
-    train = [entry.split("/")[1] for members in synthetic.dataset_splits(settings)["train"].values() for entry in members]
+    train = [
+        entry.split("/")[1] for members in synthetic.dataset_splits(settings)["train"].values() for entry in members
+    ]
     return set(train), {jobs[m]["seed"] for m in train}
 
 
@@ -172,15 +198,18 @@ def test_the_heldout_set_shares_no_shape_with_any_training_split():
     of its shapes is in the shipped models' training split, nor in the
     training split of either course mode (what a student's own runs train on)."""
     from lmnet_lib import course
-    from lmnet_lib.synthetic import pix3d as pix3d_synthetic, shapenet as synthetic
+    from lmnet_lib.synthetic import pix3d as pix3d_synthetic
+    from lmnet_lib.synthetic import shapenet as synthetic
 
     heldout = synthetic.resolve_settings(**course.HELDOUT_GENERATION)
     jobs = synthetic.plan_models(heldout)
     held_ids, held_seeds = {job["model_id"] for job in jobs}, {job["seed"] for job in jobs}
     splits = synthetic.dataset_splits(heldout)
     assert sum(len(m) for m in splits["val"].values()) == len(jobs) == 70 and not splits["train"]
-    trained = [synthetic.resolve_settings(course.course_settings(mode).preset, seed=course.course_settings(mode).seed)
-               for mode in course.MODES]
+    trained = [
+        synthetic.resolve_settings(course.course_settings(mode).preset, seed=course.course_settings(mode).seed)
+        for mode in course.MODES
+    ]
     if (pretrained.HERE / "manifest.json").is_file():
         trained.append(pretrained.read_manifest()["dataset"]["settings"])
     else:
@@ -190,8 +219,11 @@ def test_the_heldout_set_shares_no_shape_with_any_training_split():
         assert ids and not ids & held_ids and not seeds & held_seeds, settings
         # The synthetic Pix3D of notebook 05 draws its shapes from seeds of its own, too.
         for per_category in (8, 24):
-            pix3d_seeds = {pix3d_synthetic.shape_seed(0, category, index)
-                           for category in pix3d_synthetic.PAPER_CATEGORIES for index in range(per_category)}
+            pix3d_seeds = {
+                pix3d_synthetic.shape_seed(0, category, index)
+                for category in pix3d_synthetic.PAPER_CATEGORIES
+                for index in range(per_category)
+            }
             assert not pix3d_seeds & seeds
 
 
@@ -212,28 +244,36 @@ def test_trained_on_names_the_shipped_models_dataset(built):
 
 def test_published_returns_the_recorded_numbers_after_checking_the_measured_ones():
     recorded = {"table1": {"LM-L1": {"chamfer": 9.205175, "emd": 15.65, "items": 70}}, "ratio": [2.7, None]}
-    measured = {"table1": {"LM-L1": {"chamfer": 9.20495, "emd": 15.6552, "items": 70}}, "ratio": [2.7049, None],
-                "indices": [1, 2]}
+    measured = {
+        "table1": {"LM-L1": {"chamfer": 9.20495, "emd": 15.6552, "items": 70}},
+        "ratio": [2.7049, None],
+        "indices": [1, 2],
+    }
     shown = pretrained.published(measured, recorded)
     assert shown["table1"]["LM-L1"] == recorded["table1"]["LM-L1"]  # what is printed: the same on every CPU
-    assert f"{shown['table1']['LM-L1']['chamfer']:.2f}" == "9.21"    # measured here: 9.20
+    assert f"{shown['table1']['LM-L1']['chamfer']:.2f}" == "9.21"  # measured here: 9.20
     assert shown["ratio"] == [2.7, None] and shown["indices"] == [1, 2]  # what the manifest lacks stays measured
     with pytest.raises(AssertionError, match=r"manifest/table1/LM-L1/emd: measured 15.7000, published 15.6500"):
-        pretrained.published({"table1": {"LM-L1": {"chamfer": 9.205, "emd": 15.70, "items": 70}}, "ratio": [2.7, None]},
-                             recorded)
+        pretrained.published(
+            {"table1": {"LM-L1": {"chamfer": 9.205, "emd": 15.70, "items": 70}}, "ratio": [2.7, None]}, recorded
+        )
     with pytest.raises(AssertionError, match="manifest/ratio/1"):
         pretrained.published({"table1": measured["table1"], "ratio": [2.7, 1.0]}, recorded)
     with pytest.raises(AssertionError, match="not measured: ratio"):
         pretrained.published({"table1": measured["table1"]}, recorded)
     with pytest.raises(AssertionError, match="items: measured 69"):
-        pretrained.published({"table1": {"LM-L1": {"chamfer": 9.2, "emd": 15.65, "items": 69}}, "ratio": [2.7, None]},
-                             recorded)
+        pretrained.published(
+            {"table1": {"LM-L1": {"chamfer": 9.2, "emd": 15.65, "items": 69}}, "ratio": [2.7, None]}, recorded
+        )
     assert pretrained.published(np.float32(1.004), 1.0) == 1.0  # numpy and torch scalars are numbers too
 
 
 def test_converged_is_the_two_percent_rule_over_the_last_fifth_of_the_steps():
     epochs = list(range(1, 11))
-    flat = {"steps": [10 * e for e in epochs], "val_chamfer": [10.0 - e * 0.5 if e < 8 else 6.5 - 0.01 * e for e in epochs]}
+    flat = {
+        "steps": [10 * e for e in epochs],
+        "val_chamfer": [10.0 - e * 0.5 if e < 8 else 6.5 - 0.01 * e for e in epochs],
+    }
     # at step 80 (the last 20 % start after it): 6.42; best after: 6.40 -> 0.3 % better
     assert pretrained.improvement_at_end(flat) == pytest.approx((6.42 - 6.40) / 6.42)
     assert pretrained.converged(flat)
@@ -259,26 +299,42 @@ def test_the_manifest_says_which_shipped_runs_meet_the_two_percent_rule_on_their
         expected = pretrained.convergence(curve)
         assert expected["converged"] is not None, f"{stage}: its curve is too short to judge"
         assert results["convergence"][stage]["converged"] == expected["converged"], stage
-        assert results["convergence"][stage]["improvement_at_end"] == pytest.approx(expected["improvement_at_end"]), stage
+        assert results["convergence"][stage]["improvement_at_end"] == pytest.approx(expected["improvement_at_end"]), (
+            stage
+        )
 
 
 def test_convergence_is_none_for_a_run_too_short_to_judge():
-    assert pretrained.convergence({"steps": [6], "val_chamfer": [8.0]}) == {"improvement_at_end": None,
-                                                                         "converged": None}
+    assert pretrained.convergence({"steps": [6], "val_chamfer": [8.0]}) == {
+        "improvement_at_end": None,
+        "converged": None,
+    }
     judged = pretrained.convergence({"steps": [10, 20, 30, 40, 50], "val_chamfer": [9.0, 8.0, 7.0, 6.0, 5.9]})
     assert judged == {"improvement_at_end": pytest.approx(0.1 / 6.0), "converged": True}
 
 
 def test_training_curve_gives_the_steps_of_every_epoch():
-    history = {"epochs": [1, 2, 3], "steps": 51, "train_loss": [0.3, 0.2, 0.1], "val_chamfer": [9.0, 8.0, 7.5],
-               "val_fscore": [0.1, 0.2, 0.25]}
-    assert pretrained.training_curve(history) == {"steps": [17, 34, 51], "train_loss": [0.3, 0.2, 0.1],
-                                                  "val_chamfer": [9.0, 8.0, 7.5], "val_fscore": [0.1, 0.2, 0.25]}
+    history = {
+        "epochs": [1, 2, 3],
+        "steps": 51,
+        "train_loss": [0.3, 0.2, 0.1],
+        "val_chamfer": [9.0, 8.0, 7.5],
+        "val_fscore": [0.1, 0.2, 0.25],
+    }
+    assert pretrained.training_curve(history) == {
+        "steps": [17, 34, 51],
+        "train_loss": [0.3, 0.2, 0.1],
+        "val_chamfer": [9.0, 8.0, 7.5],
+        "val_fscore": [0.1, 0.2, 0.25],
+    }
 
 
 def test_train_refuses_a_results_folder_with_a_run_unless_resumed(tmp_path, tiny_dataset, capsys):
     (tmp_path / "results" / "runs" / "ae").mkdir(parents=True)
     (tmp_path / "results" / "runs" / "ae" / "last.pt").write_bytes(b"not really")
-    assert main(["train", "--data", str(tiny_dataset), "--results", str(tmp_path / "results"), "--out", str(tmp_path)]) == 2
+    assert (
+        main(["train", "--data", str(tiny_dataset), "--results", str(tmp_path / "results"), "--out", str(tmp_path)])
+        == 2
+    )
     err = capsys.readouterr().err
     assert "already holds a run" in err and "--resume" in err and len(err.strip().splitlines()) == 1

@@ -152,7 +152,9 @@ def test_headless_rendering_writes_nothing_to_stderr():
         print(os.environ.get("VTK_DEFAULT_OPENGL_WINDOW"), int(image[..., 3].max()))
     """)
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "VTK_DEFAULT_OPENGL_WINDOW")}
-    done = subprocess.run([sys.executable, "-c", script], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-c", script], cwd=REPO, env=env, capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""
     if sys.platform.startswith("linux"):

@@ -3,12 +3,11 @@
 import json
 
 import pytest
+from test_evaluation import fake_results
 
 from lmnet_lib.evaluation import compute_findings
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
 from lmnet_lib.reproduce import aggregate_seeds, spread_note
-
-from test_evaluation import fake_results
 
 
 def test_quick_reproduction_writes_every_table(quick_reproduction):
@@ -23,8 +22,9 @@ def test_quick_reproduction_writes_every_table(quick_reproduction):
     diversity = results["diversity"]
     assert set(diversity["variants"]) == {"Variant I", "Variant II"}
     assert len(diversity["sigma_by_azimuth"]["mean"]) == 12
-    assert results["findings"] and all(set(f) == {"finding", "held", "detail", "margin_exceeds_spread"}
-                                       for f in results["findings"])
+    assert results["findings"] and all(
+        set(f) == {"finding", "held", "detail", "margin_exceeds_spread"} for f in results["findings"]
+    )
     assert all(f["margin_exceeds_spread"] is None for f in results["findings"])  # one seed: no spread
     assert set(diversity["variants_mu"]) == {"Variant I", "Variant II"}
     assert results["meta"]["seeds"] == [0] and results["meta"]["seconds"]["total"] > 0
@@ -37,10 +37,18 @@ def test_quick_reproduction_writes_every_table(quick_reproduction):
 
 def test_aggregate_seeds_reports_means_and_standard_deviations():
     def one(seed, shift):
-        results = fake_results({name: (v["chamfer"] + shift, v["emd"] + shift) for name, v in PAPER_TABLE1.items()},
-                               {name: (v["l1"], v["l2"] + shift) for name, v in PAPER_TABLE2.items()}, 180.0, 4.0 + shift)
-        results.update(per_category={}, icp_direction=None, training={"ae": {"seconds": 1.0}},
-                       meta={"seeds": [seed], "seconds": {"train ae": 2.0}})
+        results = fake_results(
+            {name: (v["chamfer"] + shift, v["emd"] + shift) for name, v in PAPER_TABLE1.items()},
+            {name: (v["l1"], v["l2"] + shift) for name, v in PAPER_TABLE2.items()},
+            180.0,
+            4.0 + shift,
+        )
+        results.update(
+            per_category={},
+            icp_direction=None,
+            training={"ae": {"seconds": 1.0}},
+            meta={"seeds": [seed], "seconds": {"train ae": 2.0}},
+        )
         results["diversity"].update(back_front_spread_ratio_variant1=1.0)
         return results
 
@@ -71,8 +79,16 @@ def test_the_seven_runs_and_their_settings_come_from_one_list():
     """config.RUNS names every run once; a run's stage and settings follow from its name."""
     import dataclasses
 
-    from lmnet_lib.config import (RUNS, STAGES, ReproductionSettings, reproduction_settings, run_stage,
-                                  run_train_config, schedule_train_config, tiny_config)
+    from lmnet_lib.config import (
+        RUNS,
+        STAGES,
+        ReproductionSettings,
+        reproduction_settings,
+        run_stage,
+        run_train_config,
+        schedule_train_config,
+        tiny_config,
+    )
 
     assert RUNS == STAGES + ("plm-lambda0",)
     assert [run_stage(run) for run in RUNS] == list(STAGES) + ["plm"]
@@ -89,7 +105,14 @@ def test_the_seven_runs_and_their_settings_come_from_one_list():
         ReproductionSettings(preset="tiny", model_config=tiny_config(), schedule="fast")
     configs = {run: quick.run_train_config(run, seed=2) for run in RUNS}
     assert {run: config.epochs for run, config in configs.items()} == {
-        "ae": 2, "baseline": 1, "lm-chamfer": 1, "lm-l2": 1, "lm-l1": 1, "plm": 1, "plm-lambda0": 1}
+        "ae": 2,
+        "baseline": 1,
+        "lm-chamfer": 1,
+        "lm-l2": 1,
+        "lm-l1": 1,
+        "plm": 1,
+        "plm-lambda0": 1,
+    }
     assert {config.seed for config in configs.values()} == {run_train_config("ae").seed + 2}
     assert configs["plm-lambda0"].lambda_div == 0 and configs["plm"].categories == ("chair",)
     full = reproduction_settings()
@@ -101,10 +124,14 @@ def test_the_stage_table_answers_every_question_about_a_stage():
     from lmnet_lib.train import STAGE_TABLE
 
     assert tuple(STAGE_TABLE) == STAGES
-    answers = {question: sorted(name for name, stage in STAGE_TABLE.items() if getattr(stage, question))
-               for question in ("needs_autoencoder", "matches_latents", "trains_batchnorm", "decodes")}
-    assert answers == {"needs_autoencoder": ["lm-chamfer", "lm-l1", "lm-l2", "plm"],
-                       "matches_latents": ["lm-chamfer", "lm-l1", "lm-l2"],
-                       "trains_batchnorm": ["ae", "baseline"],
-                       "decodes": ["ae", "baseline", "lm-chamfer"]}
+    answers = {
+        question: sorted(name for name, stage in STAGE_TABLE.items() if getattr(stage, question))
+        for question in ("needs_autoencoder", "matches_latents", "trains_batchnorm", "decodes")
+    }
+    assert answers == {
+        "needs_autoencoder": ["lm-chamfer", "lm-l1", "lm-l2", "plm"],
+        "matches_latents": ["lm-chamfer", "lm-l1", "lm-l2"],
+        "trains_batchnorm": ["ae", "baseline"],
+        "decodes": ["ae", "baseline", "lm-chamfer"],
+    }
     assert [name for name, stage in STAGE_TABLE.items() if stage.input == "points"] == ["ae"]

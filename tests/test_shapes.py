@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from lmnet_lib.synthetic import shapes
 from lmnet_lib.geometry import sample_surface
+from lmnet_lib.synthetic import shapes
 from lmnet_lib.synthetic.render import Renderer, silhouette
 
 SEEDS = (0, 1, 2, 3)
@@ -23,8 +23,13 @@ def iou(a, b) -> float:
 
 
 def test_categories_have_their_shapenet_synsets():
-    required = {"chair": "03001627", "sofa": "04256520", "table": "04379243",
-                "airplane": "02691156", "lamp": "03636649"}
+    required = {
+        "chair": "03001627",
+        "sofa": "04256520",
+        "table": "04379243",
+        "airplane": "02691156",
+        "lamp": "03636649",
+    }
     for name, synset in required.items():
         assert shapes.CATEGORIES[name] == synset
     assert len(shapes.CATEGORIES) >= 6
@@ -77,8 +82,9 @@ def test_attributes_are_json_friendly():
 
     attributes = shapes.sample_attributes("airplane", 0)
     restored = json.loads(json.dumps(attributes))  # colours come back as lists
-    np.testing.assert_array_equal(shapes.build_mesh("airplane", restored).vertices,
-                                  shapes.build_mesh("airplane", attributes).vertices)
+    np.testing.assert_array_equal(
+        shapes.build_mesh("airplane", restored).vertices, shapes.build_mesh("airplane", attributes).vertices
+    )
 
 
 def test_bad_category_and_attributes_raise_value_errors():
@@ -122,7 +128,8 @@ def test_attribute_names_lists_styles_sizes_and_colours():
     names = shapes.attribute_names("chair")
     assert "to_floor" in names["styles"]["back"] and "swivel" in names["styles"]["base"]
     assert set(shapes.sample_attributes("chair", 0)) == (
-        set(names["styles"]) | set(names["sizes"]) | set(names["colors"]))
+        set(names["styles"]) | set(names["sizes"]) | set(names["colors"])
+    )
 
 
 # --- the ambiguity the diversity loss is about --------------------------------
@@ -135,8 +142,10 @@ def _chair_pair(seed, attribute, a, b):
     """Two chairs with a floor-length back, identical except for one attribute."""
     attributes = shapes.sample_attributes("chair", seed)
     attributes.update(back="to_floor", arms="none", base="four_legs")
-    return (shapes.build_mesh("chair", dict(attributes, **{attribute: a})),
-            shapes.build_mesh("chair", dict(attributes, **{attribute: b})))
+    return (
+        shapes.build_mesh("chair", dict(attributes, **{attribute: a})),
+        shapes.build_mesh("chair", dict(attributes, **{attribute: b})),
+    )
 
 
 def _chamfer(m0, m1) -> float:
@@ -211,15 +220,21 @@ def test_hidden_attributes_give_the_same_back_view_pixels(renderer, case):
         m0 = shapes.build_mesh(category, dict(attributes, **{attribute: a}))
         m1 = shapes.build_mesh(category, dict(attributes, **{attribute: b}))
         for elevation, ratio in ALL_CAMERAS:
-            back = _changed_pixels(renderer.render(m0, 180, elevation, ratio), renderer.render(m1, 180, elevation, ratio))
+            back = _changed_pixels(
+                renderer.render(m0, 180, elevation, ratio), renderer.render(m1, 180, elevation, ratio)
+            )
             front = _changed_pixels(renderer.render(m0, 0, elevation, ratio), renderer.render(m1, 0, elevation, ratio))
-            assert back <= 0.002, f"seed {seed}, elevation {elevation}, ratio {ratio}: {back:.2%} of back-view pixels differ"
-            assert front >= 0.005, f"seed {seed}, elevation {elevation}, ratio {ratio}: only {front:.2%} of front-view pixels differ"
+            assert back <= 0.002, (
+                f"seed {seed}, elevation {elevation}, ratio {ratio}: {back:.2%} of back-view pixels differ"
+            )
+            assert front >= 0.005, (
+                f"seed {seed}, elevation {elevation}, ratio {ratio}: only {front:.2%} of front-view pixels differ"
+            )
 
 
 @pytest.mark.parametrize("case", HIDDEN_PAIRS, ids=lambda c: f"{c[0]}-{c[1]}-{c[3]}-{'-'.join(c[4].values()) or 'any'}")
 def test_near_the_back_the_hidden_attribute_starts_to_show(renderer, case):
-    """"Back" in the diversity loss is a Gaussian of width delta = 20 degrees around 180, not 180 alone.
+    """ "Back" in the diversity loss is a Gaussian of width delta = 20 degrees around 180, not 180 alone.
     Within 10 degrees of the back the two shapes still give nearly the same pixels (at most 0.4 % differ);
     20 degrees off, the hidden part starts to show at the sides (measured: up to 3 % of the pixels for
     armrest panels, under 1 % for bases), yet less than from the front at any camera of the range."""
@@ -230,7 +245,9 @@ def test_near_the_back_the_hidden_attribute_starts_to_show(renderer, case):
         m1 = shapes.build_mesh(category, dict(attributes, **{attribute: b}))
 
         def changed(azimuth, elevation, ratio):
-            return _changed_pixels(renderer.render(m0, azimuth, elevation, ratio), renderer.render(m1, azimuth, elevation, ratio))
+            return _changed_pixels(
+                renderer.render(m0, azimuth, elevation, ratio), renderer.render(m1, azimuth, elevation, ratio)
+            )
 
         front = min(changed(0, elevation, ratio) for elevation, ratio in ALL_CAMERAS)
         for elevation, ratio in ALL_CAMERAS:

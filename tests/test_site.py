@@ -90,8 +90,9 @@ def test_student_pages_keep_the_outputs_and_drop_the_solutions(tmp_path):
             if exercises.is_solution_cell(before):
                 assert exercises.STUB in after.source and "exercise" in after.metadata["tags"]
             assert "attachment:" not in after.source
-    attached = sum(len(cell.get("attachments", {})) for path in NOTEBOOKS
-                   for cell in nbformat.read(path, as_version=4).cells)
+    attached = sum(
+        len(cell.get("attachments", {})) for path in NOTEBOOKS for cell in nbformat.read(path, as_version=4).cells
+    )
     written = list((tmp_path / "attachments").iterdir()) if attached else []
     assert len(written) == attached, "each cell attachment is written out as a file"
 
@@ -234,8 +235,11 @@ def public_lines() -> frozenset:
 
 
 def site_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix in TEXT_SUFFIXES
-                  and "mathjax" not in p.relative_to(folder).parts)
+    return sorted(
+        p
+        for p in folder.rglob("*")
+        if p.is_file() and p.suffix in TEXT_SUFFIXES and "mathjax" not in p.relative_to(folder).parts
+    )
 
 
 def test_secret_lines_finds_the_solutions():
@@ -257,8 +261,11 @@ def test_no_solution_or_hidden_test_in_the_site(site_html):
     for notebook in NOTEBOOKS:
         wanted = secret_lines(notebook)
         for line in sorted(wanted):
-            leaks += [f"{notebook.name}: {line!r} in {path.relative_to(site_html)}"
-                      for path, text in texts.items() if line in text]
+            leaks += [
+                f"{notebook.name}: {line!r} in {path.relative_to(site_html)}"
+                for path, text in texts.items()
+                if line in text
+            ]
     assert not leaks, "solution text in the student site:\n" + "\n".join(leaks[:50])
 
 
@@ -332,8 +339,10 @@ def test_a_broken_link_fails_the_build(site_html, tmp_path, monkeypatch):
 
 def test_no_page_loads_anything_from_the_network(site_html):
     """Scripts, images and style sheets are all local; MathJax is the site's own copy."""
-    remote = re.compile(r'<(?:script|img)\b[^>]*\bsrc="(?:https?:)?//[^"]*"'
-                        r'|<link\b[^>]*\brel="(?:stylesheet|preload)"[^>]*\bhref="(?:https?:)?//[^"]*"')
+    remote = re.compile(
+        r'<(?:script|img)\b[^>]*\bsrc="(?:https?:)?//[^"]*"'
+        r'|<link\b[^>]*\brel="(?:stylesheet|preload)"[^>]*\bhref="(?:https?:)?//[^"]*"'
+    )
     pages = sorted(site_html.rglob("*.html"))
     assert len(pages) >= 10
     for page in pages:
@@ -379,8 +388,9 @@ def browser(tmp_path):
     """A headless Chromium driven through the system chromedriver (skipped, or failed in CI, without them)."""
     import importlib.util
 
-    chromium = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)),
-                    None)
+    chromium = next(
+        (shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None
+    )
     driver_path = shutil.which("chromedriver")
     _need(chromium is not None, "no Chromium found (Debian: apt-get install chromium chromium-driver)")
     _need(driver_path is not None, "no chromedriver found (Debian: apt-get install chromium-driver)")
@@ -390,12 +400,19 @@ def browser(tmp_path):
 
     options = webdriver.ChromeOptions()
     options.binary_location = chromium
-    for flag in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--no-first-run",
-                 "--window-size=1280,1000", "--force-device-scale-factor=1",
-                 f"--user-data-dir={tmp_path / 'chromium-profile'}"):
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-dev-shm-usage",
+        "--no-first-run",
+        "--window-size=1280,1000",
+        "--force-device-scale-factor=1",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+    ):
         options.add_argument(flag)
-    driver = webdriver.Chrome(service=Service(executable_path=driver_path,
-                                              log_output=str(tmp_path / "chromedriver.log")), options=options)
+    driver = webdriver.Chrome(
+        service=Service(executable_path=driver_path, log_output=str(tmp_path / "chromedriver.log")), options=options
+    )
     try:
         driver.set_page_load_timeout(60)
         yield driver
@@ -441,8 +458,9 @@ def test_figures_and_equations_render_in_a_browser(site_html, browser, tmp_path,
         state = browser.execute_script(PAGE_STATE_JS)
         browser.save_screenshot(str(tmp_path / (Path(page).stem + ".png")))
     assert not missing, f"{page}: the server had no {missing}"
-    assert state["loaded"] >= 1 and not state["broken"], f"{page}: figures {state['loaded']} loaded, " \
-                                                          f"broken {state['broken']}"
+    assert state["loaded"] >= 1 and not state["broken"], (
+        f"{page}: figures {state['loaded']} loaded, broken {state['broken']}"
+    )
     assert state["maths"] >= 1, f"{page}: no equation on the page"
     assert state["typeset"] == state["maths"], f"{page}: {state['maths'] - state['typeset']} equations not typeset"
     assert state["errors"] == 0, f"{page}: MathJax reported {state['errors']} errors"

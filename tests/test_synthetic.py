@@ -13,18 +13,20 @@ import trimesh
 from PIL import Image
 
 from lmnet_lib.data import check_layout, load_rendering_metadata, load_split
-from lmnet_lib.utils.fileio import sha256_file
 from lmnet_lib.geometry import sample_surface
 from lmnet_lib.synthetic.render import sample_view_metadata
-from lmnet_lib.synthetic.shapes import CATEGORIES, make_shape
 from lmnet_lib.synthetic.shapenet import make_dataset, model_id, model_seed, verify_manifest
+from lmnet_lib.synthetic.shapes import CATEGORIES, make_shape
+from lmnet_lib.utils.fileio import sha256_file
 
 REPO = Path(__file__).resolve().parents[1]
 CHAIR = CATEGORIES["chair"]
 
 
 def load_script():
-    spec = importlib.util.spec_from_file_location("make_synthetic_shapenet", REPO / "data_scripts" / "make_synthetic_shapenet.py")
+    spec = importlib.util.spec_from_file_location(
+        "make_synthetic_shapenet", REPO / "data_scripts" / "make_synthetic_shapenet.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -39,7 +41,9 @@ def small(out, **kwargs):
 
 def snapshot(root: Path) -> dict:
     """{relative path: (mtime_ns, sha256)} of every file under root."""
-    return {str(p.relative_to(root)): (p.stat().st_mtime_ns, sha256_file(p)) for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): (p.stat().st_mtime_ns, sha256_file(p)) for p in sorted(root.rglob("*")) if p.is_file()
+    }
 
 
 # --------------------------------------------------------------------------- #
@@ -50,8 +54,13 @@ def snapshot(root: Path) -> dict:
 def test_layout_manifest_and_splits(tiny_dataset):
     report = check_layout(tiny_dataset, n_views=24)
     assert report["problems"] == []
-    assert report["counts"] == {"rendered_models": 6, "rendered_synsets": 3, "train_models": 3, "val_models": 3,
-                                "point_cloud_models": 6}
+    assert report["counts"] == {
+        "rendered_models": 6,
+        "rendered_synsets": 3,
+        "train_models": 3,
+        "val_models": 3,
+        "point_cloud_models": 6,
+    }
     assert verify_manifest(tiny_dataset) == []
     manifest = json.loads((tiny_dataset / "manifest.json").read_text())
     assert manifest["complete"] is True and manifest["generator"] == "lmnet_lib.synthetic.shapenet"
@@ -123,13 +132,16 @@ def test_model_ids_and_seeds_are_derived_from_seed_category_index():
 
 
 def test_a_model_is_the_same_whatever_the_dataset_size(tiny_dataset, tmp_path):
-    out = make_dataset(tmp_path / "one", categories=["chair"], models_per_category=1, views=24, workers=1,
-                       progress=False)
+    out = make_dataset(
+        tmp_path / "one", categories=["chair"], models_per_category=1, views=24, workers=1, progress=False
+    )
     mid = model_id(0, CHAIR, 0)
-    for relative in (f"ShapeNetRendering/{CHAIR}/{mid}/rendering/00.png",
-                     f"ShapeNetRendering/{CHAIR}/{mid}/rendering/rendering_metadata.txt",
-                     f"ShapeNet_pointclouds/{CHAIR}/{mid}/pointcloud_2048.npy",
-                     f"ShapeNetCore/{CHAIR}/{mid}/model.obj"):
+    for relative in (
+        f"ShapeNetRendering/{CHAIR}/{mid}/rendering/00.png",
+        f"ShapeNetRendering/{CHAIR}/{mid}/rendering/rendering_metadata.txt",
+        f"ShapeNet_pointclouds/{CHAIR}/{mid}/pointcloud_2048.npy",
+        f"ShapeNetCore/{CHAIR}/{mid}/model.obj",
+    ):
         assert sha256_file(out / relative) == sha256_file(tiny_dataset / relative), relative
 
 
@@ -225,8 +237,19 @@ def test_bad_arguments_are_refused(tmp_path):
 def test_cli_wraps_the_library(tmp_path, capsys):
     script = load_script()
     out = tmp_path / "cli"
-    argv = ["--out", str(out), "--categories", CHAIR, "--models-per-category", "1", "--views", "2",
-            "--workers", "1", "--no-progress"]
+    argv = [
+        "--out",
+        str(out),
+        "--categories",
+        CHAIR,
+        "--models-per-category",
+        "1",
+        "--views",
+        "2",
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
     assert script.main(argv) == 0
     assert "synthetic ShapeNet ready" in capsys.readouterr().out
     assert check_layout(out, splits=("train",), n_views=2)["problems"] == []
@@ -249,9 +272,21 @@ def test_a_killed_run_is_resumed(tmp_path):
     import time
 
     out = tmp_path / "killed"
-    command = [sys.executable, str(REPO / "data_scripts" / "make_synthetic_shapenet.py"), "--out", str(out),
-               "--categories", "chair", "--models-per-category", "4", "--views", "6", "--workers", "1",
-               "--no-progress"]
+    command = [
+        sys.executable,
+        str(REPO / "data_scripts" / "make_synthetic_shapenet.py"),
+        "--out",
+        str(out),
+        "--categories",
+        "chair",
+        "--models-per-category",
+        "4",
+        "--views",
+        "6",
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 60

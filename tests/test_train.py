@@ -9,7 +9,16 @@ import pytest
 import torch
 
 from lmnet_lib.config import STAGES, TrainConfig, course_train_config, tiny_config
-from lmnet_lib.train import STAGE_TABLE, StageModel, fit, learning_rate, load_checkpoint, load_model, predict, stage_loss
+from lmnet_lib.train import (
+    STAGE_TABLE,
+    StageModel,
+    fit,
+    learning_rate,
+    load_checkpoint,
+    load_model,
+    predict,
+    stage_loss,
+)
 from lmnet_lib.trainer import in_memory, main, stage_dataset, train_stage
 
 MODEL = tiny_config()
@@ -17,8 +26,9 @@ MODEL = tiny_config()
 
 def quick_config(stage, **changes):
     """A few steps of a stage on the tiny dataset."""
-    config = course_train_config(stage).replace(epochs=1, steps_per_epoch=2, batch_size=4, val_max_items=4,
-                                                train_views=None, val_views=(0,), seed=3)
+    config = course_train_config(stage).replace(
+        epochs=1, steps_per_epoch=2, batch_size=4, val_max_items=4, train_views=None, val_views=(0,), seed=3
+    )
     return config.replace(**changes)
 
 
@@ -32,9 +42,11 @@ def ae_runs(tiny_dataset, tmp_path_factory):
 
 def random_batch(batch=4):
     generator = torch.Generator().manual_seed(0)
-    return {"image": torch.rand(batch, 3, MODEL.image_size, MODEL.image_size, generator=generator),
-            "points": torch.randn(batch, MODEL.n_points, 3, generator=generator),
-            "azimuth": torch.rand(batch, generator=generator) * 6.28}
+    return {
+        "image": torch.rand(batch, 3, MODEL.image_size, MODEL.image_size, generator=generator),
+        "points": torch.randn(batch, MODEL.n_points, 3, generator=generator),
+        "azimuth": torch.rand(batch, generator=generator) * 6.28,
+    }
 
 
 @pytest.mark.parametrize("stage", ["lm-chamfer", "lm-l1", "plm"])
@@ -46,14 +58,19 @@ def test_frozen_parts_do_not_change_in_a_training_step(stage):
     model = StageModel(stage, MODEL)
     model.load_autoencoder(autoencoder.state_dict())
     model.train()
-    frozen = {name: tensor.clone() for name, tensor in model.state_dict().items()
-              if name.startswith(("point_encoder.", "decoder."))}
+    frozen = {
+        name: tensor.clone()
+        for name, tensor in model.state_dict().items()
+        if name.startswith(("point_encoder.", "decoder."))
+    }
     trained = {name: tensor.clone() for name, tensor in model.state_dict().items() if name.startswith("image_encoder.")}
     assert any("running_mean" in name for name in frozen) and any("num_batches_tracked" in name for name in frozen)
     assert not model.point_encoder.training and not model.decoder.training and model.image_encoder.training
     optimizer = torch.optim.Adam(model.trainable_parameters(), lr=1e-3)
     batch = random_batch()
-    loss = stage_loss(stage, model(batch, generator=torch.Generator().manual_seed(1)), batch, course_train_config(stage))
+    loss = stage_loss(
+        stage, model(batch, generator=torch.Generator().manual_seed(1)), batch, course_train_config(stage)
+    )
     loss.backward()
     optimizer.step()
     state = model.state_dict()
@@ -92,13 +109,19 @@ def test_fit_gives_the_same_weights_and_history_as_train_stage(stage, tiny_datas
     config = quick_config(stage, epochs=2, steps_per_epoch=3, categories=("chair",) if stage == "plm" else None)
     ae = ae_runs / "ae" / "best.pt"
     history = train_stage(stage, tiny_dataset, tmp_path, MODEL, config, device="cpu", progress=False, ae_checkpoint=ae)
-    sets = [in_memory(stage_dataset(tiny_dataset, split, MODEL, config, views))
-            for split, views in (("train", config.train_views), ("val", config.val_views))]
+    sets = [
+        in_memory(stage_dataset(tiny_dataset, split, MODEL, config, views))
+        for split, views in (("train", config.train_views), ("val", config.val_views))
+    ]
     autoencoder = load_checkpoint(ae)["model"] if STAGE_TABLE[stage].needs_autoencoder else None
     model, fitted = fit(stage, *sets, MODEL, config, autoencoder=autoencoder)
     assert_same_state(model.state_dict(), load_checkpoint(history["checkpoint"])["model"])
     assert fitted["train_loss"] == history["train_loss"] and fitted["val_chamfer"] == history["val_chamfer"]
-    assert (fitted["best_epoch"], fitted["steps"]) == (history["best_epoch"], history["steps"]) == (fitted["best_epoch"], 6)
+    assert (
+        (fitted["best_epoch"], fitted["steps"])
+        == (history["best_epoch"], history["steps"])
+        == (fitted["best_epoch"], 6)
+    )
     assert not model.training
 
 
@@ -117,15 +140,37 @@ def assert_same_state(a, b):
 def test_resume_gives_the_same_weights_as_an_uninterrupted_run(stage, tiny_dataset, ae_runs, tmp_path):
     config = quick_config(stage, epochs=2, steps_per_epoch=3, categories=None)
     ae = ae_runs / "ae" / "best.pt"
-    full = train_stage(stage, tiny_dataset, tmp_path / "full", MODEL, config, device="cpu", progress=False, ae_checkpoint=ae)
+    full = train_stage(
+        stage, tiny_dataset, tmp_path / "full", MODEL, config, device="cpu", progress=False, ae_checkpoint=ae
+    )
     # Interrupted mid-way through epoch 2 (after 4 of 6 steps), then resumed.
-    train_stage(stage, tiny_dataset, tmp_path / "split", MODEL, config.replace(stop_after_steps=4), device="cpu",
-                progress=False, ae_checkpoint=ae)
+    train_stage(
+        stage,
+        tiny_dataset,
+        tmp_path / "split",
+        MODEL,
+        config.replace(stop_after_steps=4),
+        device="cpu",
+        progress=False,
+        ae_checkpoint=ae,
+    )
     partial = load_checkpoint(tmp_path / "split" / stage / "last.pt")
     assert (partial["epoch"], partial["batch"], partial["global_step"]) == (1, 1, 4)
-    resumed = train_stage(stage, tiny_dataset, tmp_path / "split", MODEL, config, device="cpu", progress=False,
-                          ae_checkpoint=ae, resume=True)
-    a, b = load_checkpoint(tmp_path / "full" / stage / "last.pt"), load_checkpoint(tmp_path / "split" / stage / "last.pt")
+    resumed = train_stage(
+        stage,
+        tiny_dataset,
+        tmp_path / "split",
+        MODEL,
+        config,
+        device="cpu",
+        progress=False,
+        ae_checkpoint=ae,
+        resume=True,
+    )
+    a, b = (
+        load_checkpoint(tmp_path / "full" / stage / "last.pt"),
+        load_checkpoint(tmp_path / "split" / stage / "last.pt"),
+    )
     assert_same_state(a["model"], b["model"])
     assert torch.equal(a["generator"], b["generator"])
     for state_a, state_b in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
@@ -149,8 +194,9 @@ def test_every_stage_end_to_end(tiny_dataset, ae_runs, capfd):
             assert samples.shape == (2, 3, MODEL.n_points, 3)
             assert torch.equal(samples, predict(model, images, n_samples=3, seed=0))
             assert not torch.equal(samples[:, 0], samples[:, 1])
-    variant1 = train_stage("plm", tiny_dataset, ae_runs, MODEL, quick_config("plm", lambda_div=0.0), device="cpu",
-                           progress=False)
+    variant1 = train_stage(
+        "plm", tiny_dataset, ae_runs, MODEL, quick_config("plm", lambda_div=0.0), device="cpu", progress=False
+    )
     assert variant1["run"] == "plm-lambda0"
     ae = load_model(ae_runs / "ae" / "best.pt")
     assert predict(ae, torch.randn(MODEL.n_points, 3)).shape == (MODEL.n_points, 3)
@@ -166,8 +212,20 @@ def test_existing_run_is_not_overwritten(tiny_dataset, ae_runs):
 def test_missing_autoencoder_names_the_command(tiny_dataset, tmp_path, capsys):
     with pytest.raises(FileNotFoundError, match="python -m lmnet_lib.trainer ae --data"):
         train_stage("lm-l1", tiny_dataset, tmp_path, MODEL, quick_config("lm-l1"), device="cpu", progress=False)
-    code = main(["lm-l2", "--data", str(tiny_dataset), "--config", "tiny", "--out", str(tmp_path), "--device", "cpu",
-                 "--no-progress"])
+    code = main(
+        [
+            "lm-l2",
+            "--data",
+            str(tiny_dataset),
+            "--config",
+            "tiny",
+            "--out",
+            str(tmp_path),
+            "--device",
+            "cpu",
+            "--no-progress",
+        ]
+    )
     assert code == 2
     assert "python -m lmnet_lib.trainer ae --data" in capsys.readouterr().err
 
@@ -195,19 +253,62 @@ def test_cosine_schedule_by_hand():
 def test_cosine_run_cannot_resume_with_other_epochs(tiny_dataset, ae_runs, tmp_path):
     config = quick_config("lm-l1", epochs=2, steps_per_epoch=2)
     ae = ae_runs / "ae" / "best.pt"
-    train_stage("lm-l1", tiny_dataset, tmp_path, MODEL, config.replace(stop_after_steps=1), device="cpu",
-                progress=False, ae_checkpoint=ae)
+    train_stage(
+        "lm-l1",
+        tiny_dataset,
+        tmp_path,
+        MODEL,
+        config.replace(stop_after_steps=1),
+        device="cpu",
+        progress=False,
+        ae_checkpoint=ae,
+    )
     with pytest.raises(ValueError, match="epochs"):
-        train_stage("lm-l1", tiny_dataset, tmp_path, MODEL, config.replace(epochs=3), device="cpu", progress=False,
-                    ae_checkpoint=ae, resume=True)
+        train_stage(
+            "lm-l1",
+            tiny_dataset,
+            tmp_path,
+            MODEL,
+            config.replace(epochs=3),
+            device="cpu",
+            progress=False,
+            ae_checkpoint=ae,
+            resume=True,
+        )
 
 
 def test_two_process_ddp_on_cpu(tiny_dataset, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-               "-m", "lmnet_lib.trainer", "ae", "--data", str(tiny_dataset), "--config", "tiny", "--out", str(tmp_path),
-               "--epochs", "1", "--steps-per-epoch", "2", "--batch-size", "4", "--train-views", "all",
-               "--val-max-items", "4", "--device", "cpu", "--no-progress"]
+    command = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "lmnet_lib.trainer",
+        "ae",
+        "--data",
+        str(tiny_dataset),
+        "--config",
+        "tiny",
+        "--out",
+        str(tmp_path),
+        "--epochs",
+        "1",
+        "--steps-per-epoch",
+        "2",
+        "--batch-size",
+        "4",
+        "--train-views",
+        "all",
+        "--val-max-items",
+        "4",
+        "--device",
+        "cpu",
+        "--no-progress",
+    ]
     result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-3000:]
     state = load_checkpoint(tmp_path / "ae" / "best.pt")
@@ -240,9 +341,19 @@ def test_validation_subset_covers_every_category_and_model(tiny_dataset):
     model = StageModel("baseline", tiny_config()).eval()
     chosen = stratified_items(val, 3)
     with torch.no_grad():
-        batch = {"image": torch.stack([val[i]["image"] for i in chosen]), "points": torch.stack([val[i]["points"] for i in chosen])}
-        expected = chamfer_distance(normalize_unit_box(model(batch).points), normalize_unit_box(batch["points"]),
-                                    squared=False, reduction="mean").mean() * 100
+        batch = {
+            "image": torch.stack([val[i]["image"] for i in chosen]),
+            "points": torch.stack([val[i]["points"] for i in chosen]),
+        }
+        expected = (
+            chamfer_distance(
+                normalize_unit_box(model(batch).points),
+                normalize_unit_box(batch["points"]),
+                squared=False,
+                reduction="mean",
+            ).mean()
+            * 100
+        )
     assert validate(model, val, "cpu", batch_size=2, max_items=3) == pytest.approx(float(expected), rel=1e-5)
 
 
@@ -279,16 +390,18 @@ def test_precision_and_checkpoint_selection_settings():
 
 
 def test_last_epoch_selection_keeps_the_last_epoch(tiny_dataset, tmp_path):
-    config = TrainConfig(lr=1e-3, epochs=2, batch_size=4, steps_per_epoch=2, categories=("chair",),
-                         select_checkpoint="last")
+    config = TrainConfig(
+        lr=1e-3, epochs=2, batch_size=4, steps_per_epoch=2, categories=("chair",), select_checkpoint="last"
+    )
     history = train_stage("baseline", tiny_dataset, tmp_path, tiny_config(), config, device="cpu", progress=False)
     assert history["best_epoch"] == 2
     assert load_checkpoint(tmp_path / "baseline" / "best.pt")["epoch"] == 2
 
 
 def test_val_every_scores_every_kth_and_the_last_epoch(tiny_dataset, tmp_path):
-    config = TrainConfig(lr=1e-3, epochs=5, batch_size=4, steps_per_epoch=1, categories=("chair",),
-                         select_checkpoint="last", val_every=2)
+    config = TrainConfig(
+        lr=1e-3, epochs=5, batch_size=4, steps_per_epoch=1, categories=("chair",), select_checkpoint="last", val_every=2
+    )
     history = train_stage("baseline", tiny_dataset, tmp_path, tiny_config(), config, device="cpu", progress=False)
     scored = [v is not None for v in history["val_chamfer"]]
     assert history["epochs"] == [1, 2, 3, 4, 5] and scored == [False, True, False, True, True]

@@ -36,7 +36,7 @@ if "google.colab" in sys.modules:
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "-e", "/content/course"], check=True)
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", {", ".join(repr(p) for p in COLAB_EXTRAS)}], check=True)
     sys.path.insert(0, "/content/course")  # the editable install is seen by new kernels only
-    os.chdir("/content/course/notebooks")'''
+    os.chdir("/content/course/notebooks")'''  # noqa: E501 (the cell's text, kept as the notebooks hold it)
 
 
 def colab_cell_index(notebook) -> int | None:

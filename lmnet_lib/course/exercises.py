@@ -86,7 +86,7 @@ from lmnet_lib.utils.fileio import atomic_open
 
 BEGIN_SOLUTION, END_SOLUTION = "### BEGIN SOLUTION", "### END SOLUTION"
 BEGIN_HIDDEN, END_HIDDEN = "### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"
-STUB = "raise NotImplementedError(\"Exercise: replace this line with your code\")"
+STUB = 'raise NotImplementedError("Exercise: replace this line with your code")'
 NOTEBOOK_NAME = re.compile(r"^\d\d_[a-z0-9_]+\.ipynb$")
 TOTAL = "(total)"
 TIMEOUT_ENAME = "CellTimeoutError"
@@ -290,8 +290,9 @@ def load_instructor(source_folder) -> list[InstructorNotebook]:
                 try:
                     points = float(meta.get("points", 0))
                 except (TypeError, ValueError):
-                    raise DataError(f"{path}: check cell {grade_id!r} has points {meta.get('points')!r}, "
-                                    "expected a number") from None
+                    raise DataError(
+                        f"{path}: check cell {grade_id!r} has points {meta.get('points')!r}, expected a number"
+                    ) from None
                 seen.add(grade_id)
                 restored = copy.deepcopy(cell)
                 restored.outputs, restored.execution_count = [], None
@@ -361,8 +362,8 @@ def prepare_submission(submitted, instructor: InstructorNotebook) -> tuple:
 
 @dataclass
 class RunOutcome:
-    replies: dict          # id(cell) -> execute_reply content
-    stopped: str = ""      # why the rest of the notebook did not run ("" when it ran to the end)
+    replies: dict  # id(cell) -> execute_reply content
+    stopped: str = ""  # why the rest of the notebook did not run ("" when it ran to the end)
     dead: bool = False
 
 
@@ -373,7 +374,9 @@ def _quiet_logger() -> logging.Logger:
     return logger
 
 
-def run_notebook(notebook, cwd, timeout: int, kernel_name: str = "python3", probe_seconds: int | None = None) -> RunOutcome:
+def run_notebook(
+    notebook, cwd, timeout: int, kernel_name: str = "python3", probe_seconds: int | None = None
+) -> RunOutcome:
     """Execute every code cell of ``notebook`` in a new kernel started in ``cwd``.
 
     Errors do not stop the run. A cell running longer than ``timeout``
@@ -389,11 +392,21 @@ def run_notebook(notebook, cwd, timeout: int, kernel_name: str = "python3", prob
         replies[id(cell)] = dict(execute_reply.get("content", {}))
 
     client = NotebookClient(
-        notebook, timeout=timeout, kernel_name=kernel_name, allow_errors=True, interrupt_on_timeout=True,
-        error_on_timeout={"ename": TIMEOUT_ENAME, "evalue": f"the cell ran longer than {timeout} s (the grader's "
-                          "per-cell limit) and was interrupted", "traceback": []},
-        resources={"metadata": {"path": str(cwd)}}, on_cell_executed=record, log=_quiet_logger(),
-        startup_timeout=120, iopub_timeout=2,
+        notebook,
+        timeout=timeout,
+        kernel_name=kernel_name,
+        allow_errors=True,
+        interrupt_on_timeout=True,
+        error_on_timeout={
+            "ename": TIMEOUT_ENAME,
+            "evalue": f"the cell ran longer than {timeout} s (the grader's per-cell limit) and was interrupted",
+            "traceback": [],
+        },
+        resources={"metadata": {"path": str(cwd)}},
+        on_cell_executed=record,
+        log=_quiet_logger(),
+        startup_timeout=120,
+        iopub_timeout=2,
     )
     outcome = RunOutcome(replies)
     client.reset_execution_trackers()
@@ -424,13 +437,17 @@ def run_notebook(notebook, cwd, timeout: int, kernel_name: str = "python3", prob
                         if notebook.cells and notebook.cells[-1] is probe:
                             notebook.cells.pop()
                     if replies.get(id(probe), {}).get("status") != "ok":
-                        outcome.stopped = (f"cell {index} timed out and the kernel did not answer after the "
-                                           "interrupt, so the rest of the notebook was not run")
+                        outcome.stopped = (
+                            f"cell {index} timed out and the kernel did not answer after the "
+                            "interrupt, so the rest of the notebook was not run"
+                        )
                         break
     except DeadKernelError:
         outcome.dead, outcome.stopped = True, outcome.stopped or "the kernel died"
     except Exception as error:  # the kernel could not start, or nbclient failed: this notebook cannot be graded
-        outcome.stopped = outcome.stopped or f"the notebook could not be run ({type(error).__name__}: {_first_line(error)})"
+        outcome.stopped = (
+            outcome.stopped or f"the notebook could not be run ({type(error).__name__}: {_first_line(error)})"
+        )
         outcome.dead = outcome.dead or not replies
     return outcome
 
@@ -449,13 +466,22 @@ def _check_message(reply: dict | None, outcome: RunOutcome) -> str:
 
 def zero_results(instructor: InstructorNotebook, message: str, student: str = "") -> list:
     """Every check of one notebook failed with 0 points and the same message."""
-    return [ExerciseResult(instructor.name, c.grade_id, False, 0.0, c.points, message, student)
-            for c in instructor.checks]
+    return [
+        ExerciseResult(instructor.name, c.grade_id, False, 0.0, c.points, message, student) for c in instructor.checks
+    ]
 
 
-def grade_notebook(path: Path, instructor: InstructorNotebook, cwd: Path, timeout: int, kernel_name: str,
-                   student: str = "", probe_seconds: int | None = None) -> tuple:
+def grade_notebook(
+    path: Path,
+    instructor: InstructorNotebook,
+    cwd: Path,
+    timeout: int,
+    kernel_name: str,
+    student: str = "",
+    probe_seconds: int | None = None,
+) -> tuple:
     """Grade one submitted notebook. Returns (results, notes); never raises for the submission's content."""
+
     def zero(message):
         return zero_results(instructor, message, student)
 
@@ -469,16 +495,28 @@ def grade_notebook(path: Path, instructor: InstructorNotebook, cwd: Path, timeou
     if outcome.dead:
         return zero(f"{outcome.stopped}: the notebook scores 0"), notes
     checks = {check.grade_id: check for check in instructor.checks}
-    by_id = {nbgrader_meta(cell).get("grade_id"): cell for cell in notebook.cells
-             if is_check_cell(cell) and nbgrader_meta(cell).get("grade_id") in checks}
+    by_id = {
+        nbgrader_meta(cell).get("grade_id"): cell
+        for cell in notebook.cells
+        if is_check_cell(cell) and nbgrader_meta(cell).get("grade_id") in checks
+    }
     results = []
     for check in instructor.checks:
         message = _check_message(outcome.replies.get(id(by_id[check.grade_id])), outcome)
         passed = not message
         if check.grade_id in restored:
             message = ("ok; " if passed else message + "; ") + "check cell restored from the instructor's copy"
-        results.append(ExerciseResult(instructor.name, check.grade_id, passed, check.points if passed else 0.0,
-                                      check.points, message or "ok", student))
+        results.append(
+            ExerciseResult(
+                instructor.name,
+                check.grade_id,
+                passed,
+                check.points if passed else 0.0,
+                check.points,
+                message or "ok",
+                student,
+            )
+        )
     return results, notes
 
 
@@ -510,8 +548,7 @@ def _grade_in_own_process(connection, path, instructor, cwd, timeout, kernel_nam
     if hasattr(os, "setsid"):
         os.setsid()  # a session and process group of its own: signals to the kernel's group stop here
     try:
-        connection.send(("graded", grade_notebook(path, instructor, cwd, timeout, kernel_name, student,
-                                                  probe_seconds)))
+        connection.send(("graded", grade_notebook(path, instructor, cwd, timeout, kernel_name, student, probe_seconds)))
     except Exception as error:  # a grader bug: reported for this notebook, the others still graded
         connection.send(("error", f"{type(error).__name__}: {_first_line(error)}"))
     finally:
@@ -528,8 +565,15 @@ def grading_limit(path: Path, timeout: int, probe_seconds: int) -> float:
     return 180.0 + 2.0 * (cells + 10) * (timeout + probe_seconds)
 
 
-def grade_notebook_isolated(path: Path, instructor: InstructorNotebook, cwd: Path, timeout: int, kernel_name: str,
-                            student: str = "", probe_seconds: int | None = None) -> tuple:
+def grade_notebook_isolated(
+    path: Path,
+    instructor: InstructorNotebook,
+    cwd: Path,
+    timeout: int,
+    kernel_name: str,
+    student: str = "",
+    probe_seconds: int | None = None,
+) -> tuple:
     """``grade_notebook`` in a process of its own, which starts the kernel; returns (results, notes).
 
     The kernel's parent is that process, not the grader: a submission that kills
@@ -541,16 +585,20 @@ def grade_notebook_isolated(path: Path, instructor: InstructorNotebook, cwd: Pat
     probe_seconds = PROBE_SECONDS if probe_seconds is None else probe_seconds
     context = multiprocessing.get_context("spawn")
     receiver, sender = context.Pipe(duplex=False)
-    process = context.Process(target=_grade_in_own_process, daemon=True,
-                              args=(sender, path, instructor, cwd, timeout, kernel_name, student, probe_seconds))
+    process = context.Process(
+        target=_grade_in_own_process,
+        daemon=True,
+        args=(sender, path, instructor, cwd, timeout, kernel_name, student, probe_seconds),
+    )
     process.start()
     sender.close()  # the child holds the only sending end: its death ends the wait below
     limit = grading_limit(path, timeout, probe_seconds)
     try:
         if not receiver.poll(limit):
             process.kill()
-            return zero_results(instructor, f"grading took longer than {limit:.0f} s and was stopped: "
-                                            "the notebook scores 0", student), []
+            return zero_results(
+                instructor, f"grading took longer than {limit:.0f} s and was stopped: the notebook scores 0", student
+            ), []
         kind, payload = receiver.recv()
     except (EOFError, OSError):
         kind, payload = "killed", None
@@ -564,8 +612,12 @@ def grade_notebook_isolated(path: Path, instructor: InstructorNotebook, cwd: Pat
         return payload
     if kind == "error":
         return zero_results(instructor, f"could not be graded ({payload})", student), []
-    return zero_results(instructor, f"the process grading it was killed (exit code {process.exitcode}) while the "
-                                    "notebook ran, by its own code or from outside: the notebook scores 0", student), []
+    return zero_results(
+        instructor,
+        f"the process grading it was killed (exit code {process.exitcode}) while the "
+        "notebook ran, by its own code or from outside: the notebook scores 0",
+        student,
+    ), []
 
 
 def grade_student(student: str, folder: Path, instructor: list, timeout: int, kernel_name: str) -> tuple:
@@ -594,17 +646,31 @@ def grade_student(student: str, folder: Path, instructor: list, timeout: int, ke
                 continue
             path = by_name.get(entry.name)
             if path is None:
-                results.extend(ExerciseResult(entry.name, c.grade_id, False, 0.0, c.points, "notebook not submitted",
-                                              student) for c in entry.checks)
+                results.extend(
+                    ExerciseResult(entry.name, c.grade_id, False, 0.0, c.points, "notebook not submitted", student)
+                    for c in entry.checks
+                )
                 continue
             cwd = work / path.parent.relative_to(folder)
             cwd.mkdir(parents=True, exist_ok=True)
             try:
                 graded, more = grade_notebook_isolated(path, entry, cwd, timeout, kernel_name, student, PROBE_SECONDS)
             except Exception as error:  # a grader bug must not lose the other notebooks
-                graded, more = [ExerciseResult(entry.name, c.grade_id, False, 0.0, c.points,
-                                               f"could not be graded ({type(error).__name__}: {_first_line(error)})",
-                                               student) for c in entry.checks], []
+                graded, more = (
+                    [
+                        ExerciseResult(
+                            entry.name,
+                            c.grade_id,
+                            False,
+                            0.0,
+                            c.points,
+                            f"could not be graded ({type(error).__name__}: {_first_line(error)})",
+                            student,
+                        )
+                        for c in entry.checks
+                    ],
+                    [],
+                )
             results.extend(graded)
             notes.extend(f"{entry.name}: {note}" for note in more)
     finally:
@@ -617,8 +683,9 @@ def summary(student: str, results: list, notes: list) -> ExerciseResult:
     message = f"{passed} of {len(results)} exercises passed"
     if notes:
         message += "; " + "; ".join(notes)
-    return ExerciseResult(TOTAL, TOTAL, passed, sum(r.points for r in results), sum(r.max_points for r in results),
-                          message, student)
+    return ExerciseResult(
+        TOTAL, TOTAL, passed, sum(r.points for r in results), sum(r.max_points for r in results), message, student
+    )
 
 
 def check_kernel(kernel_name: str) -> None:
@@ -638,12 +705,15 @@ def check_report_path(report) -> Path:
         with tempfile.TemporaryFile(dir=report.parent):
             pass
     except OSError as error:
-        raise UsageError(f"--report: cannot write in {report.parent} ({error.strerror or type(error).__name__})") from None
+        raise UsageError(
+            f"--report: cannot write in {report.parent} ({error.strerror or type(error).__name__})"
+        ) from None
     return report
 
 
-def grade(submissions, source_folder, report, timeout: int = 600, kernel_name: str = "python3",
-          progress=None) -> list[ExerciseResult]:
+def grade(
+    submissions, source_folder, report, timeout: int = 600, kernel_name: str = "python3", progress=None
+) -> list[ExerciseResult]:
     """Grade one submission or a class; write the CSV report; return every row (summary rows included).
 
     submissions: a folder holding notebooks (one submission, the student is
@@ -699,8 +769,10 @@ def _print_rows(rows) -> None:
         if r.exercise == TOTAL:
             print(f"{r.student}: total {r.points:g}/{r.max_points:g} ({r.message})")
         else:
-            print(f"{r.student:16s} {r.notebook:28s} {r.exercise:34s} {'PASS' if r.passed else 'FAIL'} "
-                  f"{r.points:g}/{r.max_points:g}")
+            print(
+                f"{r.student:16s} {r.notebook:28s} {r.exercise:34s} {'PASS' if r.passed else 'FAIL'} "
+                f"{r.points:g}/{r.max_points:g}"
+            )
 
 
 def main(argv=None) -> int:

@@ -25,9 +25,8 @@ import importlib.util
 import os
 import sys
 
-import numpy as np
-
 import matplotlib.pyplot as plt
+import numpy as np
 from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
 from lmnet_lib.utils.validation import check_points, to_numpy
@@ -53,8 +52,15 @@ def _draw_cloud(ax, points: np.ndarray, elevation: float, azimuth: float, size: 
 HEIGHT_NOTE = "point colour: height (ShapeNet's up axis Y), dark = low, yellow = high"
 
 
-def plot_clouds(clouds, titles=None, views=DEFAULT_VIEWS, size: float = 1.5, colors=None, panel: float = 2.2,
-                color_note: str | None = None):
+def plot_clouds(
+    clouds,
+    titles=None,
+    views=DEFAULT_VIEWS,
+    size: float = 1.5,
+    colors=None,
+    panel: float = 2.2,
+    color_note: str | None = None,
+):
     """A grid of point clouds: one column per cloud, one row per view.
 
     clouds: a list of (N, 3) arrays or tensors (or one (B, N, 3) array).
@@ -78,8 +84,14 @@ def plot_clouds(clouds, titles=None, views=DEFAULT_VIEWS, size: float = 1.5, col
             if row == 0 and titles is not None:
                 ax.set_title(titles[col], fontsize=9)
             if col == 0:
-                ax.text2D(0.0, 0.02, f"view: elev {elevation:.0f}\N{DEGREE SIGN}, azim {azimuth:.0f}\N{DEGREE SIGN}",
-                          transform=ax.transAxes, fontsize=7, color="0.35")
+                ax.text2D(
+                    0.0,
+                    0.02,
+                    f"view: elev {elevation:.0f}\N{DEGREE SIGN}, azim {azimuth:.0f}\N{DEGREE SIGN}",
+                    transform=ax.transAxes,
+                    fontsize=7,
+                    color="0.35",
+                )
     note = color_note if color_note is not None else (HEIGHT_NOTE if colors is None else "")
     if note:
         fig.text(0.5, 0.005, note, ha="center", va="bottom", fontsize=7, color="0.35")
@@ -186,8 +198,10 @@ def show_3d(points, title: str = "", interactive: bool | None = None):
     if interactive:
         if not interactive_backend_available():
             missing = [name for name in _INTERACTIVE_MODULES if importlib.util.find_spec(name) is None]
-            raise ImportError(f"show_3d(interactive=True): the rotatable view needs "
-                              f"`pip install \"trame-pyvista[jupyter]\"` (missing: {', '.join(missing)})")
+            raise ImportError(
+                f"show_3d(interactive=True): the rotatable view needs "
+                f'`pip install "trame-pyvista[jupyter]"` (missing: {", ".join(missing)})'
+            )
         from lmnet_lib.synthetic.render import use_headless_vtk
 
         # Headless EGL before VTK makes a window, or VTK writes an X warning to stderr.
@@ -195,7 +209,9 @@ def show_3d(points, title: str = "", interactive: bool | None = None):
         import pyvista as pv
 
         plotter = pv.Plotter(notebook=True)
-        plotter.add_points(points, render_points_as_spheres=True, point_size=6, scalars=points[:, 1], show_scalar_bar=False)
+        plotter.add_points(
+            points, render_points_as_spheres=True, point_size=6, scalars=points[:, 1], show_scalar_bar=False
+        )
         plotter.add_text(HEIGHT_NOTE.replace("dark = low, yellow = high", "dark low, yellow high"), font_size=7)
         # Start from the static figure's first view (DEFAULT_VIEWS[0]), Y up.
         elevation, azimuth = np.radians(DEFAULT_VIEWS[0])
@@ -224,8 +240,16 @@ def pipeline_figure():
     ax.set_axis_off()
 
     def box(x, y, text, colour, width=1.5, height=0.62):
-        ax.add_patch(FancyBboxPatch((x - width / 2, y - height / 2), width, height, boxstyle="round,pad=0.04",
-                                    facecolor=colour, edgecolor="0.3"))
+        ax.add_patch(
+            FancyBboxPatch(
+                (x - width / 2, y - height / 2),
+                width,
+                height,
+                boxstyle="round,pad=0.04",
+                facecolor=colour,
+                edgecolor="0.3",
+            )
+        )
         ax.text(x, y, text, ha="center", va="center", fontsize=9)
 
     def arrow(x0, y0, x1, y1, text="", style="-|>", colour="0.2"):
@@ -235,8 +259,11 @@ def pipeline_figure():
 
     trained, frozen, data = "#cfe3f7", "#e4e4e4", "#fdf1d0"
     rows = {"I": 3.85, "II": 2.3, "inf": 0.75}
-    for key, label in (("I", "Stage I: point-cloud autoencoder"), ("II", "Stage II: latent matching"),
-                       ("inf", "Inference")):
+    for key, label in (
+        ("I", "Stage I: point-cloud autoencoder"),
+        ("II", "Stage II: latent matching"),
+        ("inf", "Inference"),
+    ):
         ax.text(0.05, rows[key] + 0.5, label, fontsize=10, fontweight="bold", va="bottom")
     y = rows["I"]
     box(1.0, y, "GT cloud $X_P$", data)
@@ -256,10 +283,22 @@ def pipeline_figure():
         arrow(x0, y, x1, y)
     arrow(7.6, rows["I"] - 0.35, 7.6, y + 0.35, "", colour="0.5")
     arrow(5.8, y, 6.7, y, "", style="<|-|>", colour="#b03030")
-    ax.text(5.4, y - 0.58, "loss: $\\|z_I - z_P\\|_1$ or $\\|z_I - z_P\\|_2^2$  (LM-Chamfer: Chamfer($D_P(z_I)$, $X_P$))",
-            ha="left", fontsize=8, color="#b03030")
-    ax.text(9.8, y, "Variant II: $z_I = \\mu + \\epsilon\\sigma$,\n$\\sigma$ pulled towards a\nview-dependent target",
-            ha="center", va="center", fontsize=8)
+    ax.text(
+        5.4,
+        y - 0.58,
+        "loss: $\\|z_I - z_P\\|_1$ or $\\|z_I - z_P\\|_2^2$  (LM-Chamfer: Chamfer($D_P(z_I)$, $X_P$))",
+        ha="left",
+        fontsize=8,
+        color="#b03030",
+    )
+    ax.text(
+        9.8,
+        y,
+        "Variant II: $z_I = \\mu + \\epsilon\\sigma$,\n$\\sigma$ pulled towards a\nview-dependent target",
+        ha="center",
+        va="center",
+        fontsize=8,
+    )
     y = rows["inf"]
     box(1.0, y, "image $I$", data)
     box(3.2, y, "$E_I$", trained)
@@ -268,5 +307,7 @@ def pipeline_figure():
     box(9.8, y, "point cloud", data, width=1.3)
     for x0, x1 in ((1.75, 2.45), (3.95, 5.0), (5.8, 6.85), (8.35, 9.15)):
         arrow(x0, y, x1, y)
-    ax.text(10.95, 0.05, "blue: trained in that stage, grey: frozen, yellow: data", ha="right", fontsize=8, color="0.35")
+    ax.text(
+        10.95, 0.05, "blue: trained in that stage, grey: frozen, yellow: data", ha="right", fontsize=8, color="0.35"
+    )
     return fig

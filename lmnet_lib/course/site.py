@@ -43,15 +43,31 @@ from pathlib import Path
 
 import nbformat
 
-from lmnet_lib.course.exercises import (BEGIN_HIDDEN, BEGIN_SOLUTION, course_notebooks, is_check_cell,
-                                        is_solution_cell, student_source, without_hidden_tests)
+from lmnet_lib.course.exercises import (
+    BEGIN_HIDDEN,
+    BEGIN_SOLUTION,
+    course_notebooks,
+    is_check_cell,
+    is_solution_cell,
+    student_source,
+    without_hidden_tests,
+)
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, DataError, UsageError, check_output_folder, report
 
 ROOT = Path(__file__).resolve().parents[2]
 MATHJAX = Path("/usr/share/javascript/mathjax")
 # What MathJax 2 loads for TeX input and CommonHTML output (config=TeX-AMS_CHTML).
-MATHJAX_PARTS = ("MathJax.js", "config/TeX-AMS_CHTML.js", "extensions", "jax/input/TeX", "jax/element",
-                 "jax/output/CommonHTML", "fonts/HTML-CSS/TeX/woff", "fonts/HTML-CSS/TeX/otf", "localization/en")
+MATHJAX_PARTS = (
+    "MathJax.js",
+    "config/TeX-AMS_CHTML.js",
+    "extensions",
+    "jax/input/TeX",
+    "jax/element",
+    "jax/output/CommonHTML",
+    "fonts/HTML-CSS/TeX/woff",
+    "fonts/HTML-CSS/TeX/otf",
+    "localization/en",
+)
 COMMAND_LINES = ("trainer", "reproduce")  # top-level modules that are commands, not the paper's concepts
 # Pages cut from README.md: name -> (title, the README sections it holds).
 PAGES = {
@@ -59,8 +75,10 @@ PAGES = {
     "modes": ("Quick and full mode, the trained models", ["Quick and full mode", "The course's trained models"]),
     "grading": ("Exercises and grading", ["For instructors"]),
 }
-FRONT_LINKS = "[Set-up](setup.md) · [Quick and full mode](modes.md) · [Exercises and grading](grading.md) · " \
-              "[API reference](api.md)"
+FRONT_LINKS = (
+    "[Set-up](setup.md) · [Quick and full mode](modes.md) · [Exercises and grading](grading.md) · "
+    "[API reference](api.md)"
+)
 JUPYTER_BOOK = "import sys; from jupyter_book.cli.main import main; sys.exit(main())"
 
 
@@ -93,7 +111,7 @@ def readme_section(text: str, title: str, subsections: bool = True) -> tuple[int
         if index > start and (other <= level or not subsections):
             end = index
             break
-    return level, "\n".join(lines[start + 1:end]).strip()
+    return level, "\n".join(lines[start + 1 : end]).strip()
 
 
 def shift_headings(markdown: str, by: int) -> str:
@@ -129,14 +147,27 @@ def front_page(readme: str) -> str:
     opening = "\n".join(line for line in lines[:first] if not line.startswith("# ")).strip()
     _, syllabus = readme_section(readme, "Syllabus", subsections=False)
     _, quick_start = readme_section(readme, "Quick start", subsections=False)
-    return link_notebooks("\n\n".join([
-        f"# {title}", opening,
-        "At test time the network is one image encoder and the frozen decoder of a point-cloud autoencoder, "
-        "$\\widehat{X}_I = D_P\\big(E_I(I)\\big)$: the paper's Fig. 2, as notebook 00 draws it.",
-        "```{figure} _static/pipeline.png\n:alt: The 3D-LMNet pipeline\n:width: 100%\n\nThe two stages of "
-        "3D-LMNet: Stage I learns the shape prior $(E_P, D_P)$, Stage II maps images into it.\n```",
-        "## Syllabus", syllabus, "## Set-up", quick_start, FRONT_LINKS,
-    ])) + "\n"
+    return (
+        link_notebooks(
+            "\n\n".join(
+                [
+                    f"# {title}",
+                    opening,
+                    "At test time the network is one image encoder and the frozen decoder of a point-cloud "
+                    "autoencoder, "
+                    "$\\widehat{X}_I = D_P\\big(E_I(I)\\big)$: the paper's Fig. 2, as notebook 00 draws it.",
+                    "```{figure} _static/pipeline.png\n:alt: The 3D-LMNet pipeline\n:width: 100%\n\nThe two stages of "
+                    "3D-LMNet: Stage I learns the shape prior $(E_P, D_P)$, Stage II maps images into it.\n```",
+                    "## Syllabus",
+                    syllabus,
+                    "## Set-up",
+                    quick_start,
+                    FRONT_LINKS,
+                ]
+            )
+        )
+        + "\n"
+    )
 
 
 # --------------------------------------------------------------------------- #
@@ -146,8 +177,11 @@ def front_page(readme: str) -> str:
 
 def paper_modules(package_doc: str) -> list[str]:
     """The package's top-level modules but its command lines, in the order the package docstring names them."""
-    names = [path.stem for path in (ROOT / "lmnet_lib").glob("*.py")
-             if path.stem != "__init__" and path.stem not in COMMAND_LINES]
+    names = [
+        path.stem
+        for path in (ROOT / "lmnet_lib").glob("*.py")
+        if path.stem != "__init__" and path.stem not in COMMAND_LINES
+    ]
     missing = [name for name in names if f"``{name}``" not in package_doc]
     if missing:
         raise DataError(f"lmnet_lib/__init__.py: the package docstring does not mention {', '.join(missing)}")
@@ -163,13 +197,15 @@ def notebook_modules(package_doc: str) -> dict[str, list[tuple[str, str]]]:
     column = re.match(r"=+\s+", lines[rules[0]]).end()
     rows: dict[str, str] = {}
     notebook = None
-    for line in lines[rules[1] + 1:rules[2]]:
+    for line in lines[rules[1] + 1 : rules[2]]:
         if line[:column].strip():
             notebook = line[:column].strip()
             rows[notebook] = ""
         rows[notebook] += " " + line[column:].strip()
-    return {name: [(module, " ".join(what.split())) for module, what in re.findall(r"``(\w+)``\s*\(([^()]*)\)", text)]
-            for name, text in rows.items()}
+    return {
+        name: [(module, " ".join(what.split())) for module, what in re.findall(r"``(\w+)``\s*\(([^()]*)\)", text)]
+        for name, text in rows.items()
+    }
 
 
 def api_page(modules: list[str], taught: dict[str, list[tuple[str, str]]]) -> str:
@@ -178,10 +214,18 @@ def api_page(modules: list[str], taught: dict[str, list[tuple[str, str]]]) -> st
     for notebook, entries in taught.items():
         for module, _ in entries:
             where.setdefault(module, []).append(f"[{notebook[:2]}](notebooks/{notebook}.ipynb)")
-    parts = ["# API reference", "The paper's concepts in `lmnet_lib`, one module each; read them beside the "
-             "notebook that teaches them."]
-    parts.append("\n".join(f"- {{py:mod}}`lmnet_lib.{name}`: notebook {', '.join(where[name])}" if name in where
-                           else f"- {{py:mod}}`lmnet_lib.{name}`" for name in modules))
+    parts = [
+        "# API reference",
+        "The paper's concepts in `lmnet_lib`, one module each; read them beside the notebook that teaches them.",
+    ]
+    parts.append(
+        "\n".join(
+            f"- {{py:mod}}`lmnet_lib.{name}`: notebook {', '.join(where[name])}"
+            if name in where
+            else f"- {{py:mod}}`lmnet_lib.{name}`"
+            for name in modules
+        )
+    )
     for name in modules:
         parts.append(f"## `lmnet_lib.{name}`\n\n```{{eval-rst}}\n.. automodule:: lmnet_lib.{name}\n```")
     return "\n\n".join(parts) + "\n"
@@ -234,8 +278,10 @@ def student_page(path: Path, entries: list[tuple[str, str]], attachments: Path) 
             cell.source = without_hidden_tests(cell.source, where)
             _tag(cell, "exercise-check")
         if BEGIN_SOLUTION in cell.source or BEGIN_HIDDEN in cell.source:
-            raise DataError(f"{where}: solution or hidden-test markers in a cell without the matching nbgrader "
-                            "metadata (solution: true / grade: true)")
+            raise DataError(
+                f"{where}: solution or hidden-test markers in a cell without the matching nbgrader "
+                "metadata (solution: true / grade: true)"
+            )
     notebook.cells.insert(1, nbformat.v4.new_markdown_cell(module_note(entries)))
     return notebook
 
@@ -311,8 +357,10 @@ def site_python(python=None) -> str:
     except OSError as error:
         raise UsageError(f"--python: cannot run {python} ({error.strerror or error})") from None
     if done.returncode != 0:
-        raise UsageError(f"--python: {python} cannot import jupyter_book "
-                         "(make its environment with pip install -r site/requirements.txt)")
+        raise UsageError(
+            f"--python: {python} cannot import jupyter_book "
+            "(make its environment with pip install -r site/requirements.txt)"
+        )
     return python
 
 
@@ -325,8 +373,21 @@ def build(out, python=None, mathjax=None) -> Path:
     env = dict(os.environ)
     # autodoc documents this checkout's lmnet_lib, whatever the site environment has installed.
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
-    command = [python, "-c", JUPYTER_BOOK, "build", str(source), "--path-output", str(out), "--builder", "html",
-               "--all", "--warningiserror", "--nitpick", "--keep-going"]
+    command = [
+        python,
+        "-c",
+        JUPYTER_BOOK,
+        "build",
+        str(source),
+        "--path-output",
+        str(out),
+        "--builder",
+        "html",
+        "--all",
+        "--warningiserror",
+        "--nitpick",
+        "--keep-going",
+    ]
     done = subprocess.run(command, env=env, cwd=out)
     html = out / "_build" / "html"
     if done.returncode != 0 or not (html / "index.html").is_file():

@@ -33,8 +33,17 @@ import nbformat
 from lmnet_lib.utils.cli import EXIT_DATA, EXIT_OK, ArgumentParser, UsageError, report
 
 # What nbval never compares (nbval.plugin.IPyNbFile.skip_compare, without nbdime).
-SKIPPED_KEYS = ("metadata", "traceback", "prompt_number", "output_type", "name", "execution_count",
-                "application/vnd.jupyter.widget-view+json", "image/png", "image/jpeg")
+SKIPPED_KEYS = (
+    "metadata",
+    "traceback",
+    "prompt_number",
+    "output_type",
+    "name",
+    "execution_count",
+    "application/vnd.jupyter.widget-view+json",
+    "image/png",
+    "image/jpeg",
+)
 IGNORE_MARKERS = ("NBVAL_IGNORE_OUTPUT", "NBVAL_SKIP")
 IGNORE_TAGS = ("nbval-ignore-output", "nbval-skip")
 
@@ -121,7 +130,8 @@ def _notebooks(path: Path) -> list:
 
 
 def compare(stored, other, sanitize=None) -> dict:
-    """{notebook name: [differences]} for every notebook of ``stored`` (a file or a folder) and its copy in ``other``."""
+    """{notebook name: [differences]} for every notebook of ``stored`` (a file or a folder)
+    and its copy in ``other``."""
     stored, other = Path(stored), Path(other)
     sanitizers = read_sanitizers(sanitize) if sanitize else []
     result = {}
@@ -150,8 +160,9 @@ def run(notebooks, out, env=None, timeout: int = 1800) -> list:
         os.environ.update({"LMNET_CACHE": cache, "LMNET_STATIC_3D": "1", **(env or {})})  # the kernels inherit them
         for path in _notebooks(Path(notebooks)):
             notebook = nbformat.read(str(path), as_version=4)
-            NotebookClient(notebook, timeout=timeout, kernel_name="python3",
-                           resources={"metadata": {"path": str(path.parent)}}).execute()
+            NotebookClient(
+                notebook, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+            ).execute()
             target = out / path.name
             nbformat.write(notebook, str(target))
             written.append(target)
@@ -168,13 +179,22 @@ def main(argv=None) -> int:
     compare_parser = sub.add_parser("compare", help="list the compared outputs that differ between two copies")
     compare_parser.add_argument("stored", help="a notebook or a folder of notebooks (e.g. notebooks/)")
     compare_parser.add_argument("other", help="the other copy: a notebook or a folder with the same names")
-    compare_parser.add_argument("--sanitize", default=None, help="nbval sanitize file (default: notebooks/nbval_sanitize.cfg "
-                                                                 "next to the stored notebooks, when there is one)")
+    compare_parser.add_argument(
+        "--sanitize",
+        default=None,
+        help="nbval sanitize file (default: notebooks/nbval_sanitize.cfg "
+        "next to the stored notebooks, when there is one)",
+    )
     run_parser = sub.add_parser("run", help="execute copies of the notebooks (in a fresh cache) into --out")
     run_parser.add_argument("notebooks", help="a notebook or a folder of notebooks")
     run_parser.add_argument("--out", required=True, help="where the executed copies go")
-    run_parser.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
-                            help="an environment variable for the kernels (repeatable)")
+    run_parser.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="an environment variable for the kernels (repeatable)",
+    )
     args = parser.parse_args(argv)
     try:
         if args.command == "run":

@@ -46,15 +46,29 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib.utils.cli import DataError
 from lmnet_lib import pix3d, pix3d_records
 from lmnet_lib.config import RUNS, ModelConfig, reproduction_settings
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
-from lmnet_lib.evaluation import (TABLE1_STAGES, evaluate_diversity, evaluate_table1, part_recall_table, per_category_subset,
-                                  predict_split, table_ground_truth)
+from lmnet_lib.evaluation import (
+    TABLE1_STAGES,
+    evaluate_diversity,
+    evaluate_table1,
+    part_recall_table,
+    per_category_subset,
+    predict_split,
+    table_ground_truth,
+)
 from lmnet_lib.metrics import evaluate
-from lmnet_lib.synthetic.shapenet import PRESETS, alternatives_of, dataset_splits, ground_truth_parts, read_attributes, resolve_settings
+from lmnet_lib.synthetic.shapenet import (
+    PRESETS,
+    alternatives_of,
+    dataset_splits,
+    ground_truth_parts,
+    read_attributes,
+    resolve_settings,
+)
 from lmnet_lib.train import STAGE_TABLE, StageModel, predict, select_device
+from lmnet_lib.utils.cli import DataError
 from lmnet_lib.utils.fileio import sha256_file, write_text_atomic
 
 HERE = Path(__file__).resolve().parent
@@ -101,8 +115,10 @@ def compact_state(state: dict, dtype=STORAGE_DTYPE) -> dict:
 def read_manifest(folder=HERE) -> dict:
     path = Path(folder) / MANIFEST
     if not path.is_file():
-        raise PretrainedError(f"{path}: no manifest of the shipped models; build them with "
-                              "python -m lmnet_lib.pretrained build --results RESULTS --data DATA")
+        raise PretrainedError(
+            f"{path}: no manifest of the shipped models; build them with "
+            "python -m lmnet_lib.pretrained build --results RESULTS --data DATA"
+        )
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except ValueError as error:
@@ -117,18 +133,24 @@ def load_state(stage: str, folder=HERE) -> dict:
     entry = manifest["files"][stage]
     path = Path(folder) / entry["file"]
     if not path.is_file():
-        raise PretrainedError(f"{path}: the shipped {stage!r} model is missing; rebuild with "
-                              "python -m lmnet_lib.pretrained build --results RESULTS --data DATA")
+        raise PretrainedError(
+            f"{path}: the shipped {stage!r} model is missing; rebuild with "
+            "python -m lmnet_lib.pretrained build --results RESULTS --data DATA"
+        )
     digest = sha256_file(path)
     if digest != entry["sha256"] or path.stat().st_size != entry["size"]:
-        raise PretrainedError(f"{path}: corrupt (sha256 {digest[:12]}..., size {path.stat().st_size}; "
-                              f"the manifest says {entry['sha256'][:12]}..., {entry['size']})")
+        raise PretrainedError(
+            f"{path}: corrupt (sha256 {digest[:12]}..., size {path.stat().st_size}; "
+            f"the manifest says {entry['sha256'][:12]}..., {entry['size']})"
+        )
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 - a damaged file, whatever torch raises
         raise PretrainedError(f"{path}: cannot be read ({type(error).__name__}: {error})") from None
     if state.get("model_config") != manifest["model_config"]:
-        raise PretrainedError(f"{path}: made for another model config than the manifest's {manifest['model_config']['name']!r}")
+        raise PretrainedError(
+            f"{path}: made for another model config than the manifest's {manifest['model_config']['name']!r}"
+        )
     return state
 
 
@@ -141,14 +163,18 @@ def load(stage: str, device: str = "cpu", expected_config: ModelConfig | None = 
     state = load_state(stage, folder)
     config = ModelConfig.from_dict(state["model_config"])
     if expected_config is not None and config != expected_config:
-        raise PretrainedError(f"{Path(folder) / read_manifest(folder)['files'][stage]['file']}: made for model config "
-                              f"{config.name!r}, not {expected_config.name!r}")
+        raise PretrainedError(
+            f"{Path(folder) / read_manifest(folder)['files'][stage]['file']}: made for model config "
+            f"{config.name!r}, not {expected_config.name!r}"
+        )
     model = StageModel(state["stage"], config)
     weights = dict(state["model"])
     if "autoencoder" in state:  # the frozen E_P and D_P, from the shipped autoencoder
         shared = load_state(state["autoencoder"], folder)["model"]
         weights.update({key: value for key, value in shared.items() if key.startswith(SHARED_AUTOENCODER)})
-    model.load_state_dict({key: value.float() if value.is_floating_point() else value for key, value in weights.items()})
+    model.load_state_dict(
+        {key: value.float() if value.is_floating_point() else value for key, value in weights.items()}
+    )
     return model.to(select_device(device)).eval()
 
 
@@ -193,7 +219,9 @@ def heldout_split(heldout_root, config: ModelConfig | None = None):
     """
     if config is None:
         config = ModelConfig.from_dict(read_manifest()["model_config"])
-    return InMemoryShapeNet.load(ShapeNetDataset(heldout_root, "val", image_size=config.image_size, n_points=config.n_points))
+    return InMemoryShapeNet.load(
+        ShapeNetDataset(heldout_root, "val", image_size=config.image_size, n_points=config.n_points)
+    )
 
 
 def heldout_table1(heldout, load_stage=None, workers: int = 2, quick: bool = False) -> dict:
@@ -222,8 +250,10 @@ def check_heldout(heldout, per_item: dict, load_stage=None, tolerance: float = P
     """
     indices = check_items(heldout)
     positions = [per_item["indices"].index(index) for index in indices]
-    recorded = {stage: {metric: [values[p] for p in positions] for metric, values in scores.items()}
-                for stage, scores in per_item["scores"].items()}
+    recorded = {
+        stage: {metric: [values[p] for p in positions] for metric, values in scores.items()}
+        for stage, scores in per_item["scores"].items()
+    }
     published(score_items(load_stage or load, heldout, indices), recorded, tolerance, where="manifest/per_item")
     return indices
 
@@ -241,8 +271,10 @@ def heldout_part_recall(heldout, heldout_root, indices, load_stage=None) -> dict
         model = heldout.models[heldout.items[index][0]]
         record = read_attributes(heldout_root, model["synset"], model["model_id"])
         if record is None:
-            raise PretrainedError(f"{heldout_root}: no attributes.json for {model['synset']}/{model['model_id']} "
-                                  f"(part recall needs the synthetic generator's records)")
+            raise PretrainedError(
+                f"{heldout_root}: no attributes.json for {model['synset']}/{model['model_id']} "
+                f"(part recall needs the synthetic generator's records)"
+            )
         parts.append(ground_truth_parts(record, n_points))
     table = {}
     for name, stage in TABLE1_STAGES.items():
@@ -253,8 +285,14 @@ def heldout_part_recall(heldout, heldout_root, indices, load_stage=None) -> dict
 
 def heldout_diversity(heldout, heldout_root, load_stage=None, workers: int = 2, quick: bool = False) -> tuple:
     """Variant II and Variant I on the held-out chairs: ``evaluation.evaluate_diversity``'s (diversity, data)."""
-    return evaluate_diversity(load_stage or load, heldout, reproduction_settings(quick), seed=0, workers=workers,
-                              alternatives=functools.partial(alternatives_of, heldout_root))
+    return evaluate_diversity(
+        load_stage or load,
+        heldout,
+        reproduction_settings(quick),
+        seed=0,
+        workers=workers,
+        alternatives=functools.partial(alternatives_of, heldout_root),
+    )
 
 
 PIX3D_STAGES = {"Baseline": "baseline", "LM-L1": "lm-l1"}  # the two course rows of Table 4
@@ -275,17 +313,20 @@ def pix3d_table(pix3d_root, gt_cache, load_stage=None, workers: int = 2) -> dict
     return pix3d.evaluate_pix3d(records, pix3d_root, predict_fns, size=size, cache_dir=gt_cache, workers=workers)
 
 
-def heldout_numbers(load_stage, heldout_root, config: ModelConfig, workers: int = 2, quick: bool = False,
-                    pix3d_root=None) -> dict:
+def heldout_numbers(
+    load_stage, heldout_root, config: ModelConfig, workers: int = 2, quick: bool = False, pix3d_root=None
+) -> dict:
     """What manifest["shipped_results"]["heldout"] holds: the held-out Table 1 / 2, per category and
     diversity of these models, the per-item scores of Table 1's images ("per_item": {"indices",
     "categories", "scores"}; ``check_heldout`` re-measures a few of them), and with ``pix3d_root`` their Table 4
     rows ("pix3d": category means)."""
     heldout = heldout_split(heldout_root, config)
     table = heldout_table1(heldout, load_stage, workers, quick)
-    table["per_item"] = {"indices": table["indices"],
-                         "categories": [heldout.models[heldout.items[i][0]]["category"] for i in table["indices"]],
-                         "scores": score_items(load_stage or load, heldout, table["indices"])}
+    table["per_item"] = {
+        "indices": table["indices"],
+        "categories": [heldout.models[heldout.items[i][0]]["category"] for i in table["indices"]],
+        "scores": score_items(load_stage or load, heldout, table["indices"]),
+    }
     table["part_recall"] = heldout_part_recall(heldout, heldout_root, table.pop("indices"), load_stage)
     table["diversity"] = heldout_diversity(heldout, heldout_root, load_stage, workers, quick)[0]
     if pix3d_root is not None:
@@ -332,7 +373,9 @@ def published(measured, recorded, tolerance: float = PUBLISHED_TOLERANCE, where:
         return out
     if isinstance(recorded, list):
         if not isinstance(measured, (list, tuple)) or len(measured) != len(recorded):
-            raise AssertionError(f"{where}: expected a list of {len(recorded)} like the manifest's, got {measured!r:.80}")
+            raise AssertionError(
+                f"{where}: expected a list of {len(recorded)} like the manifest's, got {measured!r:.80}"
+            )
         return [published(m, r, tolerance, f"{where}/{i}") for i, (m, r) in enumerate(zip(measured, recorded))]
     if isinstance(recorded, bool) or not isinstance(recorded, numbers.Real):
         if measured != recorded:
@@ -341,12 +384,13 @@ def published(measured, recorded, tolerance: float = PUBLISHED_TOLERANCE, where:
     if isinstance(measured, bool) or not isinstance(measured, numbers.Real):
         raise AssertionError(f"{where}: measured {measured!r}, published {recorded!r}")
     if not abs(float(measured) - float(recorded)) <= tolerance:
-        raise AssertionError(f"{where}: measured {float(measured):.4f}, published {float(recorded):.4f} "
-                             f"(more than {tolerance} apart)")
+        raise AssertionError(
+            f"{where}: measured {float(measured):.4f}, published {float(recorded):.4f} (more than {tolerance} apart)"
+        )
     return recorded
 
 
-CONVERGED_WINDOW = 0.2      # the last 20 % of a run's steps ...
+CONVERGED_WINDOW = 0.2  # the last 20 % of a run's steps ...
 CONVERGED_IMPROVEMENT = 0.02  # ... improve its validation Chamfer by less than 2 %
 
 
@@ -355,9 +399,12 @@ def training_curve(history: dict) -> dict:
     end, the training loss, the validation Chamfer x100 and F-score at 0.02
     (None for an epoch that was not validated)."""
     per_epoch = history["steps"] / max(len(history["epochs"]), 1)
-    return {"steps": [round(epoch * per_epoch) for epoch in history["epochs"]], "train_loss": history["train_loss"],
-            "val_chamfer": history["val_chamfer"],
-            "val_fscore": history.get("val_fscore") or [None] * len(history["epochs"])}
+    return {
+        "steps": [round(epoch * per_epoch) for epoch in history["epochs"]],
+        "train_loss": history["train_loss"],
+        "val_chamfer": history["val_chamfer"],
+        "val_fscore": history.get("val_fscore") or [None] * len(history["epochs"]),
+    }
 
 
 def improvement_at_end(curve: dict, window: float = CONVERGED_WINDOW) -> float:
@@ -399,12 +446,25 @@ def run_summary(results: dict) -> dict:
     every stage's training curve (``training_curve``) and whether it meets
     the 2 % rule (``convergence``)."""
     diversity = results["diversity"]
-    keep = ("variants", "back_front_spread_ratio", "back_front_spread_ratio_variant1", "sigma_by_azimuth", "coverage",
-            "images", "samples")
+    keep = (
+        "variants",
+        "back_front_spread_ratio",
+        "back_front_spread_ratio_variant1",
+        "sigma_by_azimuth",
+        "coverage",
+        "images",
+        "samples",
+    )
     curves = {name: training_curve(history) for name, history in results["training"].items()}
-    return {"table1": results["table1"], "table2": results["table2"], "variants": diversity["variants"],
-            "diversity": {key: diversity[key] for key in keep}, "meta": results["meta"], "curves": curves,
-            "convergence": {name: convergence(curve) for name, curve in curves.items()}}
+    return {
+        "table1": results["table1"],
+        "table2": results["table2"],
+        "variants": diversity["variants"],
+        "diversity": {key: diversity[key] for key in keep},
+        "meta": results["meta"],
+        "curves": curves,
+        "convergence": {name: convergence(curve) for name, curve in curves.items()},
+    }
 
 
 def _check_shared_autoencoder(state: dict, ae_path: Path, source: Path) -> None:
@@ -412,7 +472,9 @@ def _check_shared_autoencoder(state: dict, ae_path: Path, source: Path) -> None:
     ae = torch.load(ae_path, map_location="cpu", weights_only=True)["model"]
     for key, value in state["model"].items():
         if key.startswith(SHARED_AUTOENCODER) and (key not in ae or not torch.equal(ae[key], value)):
-            raise PretrainedError(f"{source}: its frozen {key} differs from {ae_path}'s; it was not trained on that autoencoder")
+            raise PretrainedError(
+                f"{source}: its frozen {key} differs from {ae_path}'s; it was not trained on that autoencoder"
+            )
 
 
 def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYPE) -> dict:
@@ -430,7 +492,9 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
     for stage in RUNS:
         source = results_dir / "runs" / stage / "best.pt"
         if not source.is_file():
-            raise PretrainedError(f"{source}: missing; run python -m lmnet_lib.reproduce --data {data_root} --out {results_dir} first")
+            raise PretrainedError(
+                f"{source}: missing; run python -m lmnet_lib.reproduce --data {data_root} --out {results_dir} first"
+            )
         full = torch.load(source, map_location="cpu", weights_only=True)
         if full["stage"] != "ae" and "point_encoder.layers.0.weight" in full["model"]:
             _check_shared_autoencoder(full, results_dir / "runs" / "ae" / "best.pt", source)
@@ -444,14 +508,19 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
             torch.save(state, handle)
         files[stage] = {"file": target.name, "sha256": sha256_file(target), "size": target.stat().st_size}
     dataset_manifest = data_root / "manifest.json"
-    dataset_settings = json.loads(dataset_manifest.read_text(encoding="utf-8")).get("settings") if dataset_manifest.is_file() else None
+    dataset_settings = (
+        json.loads(dataset_manifest.read_text(encoding="utf-8")).get("settings") if dataset_manifest.is_file() else None
+    )
     manifest = {
         "files": files,
         "storage_dtype": {stage: ("float32" if stage == "ae" else str(dtype).replace("torch.", "")) for stage in RUNS},
         "model_config": model_config,
         "train_configs": train_configs,
-        "dataset": {"name": data_root.name, "settings": dataset_settings,
-                    "manifest_sha256": sha256_file(dataset_manifest) if dataset_manifest.is_file() else None},
+        "dataset": {
+            "name": data_root.name,
+            "settings": dataset_settings,
+            "manifest_sha256": sha256_file(dataset_manifest) if dataset_manifest.is_file() else None,
+        },
         "code_version": code_version(),
         "results": run_summary(results),
     }

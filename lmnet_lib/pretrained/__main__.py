@@ -19,11 +19,19 @@ from pathlib import Path
 
 import torch
 
-from lmnet_lib.course import course_settings, ensure_heldout, ensure_pix3d
 from lmnet_lib.config import reproduction_settings
+from lmnet_lib.course import course_settings, ensure_heldout, ensure_pix3d
 from lmnet_lib.evaluation import evaluate_table1, load_splits
-from lmnet_lib.pretrained import (HERE, TOLERANCE, PretrainedError, build, check_items, heldout_numbers, load,
-                                  score_items)
+from lmnet_lib.pretrained import (
+    HERE,
+    TOLERANCE,
+    PretrainedError,
+    build,
+    check_items,
+    heldout_numbers,
+    load,
+    score_items,
+)
 from lmnet_lib.reproduce import reproduce
 from lmnet_lib.utils.cli import ArgumentParser, UsageError, check_output_folder, report
 
@@ -42,13 +50,22 @@ def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None, p
 
         table = evaluate_table1(load_stage, val, settings, seed=0)
         items = check_items(val)
-        check = {"items": [{"synset": val.models[val.items[i][0]]["synset"], "model_id": val.models[val.items[i][0]]["model_id"],
-                            "view": val.items[i][1]} for i in items],
-                 "scores": score_items(load_stage, val, items)}
+        check = {
+            "items": [
+                {
+                    "synset": val.models[val.items[i][0]]["synset"],
+                    "model_id": val.models[val.items[i][0]]["model_id"],
+                    "view": val.items[i][1],
+                }
+                for i in items
+            ],
+            "scores": score_items(load_stage, val, items),
+        }
         measured = {"table1": table["table1"], "table2": table["table2"], "check": check}
         if heldout_root is not None:
-            measured["heldout"] = heldout_numbers(load_stage, heldout_root, settings.model_config, quick=quick,
-                                                  pix3d_root=pix3d_root)
+            measured["heldout"] = heldout_numbers(
+                load_stage, heldout_root, settings.model_config, quick=quick, pix3d_root=pix3d_root
+            )
         return measured
 
     return measure
@@ -72,14 +89,24 @@ def _add_build_options(parser) -> None:
     parser.add_argument("--results", required=True, help="the reproduction's --out folder (runs/ inside it)")
     parser.add_argument("--data", required=True, help="the reproduction's --data folder")
     parser.add_argument("--out", default=str(HERE), help="where to write (default: the package's pretrained/)")
-    parser.add_argument("--heldout", default=None,
-                        help="the held-out set the notebooks score the shipped models on (default: made in the "
-                             "course cache, as lmnet_lib.course.ensure_heldout does)")
-    parser.add_argument("--pix3d", default=None,
-                        help="the Pix3D folder notebook 05 scores the shipped models on (default: the quick "
-                             "mode's synthetic Pix3D in the course cache, as lmnet_lib.course.ensure_pix3d makes it)")
-    parser.add_argument("--dtype", choices=("float16", "float32"), default="float16",
-                        help="weight storage (float16 unless it moves a reported number by more than TOLERANCE)")
+    parser.add_argument(
+        "--heldout",
+        default=None,
+        help="the held-out set the notebooks score the shipped models on (default: made in the "
+        "course cache, as lmnet_lib.course.ensure_heldout does)",
+    )
+    parser.add_argument(
+        "--pix3d",
+        default=None,
+        help="the Pix3D folder notebook 05 scores the shipped models on (default: the quick "
+        "mode's synthetic Pix3D in the course cache, as lmnet_lib.course.ensure_pix3d makes it)",
+    )
+    parser.add_argument(
+        "--dtype",
+        choices=("float16", "float32"),
+        default="float16",
+        help="weight storage (float16 unless it moves a reported number by more than TOLERANCE)",
+    )
 
 
 def train_converged(data_root: Path, results_dir: Path, resume: bool, progress: bool = True) -> dict:
@@ -91,16 +118,20 @@ def train_converged(data_root: Path, results_dir: Path, resume: bool, progress: 
     """
     runs = results_dir / "runs"
     if not resume and runs.is_dir() and any(runs.glob("*/last.pt")):
-        raise UsageError(f"--results: {results_dir} already holds a run ({runs}); pass --resume to continue it "
-                         f"or choose another folder")
+        raise UsageError(
+            f"--results: {results_dir} already holds a run ({runs}); pass --resume to continue it "
+            f"or choose another folder"
+        )
     return reproduce(data_root, results_dir, schedule="converged", progress=progress, seed=0)
 
 
 def main(argv=None) -> int:
     parser = ArgumentParser(prog="python -m lmnet_lib.pretrained", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    train_parser = sub.add_parser("train", help="train every stage with the converged schedule (hours on 2 "
-                                                "cores), then build the shipped models from it")
+    train_parser = sub.add_parser(
+        "train",
+        help="train every stage with the converged schedule (hours on 2 cores), then build the shipped models from it",
+    )
     _add_build_options(train_parser)
     train_parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --results")
     train_parser.add_argument("--no-progress", action="store_true")
@@ -124,15 +155,27 @@ def main(argv=None) -> int:
 
         heldout_root = Path(args.heldout) if args.heldout is not None else ensure_heldout(course_settings("quick"))
         pix3d_root = Path(args.pix3d) if args.pix3d is not None else ensure_pix3d(course_settings("quick"))
-        manifest = build(results_dir, data_root, Path(args.out), dtype=getattr(torch, args.dtype),
-                         measure=measure_on(data_root, quick, heldout_root, pix3d_root))
-        change, where = max(changes({"table1": results["table1"], "table2": results["table2"]}, manifest["shipped_results"]))
+        manifest = build(
+            results_dir,
+            data_root,
+            Path(args.out),
+            dtype=getattr(torch, args.dtype),
+            measure=measure_on(data_root, quick, heldout_root, pix3d_root),
+        )
+        change, where = max(
+            changes({"table1": results["table1"], "table2": results["table2"]}, manifest["shipped_results"])
+        )
         if change > TOLERANCE:
-            raise PretrainedError(f"{args.dtype} storage changed {where} by {change:.3f} > {TOLERANCE}; use --dtype float32")
+            raise PretrainedError(
+                f"{args.dtype} storage changed {where} by {change:.3f} > {TOLERANCE}; use --dtype float32"
+            )
     except (ValueError, OSError, FloatingPointError) as error:
         return report(error)
-    print(f"wrote {len(manifest['files'])} models to {args.out} "
-          f"({sum(f['size'] for f in manifest['files'].values()) / 2**20:.1f} MiB); largest change of a reported number {change:.4f} ({args.dtype})")
+    print(
+        f"wrote {len(manifest['files'])} models to {args.out} "
+        f"({sum(f['size'] for f in manifest['files'].values()) / 2**20:.1f} MiB); "
+        f"largest change of a reported number {change:.4f} ({args.dtype})"
+    )
     return 0
 
 

@@ -13,13 +13,13 @@ stand-in that ``lmnet_lib.pix3d`` reads exactly like the real one::
 
 Each record: a shape from ``lmnet_lib.synthetic.shapes`` (chairs, sofas, tables, in our
 ShapeNet frame: Y up, front +X) is turned into Pix3D's model frame with the
-inverse of ``pix3d.PIX3D_TO_SHAPENET`` (so ``pix3d.ground_truth`` recovers our
+inverse of ``pix3d_records.PIX3D_TO_SHAPENET`` (so ``pix3d.ground_truth`` recovers our
 frame), then photographed with a Pix3D camera: a random pose (front-ish
 azimuth, elevation 5-35 degrees), focal length 28-45 mm on a 32 mm sensor, a
 small in-plane rotation, random lights, over a textured wall and floor
 (numpy textures: wood-like stripes, checker, noise).
 
-Camera (the convention ``pix3d.project`` uses, checked on real Pix3D):
+Camera (the convention ``pix3d_records.project`` uses, checked on real Pix3D):
 ``rot_mat = Rz(inplane_rotation) @ R_pan @ R_look`` where R_look looks from
 ``cam_position`` at the model's origin (camera axes x left, y up, z forward),
 R_pan turns the camera about its y axis (only for truncated records, to push
@@ -55,23 +55,23 @@ import pyvista as pv
 import scipy.io
 from PIL import Image
 
-from lmnet_lib.utils.fileio import obj_text, png_bytes, sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import rotation_matrix, sample_surface
 from lmnet_lib.pix3d_records import PAPER_CATEGORIES, PIX3D_TO_SHAPENET, SENSOR_WIDTH_MM, project_points
 from lmnet_lib.synthetic.render import use_headless_vtk
 from lmnet_lib.synthetic.shapes import make_shape
+from lmnet_lib.utils.fileio import obj_text, png_bytes, sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.utils.validation import check_positive_int
 
 MARKER = ".pix3d_synthetic.json"
 OBJ_HEADER = "# lmnet_lib.synthetic.pix3d: a procedural model in Pix3D's model frame"  # model.obj's first line
 VERSION = 1
 WIDTH_RANGE = (320, 640)
-ASPECT_RANGE = (0.62, 0.9)          # H / W
+ASPECT_RANGE = (0.62, 0.9)  # H / W
 FOCAL_RANGE_MM = (28.0, 45.0)
-AZIMUTH_RANGE = (-70.0, 70.0)       # degrees from the front (-Z in Pix3D's model frame)
+AZIMUTH_RANGE = (-70.0, 70.0)  # degrees from the front (-Z in Pix3D's model frame)
 ELEVATION_RANGE = (5.0, 35.0)
-INPLANE_RANGE = (-0.1, 0.1)         # radians
-FILL_RANGE = (0.55, 0.8)            # object's bounding sphere diameter / shorter image side
+INPLANE_RANGE = (-0.1, 0.1)  # radians
+FILL_RANGE = (0.55, 0.8)  # object's bounding sphere diameter / shorter image side
 VOXEL_SIZE = 128
 
 # The kind of each record cycles through this list (shifted by 2 per category,
@@ -94,6 +94,7 @@ def record_kind(category_index: int, index: int) -> str:
 # --------------------------------------------------------------------------- #
 # Frames and cameras
 # --------------------------------------------------------------------------- #
+
 
 def shapenet_to_pix3d(vertices: np.ndarray) -> np.ndarray:
     """Our frame -> Pix3D's model frame: the inverse (transpose) of PIX3D_TO_SHAPENET. (N, 3)"""
@@ -124,8 +125,9 @@ def camera_for(rng: np.random.Generator, radius: float, width: int, height: int,
     fill = rng.uniform(*FILL_RANGE)
     # The bounding sphere's projected radius ~ f_px * radius / distance = fill * min(W, H) / 2.
     distance = f_px * radius / (fill * min(width, height) / 2)
-    direction = np.array([math.cos(elevation) * math.sin(azimuth), math.sin(elevation),
-                          -math.cos(elevation) * math.cos(azimuth)])
+    direction = np.array(
+        [math.cos(elevation) * math.sin(azimuth), math.sin(elevation), -math.cos(elevation) * math.cos(azimuth)]
+    )
     cam_position = distance * direction
     rotation = look_at(cam_position)
     if truncated:
@@ -135,13 +137,19 @@ def camera_for(rng: np.random.Generator, radius: float, width: int, height: int,
         rotation = rotation_matrix("y", side * math.degrees(pan)) @ rotation
     inplane = float(rng.uniform(*INPLANE_RANGE))
     rotation = rotation_matrix("z", math.degrees(inplane)) @ rotation
-    return {"cam_position": cam_position, "rot_mat": rotation, "trans_mat": -rotation @ cam_position,
-            "focal_length": focal_length, "inplane_rotation": inplane}
+    return {
+        "cam_position": cam_position,
+        "rot_mat": rotation,
+        "trans_mat": -rotation @ cam_position,
+        "focal_length": focal_length,
+        "inplane_rotation": inplane,
+    }
 
 
 # --------------------------------------------------------------------------- #
 # Procedural textures (numpy)
 # --------------------------------------------------------------------------- #
+
 
 def smooth_noise(rng: np.random.Generator, height: int, width: int, cell: int) -> np.ndarray:
     """Value noise in [0, 1], (height, width): a coarse random grid, bilinearly enlarged."""
@@ -160,7 +168,7 @@ def wood_texture(rng, height: int, width: int) -> np.ndarray:
     warp = 1.5 * smooth_noise(rng, height, width, 60) + 0.002 * (x - width / 2) ** 2 / max(width, 1)
     rings = 0.5 + 0.5 * np.sin(2 * np.pi * (y / period + warp))
     grain = 0.15 * smooth_noise(rng, height, width, 3)
-    t = np.clip(rings ** 3 + grain, 0, 1)[:, :, None]
+    t = np.clip(rings**3 + grain, 0, 1)[:, :, None]
     return np.clip(light * (1 - t) + dark * t, 0, 1)
 
 
@@ -202,8 +210,16 @@ def background(rng, height: int, width: int, horizon: int) -> np.ndarray:
 # Rendering
 # --------------------------------------------------------------------------- #
 
-def render_object(vertices: np.ndarray, faces: np.ndarray, face_colors: np.ndarray, camera: dict,
-                  width: int, height: int, rng: np.random.Generator) -> np.ndarray:
+
+def render_object(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_colors: np.ndarray,
+    camera: dict,
+    width: int,
+    height: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """Render the model with a Pix3D camera: (height, width, 4) uint8, alpha 0/255.
 
     No anti-aliasing, so alpha is exactly the silhouette (the mask).
@@ -215,12 +231,26 @@ def render_object(vertices: np.ndarray, faces: np.ndarray, face_colors: np.ndarr
     plotter = pv.Plotter(off_screen=True, window_size=(width, height), lighting="none")
     try:
         plotter.set_background("black")
-        plotter.add_mesh(poly, scalars="rgb", rgb=True, show_scalar_bar=False, smooth_shading=False,
-                         ambient=0.25, diffuse=0.75, specular=0.1, reset_camera=False, render=False)
+        plotter.add_mesh(
+            poly,
+            scalars="rgb",
+            rgb=True,
+            show_scalar_bar=False,
+            smooth_shading=False,
+            ambient=0.25,
+            diffuse=0.75,
+            specular=0.1,
+            reset_camera=False,
+            render=False,
+        )
         # Random lights: a key light somewhere above, plus a dimmer headlight.
         key_direction = np.array([rng.uniform(-1, 1), rng.uniform(0.5, 1.5), rng.uniform(-1, 1)])
-        key = pv.Light(position=tuple(3.0 * key_direction), focal_point=(0, 0, 0),
-                       intensity=float(rng.uniform(0.6, 1.0)), light_type="scene light")
+        key = pv.Light(
+            position=tuple(3.0 * key_direction),
+            focal_point=(0, 0, 0),
+            intensity=float(rng.uniform(0.6, 1.0)),
+            light_type="scene light",
+        )
         key.color = tuple(np.clip(1.0 - rng.uniform(0, 0.15, 3), 0, 1))
         plotter.add_light(key)
         plotter.add_light(pv.Light(light_type="headlight", intensity=float(rng.uniform(0.3, 0.6))))
@@ -228,8 +258,8 @@ def render_object(vertices: np.ndarray, faces: np.ndarray, face_colors: np.ndarr
         f_px = camera["focal_length"] * width / SENSOR_WIDTH_MM
         vtk_camera = plotter.camera
         vtk_camera.position = tuple(centre)
-        vtk_camera.focal_point = tuple(centre + rotation[2])   # camera z (forward) in world coordinates
-        vtk_camera.up = tuple(rotation[1])                      # camera y (up)
+        vtk_camera.focal_point = tuple(centre + rotation[2])  # camera z (forward) in world coordinates
+        vtk_camera.up = tuple(rotation[1])  # camera y (up)
         vtk_camera.view_angle = math.degrees(2 * math.atan((height / 2) / f_px))  # vertical field of view
         plotter.renderer.ResetCameraClippingRange()
         plotter.render()
@@ -257,7 +287,7 @@ def add_occluder(image: np.ndarray, mask: np.ndarray, rng, fraction_range) -> tu
         bx0 = x0 if from_left else x1 - bw
         by0 = y1 - bh
         region = np.zeros_like(mask)
-        region[by0:y1, bx0:bx0 + bw] = True
+        region[by0:y1, bx0 : bx0 + bw] = True
         covered = float((mask & region).sum() / mask.sum())
         box = (bx0, by0, bx0 + bw, y1)
         if covered >= low:
@@ -312,6 +342,7 @@ def _jpg_bytes(array: np.ndarray) -> bytes:
 # --------------------------------------------------------------------------- #
 # One record
 # --------------------------------------------------------------------------- #
+
 
 def make_record(category: str, category_index: int, index: int, seed: int) -> tuple:
     """Make record ``index`` (0-based) of a category: (json record, {relative path: bytes})."""
@@ -396,6 +427,7 @@ def make_record(category: str, category_index: int, index: int, seed: int) -> tu
 # The whole set
 # --------------------------------------------------------------------------- #
 
+
 def _settings(per_category: int, seed: int, categories) -> dict:
     return {"version": VERSION, "per_category": per_category, "seed": seed, "categories": list(categories)}
 
@@ -413,22 +445,25 @@ def _complete(out: Path, settings: dict, force: bool = False) -> bool:
     marker = out / MARKER
     if not marker.exists():
         if (out / "pix3d.json").exists():
-            raise ValueError(f"out: {out} holds a pix3d.json that this generator did not finish "
-                             f"(no {MARKER}); use an empty folder")
+            raise ValueError(
+                f"out: {out} holds a pix3d.json that this generator did not finish (no {MARKER}); use an empty folder"
+            )
         return False
     saved = json.loads(marker.read_text(encoding="utf-8"))
     if saved.get("settings") != settings and force:
         _remove_previous(out)
         return False
     if saved.get("settings") != settings:
-        raise ValueError(f"out: {out} holds a synthetic Pix3D made with {saved.get('settings')}, "
-                         f"not {settings}; use another folder or force=True (--force)")
-    return all((out / path).exists() and sha256_file(out / path) == digest
-               for path, digest in saved["sha256"].items())
+        raise ValueError(
+            f"out: {out} holds a synthetic Pix3D made with {saved.get('settings')}, "
+            f"not {settings}; use another folder or force=True (--force)"
+        )
+    return all((out / path).exists() and sha256_file(out / path) == digest for path, digest in saved["sha256"].items())
 
 
-def make_synthetic_pix3d(out, per_category: int = 4, seed: int = 0, categories=PAPER_CATEGORIES,
-                         progress: bool = False, force: bool = False) -> Path:
+def make_synthetic_pix3d(
+    out, per_category: int = 4, seed: int = 0, categories=PAPER_CATEGORIES, progress: bool = False, force: bool = False
+) -> Path:
     """Write the synthetic Pix3D into ``out``; return the folder.
 
     per_category: records (and models) per category. seed: the global seed.
@@ -458,6 +493,7 @@ def make_synthetic_pix3d(out, per_category: int = 4, seed: int = 0, categories=P
     pix3d_json = json.dumps(records, indent=2) + "\n"
     write_text_atomic(out / "pix3d.json", pix3d_json)
     digests["pix3d.json"] = hashlib.sha256(pix3d_json.encode()).hexdigest()
-    write_text_atomic(out / MARKER, json.dumps({"settings": settings, "records": notes, "sha256": digests},
-                                               indent=2) + "\n")
+    write_text_atomic(
+        out / MARKER, json.dumps({"settings": settings, "records": notes, "sha256": digests}, indent=2) + "\n"
+    )
     return out

@@ -255,8 +255,9 @@ class Renderer:
         rgba = plotter.screenshot(transparent_background=True, return_img=True)
         return _straight_alpha(np.ascontiguousarray(rgba, dtype=np.uint8))
 
-    def render(self, mesh: trimesh.Trimesh, azimuth: float, elevation: float, distance_ratio: float,
-               fov: float = VIEW_ANGLE) -> np.ndarray:
+    def render(
+        self, mesh: trimesh.Trimesh, azimuth: float, elevation: float, distance_ratio: float, fov: float = VIEW_ANGLE
+    ) -> np.ndarray:
         """Render one view of a mesh.
 
         mesh: trimesh.Trimesh in the object frame; per-face colours from
@@ -274,12 +275,29 @@ class Renderer:
         """
         cameras = [(camera_position(az, el, ratio), _check_fov(fov)) for az, el, ratio, fov in views]
         poly = _to_polydata(mesh)
-        self._show(lambda p: p.add_mesh(poly, scalars="rgb", rgb=True, show_scalar_bar=False,
-                                        smooth_shading=False, reset_camera=False, render=False))
+        self._show(
+            lambda p: p.add_mesh(
+                poly,
+                scalars="rgb",
+                rgb=True,
+                show_scalar_bar=False,
+                smooth_shading=False,
+                reset_camera=False,
+                render=False,
+            )
+        )
         return [self._snapshot(position, fov) for position, fov in cameras]
 
-    def render_points(self, points: np.ndarray, azimuth: float, elevation: float, distance_ratio: float,
-                      fov: float = VIEW_ANGLE, color=(70, 130, 180), point_size: float = 3.0) -> np.ndarray:
+    def render_points(
+        self,
+        points: np.ndarray,
+        azimuth: float,
+        elevation: float,
+        distance_ratio: float,
+        fov: float = VIEW_ANGLE,
+        color=(70, 130, 180),
+        point_size: float = 3.0,
+    ) -> np.ndarray:
         """Render a point cloud (N, 3) as small shaded spheres, same camera as ``render``.
 
         For looking at predictions and ground truth from any angle. point_size
@@ -294,6 +312,14 @@ class Renderer:
             raise ValueError(f"point_size: expected a positive number, got {point_size}")
         cloud = pv.PolyData(points)
         pixels = point_size * self.size / 137.0
-        self._show(lambda p: p.add_mesh(cloud, color=tuple(np.asarray(color) / 255.0), point_size=pixels,
-                                        render_points_as_spheres=True, reset_camera=False, render=False))
+        self._show(
+            lambda p: p.add_mesh(
+                cloud,
+                color=tuple(np.asarray(color) / 255.0),
+                point_size=pixels,
+                render_points_as_spheres=True,
+                reset_camera=False,
+                render=False,
+            )
+        )
         return self._snapshot(position, fov)

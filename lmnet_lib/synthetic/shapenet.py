@@ -57,11 +57,11 @@ from tqdm.auto import tqdm
 
 import lmnet_lib
 from lmnet_lib.data import POINT_CLOUD_SIZES
-from lmnet_lib.utils import fileio
-from lmnet_lib.utils.fileio import obj_text, save_npy_atomic, sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.geometry import N_DENSE, ground_truth_clouds
 from lmnet_lib.synthetic.render import Renderer, sample_view_metadata
 from lmnet_lib.synthetic.shapes import CATEGORIES, attribute_names, build_mesh, face_parts, make_shape
+from lmnet_lib.utils import fileio
+from lmnet_lib.utils.fileio import obj_text, save_npy_atomic, sha256_file, write_bytes_atomic, write_text_atomic
 from lmnet_lib.utils.validation import check_positive_int, check_seed
 
 GENERATOR = "lmnet_lib.synthetic.shapenet"
@@ -99,8 +99,9 @@ def model_seed(seed: int, synset: str, index: int) -> int:
     return int(hashlib.sha256(_key(seed, synset, index)).hexdigest()[:8], 16)
 
 
-def resolve_settings(preset="tiny", categories=None, models_per_category=None, views=24, seed=0,
-                     val_fraction=VAL_FRACTION) -> dict:
+def resolve_settings(
+    preset="tiny", categories=None, models_per_category=None, views=24, seed=0, val_fraction=VAL_FRACTION
+) -> dict:
     """The full generation settings (what the manifest records and compares).
 
     preset: "tiny" or "small" (the default number of models per category).
@@ -129,7 +130,9 @@ def resolve_settings(preset="tiny", categories=None, models_per_category=None, v
         for category in categories:
             name = category if category in CATEGORIES else by_synset.get(category)
             if name is None:
-                raise ValueError(f"categories: unknown category {category!r}; expected names or synsets of {dict(CATEGORIES)}")
+                raise ValueError(
+                    f"categories: unknown category {category!r}; expected names or synsets of {dict(CATEGORIES)}"
+                )
             chosen[name] = CATEGORIES[name]
         if not chosen:
             raise ValueError("categories: expected at least one category, got none")
@@ -151,15 +154,17 @@ def plan_models(settings: dict) -> list:
     jobs = []
     for name, synset in sorted(settings["categories"].items(), key=lambda item: item[1]):
         for index in range(settings["models_per_category"]):
-            jobs.append({
-                "category": name,
-                "synset": synset,
-                "index": index,
-                "model_id": model_id(settings["seed"], synset, index),
-                "seed": model_seed(settings["seed"], synset, index),
-                "views": settings["views"],
-                "format_version": settings["format_version"],
-            })
+            jobs.append(
+                {
+                    "category": name,
+                    "synset": synset,
+                    "index": index,
+                    "model_id": model_id(settings["seed"], synset, index),
+                    "seed": model_seed(settings["seed"], synset, index),
+                    "views": settings["views"],
+                    "format_version": settings["format_version"],
+                }
+            )
     return jobs
 
 
@@ -202,7 +207,8 @@ def library_versions() -> dict:
 
 
 def model_paths(synset: str, model_id: str, views: int) -> dict:
-    """Relative paths of one model's files: {"images": [...], "renderings", "metadata", "points": {size: ...}, "obj", "mtl", "attributes", "marker"}."""
+    """Relative paths of one model's files: {"images": [...], "renderings", "metadata", "points": {size: ...},
+    "obj", "mtl", "attributes", "marker"}."""
     rendering = f"ShapeNetRendering/{synset}/{model_id}/rendering"
     core = f"ShapeNetCore/{synset}/{model_id}"
     width = max(2, len(str(views - 1)))  # 00.png .. 23.png as 3D-R2N2
@@ -210,7 +216,9 @@ def model_paths(synset: str, model_id: str, views: int) -> dict:
         "images": [f"{rendering}/{v:0{width}d}.png" for v in range(views)],
         "renderings": f"{rendering}/renderings.txt",
         "metadata": f"{rendering}/rendering_metadata.txt",
-        "points": {size: f"ShapeNet_pointclouds/{synset}/{model_id}/pointcloud_{size}.npy" for size in POINT_CLOUD_SIZES},
+        "points": {
+            size: f"ShapeNet_pointclouds/{synset}/{model_id}/pointcloud_{size}.npy" for size in POINT_CLOUD_SIZES
+        },
         "obj": f"{core}/model.obj",
         "mtl": f"{core}/model.mtl",
         "attributes": f"{core}/attributes.json",
@@ -289,8 +297,12 @@ def write_model(out: Path, job: dict, renderer) -> dict:
     obj, mtl = mesh_to_obj(shape.mesh)
     write_text_atomic(out / paths["obj"], obj, durable=False)
     write_text_atomic(out / paths["mtl"], mtl, durable=False)
-    attributes = {"category": job["category"], "synset": job["synset"], "seed": job["seed"],
-                  "attributes": _jsonable(shape.attributes)}
+    attributes = {
+        "category": job["category"],
+        "synset": job["synset"],
+        "seed": job["seed"],
+        "attributes": _jsonable(shape.attributes),
+    }
     write_text_atomic(out / paths["attributes"], json.dumps(attributes, indent=1, sort_keys=True) + "\n", durable=False)
     hashes = {path: sha256_file(out / path) for path in _files_of(paths)}
     write_text_atomic(marker, json.dumps({"model": job, "files": hashes}, indent=1, sort_keys=True) + "\n")
@@ -298,8 +310,15 @@ def write_model(out: Path, job: dict, renderer) -> dict:
 
 
 def _files_of(paths: dict) -> list:
-    return [*paths["images"], paths["renderings"], paths["metadata"], *paths["points"].values(),
-            paths["obj"], paths["mtl"], paths["attributes"]]
+    return [
+        *paths["images"],
+        paths["renderings"],
+        paths["metadata"],
+        *paths["points"].values(),
+        paths["obj"],
+        paths["mtl"],
+        paths["attributes"],
+    ]
 
 
 def completed_hashes(out: Path, job: dict) -> dict | None:
@@ -348,7 +367,9 @@ def _check_existing(out: Path, settings: dict, force: bool) -> dict | None:
             raise ValueError(f"generator is {manifest.get('generator')!r}")
         old = manifest["settings"]
     except (OSError, ValueError, KeyError, AttributeError) as error:
-        raise ValueError(f"{manifest_path}: not a manifest of {GENERATOR} ({error}); refusing to write into {out}") from None
+        raise ValueError(
+            f"{manifest_path}: not a manifest of {GENERATOR} ({error}); refusing to write into {out}"
+        ) from None
     differing = [key for key in sorted(set(old) | set(settings)) if old.get(key) != settings.get(key)]
     if not differing and not force:
         return manifest
@@ -391,9 +412,18 @@ def _dump(value) -> str:
     return json.dumps(value, indent=1, sort_keys=True) + "\n"
 
 
-def make_dataset(out, preset: str = "tiny", categories=None, models_per_category=None, views: int = 24,
-                 seed: int = 0, workers: int = 2, progress: bool = True, force: bool = False,
-                 val_fraction: float = VAL_FRACTION) -> Path:
+def make_dataset(
+    out,
+    preset: str = "tiny",
+    categories=None,
+    models_per_category=None,
+    views: int = 24,
+    seed: int = 0,
+    workers: int = 2,
+    progress: bool = True,
+    force: bool = False,
+    val_fraction: float = VAL_FRACTION,
+) -> Path:
     """Generate (or complete) a synthetic ShapeNet folder at ``out``; return its path.
 
     preset: "tiny" (10 models per category) or "small" (100);
@@ -415,9 +445,16 @@ def make_dataset(out, preset: str = "tiny", categories=None, models_per_category
     manifest = _check_existing(out, settings, force)
     _remove_stray_parts(out)
     if manifest is None:  # record the settings first, so a resumed run is checked against them
-        manifest = {"generator": GENERATOR, "preset": preset, "settings": settings, "versions": library_versions(),
-                    "model_ids": "sha1('lmnet-synthetic:<seed>:<synset>:<index>').hexdigest()[:32]",
-                    "complete": False, "counts": {}, "files": {}}
+        manifest = {
+            "generator": GENERATOR,
+            "preset": preset,
+            "settings": settings,
+            "versions": library_versions(),
+            "model_ids": "sha1('lmnet-synthetic:<seed>:<synset>:<index>').hexdigest()[:32]",
+            "complete": False,
+            "counts": {},
+            "files": {},
+        }
         write_text_atomic(out / "manifest.json", _dump(manifest))
 
     jobs = plan_models(settings)
@@ -429,12 +466,12 @@ def make_dataset(out, preset: str = "tiny", categories=None, models_per_category
         else:
             hashes.update(done)
 
-    with tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="model", desc="synthetic ShapeNet",
-              disable=not progress) as bar:
+    with tqdm(
+        total=len(jobs), initial=len(jobs) - len(todo), unit="model", desc="synthetic ShapeNet", disable=not progress
+    ) as bar:
         if not todo:
             pass  # everything is complete
         elif workers == 1 or len(todo) == 1:
-
             with Renderer(size=RENDERING_SIZE) as renderer:
                 for job in todo:
                     hashes.update(write_model(out, job, renderer))
@@ -442,7 +479,7 @@ def make_dataset(out, preset: str = "tiny", categories=None, models_per_category
         else:
             # Small chunks keep the bar moving; each chunk opens one Renderer (~60 ms).
             size = max(1, min(8, len(todo) // (4 * workers)))
-            chunks = [todo[i:i + size] for i in range(0, len(todo), size)]
+            chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
             context = multiprocessing.get_context("spawn")  # a fresh process: no inherited OpenGL state
             with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
                 futures = {pool.submit(_write_models, out, chunk): len(chunk) for chunk in chunks}
@@ -459,18 +496,20 @@ def make_dataset(out, preset: str = "tiny", categories=None, models_per_category
     for split, content in splits.items():
         _write_if_changed(out / "splits" / f"{split}_models.json", _dump(content))
         hashes[f"splits/{split}_models.json"] = sha256_file(out / "splits" / f"{split}_models.json")
-    manifest.update({
-        "preset": manifest.get("preset", preset),
-        "complete": True,
-        "counts": {
-            "categories": len(settings["categories"]),
-            "models": len(jobs),
-            "views_per_model": settings["views"],
-            **{f"{split}_models": sum(len(m) for m in content.values()) for split, content in splits.items()},
-            "files": len(hashes),
-        },
-        "files": dict(sorted(hashes.items())),
-    })
+    manifest.update(
+        {
+            "preset": manifest.get("preset", preset),
+            "complete": True,
+            "counts": {
+                "categories": len(settings["categories"]),
+                "models": len(jobs),
+                "views_per_model": settings["views"],
+                **{f"{split}_models": sum(len(m) for m in content.values()) for split, content in splits.items()},
+                "files": len(hashes),
+            },
+            "files": dict(sorted(hashes.items())),
+        }
+    )
     _write_if_changed(out / "manifest.json", _dump(manifest))
     return out
 
@@ -519,9 +558,13 @@ def ground_truth_parts(record: dict, n_points: int) -> np.ndarray:
     and each point takes the part of its face ("leg", "seat", ...); on real
     data there is no such record, so part recall is a synthetic-only metric.
     """
-    attributes = {key: tuple(value) if isinstance(value, list) else value for key, value in record["attributes"].items()}
+    attributes = {
+        key: tuple(value) if isinstance(value, list) else value for key, value in record["attributes"].items()
+    }
     mesh, parts = face_parts(record["category"], attributes)
-    _, faces = ground_truth_clouds(mesh, seed=record["seed"], n_dense=N_DENSE, sizes=POINT_CLOUD_SIZES, return_faces=True)
+    _, faces = ground_truth_clouds(
+        mesh, seed=record["seed"], n_dense=N_DENSE, sizes=POINT_CLOUD_SIZES, return_faces=True
+    )
     if n_points not in faces:
         raise ValueError(f"n_points: expected one of the cloud sizes {POINT_CLOUD_SIZES}, got {n_points!r}")
     return parts[faces[n_points]]
@@ -533,7 +576,9 @@ def alternative_clouds(record: dict, attribute: str, values: list, n_points: int
     record: an attributes.json ({"category", "seed", "attributes"}); each
     alternative is sampled like the dataset's clouds (same seed).
     """
-    attributes = {key: tuple(value) if isinstance(value, list) else value for key, value in record["attributes"].items()}
+    attributes = {
+        key: tuple(value) if isinstance(value, list) else value for key, value in record["attributes"].items()
+    }
     clouds = []
     for value in values:
         mesh = build_mesh(record["category"], dict(attributes, **{attribute: value}))
@@ -562,5 +607,9 @@ def alternatives_of(data_root, model: dict, n_points: int):
     if hidden is None:
         return None
     attribute, values = hidden
-    return {"attribute": attribute, "values": values, "true": values.index(record["attributes"][attribute]),
-            "clouds": alternative_clouds(record, attribute, values, n_points)}
+    return {
+        "attribute": attribute,
+        "values": values,
+        "true": values.index(record["attributes"][attribute]),
+        "clouds": alternative_clouds(record, attribute, values, n_points),
+    }

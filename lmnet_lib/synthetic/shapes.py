@@ -54,7 +54,9 @@ import trimesh
 from lmnet_lib.data import SHAPENET_CATEGORIES
 
 # The categories we build (7 of the 3D-R2N2 13), in generation order, with their ShapeNet synset ids.
-CATEGORIES = {name: SHAPENET_CATEGORIES[name] for name in ("chair", "sofa", "table", "airplane", "lamp", "bench", "monitor")}
+CATEGORIES = {
+    name: SHAPENET_CATEGORIES[name] for name in ("chair", "sofa", "table", "airplane", "lamp", "bench", "monitor")
+}
 
 # How far (metres) a back that hides parts from behind reaches beyond them:
 # hidden parts are inset, so no face of theirs is coplanar with the back's
@@ -63,18 +65,18 @@ HIDE_MARGIN = 0.01
 
 # Colours the parts are drawn from (RGB, 0-255), distinct enough to tell parts apart.
 PALETTE = (
-    (166, 97, 48),    # walnut
+    (166, 97, 48),  # walnut
     (222, 184, 135),  # beech
-    (90, 60, 40),     # dark wood
+    (90, 60, 40),  # dark wood
     (200, 200, 205),  # light grey
-    (80, 80, 90),     # charcoal
-    (180, 40, 40),    # red
-    (40, 90, 160),    # blue
-    (60, 130, 80),    # green
-    (230, 190, 60),   # mustard
-    (120, 70, 140),   # plum
+    (80, 80, 90),  # charcoal
+    (180, 40, 40),  # red
+    (40, 90, 160),  # blue
+    (60, 130, 80),  # green
+    (230, 190, 60),  # mustard
+    (120, 70, 140),  # plum
     (240, 240, 235),  # off-white
-    (30, 30, 30),     # black
+    (30, 30, 30),  # black
 )
 
 
@@ -82,17 +84,17 @@ PALETTE = (
 class Shape:
     """One procedural model: what ``make_shape`` returns."""
 
-    category: str      # e.g. "chair"
-    synset: str        # e.g. "03001627"
-    seed: int          # the seed the attributes were drawn with
-    attributes: dict   # styles (str), sizes (float), colours ((r, g, b) ints)
+    category: str  # e.g. "chair"
+    synset: str  # e.g. "03001627"
+    seed: int  # the seed the attributes were drawn with
+    attributes: dict  # styles (str), sizes (float), colours ((r, g, b) ints)
     mesh: trimesh.Trimesh  # canonical frame, per-face colours
 
 
 @dataclass(frozen=True)
 class _Spec:
-    styles: dict   # name -> tuple of allowed values
-    sizes: dict    # name -> (low, high) sampling range, before normalisation (metres for furniture)
+    styles: dict  # name -> tuple of allowed values
+    sizes: dict  # name -> (low, high) sampling range, before normalisation (metres for furniture)
     colors: tuple  # part names; attribute "<part>_color"
     build: Callable  # attributes -> list of parts
 
@@ -100,6 +102,7 @@ class _Spec:
 # ---------------------------------------------------------------------------
 # Part primitives. Every part is a closed triangle mesh with one colour.
 # ---------------------------------------------------------------------------
+
 
 def _box(lo, hi) -> trimesh.Trimesh:
     """Axis-aligned box from corner lo (3,) to corner hi (3,)."""
@@ -153,6 +156,7 @@ def _mirror_z(parts: list) -> list:
 # ---------------------------------------------------------------------------
 # Categories. Lengths in metres; x: back (-) to front (+), y: up, z: side.
 # ---------------------------------------------------------------------------
+
 
 def _chair(a: dict) -> list:
     w, d = a["seat_width"], a["seat_depth"]
@@ -253,8 +257,14 @@ def _sofa(a: dict) -> list:
             parts.append((_box((-d / 2 + bt, floor, z0), (d / 2, arm_y, z1)), frame_c))
             if a["arms"] == "rolled":
                 r = (z1 - z0) / 2
-                parts.append((_rod((-d / 2 + bt, arm_y - r / 2, (z0 + z1) / 2), (d / 2, arm_y - r / 2, (z0 + z1) / 2),
-                                   r * 0.9), frame_c))
+                parts.append(
+                    (
+                        _rod(
+                            (-d / 2 + bt, arm_y - r / 2, (z0 + z1) / 2), (d / 2, arm_y - r / 2, (z0 + z1) / 2), r * 0.9
+                        ),
+                        frame_c,
+                    )
+                )
     return parts
 
 
@@ -295,10 +305,16 @@ def _airplane(a: dict) -> list:
     span, chord = a["wingspan"], a["wing_chord"]
     body_c, wing_c, tail_c = a["body_color"], a["wing_color"], a["tail_color"]
     nose, tail = length / 2, -length / 2
-    body = _hull(np.concatenate([
-        _ring((tail + 0.25 * length, 0, 0), r, r), _ring((nose - 0.15 * length, 0, 0), r, r),
-        _ring((tail, 0.3 * r, 0), 0.4 * r, 0.4 * r, 8), [(nose, -0.2 * r, 0)],
-    ]))
+    body = _hull(
+        np.concatenate(
+            [
+                _ring((tail + 0.25 * length, 0, 0), r, r),
+                _ring((nose - 0.15 * length, 0, 0), r, r),
+                _ring((tail, 0.3 * r, 0), 0.4 * r, 0.4 * r, 8),
+                [(nose, -0.2 * r, 0)],
+            ]
+        )
+    )
     parts = [(body, body_c)]
     # Wing planform (x, z) corners of one half, root at z = 0.
     xw = a["wing_position"] * length
@@ -308,8 +324,12 @@ def _airplane(a: dict) -> list:
     tip_chord = 0.15 * chord if a["wing"] == "delta" else 0.45 * chord
     root_front = xw + root_chord / 2
     tip_front = root_front - sweep * span / 2 - (root_chord - tip_chord) * (0.9 if a["wing"] == "delta" else 0.3)
-    planform = [(root_front, 0.0), (root_front - root_chord, 0.0),
-                (tip_front, span / 2), (tip_front - tip_chord, span / 2)]
+    planform = [
+        (root_front, 0.0),
+        (root_front - root_chord, 0.0),
+        (tip_front, span / 2),
+        (tip_front - tip_chord, span / 2),
+    ]
     y_wing = -0.3 * r
     wing = _slab([(x, y_wing, z) for x, z in planform], axis=1, thickness=thick)
     parts += _mirror_z([(wing, wing_c)])
@@ -319,11 +339,22 @@ def _airplane(a: dict) -> list:
         zf = (0.3 + 0.25 * k) * span / 2
         xf = root_front + (tip_front - root_front) * (zf / (span / 2)) - 0.2 * root_chord
         er = 0.55 * r
-        parts += _mirror_z([(_rod((xf + 0.1 * length, y_wing - 1.3 * er, zf), (xf - 0.05 * length, y_wing - 1.3 * er, zf),
-                                  er), body_c)])
+        parts += _mirror_z(
+            [
+                (
+                    _rod((xf + 0.1 * length, y_wing - 1.3 * er, zf), (xf - 0.05 * length, y_wing - 1.3 * er, zf), er),
+                    body_c,
+                )
+            ]
+        )
     # Tail: fin(s) (outline in x, y) and stabilisers (outline in x, z).
     fin_h = 2.5 * r
-    fin = [(tail + 0.12 * length, 0.5 * r), (tail, 0.5 * r), (tail - 0.02 * length, fin_h), (tail + 0.04 * length, fin_h)]
+    fin = [
+        (tail + 0.12 * length, 0.5 * r),
+        (tail, 0.5 * r),
+        (tail - 0.02 * length, fin_h),
+        (tail + 0.04 * length, fin_h),
+    ]
     if a["tail"] == "twin":
         for z in (-0.6 * r, 0.6 * r):
             parts.append((_slab([(x, y, z) for x, y in fin], axis=2, thickness=0.01), tail_c))
@@ -332,8 +363,12 @@ def _airplane(a: dict) -> list:
         parts.append((_slab([(x, y, 0.0) for x, y in fin], axis=2, thickness=0.01), tail_c))
         stab_y = fin_h if a["tail"] == "t_tail" else 0.3 * r
     stab_span = 0.35 * span
-    stab = [(tail + 0.1 * length, 0.0), (tail - 0.02 * length, 0.0),
-            (tail + 0.02 * length, stab_span / 2), (tail - 0.03 * length, stab_span / 2)]
+    stab = [
+        (tail + 0.1 * length, 0.0),
+        (tail - 0.02 * length, 0.0),
+        (tail + 0.02 * length, stab_span / 2),
+        (tail - 0.03 * length, stab_span / 2),
+    ]
     parts += _mirror_z([(_slab([(x, stab_y, z) for x, z in stab], axis=1, thickness=0.01), tail_c)])
     return parts
 
@@ -389,10 +424,14 @@ def _bench(a: dict) -> list:
         for z in posts:
             parts.append((_box((-d / 2, h, z), (-d / 2 + leg, top, z + leg)), leg_c))
         if a["back"] == "solid":
-            parts.append((_box((-d / 2, h + 0.08, -length / 2 + 0.05), (-d / 2 + 0.03, top, length / 2 - 0.05)), seat_c))
+            parts.append(
+                (_box((-d / 2, h + 0.08, -length / 2 + 0.05), (-d / 2 + 0.03, top, length / 2 - 0.05)), seat_c)
+            )
         else:  # two horizontal rails
             for y in (h + 0.12, top - 0.08):
-                parts.append((_box((-d / 2, y, -length / 2 + 0.05), (-d / 2 + 0.03, y + 0.07, length / 2 - 0.05)), seat_c))
+                parts.append(
+                    (_box((-d / 2, y, -length / 2 + 0.05), (-d / 2 + 0.03, y + 0.07, length / 2 - 0.05)), seat_c)
+                )
     return parts
 
 
@@ -418,58 +457,114 @@ def _monitor(a: dict) -> list:
 
 _SPECS = {
     "chair": _Spec(
-        styles={"back": ("solid", "slatted", "hollow", "to_floor"),
-                "arms": ("none", "open", "panel"),
-                "base": ("four_legs", "swivel", "sled")},
-        sizes={"seat_width": (0.42, 0.55), "seat_depth": (0.40, 0.52), "seat_height": (0.40, 0.48),
-               "seat_thickness": (0.03, 0.08), "back_height": (0.35, 0.55), "back_thickness": (0.025, 0.06),
-               "leg_thickness": (0.025, 0.05), "arm_height": (0.16, 0.24),
-               "arm_width": (0.04, 0.10)},
+        styles={
+            "back": ("solid", "slatted", "hollow", "to_floor"),
+            "arms": ("none", "open", "panel"),
+            "base": ("four_legs", "swivel", "sled"),
+        },
+        sizes={
+            "seat_width": (0.42, 0.55),
+            "seat_depth": (0.40, 0.52),
+            "seat_height": (0.40, 0.48),
+            "seat_thickness": (0.03, 0.08),
+            "back_height": (0.35, 0.55),
+            "back_thickness": (0.025, 0.06),
+            "leg_thickness": (0.025, 0.05),
+            "arm_height": (0.16, 0.24),
+            "arm_width": (0.04, 0.10),
+        },
         colors=("seat", "back", "leg", "arm"),
-        build=_chair),
+        build=_chair,
+    ),
     "sofa": _Spec(
         styles={"arms": ("none", "box", "rolled"), "legs": ("plinth", "short_legs"), "seats": ("one", "two", "three")},
-        sizes={"width": (1.5, 2.2), "depth": (0.8, 1.0), "seat_height": (0.40, 0.48), "back_height": (0.45, 0.60),
-               "arm_height": (0.10, 0.16), "arm_width": (0.12, 0.22), "back_thickness": (0.15, 0.25)},
+        sizes={
+            "width": (1.5, 2.2),
+            "depth": (0.8, 1.0),
+            "seat_height": (0.40, 0.48),
+            "back_height": (0.45, 0.60),
+            "arm_height": (0.10, 0.16),
+            "arm_width": (0.12, 0.22),
+            "back_thickness": (0.15, 0.25),
+        },
         colors=("frame", "cushion", "leg"),
-        build=_sofa),
+        build=_sofa,
+    ),
     "table": _Spec(
-        styles={"top": ("rectangular", "round"), "base": ("four_legs", "pedestal", "trestle"), "apron": ("none", "apron")},
-        sizes={"length": (0.8, 1.8), "depth": (0.6, 1.0), "height": (0.68, 0.78), "top_thickness": (0.025, 0.06),
-               "leg_thickness": (0.04, 0.08)},
+        styles={
+            "top": ("rectangular", "round"),
+            "base": ("four_legs", "pedestal", "trestle"),
+            "apron": ("none", "apron"),
+        },
+        sizes={
+            "length": (0.8, 1.8),
+            "depth": (0.6, 1.0),
+            "height": (0.68, 0.78),
+            "top_thickness": (0.025, 0.06),
+            "leg_thickness": (0.04, 0.08),
+        },
         colors=("top", "leg"),
-        build=_table),
+        build=_table,
+    ),
     "airplane": _Spec(
-        styles={"wing": ("straight", "swept", "delta"), "tail": ("conventional", "t_tail", "twin"),
-                "engines": ("none", "two", "four")},
-        sizes={"fuselage_length": (0.9, 1.1), "fuselage_radius": (0.04, 0.07), "wingspan": (0.7, 1.2),
-               "wing_chord": (0.12, 0.22), "wing_position": (-0.1, 0.1)},
+        styles={
+            "wing": ("straight", "swept", "delta"),
+            "tail": ("conventional", "t_tail", "twin"),
+            "engines": ("none", "two", "four"),
+        },
+        sizes={
+            "fuselage_length": (0.9, 1.1),
+            "fuselage_radius": (0.04, 0.07),
+            "wingspan": (0.7, 1.2),
+            "wing_chord": (0.12, 0.22),
+            "wing_position": (-0.1, 0.1),
+        },
         colors=("body", "wing", "tail"),
-        build=_airplane),
+        build=_airplane,
+    ),
     "lamp": _Spec(
         styles={"base": ("round", "square"), "stem": ("straight", "bent"), "shade": ("cone", "cylinder", "flared")},
-        sizes={"height": (0.4, 0.7), "base_radius": (0.08, 0.15), "shade_radius": (0.1, 0.2),
-               "shade_height": (0.1, 0.2), "stem_radius": (0.008, 0.015)},
+        sizes={
+            "height": (0.4, 0.7),
+            "base_radius": (0.08, 0.15),
+            "shade_radius": (0.1, 0.2),
+            "shade_height": (0.1, 0.2),
+            "stem_radius": (0.008, 0.015),
+        },
         colors=("base", "stem", "shade"),
-        build=_lamp),
+        build=_lamp,
+    ),
     "bench": _Spec(
         styles={"seat": ("solid", "slatted"), "legs": ("four_legs", "panel"), "back": ("none", "solid", "rails")},
-        sizes={"length": (1.0, 1.8), "depth": (0.35, 0.55), "seat_height": (0.40, 0.48),
-               "seat_thickness": (0.03, 0.06), "back_height": (0.30, 0.45), "leg_thickness": (0.04, 0.07)},
+        sizes={
+            "length": (1.0, 1.8),
+            "depth": (0.35, 0.55),
+            "seat_height": (0.40, 0.48),
+            "seat_thickness": (0.03, 0.06),
+            "back_height": (0.30, 0.45),
+            "leg_thickness": (0.04, 0.07),
+        },
         colors=("seat", "leg"),
-        build=_bench),
+        build=_bench,
+    ),
     "monitor": _Spec(
         styles={"stand": ("pedestal", "v_stand"), "base": ("round", "rectangular")},
-        sizes={"screen_width": (0.45, 0.7), "aspect": (1.3, 1.9), "screen_depth": (0.02, 0.06),
-               "stand_height": (0.05, 0.15)},
+        sizes={
+            "screen_width": (0.45, 0.7),
+            "aspect": (1.3, 1.9),
+            "screen_depth": (0.02, 0.06),
+            "stand_height": (0.05, 0.15),
+        },
         colors=("screen", "stand"),
-        build=_monitor),
+        build=_monitor,
+    ),
 }
 
 
 # ---------------------------------------------------------------------------
 # Public API
 # ---------------------------------------------------------------------------
+
 
 def _spec(category) -> _Spec:
     if category not in _SPECS:
@@ -514,8 +609,10 @@ def _check_attributes(category: str, spec: _Spec, attributes) -> dict:
     checked = {}
     for name, options in spec.styles.items():
         if attributes[name] not in options:
-            raise ValueError(f"attributes[{name!r}] of {category!r}: unknown style {attributes[name]!r}; "
-                             f"expected one of {list(options)}")
+            raise ValueError(
+                f"attributes[{name!r}] of {category!r}: unknown style {attributes[name]!r}; "
+                f"expected one of {list(options)}"
+            )
         checked[name] = attributes[name]
     for name, (low, high) in spec.sizes.items():
         value = attributes[name]
@@ -523,8 +620,9 @@ def _check_attributes(category: str, spec: _Spec, attributes) -> dict:
         ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
         if not ok or not np.isfinite(value) or (value <= 0 and not signed):
             kind = "a finite number" if signed else "a finite positive number"
-            raise ValueError(f"attributes[{name!r}] of {category!r}: expected {kind} "
-                             f"(sampled from [{low}, {high}]), got {value!r}")
+            raise ValueError(
+                f"attributes[{name!r}] of {category!r}: expected {kind} (sampled from [{low}, {high}]), got {value!r}"
+            )
         checked[name] = float(value)
     for name in colors:
         value = attributes[name]
@@ -546,8 +644,12 @@ def _assemble(parts: list) -> trimesh.Trimesh:
         faces.append(np.asarray(mesh.faces, dtype=np.int64) + offset)
         colours.append(np.tile([*rgb, 255], (len(mesh.faces), 1)))
         offset += len(mesh.vertices)
-    return trimesh.Trimesh(np.concatenate(vertices), np.concatenate(faces),
-                           face_colors=np.concatenate(colours).astype(np.uint8), process=False)
+    return trimesh.Trimesh(
+        np.concatenate(vertices),
+        np.concatenate(faces),
+        face_colors=np.concatenate(colours).astype(np.uint8),
+        process=False,
+    )
 
 
 def normalize_diagonal(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -589,5 +691,10 @@ def face_parts(category: str, attributes: dict) -> tuple:
 def make_shape(category: str, seed: int) -> Shape:
     """Sample attributes with ``seed`` and build the mesh: one procedural model."""
     attributes = sample_attributes(category, seed)
-    return Shape(category=category, synset=CATEGORIES[category], seed=seed, attributes=attributes,
-                 mesh=build_mesh(category, attributes))
+    return Shape(
+        category=category,
+        synset=CATEGORIES[category],
+        seed=seed,
+        attributes=attributes,
+        mesh=build_mesh(category, attributes),
+    )

@@ -78,6 +78,7 @@ class ArgumentParser(argparse.ArgumentParser):
 
 def int_at_least(minimum: int):
     """An argparse type: an integer >= minimum."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)

@@ -58,8 +58,12 @@ RATIO_FLOOR = 16 * 2**20  # archives expanding to less than 16 MiB are never ref
 
 # What reading a damaged archive raises, besides the archive modules' own errors.
 READ_ERRORS = (zipfile.BadZipFile, tarfile.TarError, EOFError, zlib.error, lzma.LZMAError, OSError)
-ZIP_METHODS = {zipfile.ZIP_STORED: "store", zipfile.ZIP_DEFLATED: "deflate", zipfile.ZIP_BZIP2: "bzip2",
-               zipfile.ZIP_LZMA: "lzma"}
+ZIP_METHODS = {
+    zipfile.ZIP_STORED: "store",
+    zipfile.ZIP_DEFLATED: "deflate",
+    zipfile.ZIP_BZIP2: "bzip2",
+    zipfile.ZIP_LZMA: "lzma",
+}
 
 
 class IncompleteDownload(ConnectionError):
@@ -160,9 +164,12 @@ def _sha256(path: Path) -> str:
 
 def _copy_stream(reader, part: Path, mode: str, done: int, total: int | None, progress: bool, label: str) -> None:
     """Append (mode 'ab') or write (mode 'wb') everything from ``reader`` to ``part``."""
-    with open(part, mode) as out, tqdm(
-        total=total, initial=done, unit="B", unit_scale=True, desc=label, disable=not progress, leave=False
-    ) as bar:
+    with (
+        open(part, mode) as out,
+        tqdm(
+            total=total, initial=done, unit="B", unit_scale=True, desc=label, disable=not progress, leave=False
+        ) as bar,
+    ):
         for chunk in iter(lambda: reader.read(CHUNK_SIZE), b""):
             out.write(chunk)
             bar.update(len(chunk))
@@ -210,21 +217,27 @@ def _fetch_http(url: str, part: Path, progress: bool) -> None:
             mode = "ab"  # the server continues where the .part file stops
             first, total = _content_range(response.headers.get("Content-Range"))
             if first is not None and first != done:
-                raise IncompleteDownload(f"{url}: asked for the bytes from {done} on, the server sent them from "
-                                         f"{first}; the partial download {part} is kept")
+                raise IncompleteDownload(
+                    f"{url}: asked for the bytes from {done} on, the server sent them from "
+                    f"{first}; the partial download {part} is kept"
+                )
         else:
             mode, done, total = "wb", 0, None  # no range support: the whole file comes again
         expected = total if total is not None else (done + length if length is not None else None)
         try:
             _copy_stream(response, part, mode, done, expected, progress, source_name(url))
         except http.client.HTTPException as error:  # e.g. IncompleteRead of a chunked transfer
-            raise IncompleteDownload(f"{url}: the transfer broke off ({type(error).__name__}); the partial "
-                                     f"download is kept as {part}; run again to continue it") from None
+            raise IncompleteDownload(
+                f"{url}: the transfer broke off ({type(error).__name__}); the partial "
+                f"download is kept as {part}; run again to continue it"
+            ) from None
     received = part.stat().st_size
     if expected is not None and received != expected:
         # A clean close mid-transfer reads as a normal end of file: only the length tells.
-        raise IncompleteDownload(f"{url}: the server sent {received} of {expected} bytes and closed the "
-                                 f"connection; the partial download is kept as {part}; run again to continue it")
+        raise IncompleteDownload(
+            f"{url}: the server sent {received} of {expected} bytes and closed the "
+            f"connection; the partial download is kept as {part}; run again to continue it"
+        )
 
 
 # --------------------------------------------------------------------------- #
@@ -237,7 +250,9 @@ def _member_path(name: str, archive: Path) -> str:
     try:
         name.encode("utf-8")
     except UnicodeEncodeError:  # tarfile keeps undecodable bytes as surrogates
-        raise ValueError(f"{archive}: member {name!r} has a name that is not valid UTF-8; refusing to extract") from None
+        raise ValueError(
+            f"{archive}: member {name!r} has a name that is not valid UTF-8; refusing to extract"
+        ) from None
     if name.startswith(("/", "\\")) or (len(name) > 1 and name[1] == ":" and name[0].isalpha()):
         raise ValueError(f"{archive}: member {name!r} has an absolute path; refusing to extract")
     parts = [p for p in name.replace("\\", "/").split("/") if p not in ("", ".")]
@@ -255,8 +270,9 @@ def _link_target(member: str, link: str, symbolic: bool, archive: Path) -> str:
     try:
         link.encode("utf-8")
     except UnicodeEncodeError:
-        raise ValueError(f"{archive}: member {member!r} links to {link!r}, a name that is not valid UTF-8; "
-                         f"refusing to extract") from None
+        raise ValueError(
+            f"{archive}: member {member!r} links to {link!r}, a name that is not valid UTF-8; refusing to extract"
+        ) from None
     # A symlink is resolved from the link's own folder, a tar hard link from the archive root.
     return posixpath.join(posixpath.dirname(member), link) if symbolic else link
 
@@ -296,7 +312,9 @@ def _plan(entries, archive: Path) -> list:
         for checked in (path, joined) if joined else (path,):
             escapes, through = _walk(checked, symlinks)
             if escapes:
-                raise ValueError(f"{archive}: member {path!r} links to {link!r}, outside the target; refusing to extract")
+                raise ValueError(
+                    f"{archive}: member {path!r} links to {link!r}, outside the target; refusing to extract"
+                )
             if through:
                 raise ValueError(
                     f"{archive}: member {path!r} goes through the symlink member {through!r}; refusing to extract"
@@ -323,8 +341,10 @@ def _check_on_disk(plan: list, target: Path, archive: Path) -> None:
         out = target / path
         folder = os.path.realpath(out if kind == "dir" else out.parent)
         if not _inside(folder, root):
-            raise ValueError(f"{archive}: member {path!r} would be written outside {target} "
-                             f"(to {folder}) through a link already on disk; refusing to extract")
+            raise ValueError(
+                f"{archive}: member {path!r} would be written outside {target} "
+                f"(to {folder}) through a link already on disk; refusing to extract"
+            )
         if kind == "symlink":  # resolved from the folder the link will be in
             destination = os.path.realpath(os.path.join(folder, link))
         elif kind == "hardlink":  # the file linked to, from the target (a link there is followed too)
@@ -332,19 +352,25 @@ def _check_on_disk(plan: list, target: Path, archive: Path) -> None:
         else:
             continue
         if not _inside(destination, root):
-            raise ValueError(f"{archive}: member {path!r} links to {link!r}, which resolves to {destination}, "
-                             f"outside {target}, through a link already on disk; refusing to extract")
+            raise ValueError(
+                f"{archive}: member {path!r} links to {link!r}, which resolves to {destination}, "
+                f"outside {target}, through a link already on disk; refusing to extract"
+            )
 
 
 def _check_size(total: int, archive: Path, max_bytes: int | None, max_ratio: float | None) -> None:
     """Refuse an archive whose members would expand beyond the limits (a "zip bomb")."""
     size = archive.stat().st_size
     if max_bytes is not None and total > max_bytes:
-        raise ValueError(f"{archive}: its members would expand to {_human(total)}, more than the limit of "
-                         f"{_human(max_bytes)}; refusing to extract (raise the limit if this is expected)")
+        raise ValueError(
+            f"{archive}: its members would expand to {_human(total)}, more than the limit of "
+            f"{_human(max_bytes)}; refusing to extract (raise the limit if this is expected)"
+        )
     if max_ratio is not None and total > RATIO_FLOOR and total > max_ratio * max(size, 1):
-        raise ValueError(f"{archive}: {_human(size)} would expand to {_human(total)} ({total / max(size, 1):.0f}x), "
-                         f"more than {max_ratio:g}x its size; refusing to extract (raise the limit if this is expected)")
+        raise ValueError(
+            f"{archive}: {_human(size)} would expand to {_human(total)} ({total / max(size, 1):.0f}x), "
+            f"more than {max_ratio:g}x its size; refusing to extract (raise the limit if this is expected)"
+        )
 
 
 def _human(n: float) -> str:
@@ -377,8 +403,10 @@ def _open_zip(archive: Path) -> zipfile.ZipFile:
     try:
         return zipfile.ZipFile(archive)
     except UnicodeDecodeError as error:  # the UTF-8 flag is set but a name is not UTF-8
-        raise ValueError(f"{archive}: a member name ({error.object!r}) is not valid UTF-8 although the zip "
-                         f"says it is; refusing to extract") from None
+        raise ValueError(
+            f"{archive}: a member name ({error.object!r}) is not valid UTF-8 although the zip "
+            f"says it is; refusing to extract"
+        ) from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
         raise ValueError(f"{archive}: the zip archive is damaged ({error}); download it again") from None
 
@@ -389,20 +417,25 @@ def _zip_members(zf: zipfile.ZipFile, archive: Path) -> tuple:
     for info in zf.infolist():
         kind = _zip_kind(info)
         if info.flag_bits & 0x1:
-            raise ValueError(f"{archive}: member {info.filename!r} is encrypted; extract the archive with its "
-                             f"password yourself, then run again on the folder")
+            raise ValueError(
+                f"{archive}: member {info.filename!r} is encrypted; extract the archive with its "
+                f"password yourself, then run again on the folder"
+            )
         if info.compress_type not in ZIP_METHODS:
             method = zipfile.compressor_names.get(info.compress_type, "unknown")
-            raise ValueError(f"{archive}: member {info.filename!r} uses the compression method "
-                             f"{info.compress_type} ({method}), which cannot be read here; expected one of "
-                             f"{', '.join(ZIP_METHODS.values())}")
+            raise ValueError(
+                f"{archive}: member {info.filename!r} uses the compression method "
+                f"{info.compress_type} ({method}), which cannot be read here; expected one of "
+                f"{', '.join(ZIP_METHODS.values())}"
+            )
         link = None
         if kind == "symlink":
             try:
                 link = zf.read(info).decode("utf-8")
             except UnicodeDecodeError:
-                raise ValueError(f"{archive}: member {info.filename!r} is a link whose target is not UTF-8; "
-                                 f"refusing to extract") from None
+                raise ValueError(
+                    f"{archive}: member {info.filename!r} is a link whose target is not UTF-8; refusing to extract"
+                ) from None
             except READ_ERRORS as error:
                 raise ValueError(f"{archive}: member {info.filename!r} is damaged ({error})") from None
         entries.append((info.filename, kind, link))
@@ -420,8 +453,9 @@ def _open_tar(archive: Path) -> tuple:
         return tf, tf.getmembers()
     except READ_ERRORS as error:
         tf.close()
-        raise ValueError(f"{archive}: the tar archive is truncated or damaged ({type(error).__name__}: {error}); "
-                         f"download it again") from None
+        raise ValueError(
+            f"{archive}: the tar archive is truncated or damaged ({type(error).__name__}: {error}); download it again"
+        ) from None
 
 
 def _archive_type(archive: Path) -> str:
@@ -431,21 +465,27 @@ def _archive_type(archive: Path) -> str:
     with open(archive, "rb") as handle:
         head = handle.read(6)
     if head.startswith(b"PK"):
-        raise ValueError(f"{archive}: looks like a zip archive, but a damaged one (its central directory is "
-                         f"missing or corrupt: a truncated download?); download it again")
+        raise ValueError(
+            f"{archive}: looks like a zip archive, but a damaged one (its central directory is "
+            f"missing or corrupt: a truncated download?); download it again"
+        )
     if tarfile.is_tarfile(archive):
         return "tar"
     compressed = {b"\x1f\x8b": "gzip", b"BZh": "bzip2", b"\xfd7zXZ": "xz"}
     for magic, name in compressed.items():
         if head.startswith(magic):
-            raise ValueError(f"{archive}: a {name} file that holds no readable tar archive (truncated or "
-                             f"damaged?); download it again")
+            raise ValueError(
+                f"{archive}: a {name} file that holds no readable tar archive (truncated or "
+                f"damaged?); download it again"
+            )
     raise ValueError(f"archive: {archive} is neither a zip nor a tar archive")
 
 
 def _damaged(archive: Path, name: str, error: Exception) -> ValueError:
-    return ValueError(f"{archive}: member {name!r} is damaged ({type(error).__name__}: {error}); "
-                      f"nothing was extracted; download the archive again")
+    return ValueError(
+        f"{archive}: member {name!r} is damaged ({type(error).__name__}: {error}); "
+        f"nothing was extracted; download the archive again"
+    )
 
 
 def _temporary(out: Path, index: int) -> Path:
@@ -508,8 +548,9 @@ def _extract(plan: list, target: Path, archive: Path, open_member) -> None:
             temporary.unlink(missing_ok=True)
 
 
-def safe_extract(archive, target, max_bytes: int | None = DEFAULT_MAX_BYTES,
-                 max_ratio: float | None = DEFAULT_MAX_RATIO) -> list:
+def safe_extract(
+    archive, target, max_bytes: int | None = DEFAULT_MAX_BYTES, max_ratio: float | None = DEFAULT_MAX_RATIO
+) -> list:
     """Extract a .zip or .tar(.gz/.bz2/.xz) ``archive`` into ``target``; return the extracted paths.
 
     Every member is checked before anything is written. Refused (ValueError
@@ -549,8 +590,9 @@ def safe_extract(archive, target, max_bytes: int | None = DEFAULT_MAX_BYTES,
     return [target / path for path, _, _, _ in plan]
 
 
-def extract_once(archive, out, max_bytes: int | None = DEFAULT_MAX_BYTES,
-                 max_ratio: float | None = DEFAULT_MAX_RATIO) -> int:
+def extract_once(
+    archive, out, max_bytes: int | None = DEFAULT_MAX_BYTES, max_ratio: float | None = DEFAULT_MAX_RATIO
+) -> int:
     """Extract ``archive`` into ``out`` unless a marker says this very file was; return the member count.
 
     The marker (``out/.extracted/<archive name>.json``) records the archive's
@@ -588,9 +630,16 @@ def obtain(source, out, sha256: str | None = None, progress: bool = True) -> Pat
 
 def add_archive_options(parser) -> None:
     """The options of both preparation scripts that bound an extraction (``safe_extract``) and the progress bars."""
-    parser.add_argument("--max-extract-gib", type=gibibytes, default=DEFAULT_MAX_BYTES,
-                        help=f"refuse an archive that expands to more GiB (default: {DEFAULT_MAX_BYTES / 2**30:g})")
-    parser.add_argument("--max-expansion", type=positive_float, default=DEFAULT_MAX_RATIO,
-                        help=f"refuse an archive that expands to more than this many times its size "
-                             f"(default: {DEFAULT_MAX_RATIO:g})")
+    parser.add_argument(
+        "--max-extract-gib",
+        type=gibibytes,
+        default=DEFAULT_MAX_BYTES,
+        help=f"refuse an archive that expands to more GiB (default: {DEFAULT_MAX_BYTES / 2**30:g})",
+    )
+    parser.add_argument(
+        "--max-expansion",
+        type=positive_float,
+        default=DEFAULT_MAX_RATIO,
+        help=f"refuse an archive that expands to more than this many times its size (default: {DEFAULT_MAX_RATIO:g})",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -86,6 +86,7 @@ def sha256_file(path, chunk_size: int = 1 << 20) -> str:
 # PNG images
 # --------------------------------------------------------------------------- #
 
+
 def png_bytes(image: np.ndarray, compress_level: int = 6) -> bytes:
     """(H, W) grey, (H, W, 3) RGB or (H, W, 4) RGBA uint8 -> PNG file bytes.
 
@@ -104,6 +105,7 @@ def png_bytes(image: np.ndarray, compress_level: int = 6) -> bytes:
 # --------------------------------------------------------------------------- #
 # Wavefront .obj meshes
 # --------------------------------------------------------------------------- #
+
 
 def obj_text(vertices: np.ndarray, faces: np.ndarray, header=(), materials=None) -> str:
     """A Wavefront .obj file's text: ``v x y z`` lines (6 decimals), then ``f a b c`` lines.
@@ -198,8 +200,10 @@ def read_json(path, expected: str):
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as error:
-        raise DataError(f"{path}: not UTF-8 text (byte {error.object[error.start]:#04x} at offset {error.start}); "
-                        f"expected {expected}") from None
+        raise DataError(
+            f"{path}: not UTF-8 text (byte {error.object[error.start]:#04x} at offset {error.start}); "
+            f"expected {expected}"
+        ) from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as error:

@@ -55,9 +55,7 @@ def check_same_batch(x, y, name_x: str, name_y: str) -> None:
     """Check that two clouds are both batched or both single and share B."""
     sx, sy = _shape(x), _shape(y)
     if len(sx) != len(sy):
-        raise ValueError(
-            f"{name_x} and {name_y}: expected both (N, 3) or both (B, N, 3), got {sx} and {sy}"
-        )
+        raise ValueError(f"{name_x} and {name_y}: expected both (N, 3) or both (B, N, 3), got {sx} and {sy}")
     if len(sx) == 3 and sx[0] != sy[0]:
         raise ValueError(f"{name_x} and {name_y}: expected the same batch size B, got {sx} and {sy}")
 

@@ -23,13 +23,13 @@ __all__ = ["EXERCISES", "Exercise", "ExerciseError", "check_array_close", "check
 
 
 class Exercise(NamedTuple):
-    notebook: str      # file name in notebooks/
-    number: int        # "Exercise <number>" in that notebook
+    notebook: str  # file name in notebooks/
+    number: int  # "Exercise <number>" in that notebook
     title: str
-    builds: str        # what the student builds
-    minutes: int       # how long it should take
+    builds: str  # what the student builds
+    minutes: int  # how long it should take
     points: int
-    check: str         # "module.function" in lmnet_lib.course.checks
+    check: str  # "module.function" in lmnet_lib.course.checks
     optional: bool = False
 
     @property
@@ -46,45 +46,141 @@ class Exercise(NamedTuple):
 
 
 EXERCISES = (
-    Exercise("01_point_sampling.ipynb", 1, "uniform points in one triangle",
-             "barycentric sampling with the reflection trick, tested for uniformity", 10, 2, "sampling.check_sample_triangle"),
-    Exercise("01_point_sampling.ipynb", 2, "farthest point sampling",
-             "greedy FPS with a running minimum (the ground truth's 2048/1024 points)", 15, 3,
-             "sampling.check_farthest_point_sample"),
-    Exercise("02_autoencoder.ipynb", 1, "the point encoder E_P and decoder D_P",
-             "PointNet (kernel-1 convs + BatchNorm + ReLU, max-pool) and the FC decoder, as nn.Modules", 25, 4,
-             "autoencoder.check_point_autoencoder"),
-    Exercise("02_autoencoder.ipynb", 2, "Chamfer distance",
-             "Eq. 1 and the tables' form with torch.cdist, differentiable", 15, 2, "autoencoder.check_chamfer"),
-    Exercise("02_autoencoder.ipynb", 3, "EMD through an assignment solver",
-             "the optimal bijection with scipy's linear_sum_assignment, mean matched distance", 15, 2,
-             "autoencoder.check_emd"),
-    Exercise("02_autoencoder.ipynb", 4, "the Kabsch step",
-             "best rotation and translation by SVD, with the reflection fix", 15, 2, "autoencoder.check_kabsch"),
-    Exercise("02_autoencoder.ipynb", 5, "ICP around your Kabsch step",
-             "rigid point-to-point ICP: nearest neighbours, Kabsch, composition, stopping rule", 20, 3,
-             "autoencoder.check_icp"),
-    Exercise("02_autoencoder.ipynb", 6, "metric conventions",
-             "converting a reported Chamfer number between conventions, refusing when it must be recomputed", 15, 2,
-             "autoencoder.check_convert"),
-    Exercise("03_latent_matching.ipynb", 1, "freeze a module properly",
-             "requires_grad off and BatchNorm kept in inference mode through model.train()", 10, 2,
-             "latent_matching.check_freeze"),
-    Exercise("03_latent_matching.ipynb", 2, "the latent-matching training step",
-             "frozen E_P gives z_P, E_I trained on L1 (overfit one batch; frozen weights and statistics unchanged)", 25, 4,
-             "latent_matching.check_latent_matching_step"),
-    Exercise("04_diversity_loss.ipynb", 1, "the probabilistic image encoder",
-             "mean and log-variance heads, sigma = exp(logvar / 2), z = mu + eps * sigma (seeded, gradient to both heads)",
-             20, 3, "diversity.check_probabilistic_encoder"),
-    Exercise("04_diversity_loss.ipynb", 2, "the diversity loss",
-             "the target sigma with a wrapped azimuth difference, and L_div built on it", 15, 3,
-             "diversity.check_diversity"),
-    Exercise("04_diversity_loss.ipynb", 3, "several occluded views (optional)",
-             "a mixture of wrapped Gaussian bumps as the target", 10, 1, "diversity.check_mixture_target", True),
-    Exercise("05_pix3d_evaluation.ipynb", 1, "preprocessing a photo",
-             "mask -> crop -> resize (longer side 93/128) -> centred padding, pixel-exact", 20, 3,
-             "pix3d.check_preprocess"),
-    Exercise("05_pix3d_evaluation.ipynb", 2, "Table 4 from scratch",
-             "the evaluation protocol for one pair (normalise, subsample, ICP or not, CD/EMD x100) and the "
-             "per-category table", 25, 4, "pix3d.check_table4"),
+    Exercise(
+        "01_point_sampling.ipynb",
+        1,
+        "uniform points in one triangle",
+        "barycentric sampling with the reflection trick, tested for uniformity",
+        10,
+        2,
+        "sampling.check_sample_triangle",
+    ),
+    Exercise(
+        "01_point_sampling.ipynb",
+        2,
+        "farthest point sampling",
+        "greedy FPS with a running minimum (the ground truth's 2048/1024 points)",
+        15,
+        3,
+        "sampling.check_farthest_point_sample",
+    ),
+    Exercise(
+        "02_autoencoder.ipynb",
+        1,
+        "the point encoder E_P and decoder D_P",
+        "PointNet (kernel-1 convs + BatchNorm + ReLU, max-pool) and the FC decoder, as nn.Modules",
+        25,
+        4,
+        "autoencoder.check_point_autoencoder",
+    ),
+    Exercise(
+        "02_autoencoder.ipynb",
+        2,
+        "Chamfer distance",
+        "Eq. 1 and the tables' form with torch.cdist, differentiable",
+        15,
+        2,
+        "autoencoder.check_chamfer",
+    ),
+    Exercise(
+        "02_autoencoder.ipynb",
+        3,
+        "EMD through an assignment solver",
+        "the optimal bijection with scipy's linear_sum_assignment, mean matched distance",
+        15,
+        2,
+        "autoencoder.check_emd",
+    ),
+    Exercise(
+        "02_autoencoder.ipynb",
+        4,
+        "the Kabsch step",
+        "best rotation and translation by SVD, with the reflection fix",
+        15,
+        2,
+        "autoencoder.check_kabsch",
+    ),
+    Exercise(
+        "02_autoencoder.ipynb",
+        5,
+        "ICP around your Kabsch step",
+        "rigid point-to-point ICP: nearest neighbours, Kabsch, composition, stopping rule",
+        20,
+        3,
+        "autoencoder.check_icp",
+    ),
+    Exercise(
+        "02_autoencoder.ipynb",
+        6,
+        "metric conventions",
+        "converting a reported Chamfer number between conventions, refusing when it must be recomputed",
+        15,
+        2,
+        "autoencoder.check_convert",
+    ),
+    Exercise(
+        "03_latent_matching.ipynb",
+        1,
+        "freeze a module properly",
+        "requires_grad off and BatchNorm kept in inference mode through model.train()",
+        10,
+        2,
+        "latent_matching.check_freeze",
+    ),
+    Exercise(
+        "03_latent_matching.ipynb",
+        2,
+        "the latent-matching training step",
+        "frozen E_P gives z_P, E_I trained on L1 (overfit one batch; frozen weights and statistics unchanged)",
+        25,
+        4,
+        "latent_matching.check_latent_matching_step",
+    ),
+    Exercise(
+        "04_diversity_loss.ipynb",
+        1,
+        "the probabilistic image encoder",
+        "mean and log-variance heads, sigma = exp(logvar / 2), z = mu + eps * sigma (seeded, gradient to both heads)",
+        20,
+        3,
+        "diversity.check_probabilistic_encoder",
+    ),
+    Exercise(
+        "04_diversity_loss.ipynb",
+        2,
+        "the diversity loss",
+        "the target sigma with a wrapped azimuth difference, and L_div built on it",
+        15,
+        3,
+        "diversity.check_diversity",
+    ),
+    Exercise(
+        "04_diversity_loss.ipynb",
+        3,
+        "several occluded views (optional)",
+        "a mixture of wrapped Gaussian bumps as the target",
+        10,
+        1,
+        "diversity.check_mixture_target",
+        True,
+    ),
+    Exercise(
+        "05_pix3d_evaluation.ipynb",
+        1,
+        "preprocessing a photo",
+        "mask -> crop -> resize (longer side 93/128) -> centred padding, pixel-exact",
+        20,
+        3,
+        "pix3d.check_preprocess",
+    ),
+    Exercise(
+        "05_pix3d_evaluation.ipynb",
+        2,
+        "Table 4 from scratch",
+        "the evaluation protocol for one pair (normalise, subsample, ICP or not, CD/EMD x100) and the "
+        "per-category table",
+        25,
+        4,
+        "pix3d.check_table4",
+    ),
 )

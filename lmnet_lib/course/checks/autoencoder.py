@@ -35,14 +35,32 @@ from torch import nn
 
 from lmnet_lib import conventions, losses, metrics, models
 from lmnet_lib.config import course_config, tiny_config
-from lmnet_lib.course.checks.common import (ExerciseError, call_student, check_array_close, check_close, check_true,
-                                              expect_value_error, library_unavailable, passed, single_threaded)
+from lmnet_lib.course.checks.common import (
+    ExerciseError,
+    call_student,
+    check_array_close,
+    check_close,
+    check_true,
+    expect_value_error,
+    library_unavailable,
+    passed,
+    single_threaded,
+)
 from lmnet_lib.geometry import rotation_matrix
 
 AUTOENCODER_CLASSES = (models.PointEncoder, models.PointDecoder)
-CHAMFER_FUNCTIONS = (metrics.chamfer_distance, metrics.chamfer_unchecked, losses.chamfer_loss, metrics._chamfer_brute,
-                     metrics._nearest_kdtree, metrics._nearest_chunked, metrics.nearest_neighbours,
-                     metrics.nearest_distances, conventions.chamfer_terms, conventions.score)
+CHAMFER_FUNCTIONS = (
+    metrics.chamfer_distance,
+    metrics.chamfer_unchecked,
+    losses.chamfer_loss,
+    metrics._chamfer_brute,
+    metrics._nearest_kdtree,
+    metrics._nearest_chunked,
+    metrics.nearest_neighbours,
+    metrics.nearest_distances,
+    conventions.chamfer_terms,
+    conventions.score,
+)
 EMD_FUNCTIONS = (metrics.emd, metrics._auction_assignment, conventions.score)
 CONVENTION_FUNCTIONS = (conventions.convert,)
 
@@ -59,14 +77,21 @@ def _batch_norms(module: nn.Module) -> list:
 
 
 def _make(cls, config, exercise: str, what: str):
-    module = call_student(lambda: cls(config), exercise, f"{cls.__name__}({config.name}_config())",
-                          blocked=AUTOENCODER_CLASSES)
-    check_true(isinstance(module, nn.Module), exercise,
-               f"{cls.__name__}({config.name}_config()) should build an nn.Module ({what}), got {type(module).__name__}")
+    module = call_student(
+        lambda: cls(config), exercise, f"{cls.__name__}({config.name}_config())", blocked=AUTOENCODER_CLASSES
+    )
+    check_true(
+        isinstance(module, nn.Module),
+        exercise,
+        f"{cls.__name__}({config.name}_config()) should build an nn.Module ({what}), got {type(module).__name__}",
+    )
     library = [type(m).__name__ for m in module.modules() if isinstance(m, AUTOENCODER_CLASSES)]
-    check_true(not library, exercise,
-               f"your {cls.__name__} contains the library's {library[0] if library else ''}: build {what} from "
-               "nn.Conv1d / nn.Linear / nn.BatchNorm1d / nn.ReLU yourself")
+    check_true(
+        not library,
+        exercise,
+        f"your {cls.__name__} contains the library's {library[0] if library else ''}: build {what} from "
+        "nn.Conv1d / nn.Linear / nn.BatchNorm1d / nn.ReLU yourself",
+    )
     return module
 
 
@@ -87,26 +112,40 @@ def _randomise_batch_norms(module: nn.Module, seed: int) -> None:
 def _copy_weights(student: nn.Module, reference: nn.Module, exercise: str, name: str) -> None:
     """Copy the student's layers (in order) into the reference; say what does not fit."""
     mine, theirs = _linear_layers(student), _linear_layers(reference)
-    check_true(len(mine) == len(theirs), exercise,
-               f"your {name} has {len(mine)} Conv1d/Linear layers, expected {len(theirs)} "
-               f"({[tuple(m.weight.shape) for m in theirs]})")
+    check_true(
+        len(mine) == len(theirs),
+        exercise,
+        f"your {name} has {len(mine)} Conv1d/Linear layers, expected {len(theirs)} "
+        f"({[tuple(m.weight.shape) for m in theirs]})",
+    )
     bns, ref_bns = _batch_norms(student), _batch_norms(reference)
-    check_true(len(bns) == len(ref_bns), exercise,
-               f"your {name} has {len(bns)} BatchNorm1d layers, expected {len(ref_bns)} (one after each "
-               + ("layer, the last one too)" if isinstance(reference, models.PointEncoder) else "hidden layer, none on the output)"))
+    check_true(
+        len(bns) == len(ref_bns),
+        exercise,
+        f"your {name} has {len(bns)} BatchNorm1d layers, expected {len(ref_bns)} (one after each "
+        + (
+            "layer, the last one too)"
+            if isinstance(reference, models.PointEncoder)
+            else "hidden layer, none on the output)"
+        ),
+    )
     with torch.no_grad():
         for index, (a, b) in enumerate(zip(mine, theirs)):
             if a.weight.numel() != b.weight.numel() or (a.bias is None) != (b.bias is None):
                 raise ExerciseError(
                     f"{exercise}: layer {index} of your {name} has a weight of shape {tuple(a.weight.shape)}"
-                    f"{' and no bias' if a.bias is None else ''}, expected {tuple(b.weight.shape)} with a bias")
+                    f"{' and no bias' if a.bias is None else ''}, expected {tuple(b.weight.shape)} with a bias"
+                )
             b.weight.copy_(a.weight.reshape(b.weight.shape))
             if b.bias is not None:
                 b.bias.copy_(a.bias.reshape(b.bias.shape))
         for index, (a, b) in enumerate(zip(bns, ref_bns)):
-            check_true(a.num_features == b.num_features and a.affine and a.track_running_stats, exercise,
-                       f"BatchNorm {index} of your {name}: expected BatchNorm1d({b.num_features}) with its default "
-                       f"affine scale/shift and running statistics, got {a}")
+            check_true(
+                a.num_features == b.num_features and a.affine and a.track_running_stats,
+                exercise,
+                f"BatchNorm {index} of your {name}: expected BatchNorm1d({b.num_features}) with its default "
+                f"affine scale/shift and running statistics, got {a}",
+            )
             for key in ("weight", "bias", "running_mean", "running_var"):
                 getattr(b, key).copy_(getattr(a, key))
 
@@ -114,8 +153,11 @@ def _copy_weights(student: nn.Module, reference: nn.Module, exercise: str, name:
 def _forward(module, x, exercise, on_input, expected_shape):
     got = call_student(lambda: module(x), exercise, on_input, blocked=AUTOENCODER_CLASSES)
     check_true(isinstance(got, torch.Tensor), exercise, f"on {on_input}, expected a tensor, got {type(got).__name__}")
-    check_true(tuple(got.shape) == expected_shape, exercise,
-               f"on {on_input}, expected an output of shape {expected_shape}, got {tuple(got.shape)}")
+    check_true(
+        tuple(got.shape) == expected_shape,
+        exercise,
+        f"on {on_input}, expected an output of shape {expected_shape}, got {tuple(got.shape)}",
+    )
     return got
 
 
@@ -130,9 +172,13 @@ def _count_hint(got: int, config, kind: str) -> str:
         return "; that is without the biases of the Conv1d/Linear layers (keep them, as the released code does)"
     if kind == "decoder" and got == expected + 2 * 3 * config.n_points:
         return "; the output layer must be linear: no BatchNorm (nor ReLU) on it, coordinates can be negative"
-    return (f"; expected widths {config.point_encoder_widths} from 3 input coordinates" if kind == "encoder" else
-            f"; expected FC {config.latent_dim} -> " + " -> ".join(map(str, config.decoder_widths))
-            + f" -> {config.n_points} x 3, BatchNorm on the hidden layers")
+    return (
+        f"; expected widths {config.point_encoder_widths} from 3 input coordinates"
+        if kind == "encoder"
+        else f"; expected FC {config.latent_dim} -> "
+        + " -> ".join(map(str, config.decoder_widths))
+        + f" -> {config.n_points} x 3, BatchNorm on the hidden layers"
+    )
 
 
 @single_threaded
@@ -151,14 +197,18 @@ def check_point_autoencoder(encoder_class, decoder_class) -> None:
     """
     exercise = "Exercise 1 (point autoencoder)"
     for config in (tiny_config(), course_config()):
-        for cls, kind, reference_cls in ((encoder_class, "encoder", models.PointEncoder),
-                                          (decoder_class, "decoder", models.PointDecoder)):
+        for cls, kind, reference_cls in (
+            (encoder_class, "encoder", models.PointEncoder),
+            (decoder_class, "decoder", models.PointDecoder),
+        ):
             module = _make(cls, config, exercise, "E_P" if kind == "encoder" else "D_P")
             got = sum(p.numel() for p in module.parameters())
             expected = models.count_parameters(reference_cls(config))
             if got != expected:
-                raise ExerciseError(f"{exercise}: {cls.__name__}({config.name}_config()) has {got:,d} parameters, "
-                                    f"expected {expected:,d}" + _count_hint(got, config, kind))
+                raise ExerciseError(
+                    f"{exercise}: {cls.__name__}({config.name}_config()) has {got:,d} parameters, "
+                    f"expected {expected:,d}" + _count_hint(got, config, kind)
+                )
 
     config = tiny_config()
     torch.manual_seed(0)
@@ -171,18 +221,23 @@ def check_point_autoencoder(encoder_class, decoder_class) -> None:
     on_input = f"a batch of 4 clouds of 200 points (tiny_config(): k = {k}), eval mode"
     with torch.no_grad():
         z = _forward(encoder, x.clone(), exercise, on_input, (4, k))
-        check_true(bool((z >= 0).all()), exercise,
-                   f"on {on_input}, z has negative entries (min {float(z.min()):.3g}): every layer, the last one "
-                   "too, ends in a ReLU before the pool, so z >= 0")
+        check_true(
+            bool((z >= 0).all()),
+            exercise,
+            f"on {on_input}, z has negative entries (min {float(z.min()):.3g}): every layer, the last one "
+            "too, ends in a ReLU before the pool, so z >= 0",
+        )
         perm = torch.randperm(200, generator=generator)
         z_perm = _forward(encoder, x[:, perm].clone(), exercise, on_input + " with the points shuffled", (4, k))
         if not torch.allclose(z, z_perm, atol=1e-5):
             raise ExerciseError(
                 f"{exercise}: on {on_input}, shuffling the points changed z by up to "
                 f"{float((z - z_perm).abs().max()):.3g}: apply the same MLP to every point (kernel-1 Conv1d over the "
-                "points axis) and pool with a symmetric function (the max over the points)")
-        singles = _forward(encoder, x[0].unsqueeze(1).clone(), exercise, "the 200 points of cloud 0, one per cloud",
-                           (200, k))
+                "points axis) and pool with a symmetric function (the max over the points)"
+            )
+        singles = _forward(
+            encoder, x[0].unsqueeze(1).clone(), exercise, "the 200 points of cloud 0, one per cloud", (200, k)
+        )
         pooled = singles.amax(dim=0)
         if not torch.allclose(z[0], pooled, atol=1e-5):
             hint = ""
@@ -193,7 +248,8 @@ def check_point_autoencoder(encoder_class, decoder_class) -> None:
             raise ExerciseError(
                 f"{exercise}: on cloud 0 of {on_input}, expected z = the coordinate-wise max over the points of "
                 f"E_P(one point) (max {float(pooled.max()):.4f}), got values up to {float(z[0].max()):.4f}, largest "
-                f"difference {float((z[0] - pooled).abs().max()):.3g}{hint}")
+                f"difference {float((z[0] - pooled).abs().max()):.3g}{hint}"
+            )
     reference = models.PointEncoder(config)
     _copy_weights(encoder, reference, exercise, "PointNetEncoder")
     for mode in ("eval", "train"):
@@ -205,9 +261,11 @@ def check_point_autoencoder(encoder_class, decoder_class) -> None:
         if not torch.allclose(got, want, atol=1e-5, rtol=1e-4):
             raise ExerciseError(
                 f"{exercise}: with your weights copied into the library's E_P, on a batch of 4 clouds of 200 points in "
-                f"{mode} mode, expected z[0, :3] = {want[0, :3].tolist()}, got {got[0, :3].tolist()} (largest difference "
-                f"{float((got - want).abs().max()):.3g}): each layer is Conv1d(kernel 1) -> BatchNorm1d -> ReLU over "
-                "the points axis of a (B, 3, N) tensor, then the max over the points")
+                f"{mode} mode, expected z[0, :3] = {want[0, :3].tolist()}, got {got[0, :3].tolist()} "
+                f"(largest difference {float((got - want).abs().max()):.3g}): "
+                "each layer is Conv1d(kernel 1) -> BatchNorm1d -> ReLU over "
+                "the points axis of a (B, 3, N) tensor, then the max over the points"
+            )
 
     torch.manual_seed(0)
     decoder = _make(decoder_class, config, exercise, "D_P")
@@ -226,12 +284,20 @@ def check_point_autoencoder(encoder_class, decoder_class) -> None:
             flat = theirs.layers(z_in.clone()) if mode == "eval" else None
             hint = ""
             if flat is not None and torch.allclose(got, flat.view(4, 3, config.n_points).transpose(1, 2), atol=1e-5):
-                hint = (": you reshaped the N*3 outputs as (B, 3, N) and transposed; reshape them as (B, N, 3), so that "
-                        "point i is outputs 3i, 3i+1, 3i+2")
+                hint = (
+                    ": you reshaped the N*3 outputs as (B, 3, N) and transposed; reshape them as (B, N, 3), so that "
+                    "point i is outputs 3i, 3i+1, 3i+2"
+                )
+            default_hint = (
+                ": hidden layers are Linear -> BatchNorm1d -> ReLU, the output layer is a plain Linear to N*3, "
+                "reshaped to (B, N, 3)"
+            )
             raise ExerciseError(
                 f"{exercise}: with your weights copied into the library's D_P, on {on_input}, expected point 0 = "
                 f"{[round(v, 5) for v in want[0, 0].tolist()]}, got {[round(v, 5) for v in got[0, 0].tolist()]} "
-                f"(largest difference {float((got - want).abs().max()):.3g}){hint or ': hidden layers are Linear -> BatchNorm1d -> ReLU, the output layer is a plain Linear to N*3, reshaped to (B, N, 3)'}")
+                f"(largest difference {float((got - want).abs().max()):.3g})"
+                f"{hint or default_hint}"
+            )
     passed(exercise)
 
 
@@ -278,8 +344,12 @@ def _diagnose(got: float, x, y, squared: bool, reduction: str) -> str:
 CHAMFER_GOLDEN = (
     torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], dtype=torch.float64),
     torch.tensor([[0.0, 0.0, 0.5]], dtype=torch.float64),
-    {(True, "sum"): 0.25 + 1.25 + 0.25, (True, "mean"): (0.25 + 1.25) / 2 + 0.25,
-     (False, "sum"): 0.5 + math.sqrt(1.25) + 0.5, (False, "mean"): (0.5 + math.sqrt(1.25)) / 2 + 0.5},
+    {
+        (True, "sum"): 0.25 + 1.25 + 0.25,
+        (True, "mean"): (0.25 + 1.25) / 2 + 0.25,
+        (False, "sum"): 0.5 + math.sqrt(1.25) + 0.5,
+        (False, "mean"): (0.5 + math.sqrt(1.25)) / 2 + 0.5,
+    },
 )
 
 
@@ -298,19 +368,39 @@ def check_chamfer(chamfer) -> None:
     x, y = _chamfer_inputs()
     for squared, reduction in ((True, "sum"), (False, "mean"), (True, "mean"), (False, "sum")):
         on_golden = f"x = [(0,0,0), (1,0,0)], y = [(0,0,0.5)] with squared={squared}, reduction={reduction!r}"
-        got = call_student(lambda: chamfer(gx.clone(), gy.clone(), squared=squared, reduction=reduction), exercise,
-                           on_golden, blocked=CHAMFER_FUNCTIONS)
-        check_true(isinstance(got, torch.Tensor) and got.ndim == 0, exercise,
-                   f"on {on_golden}, expected a 0-d torch tensor, got "
-                   f"{type(got).__name__} of shape {tuple(getattr(got, 'shape', ()))}")
-        check_close(got, golden[(squared, reduction)], exercise, on_golden, rel=1e-6,
-                    hint=_diagnose(float(got), gx, gy, squared, reduction))
+        got = call_student(
+            lambda: chamfer(gx.clone(), gy.clone(), squared=squared, reduction=reduction),
+            exercise,
+            on_golden,
+            blocked=CHAMFER_FUNCTIONS,
+        )
+        check_true(
+            isinstance(got, torch.Tensor) and got.ndim == 0,
+            exercise,
+            f"on {on_golden}, expected a 0-d torch tensor, got "
+            f"{type(got).__name__} of shape {tuple(getattr(got, 'shape', ()))}",
+        )
+        check_close(
+            got,
+            golden[(squared, reduction)],
+            exercise,
+            on_golden,
+            rel=1e-6,
+            hint=_diagnose(float(got), gx, gy, squared, reduction),
+        )
         on_input = f"x (40, 3), y (25, 3) with squared={squared}, reduction={reduction!r}"
-        got = call_student(lambda: chamfer(x.clone(), y.clone(), squared=squared, reduction=reduction), exercise,
-                           on_input, blocked=CHAMFER_FUNCTIONS)
-        check_true(isinstance(got, torch.Tensor) and got.ndim == 0, exercise,
-                   f"on {on_input}, expected a 0-d torch tensor, got "
-                   f"{type(got).__name__} of shape {tuple(getattr(got, 'shape', ()))}")
+        got = call_student(
+            lambda: chamfer(x.clone(), y.clone(), squared=squared, reduction=reduction),
+            exercise,
+            on_input,
+            blocked=CHAMFER_FUNCTIONS,
+        )
+        check_true(
+            isinstance(got, torch.Tensor) and got.ndim == 0,
+            exercise,
+            f"on {on_input}, expected a 0-d torch tensor, got "
+            f"{type(got).__name__} of shape {tuple(getattr(got, 'shape', ()))}",
+        )
         expected = metrics.chamfer_distance(x, y, squared=squared, reduction=reduction)
         if not np.isclose(float(got), float(expected), rtol=1e-6, atol=1e-9):
             raise ExerciseError(
@@ -318,15 +408,24 @@ def check_chamfer(chamfer) -> None:
                 + _diagnose(float(got), x, y, squared, reduction)
             )
     x_grad = x.clone().requires_grad_(True)
-    value = call_student(lambda: chamfer(x_grad, y, squared=True, reduction="sum"), exercise,
-                         "x (40, 3) with requires_grad, y (25, 3)", blocked=CHAMFER_FUNCTIONS)
-    check_true(value.requires_grad, exercise,
-               "the result has no gradient: compute it with torch operations only (no .numpy(), .item() or .detach())")
+    value = call_student(
+        lambda: chamfer(x_grad, y, squared=True, reduction="sum"),
+        exercise,
+        "x (40, 3) with requires_grad, y (25, 3)",
+        blocked=CHAMFER_FUNCTIONS,
+    )
+    check_true(
+        value.requires_grad,
+        exercise,
+        "the result has no gradient: compute it with torch operations only (no .numpy(), .item() or .detach())",
+    )
     with library_unavailable(exercise, *CHAMFER_FUNCTIONS):
         value.backward()
     expected_grad = x.clone().requires_grad_(True)
     metrics.chamfer_distance(expected_grad, y, squared=True, reduction="sum").backward()
-    check_array_close(x_grad.grad, expected_grad.grad, exercise, "the gradient of Eq. 1 with respect to x", rtol=1e-6, atol=1e-9)
+    check_array_close(
+        x_grad.grad, expected_grad.grad, exercise, "the gradient of Eq. 1 with respect to x", rtol=1e-6, atol=1e-9
+    )
     passed(exercise)  # prints "<exercise>: all checks passed"
 
 
@@ -343,10 +442,12 @@ def _emd_variants(x: np.ndarray, y: np.ndarray) -> dict:
 
     cost = cdist(x, y)
     rows, cols = linear_sum_assignment(cost)
-    rows_sq, cols_sq = linear_sum_assignment(cost ** 2)
+    rows_sq, cols_sq = linear_sum_assignment(cost**2)
     return {
         "the sum of the matched distances; the tables report the MEAN (divide by N)": float(cost[rows, cols].sum()),
-        "the mean of the SQUARED matched distances; take the Euclidean distances": float((cost[rows, cols] ** 2).mean()),
+        "the mean of the SQUARED matched distances; take the Euclidean distances": float(
+            (cost[rows, cols] ** 2).mean()
+        ),
         "the matching that minimises the squared distances; Eq. 4 minimises the sum of the Euclidean distances "
         "(give the solver cdist(x, y), not its square)": float(cost[rows_sq, cols_sq].mean()),
         "the mean distance of each point of x to its nearest point of y: that is half a Chamfer distance, not a "
@@ -369,8 +470,10 @@ def check_emd(emd_fn) -> None:
     hint = ""
     if isinstance(got, (float, int, np.floating, np.ndarray, torch.Tensor)) and np.size(got) == 1:
         if math.isclose(float(got), nearest, rel_tol=1e-9):
-            hint = ("; 0.5 is every point's nearest neighbour, but 0.9 cannot be matched twice: the bijection "
-                    "(0 -> 0.9, 1 -> 2) costs (0.9 + 1) / 2")
+            hint = (
+                "; 0.5 is every point's nearest neighbour, but 0.9 cannot be matched twice: the bijection "
+                "(0 -> 0.9, 1 -> 2) costs (0.9 + 1) / 2"
+            )
         elif math.isclose(float(got), 1.9, rel_tol=1e-9):
             hint = "; 1.9 is the total; the tables report the mean over the N points"
     check_close(got, expected, exercise, on_input, rel=1e-9, hint=hint)
@@ -388,8 +491,13 @@ def check_emd(emd_fn) -> None:
                     hint = f"; your value is {text}"
                     break
         check_close(got, want, exercise, on_input, rel=1e-7, hint=hint)
-    expect_value_error(lambda: emd_fn(np.zeros((5, 3)), np.ones((6, 3))), exercise, "clouds of 5 and 6 points",
-                       "a bijection needs the same number of points", blocked=EMD_FUNCTIONS)
+    expect_value_error(
+        lambda: emd_fn(np.zeros((5, 3)), np.ones((6, 3))),
+        exercise,
+        "clouds of 5 and 6 points",
+        "a bijection needs the same number of points",
+        blocked=EMD_FUNCTIONS,
+    )
     passed(exercise)
 
 
@@ -425,7 +533,7 @@ def _kabsch_cases():
     translation = np.array([0.3, -1.2, 0.5])
     moved = source @ rotation.T + translation
     noisy = moved + rng.normal(size=moved.shape) * 0.05
-    mirrored = source * np.array([1.0, 1.0, -1.0]) + translation   # no rotation does this: the best one has det +1
+    mirrored = source * np.array([1.0, 1.0, -1.0]) + translation  # no rotation does this: the best one has det +1
     return [
         ("a rotated and shifted copy of a 30-point cloud", source, moved),
         ("the same with noise (sigma 0.05)", source, noisy),
@@ -434,11 +542,17 @@ def _kabsch_cases():
 
 
 def _rotation_and_translation(result, exercise: str, on_input: str):
-    check_true(isinstance(result, tuple) and len(result) == 2, exercise,
-               f"on {on_input}, expected a tuple (R, t), got {type(result).__name__}")
+    check_true(
+        isinstance(result, tuple) and len(result) == 2,
+        exercise,
+        f"on {on_input}, expected a tuple (R, t), got {type(result).__name__}",
+    )
     r, t = (np.asarray(part, dtype=np.float64) for part in result)
-    check_true(r.shape == (3, 3) and t.shape == (3,), exercise,
-               f"on {on_input}, expected R of shape (3, 3) and t of shape (3,), got {r.shape} and {t.shape}")
+    check_true(
+        r.shape == (3, 3) and t.shape == (3,),
+        exercise,
+        f"on {on_input}, expected R of shape (3, 3) and t of shape (3,), got {r.shape} and {t.shape}",
+    )
     return r, t
 
 
@@ -455,23 +569,34 @@ def check_kabsch(kabsch_fn) -> None:
     on_input = "the origin and the unit axes, turned 90 degrees about z and shifted by (1, 2, 3)"
     r, t = _rotation_and_translation(
         call_student(lambda: kabsch_fn(source.copy(), target.copy()), exercise, on_input, blocked=KABSCH_FUNCTIONS),
-        exercise, on_input)
+        exercise,
+        on_input,
+    )
     if np.allclose(r, rotation.T, atol=1e-8):
-        raise ExerciseError(f"{exercise}: on {on_input}, your R is the transpose of the right one {rotation.tolist()}: "
-                            "with H = S^T T = U Sigma V^T, the rotation is R = V U^T")
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, your R is the transpose of the right one {rotation.tolist()}: "
+            "with H = S^T T = U Sigma V^T, the rotation is R = V U^T"
+        )
     check_array_close(r, rotation, exercise, f"{on_input} (R = [[0, -1, 0], [1, 0, 0], [0, 0, 1]])", atol=1e-8)
     check_array_close(t, translation, exercise, f"{on_input} (t = (1, 2, 3))", atol=1e-8)
     for name, source, target in _kabsch_cases():
         on_input = name
-        result = call_student(lambda: kabsch_fn(source.copy(), target.copy()), exercise, on_input,
-                              blocked=KABSCH_FUNCTIONS)
+        result = call_student(
+            lambda: kabsch_fn(source.copy(), target.copy()), exercise, on_input, blocked=KABSCH_FUNCTIONS
+        )
         r, t = _rotation_and_translation(result, exercise, on_input)
-        check_true(np.allclose(r @ r.T, np.eye(3), atol=1e-8), exercise,
-                   f"on {on_input}, R is not orthogonal (R R^T != I): build it from the SVD factors, R = V U^T")
+        check_true(
+            np.allclose(r @ r.T, np.eye(3), atol=1e-8),
+            exercise,
+            f"on {on_input}, R is not orthogonal (R R^T != I): build it from the SVD factors, R = V U^T",
+        )
         determinant = float(np.linalg.det(r))
-        check_true(determinant > 0, exercise,
-                   f"on {on_input}, det(R) = {determinant:.3f}: your R is a reflection, not a rotation. When "
-                   "det(V U^T) < 0, flip the sign of the last row of V^T (the axis of the smallest singular value)")
+        check_true(
+            determinant > 0,
+            exercise,
+            f"on {on_input}, det(R) = {determinant:.3f}: your R is a reflection, not a rotation. When "
+            "det(V U^T) < 0, flip the sign of the last row of V^T (the axis of the smallest singular value)",
+        )
         expected_r, expected_t = metrics.kabsch(source, target)
         if np.allclose(r.T, expected_r, atol=1e-6) and not np.allclose(r, expected_r, atol=1e-6):
             raise ExerciseError(
@@ -479,8 +604,9 @@ def check_kabsch(kabsch_fn) -> None:
                 "(source rows times target rows) = U Sigma V^T, the rotation is R = V U^T"
             )
         check_array_close(r, expected_r, exercise, f"{on_input} (R)", rtol=1e-6, atol=1e-6)
-        check_array_close(t, expected_t, exercise, f"{on_input} (t; t = mean(target) - R mean(source))",
-                          rtol=1e-6, atol=1e-6)
+        check_array_close(
+            t, expected_t, exercise, f"{on_input} (t; t = mean(target) - R mean(source))", rtol=1e-6, atol=1e-6
+        )
     passed(exercise)  # prints "<exercise>: all checks passed"
 
 
@@ -507,7 +633,7 @@ def _icp_cases():
     target = rng.normal(size=(150, 3)) * np.array([1.0, 0.5, 0.25])
     motion = rotation_matrix("z", 12.0) @ rotation_matrix("x", 6.0)
     shift = np.array([0.15, -0.1, 0.05])
-    source = (target - shift) @ motion          # target = source @ motion.T + shift
+    source = (target - shift) @ motion  # target = source @ motion.T + shift
     noisy = (target[:120] + rng.normal(size=(120, 3)) * 0.02 - shift) @ motion
     return [
         ("a copy of a 150-point cloud turned by 12 and 6 degrees and shifted", source, target, True),
@@ -517,22 +643,37 @@ def _icp_cases():
 
 def _call_icp(icp_fn, source, target, step, exercise, on_input):
     spy = _KabschSpy(step, len(source))
-    result = call_student(lambda: icp_fn(source.copy(), target.copy(), spy), exercise, on_input,
-                          blocked=ICP_FUNCTIONS)
-    check_true(isinstance(result, tuple) and len(result) == 3, exercise,
-               f"on {on_input}, expected a tuple (aligned (N, 3), R (3, 3), t (3,)), got {type(result).__name__}")
+    result = call_student(lambda: icp_fn(source.copy(), target.copy(), spy), exercise, on_input, blocked=ICP_FUNCTIONS)
+    check_true(
+        isinstance(result, tuple) and len(result) == 3,
+        exercise,
+        f"on {on_input}, expected a tuple (aligned (N, 3), R (3, 3), t (3,)), got {type(result).__name__}",
+    )
     aligned, r, t = (np.asarray(part, dtype=np.float64) for part in result)
-    check_true(aligned.shape == source.shape and r.shape == (3, 3) and t.shape == (3,), exercise,
-               f"on {on_input}, expected aligned {source.shape}, R (3, 3), t (3,), got {aligned.shape}, {r.shape}, {t.shape}")
-    check_true(spy.calls > 0, exercise, f"on {on_input}, your icp never called kabsch_step: each iteration matches "
-               "every point with its nearest target point and calls kabsch_step(current, target[nearest])")
-    check_true(spy.bad is None, exercise,
-               f"on {on_input}, kabsch_step got arrays of shapes {spy.bad and spy.bad[0]} and {spy.bad and spy.bad[1]}, "
-               f"expected ({len(source)}, 3) twice: the current source points and, for each, its nearest target point")
-    check_true(np.allclose(aligned, source @ r.T + t, atol=1e-8), exercise,
-               f"on {on_input}, the returned aligned points are not source @ R.T + t (largest difference "
-               f"{np.abs(aligned - (source @ r.T + t)).max():.3g}): compose each step with the transform so far, "
-               "R <- R_step R and t <- R_step t + t_step")
+    check_true(
+        aligned.shape == source.shape and r.shape == (3, 3) and t.shape == (3,),
+        exercise,
+        f"on {on_input}, expected aligned {source.shape}, R (3, 3), t (3,), got {aligned.shape}, {r.shape}, {t.shape}",
+    )
+    check_true(
+        spy.calls > 0,
+        exercise,
+        f"on {on_input}, your icp never called kabsch_step: each iteration matches "
+        "every point with its nearest target point and calls kabsch_step(current, target[nearest])",
+    )
+    check_true(
+        spy.bad is None,
+        exercise,
+        f"on {on_input}, kabsch_step got arrays of shapes {spy.bad and spy.bad[0]} and {spy.bad and spy.bad[1]}, "
+        f"expected ({len(source)}, 3) twice: the current source points and, for each, its nearest target point",
+    )
+    check_true(
+        np.allclose(aligned, source @ r.T + t, atol=1e-8),
+        exercise,
+        f"on {on_input}, the returned aligned points are not source @ R.T + t (largest difference "
+        f"{np.abs(aligned - (source @ r.T + t)).max():.3g}): compose each step with the transform so far, "
+        "R <- R_step R and t <- R_step t + t_step",
+    )
     return aligned, r, t, spy.calls
 
 
@@ -549,33 +690,46 @@ def check_icp(icp_fn, kabsch_fn) -> None:
     exercise = "Exercise 5 (icp)"
     for name, source, target, exact in _icp_cases():
         aligned, r, t, calls = _call_icp(icp_fn, source, target, _kabsch_reference, exercise, name)
-        check_true(np.allclose(r @ r.T, np.eye(3), atol=1e-8) and np.linalg.det(r) > 0, exercise,
-                   f"on {name}, R is not a rotation (det {np.linalg.det(r):.3f})")
+        check_true(
+            np.allclose(r @ r.T, np.eye(3), atol=1e-8) and np.linalg.det(r) > 0,
+            exercise,
+            f"on {name}, R is not a rotation (det {np.linalg.det(r):.3f})",
+        )
         expected, _ = metrics.icp(source, target)
         error = float(cKDTree(target).query(aligned)[0].mean())
         want = float(cKDTree(target).query(expected)[0].mean())
         if exact and not np.allclose(aligned, target, atol=1e-6):
             hint = ""
             if calls == 1:
-                hint = ": it stopped after one Kabsch step; iterate (match again, solve again) until the mean distance stops changing"
+                hint = (
+                    ": it stopped after one Kabsch step; iterate (match again, solve again) "
+                    "until the mean distance stops changing"
+                )
             raise ExerciseError(
                 f"{exercise}: on {name}, expected ICP to bring every point onto its original (mean distance 0), got a "
-                f"mean distance of {error:.4g} to the target after {calls} Kabsch step(s){hint}")
+                f"mean distance of {error:.4g} to the target after {calls} Kabsch step(s){hint}"
+            )
         if not exact and not (error <= want + 1e-6 and np.allclose(aligned, expected, atol=1e-4)):
             raise ExerciseError(
-                f"{exercise}: on {name}, expected a mean nearest-neighbour distance of {want:.5f} after ICP (the library's "
-                f"icp), got {error:.5f} after {calls} Kabsch step(s): match each CURRENT source point with its nearest "
+                f"{exercise}: on {name}, expected a mean nearest-neighbour distance of {want:.5f} after ICP "
+                f"(the library's icp), got {error:.5f} after {calls} Kabsch step(s): "
+                "match each CURRENT source point with its nearest "
                 "target point (not the other way round), iterate until the mean distance changes by less than "
-                "tolerance")
+                "tolerance"
+            )
     name, source, target, _ = _icp_cases()[0]
     try:
         aligned, *_ = _call_icp(icp_fn, source, target, kabsch_fn, exercise, name + ", with your kabsch")
     except ExerciseError as error:
-        raise ExerciseError(f"{error} (your icp passed with a correct Kabsch step: check Exercise 4's kabsch)") from None
+        raise ExerciseError(
+            f"{error} (your icp passed with a correct Kabsch step: check Exercise 4's kabsch)"
+        ) from None
     if not np.allclose(aligned, target, atol=1e-6):
         raise ExerciseError(
             f"{exercise}: on {name}, with your kabsch as the step ICP does not find the motion (mean distance "
-            f"{float(cKDTree(target).query(aligned)[0].mean()):.4g}), while it does with a correct step: fix Exercise 4 first")
+            f"{float(cKDTree(target).query(aligned)[0].mean()):.4g}), while it does with a correct step: "
+            "fix Exercise 4 first"
+        )
     passed(exercise)
 
 
@@ -614,10 +768,19 @@ def check_convert(convert_fn) -> None:
         source, target = conventions.CONVENTIONS[source_name], conventions.CONVENTIONS[target_name]
         on_input = f"convert({value}, {source_name!r}, {target_name!r}, n_points={n_points})"
         if expected is None:
-            expect_value_error(lambda: convert_fn(value, source, target, n_points=n_points), exercise, on_input, lesson,
-                               blocked=CONVENTION_FUNCTIONS)
+            expect_value_error(
+                lambda: convert_fn(value, source, target, n_points=n_points),
+                exercise,
+                on_input,
+                lesson,
+                blocked=CONVENTION_FUNCTIONS,
+            )
             continue
-        got = call_student(lambda: convert_fn(value, source, target, n_points=n_points), exercise, on_input,
-                           blocked=CONVENTION_FUNCTIONS)
+        got = call_student(
+            lambda: convert_fn(value, source, target, n_points=n_points),
+            exercise,
+            on_input,
+            blocked=CONVENTION_FUNCTIONS,
+        )
         check_close(got, expected, exercise, on_input, rel=1e-9, hint=f" ({lesson})")
     passed(exercise)

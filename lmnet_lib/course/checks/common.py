@@ -65,7 +65,9 @@ def check_array_close(got, expected, exercise: str, on_input: str, rtol: float =
     try:
         got_array = _as_numpy(got).astype(np.float64)
     except (TypeError, ValueError):
-        raise ExerciseError(f"{exercise}: on {on_input}, expected an array of numbers, got {type(got).__name__}") from None
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected an array of numbers, got {type(got).__name__}"
+        ) from None
     expected_array = _as_numpy(expected).astype(np.float64)
     if got_array.shape != expected_array.shape:
         raise ExerciseError(
@@ -74,23 +76,29 @@ def check_array_close(got, expected, exercise: str, on_input: str, rtol: float =
     if not np.all(np.isfinite(got_array)):
         raise ExerciseError(f"{exercise}: on {on_input}, your answer contains NaN or inf")
     if not np.allclose(got_array, expected_array, rtol=rtol, atol=atol):
-        worst = np.unravel_index(np.argmax(np.abs(got_array - expected_array)), got_array.shape) if got_array.ndim else ()
+        worst = (
+            np.unravel_index(np.argmax(np.abs(got_array - expected_array)), got_array.shape) if got_array.ndim else ()
+        )
         raise ExerciseError(
-            f"{exercise}: on {on_input}, expected {float(np.asarray(expected_array)[worst]):.6g} at index {tuple(int(i) for i in worst)}, "
-            f"got {float(np.asarray(got_array)[worst]):.6g} (largest difference {np.abs(got_array - expected_array).max():.3g})"
+            f"{exercise}: on {on_input}, expected {float(np.asarray(expected_array)[worst]):.6g} "
+            f"at index {tuple(int(i) for i in worst)}, "
+            f"got {float(np.asarray(got_array)[worst]):.6g} "
+            f"(largest difference {np.abs(got_array - expected_array).max():.3g})"
         )
 
 
-def check_close(got, expected: float, exercise: str, on_input: str, rel: float = 1e-6, abs_: float = 1e-9,
-                hint: str = "") -> float:
+def check_close(
+    got, expected: float, exercise: str, on_input: str, rel: float = 1e-6, abs_: float = 1e-9, hint: str = ""
+) -> float:
     """A scalar answer (a float, a 0-d array or tensor) close to ``expected``; returns it as a float."""
     if got is None:
         raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
     try:
         value = float(_as_numpy(got))
     except (TypeError, ValueError):
-        raise ExerciseError(f"{exercise}: on {on_input}, expected a number, got {type(got).__name__} "
-                            f"{tuple(getattr(got, 'shape', ()))}") from None
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected a number, got {type(got).__name__} {tuple(getattr(got, 'shape', ()))}"
+        ) from None
     if not (np.isfinite(value) and abs(value - expected) <= max(abs_, rel * abs(expected))):
         raise ExerciseError(f"{exercise}: on {on_input}, expected {expected:.8g}, got {value:.8g}{hint}")
     return value
@@ -102,6 +110,7 @@ def single_threaded(check):
     The checks' networks are tiny: on a busy 2-core machine, torch's second
     thread makes each small step tens of times slower, not faster.
     """
+
     @functools.wraps(check)
     def run(*args, **kwargs):
         threads = torch.get_num_threads()
@@ -127,16 +136,20 @@ def passed(exercise: str) -> None:
 # The library is unavailable while the student's code runs
 # --------------------------------------------------------------------------- #
 
-_BLOCKED_MESSAGE = ("{exercise}: your code called {name}, the library's version of what this exercise asks you "
-                    "to write; the library's version may not be called here. Write it yourself (numpy, torch, "
-                    "scipy and the course functions the exercise allows are fine)")
+_BLOCKED_MESSAGE = (
+    "{exercise}: your code called {name}, the library's version of what this exercise asks you "
+    "to write; the library's version may not be called here. Write it yourself (numpy, torch, "
+    "scipy and the course functions the exercise allows are fine)"
+)
 
 
 def _blocked_function(message: str) -> types.FunctionType:
     """A function raising ExerciseError(message); its code object runs in any module's globals."""
-    source = ("def _library_unavailable(*args, **kwargs):\n"
-              "    raise __import__('lmnet_lib.course.checks.common', fromlist=['ExerciseError'])"
-              f".ExerciseError({message!r})\n")
+    source = (
+        "def _library_unavailable(*args, **kwargs):\n"
+        "    raise __import__('lmnet_lib.course.checks.common', fromlist=['ExerciseError'])"
+        f".ExerciseError({message!r})\n"
+    )
     namespace: dict = {}
     exec(compile(source, "<exercise check: library unavailable>", "exec"), namespace)
     return namespace["_library_unavailable"]
@@ -215,7 +228,9 @@ def call_student(call, exercise: str, on_input: str, blocked=(), returns: bool =
     except (NotImplementedError, ExerciseError):
         raise
     except Exception as error:
-        raise ExerciseError(f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}") from error
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, your function raised {type(error).__name__}: {error}"
+        ) from error
     if returns and result is None:
         raise ExerciseError(f"{exercise}: on {on_input}, your function returned None (did you forget `return`?)")
     return result
@@ -231,6 +246,7 @@ def expect_value_error(call, exercise: str, on_input: str, reason: str, blocked=
     except (NotImplementedError, ExerciseError):
         raise
     except Exception as error:
-        raise ExerciseError(f"{exercise}: on {on_input}, expected ValueError ({reason}), got "
-                            f"{type(error).__name__}: {error}") from error
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected ValueError ({reason}), got {type(error).__name__}: {error}"
+        ) from error
     raise ExerciseError(f"{exercise}: on {on_input}, expected ValueError ({reason}), got the value {result!r}")

@@ -31,8 +31,16 @@ from torch import nn
 
 from lmnet_lib import losses, models, train
 from lmnet_lib.config import tiny_config
-from lmnet_lib.course.checks.common import (ExerciseError, call_student, check_array_close, check_close,
-                                              check_true, library_unavailable, passed, single_threaded)
+from lmnet_lib.course.checks.common import (
+    ExerciseError,
+    call_student,
+    check_array_close,
+    check_close,
+    check_true,
+    library_unavailable,
+    passed,
+    single_threaded,
+)
 from lmnet_lib.losses import diversity_loss, target_sigma
 
 DIVERSITY_FUNCTIONS = (losses.target_sigma, losses.azimuth_difference, losses.diversity_loss, train.stage_loss)
@@ -50,14 +58,14 @@ def _call(function, exercise: str, on_input: str, *args):
 
 
 def _check_tensor(got, shape: tuple, exercise: str, on_input: str) -> None:
-    check_true(isinstance(got, torch.Tensor), exercise,
-               f"on {on_input}, expected a torch tensor, got {type(got).__name__}")
-    check_true(tuple(got.shape) == shape, exercise,
-               f"on {on_input}, expected shape {shape}, got {tuple(got.shape)}")
+    check_true(
+        isinstance(got, torch.Tensor), exercise, f"on {on_input}, expected a torch tensor, got {type(got).__name__}"
+    )
+    check_true(tuple(got.shape) == shape, exercise, f"on {on_input}, expected shape {shape}, got {tuple(got.shape)}")
 
 
 def _plain_target(phi, eta, delta, phi_o):
-    return eta * torch.exp(-((phi - phi_o) ** 2) / delta ** 2)
+    return eta * torch.exp(-((phi - phi_o) ** 2) / delta**2)
 
 
 def _target_hint(got, phi, eta, delta, phi_o) -> str:
@@ -67,8 +75,8 @@ def _target_hint(got, phi, eta, delta, phi_o) -> str:
     variants = {
         "your values are those of the plain difference phi - phi_o; wrap it into [-pi, pi] first "
         "(350 deg is 20 deg away from 10 deg, not 340 deg)": _plain_target(phi, eta, delta, phi_o),
-        "your exponent has an extra factor 2 (exp(-dphi^2 / (2 delta^2))); the paper's Eq. 2 has none":
-            wrapped ** 0.5 * eta ** 0.5,
+        "your exponent has an extra factor 2 (exp(-dphi^2 / (2 delta^2))); the paper's Eq. 2 has none": wrapped**0.5
+        * eta**0.5,
         "you left out eta (the height of the bump)": wrapped / eta,
     }
     for hint, values in variants.items():
@@ -79,12 +87,18 @@ def _target_hint(got, phi, eta, delta, phi_o) -> str:
 
 # Worked out by hand: eta = 0.2, delta = 20 deg. 20 deg from phi_o the target is 0.2 / e; at phi_o it is 0.2.
 # phi = 350 deg with phi_o = 10 deg is 20 deg away across the seam (the plain difference says 340 deg).
-TARGET_GOLDEN = (((200.0, 180.0), 0.2 / math.e), ((180.0, 180.0), 0.2), ((350.0, 10.0), 0.2 / math.e),
-                 ((10.0, 350.0), 0.2 / math.e), ((0.0, 180.0), 0.2 * math.exp(-81.0)))
+TARGET_GOLDEN = (
+    ((200.0, 180.0), 0.2 / math.e),
+    ((180.0, 180.0), 0.2),
+    ((350.0, 10.0), 0.2 / math.e),
+    ((10.0, 350.0), 0.2 / math.e),
+    ((0.0, 180.0), 0.2 * math.exp(-81.0)),
+)
 
 
-def check_target_sigma(student_target_sigma, exercise: str = "Exercise 2 (diversity loss: target sigma)",
-                       announce: bool = True) -> None:
+def check_target_sigma(
+    student_target_sigma, exercise: str = "Exercise 2 (diversity loss: target sigma)", announce: bool = True
+) -> None:
     """Part 1 of exercise 2: ``target_sigma(phi, eta, delta, phi_o) -> tensor`` like phi.
 
     phi: (P,) azimuths in radians; eta, delta, phi_o: floats (radians).
@@ -96,8 +110,9 @@ def check_target_sigma(student_target_sigma, exercise: str = "Exercise 2 (divers
     for (phi_deg, phi_o_deg), expected in TARGET_GOLDEN:
         on_input = f"phi = [{phi_deg}] deg, eta = 0.2, delta = 20 deg, phi_o = {phi_o_deg} deg"
         one = torch.tensor([math.radians(phi_deg)], dtype=torch.float64)
-        got = _call(student_target_sigma, exercise, on_input, one.clone(), 0.2, math.radians(20.0),
-                    math.radians(phi_o_deg))
+        got = _call(
+            student_target_sigma, exercise, on_input, one.clone(), 0.2, math.radians(20.0), math.radians(phi_o_deg)
+        )
         _check_tensor(got, (1,), exercise, on_input)
         hint = _target_hint(got, one, 0.2, math.radians(20.0), math.radians(phi_o_deg))
         if not hint and abs(phi_deg - phi_o_deg) > 180:
@@ -106,8 +121,10 @@ def check_target_sigma(student_target_sigma, exercise: str = "Exercise 2 (divers
     phi = torch.tensor(np.radians(AZIMUTHS_DEG), dtype=torch.float64)
     for eta, delta_deg, phi_o_deg in TARGET_CASES:
         delta, phi_o = math.radians(delta_deg), math.radians(phi_o_deg)
-        on_input = (f"phi = {list(AZIMUTHS_DEG)} deg (in radians), eta = {eta}, delta = {delta_deg} deg, "
-                    f"phi_o = {phi_o_deg} deg")
+        on_input = (
+            f"phi = {list(AZIMUTHS_DEG)} deg (in radians), eta = {eta}, delta = {delta_deg} deg, "
+            f"phi_o = {phi_o_deg} deg"
+        )
         got = _call(student_target_sigma, exercise, on_input, phi.clone(), eta, delta, phi_o)
         _check_tensor(got, tuple(phi.shape), exercise, on_input)
         expected = target_sigma(phi, eta, delta, phi_o, wrap=True)
@@ -132,12 +149,14 @@ def _loss_hint(got: float, sigma, azimuth, eta, delta, phi_o) -> str:
     plain = _plain_target(azimuth, eta, delta, phi_o)
     variants = {
         "you compared every latent dimension with the target ((sigma - target)^2 averaged over all entries); "
-        "average sigma over the latent dimensions first, as the released code does":
-            ((sigma - target[:, None]) ** 2).mean(),
+        "average sigma over the latent dimensions first, as the released code does": (
+            (sigma - target[:, None]) ** 2
+        ).mean(),
         "you summed over the batch; take the mean": ((sigma.mean(dim=1) - target) ** 2).sum(),
         "you forgot the square": (sigma.mean(dim=1) - target).abs().mean(),
-        "your target uses the plain difference phi - phi_o; use the wrapped one":
-            ((sigma.mean(dim=1) - plain) ** 2).mean(),
+        "your target uses the plain difference phi - phi_o; use the wrapped one": (
+            (sigma.mean(dim=1) - plain) ** 2
+        ).mean(),
     }
     for hint, value in variants.items():
         if math.isclose(got, float(value), rel_tol=1e-6, abs_tol=1e-12):
@@ -145,8 +164,9 @@ def _loss_hint(got: float, sigma, azimuth, eta, delta, phi_o) -> str:
     return ""
 
 
-def check_diversity_loss(student_diversity_loss, exercise: str = "Exercise 2 (diversity loss)",
-                         announce: bool = True) -> None:
+def check_diversity_loss(
+    student_diversity_loss, exercise: str = "Exercise 2 (diversity loss)", announce: bool = True
+) -> None:
     """Part 2 of exercise 2: ``diversity_loss(sigma, phi, eta, delta, phi_o) -> 0-d tensor``.
 
     sigma: (B, k) predicted standard deviations; phi: (B,) radians.
@@ -158,20 +178,36 @@ def check_diversity_loss(student_diversity_loss, exercise: str = "Exercise 2 (di
     """
     golden_sigma = torch.tensor([[0.05, 0.15, 0.1], [0.0, 0.0, 0.0]], dtype=torch.float64)
     golden_phi = torch.tensor([math.pi, 0.0], dtype=torch.float64)
-    on_input = ("sigma = [[0.05, 0.15, 0.1], [0, 0, 0]], phi = [180, 0] deg, eta = 0.2, delta = 20 deg, "
-                "phi_o = 180 deg")
-    got = _call(student_diversity_loss, exercise, on_input, golden_sigma.clone(), golden_phi.clone(), 0.2,
-                math.radians(20.0), math.pi)
+    on_input = "sigma = [[0.05, 0.15, 0.1], [0, 0, 0]], phi = [180, 0] deg, eta = 0.2, delta = 20 deg, phi_o = 180 deg"
+    got = _call(
+        student_diversity_loss,
+        exercise,
+        on_input,
+        golden_sigma.clone(),
+        golden_phi.clone(),
+        0.2,
+        math.radians(20.0),
+        math.pi,
+    )
     _check_tensor(got, (), exercise, on_input)
     expected = ((0.1 - 0.2) ** 2 + (0.0 - 0.2 * math.exp(-81.0)) ** 2) / 2
     hint = _loss_hint(float(got.detach()), golden_sigma, golden_phi, 0.2, math.radians(20.0), math.pi)
-    check_close(got.detach().double(), expected, exercise, on_input, rel=1e-6, abs_=1e-12,
-                hint=hint or " (row means of sigma 0.1 and 0, targets 0.2 and ~0: ((0.1 - 0.2)^2 + 0^2) / 2)")
+    check_close(
+        got.detach().double(),
+        expected,
+        exercise,
+        on_input,
+        rel=1e-6,
+        abs_=1e-12,
+        hint=hint or " (row means of sigma 0.1 and 0, targets 0.2 and ~0: ((0.1 - 0.2)^2 + 0^2) / 2)",
+    )
     base_sigma, azimuth = _loss_inputs()
     for eta, delta_deg, phi_o_deg in ((0.2, 20.0, 180.0), (0.2, 20.0, 10.0)):
         delta, phi_o = math.radians(delta_deg), math.radians(phi_o_deg)
-        on_input = (f"sigma of shape (5, 4), phi = [0, 175, 185, 15, 355] deg, eta = {eta}, "
-                    f"delta = {delta_deg} deg, phi_o = {phi_o_deg} deg")
+        on_input = (
+            f"sigma of shape (5, 4), phi = [0, 175, 185, 15, 355] deg, eta = {eta}, "
+            f"delta = {delta_deg} deg, phi_o = {phi_o_deg} deg"
+        )
         sigma = base_sigma.clone().requires_grad_(True)
         got = _call(student_diversity_loss, exercise, on_input, sigma, azimuth.clone(), eta, delta, phi_o)
         _check_tensor(got, (), exercise, on_input)
@@ -180,21 +216,32 @@ def check_diversity_loss(student_diversity_loss, exercise: str = "Exercise 2 (di
         try:
             check_array_close(got.detach().double(), expected.detach(), exercise, on_input, rtol=1e-6, atol=1e-12)
         except ExerciseError as error:
-            raise ExerciseError(str(error) + _loss_hint(float(got.detach()), base_sigma, azimuth, eta, delta, phi_o)) from None
-        check_true(got.requires_grad, exercise,
-                   f"on {on_input}, your loss has no gradient with respect to sigma (did you use numpy or .item()?)")
+            raise ExerciseError(
+                str(error) + _loss_hint(float(got.detach()), base_sigma, azimuth, eta, delta, phi_o)
+            ) from None
+        check_true(
+            got.requires_grad,
+            exercise,
+            f"on {on_input}, your loss has no gradient with respect to sigma (did you use numpy or .item()?)",
+        )
         with library_unavailable(exercise, *DIVERSITY_FUNCTIONS):
             got.backward()
         expected.backward()
         check_true(sigma.grad is not None, exercise, f"on {on_input}, no gradient reached sigma")
-        check_array_close(sigma.grad, reference_sigma.grad, exercise, f"{on_input} (the gradient d L_div / d sigma)",
-                          rtol=1e-6, atol=1e-12)
+        check_array_close(
+            sigma.grad,
+            reference_sigma.grad,
+            exercise,
+            f"{on_input} (the gradient d L_div / d sigma)",
+            rtol=1e-6,
+            atol=1e-12,
+        )
     if announce:
         passed(exercise)
 
 
 def _bump(difference_deg: float, delta_deg: float) -> float:
-    return math.exp(-(difference_deg / delta_deg) ** 2)
+    return math.exp(-((difference_deg / delta_deg) ** 2))
 
 
 def mixture_cases() -> list:
@@ -209,10 +256,10 @@ def mixture_cases() -> list:
     return [
         (0.0, eta * (1.0 * 1.0 + 0.5 * _bump(180.0, delta))),
         (10.0, eta * (1.0 * _bump(10.0, delta) + 0.5 * _bump(170.0, delta))),
-        (20.0, eta * (1.0 * _bump(20.0, delta) + 0.5 * _bump(160.0, delta))),   # 0.2 / e at the first bump
+        (20.0, eta * (1.0 * _bump(20.0, delta) + 0.5 * _bump(160.0, delta))),  # 0.2 / e at the first bump
         (340.0, eta * (1.0 * _bump(20.0, delta) + 0.5 * _bump(160.0, delta))),  # across the seam: 20 deg from 0
-        (90.0, eta * (1.0 * _bump(90.0, delta) + 0.5 * _bump(90.0, delta))),    # half way: almost 0
-        (180.0, eta * (1.0 * _bump(180.0, delta) + 0.5 * 1.0)),                 # the smaller bump: 0.1
+        (90.0, eta * (1.0 * _bump(90.0, delta) + 0.5 * _bump(90.0, delta))),  # half way: almost 0
+        (180.0, eta * (1.0 * _bump(180.0, delta) + 0.5 * 1.0)),  # the smaller bump: 0.1
         (200.0, eta * (1.0 * _bump(160.0, delta) + 0.5 * _bump(20.0, delta))),
     ]
 
@@ -230,11 +277,21 @@ def check_mixture_target(student_mixture_target) -> None:
     exercise = "Exercise 3 (mixture target)"  # optional
     # Two overlapping bumps (150 and 210 deg): at 180 deg both are 30 deg away and add up.
     phi_mid = torch.tensor(np.radians([180.0, 150.0]), dtype=torch.float64)
-    expected_mid = torch.tensor([0.2 * (_bump(30.0, 20.0) + _bump(30.0, 20.0)),
-                                 0.2 * (_bump(0.0, 20.0) + _bump(60.0, 20.0))], dtype=torch.float64)
+    expected_mid = torch.tensor(
+        [0.2 * (_bump(30.0, 20.0) + _bump(30.0, 20.0)), 0.2 * (_bump(0.0, 20.0) + _bump(60.0, 20.0))],
+        dtype=torch.float64,
+    )
     on_input = "phi = [180, 150] deg, phi_os = (150, 210) deg, weights = (1.0, 1.0), eta = 0.2, delta = 20 deg"
-    got = _call(student_mixture_target, exercise, on_input, phi_mid.clone(), (math.radians(150.0), math.radians(210.0)),
-                (1.0, 1.0), 0.2, math.radians(20.0))
+    got = _call(
+        student_mixture_target,
+        exercise,
+        on_input,
+        phi_mid.clone(),
+        (math.radians(150.0), math.radians(210.0)),
+        (1.0, 1.0),
+        0.2,
+        math.radians(20.0),
+    )
     _check_tensor(got, tuple(phi_mid.shape), exercise, on_input)
     try:
         check_array_close(got.detach().double(), expected_mid, exercise, on_input, rtol=1e-6, atol=1e-12)
@@ -243,10 +300,12 @@ def check_mixture_target(student_mixture_target) -> None:
     cases = mixture_cases()
     phi = torch.tensor(np.radians([c[0] for c in cases]), dtype=torch.float64)
     expected = torch.tensor([c[1] for c in cases], dtype=torch.float64)
-    on_input = (f"phi = {[c[0] for c in cases]} deg, phi_os = (0, 180) deg, weights = (1.0, 0.5), "
-                "eta = 0.2, delta = 20 deg")
-    got = _call(student_mixture_target, exercise, on_input, phi.clone(), (0.0, math.pi), (1.0, 0.5), 0.2,
-                math.radians(20.0))
+    on_input = (
+        f"phi = {[c[0] for c in cases]} deg, phi_os = (0, 180) deg, weights = (1.0, 0.5), eta = 0.2, delta = 20 deg"
+    )
+    got = _call(
+        student_mixture_target, exercise, on_input, phi.clone(), (0.0, math.pi), (1.0, 0.5), 0.2, math.radians(20.0)
+    )
     _check_tensor(got, tuple(phi.shape), exercise, on_input)
     try:
         check_array_close(got.detach().double(), expected, exercise, on_input, rtol=1e-6, atol=1e-12)
@@ -256,11 +315,21 @@ def check_mixture_target(student_mixture_target) -> None:
             hint = "; at 340 deg you got about 0: wrap the difference to each occluded azimuth"
         raise ExerciseError(str(error) + hint) from None
     phi_all = torch.tensor(np.radians(AZIMUTHS_DEG), dtype=torch.float64)
-    on_input = f"phi = {list(AZIMUTHS_DEG)} deg, one bump phi_os = (180,) deg, weights = (1.0,), eta = 0.2, delta = 20 deg"
-    got = _call(student_mixture_target, exercise, on_input, phi_all.clone(), (math.pi,), (1.0,), 0.2, math.radians(20.0))
+    on_input = (
+        f"phi = {list(AZIMUTHS_DEG)} deg, one bump phi_os = (180,) deg, weights = (1.0,), eta = 0.2, delta = 20 deg"
+    )
+    got = _call(
+        student_mixture_target, exercise, on_input, phi_all.clone(), (math.pi,), (1.0,), 0.2, math.radians(20.0)
+    )
     _check_tensor(got, tuple(phi_all.shape), exercise, on_input)
-    check_array_close(got.detach().double(), target_sigma(phi_all, 0.2, math.radians(20.0), math.pi), exercise,
-                      on_input + " (one bump must equal Eq. 2's target)", rtol=1e-6, atol=1e-12)
+    check_array_close(
+        got.detach().double(),
+        target_sigma(phi_all, 0.2, math.radians(20.0), math.pi),
+        exercise,
+        on_input + " (one bump must equal Eq. 2's target)",
+        rtol=1e-6,
+        atol=1e-12,
+    )
     passed(exercise)
 
 
@@ -281,12 +350,18 @@ def check_diversity(student_target_sigma, student_diversity_loss) -> None:
 
 
 def _encoder_outputs(result, exercise: str, on_input: str, shape: tuple):
-    check_true(isinstance(result, tuple) and len(result) == 3, exercise,
-               f"on {on_input}, expected a tuple (z, mu, sigma), got {type(result).__name__}")
+    check_true(
+        isinstance(result, tuple) and len(result) == 3,
+        exercise,
+        f"on {on_input}, expected a tuple (z, mu, sigma), got {type(result).__name__}",
+    )
     for name, value in zip(("z", "mu", "sigma"), result):
-        check_true(isinstance(value, torch.Tensor) and tuple(value.shape) == shape, exercise,
-                   f"on {on_input}, expected {name} to be a tensor of shape {shape}, got "
-                   f"{type(value).__name__} {tuple(getattr(value, 'shape', ()))}")
+        check_true(
+            isinstance(value, torch.Tensor) and tuple(value.shape) == shape,
+            exercise,
+            f"on {on_input}, expected {name} to be a tensor of shape {shape}, got "
+            f"{type(value).__name__} {tuple(getattr(value, 'shape', ()))}",
+        )
     return result
 
 
@@ -309,23 +384,33 @@ def check_probabilistic_encoder(encoder_class) -> None:
     exercise = "Exercise 1 (probabilistic encoder)"
     config = tiny_config()
     torch.manual_seed(0)
-    student = call_student(lambda: encoder_class(config), exercise, f"{encoder_class.__name__}(tiny_config())",
-                           blocked=ENCODER_CLASSES)
-    check_true(isinstance(student, nn.Module), exercise, f"{encoder_class.__name__}(config) should build an "
-               f"nn.Module, got {type(student).__name__}")
+    student = call_student(
+        lambda: encoder_class(config), exercise, f"{encoder_class.__name__}(tiny_config())", blocked=ENCODER_CLASSES
+    )
+    check_true(
+        isinstance(student, nn.Module),
+        exercise,
+        f"{encoder_class.__name__}(config) should build an nn.Module, got {type(student).__name__}",
+    )
     library = [type(m).__name__ for m in student.modules() if isinstance(m, models.ProbabilisticImageEncoder)]
-    check_true(not library, exercise, "your encoder contains the library's ProbabilisticImageEncoder: build the two "
-               "heads on an ImageTrunk yourself")
+    check_true(
+        not library,
+        exercise,
+        "your encoder contains the library's ProbabilisticImageEncoder: build the two heads on an ImageTrunk yourself",
+    )
     reference = models.ProbabilisticImageEncoder(config)
     with torch.no_grad():
         reference.fc_logvar.bias.normal_(-1.0, 0.5, generator=torch.Generator().manual_seed(5))
     state = reference.state_dict()
     mine = set(student.state_dict())
     missing, unexpected = sorted(set(state) - mine), sorted(mine - set(state))
-    check_true(not missing and not unexpected, exercise,
-               f"the course's checkpoints do not load into your encoder: missing {missing[:4]}, unexpected "
-               f"{unexpected[:4]}. Name the parts trunk = ImageTrunk(config), fc_mu and fc_logvar = "
-               "nn.Linear(trunk.out_features, config.latent_dim)")
+    check_true(
+        not missing and not unexpected,
+        exercise,
+        f"the course's checkpoints do not load into your encoder: missing {missing[:4]}, unexpected "
+        f"{unexpected[:4]}. Name the parts trunk = ImageTrunk(config), fc_mu and fc_logvar = "
+        "nn.Linear(trunk.out_features, config.latent_dim)",
+    )
     try:
         student.load_state_dict(state)
     except RuntimeError as error:
@@ -334,8 +419,16 @@ def check_probabilistic_encoder(encoder_class) -> None:
     k = config.latent_dim
     on_input = f"3 images of tiny_config() ({config.image_size}x{config.image_size}, k = {k}), generator seed 0"
     z, mu, sigma = _encoder_outputs(
-        call_student(lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)), exercise, on_input,
-                     blocked=ENCODER_CLASSES), exercise, on_input, (3, k))
+        call_student(
+            lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)),
+            exercise,
+            on_input,
+            blocked=ENCODER_CLASSES,
+        ),
+        exercise,
+        on_input,
+        (3, k),
+    )
     with torch.no_grad():
         want_z, want_mu, want_sigma = reference(images.clone(), generator=torch.Generator().manual_seed(0))
         logvar = reference.fc_logvar(reference.trunk(images.clone()))
@@ -346,38 +439,86 @@ def check_probabilistic_encoder(encoder_class) -> None:
             hint = ": your sigma is exp(logvar); the head predicts log(sigma^2), so sigma = exp(logvar / 2)"
         elif torch.allclose(sigma.detach(), logvar, rtol=1e-5, atol=1e-7):
             hint = ": your sigma is the head's output itself; it is log(sigma^2), so sigma = exp(logvar / 2)"
-        raise ExerciseError(f"{exercise}: on {on_input}, expected sigma[0, :3] = {want_sigma[0, :3].tolist()}, got "
-                            f"{sigma.detach()[0, :3].tolist()}{hint}")
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected sigma[0, :3] = {want_sigma[0, :3].tolist()}, got "
+            f"{sigma.detach()[0, :3].tolist()}{hint}"
+        )
     eps = torch.randn(mu.shape, generator=torch.Generator().manual_seed(0), dtype=mu.dtype)
     if not torch.allclose(z.detach(), want_z, rtol=1e-5, atol=1e-6):
         hint = ": z = mu + eps * sigma with eps = torch.randn(mu.shape, generator=generator)"
         if torch.allclose(z.detach(), want_mu + eps * torch.exp(logvar), rtol=1e-5, atol=1e-6):
             hint = ": you multiplied eps by exp(logvar), the variance; multiply by sigma = exp(logvar / 2)"
-        raise ExerciseError(f"{exercise}: on {on_input}, expected z[0, :3] = {want_z[0, :3].tolist()}, got "
-                            f"{z.detach()[0, :3].tolist()}{hint}")
-    again = _encoder_outputs(call_student(lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)),
-                                          exercise, on_input, blocked=ENCODER_CLASSES), exercise, on_input, (3, k))[0]
-    check_true(torch.equal(again.detach(), z.detach()), exercise,
-               f"on {on_input}, two calls with generators seeded 0 gave different z: draw eps from the generator argument")
-    other = _encoder_outputs(call_student(lambda: student(images.clone(), generator=torch.Generator().manual_seed(1)),
-                                          exercise, "the same images, generator seed 1", blocked=ENCODER_CLASSES),
-                             exercise, "the same images, generator seed 1", (3, k))[0]
-    check_true(not torch.equal(other.detach(), z.detach()), exercise,
-               "generator seeds 0 and 1 gave the same z: z must be random (eps drawn from the generator)")
-    plain = _encoder_outputs(call_student(lambda: student(images.clone(), sample=False), exercise,
-                                          on_input + " with sample=False", blocked=ENCODER_CLASSES),
-                             exercise, on_input + " with sample=False", (3, k))
-    check_array_close(plain[0], want_mu, exercise, on_input + " with sample=False (z = mu, no noise)", rtol=1e-5, atol=1e-6)
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected z[0, :3] = {want_z[0, :3].tolist()}, got "
+            f"{z.detach()[0, :3].tolist()}{hint}"
+        )
+    again = _encoder_outputs(
+        call_student(
+            lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)),
+            exercise,
+            on_input,
+            blocked=ENCODER_CLASSES,
+        ),
+        exercise,
+        on_input,
+        (3, k),
+    )[0]
+    check_true(
+        torch.equal(again.detach(), z.detach()),
+        exercise,
+        f"on {on_input}, two calls with generators seeded 0 gave different z: draw eps from the generator argument",
+    )
+    other = _encoder_outputs(
+        call_student(
+            lambda: student(images.clone(), generator=torch.Generator().manual_seed(1)),
+            exercise,
+            "the same images, generator seed 1",
+            blocked=ENCODER_CLASSES,
+        ),
+        exercise,
+        "the same images, generator seed 1",
+        (3, k),
+    )[0]
+    check_true(
+        not torch.equal(other.detach(), z.detach()),
+        exercise,
+        "generator seeds 0 and 1 gave the same z: z must be random (eps drawn from the generator)",
+    )
+    plain = _encoder_outputs(
+        call_student(
+            lambda: student(images.clone(), sample=False),
+            exercise,
+            on_input + " with sample=False",
+            blocked=ENCODER_CLASSES,
+        ),
+        exercise,
+        on_input + " with sample=False",
+        (3, k),
+    )
+    check_array_close(
+        plain[0], want_mu, exercise, on_input + " with sample=False (z = mu, no noise)", rtol=1e-5, atol=1e-6
+    )
     student.zero_grad()
     z, mu, sigma = _encoder_outputs(
-        call_student(lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)), exercise, on_input,
-                     blocked=ENCODER_CLASSES), exercise, on_input, (3, k))
+        call_student(
+            lambda: student(images.clone(), generator=torch.Generator().manual_seed(0)),
+            exercise,
+            on_input,
+            blocked=ENCODER_CLASSES,
+        ),
+        exercise,
+        on_input,
+        (3, k),
+    )
     check_true(z.requires_grad, exercise, f"on {on_input}, z has no gradient: compute it with torch operations")
     with library_unavailable(exercise, *ENCODER_CLASSES):
         z.pow(2).sum().backward()
     for head in ("fc_mu", "fc_logvar"):
         grad = getattr(student, head).weight.grad
-        check_true(grad is not None and float(grad.abs().sum()) > 0, exercise,
-                   f"the gradient of z did not reach {head}: z = mu + eps * sigma must be computed from both heads "
-                   "with torch operations (no .detach(), no torch.no_grad()), so that training moves both")
+        check_true(
+            grad is not None and float(grad.abs().sum()) > 0,
+            exercise,
+            f"the gradient of z did not reach {head}: z = mu + eps * sigma must be computed from both heads "
+            "with torch operations (no .detach(), no torch.no_grad()), so that training moves both",
+        )
     passed(exercise)

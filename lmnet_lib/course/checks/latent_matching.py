@@ -78,15 +78,24 @@ def check_freeze(freeze) -> None:
     call_student(lambda: freeze(model.frozen), exercise, on_input, blocked=STAGE_FUNCTIONS, returns=False)
 
     still_trainable = [name for name, p in model.frozen.named_parameters() if p.requires_grad]
-    check_true(not still_trainable, exercise,
-               f"after freeze({on_input.split(',')[0]}), these parameters still have requires_grad=True: "
-               f"{still_trainable}; set requires_grad_(False) on every parameter of the module")
-    check_true(all(p.requires_grad for p in model.trained.parameters()), exercise,
-               "freeze(model.frozen) also froze parameters of model.trained: freeze only the module you are given")
+    check_true(
+        not still_trainable,
+        exercise,
+        f"after freeze({on_input.split(',')[0]}), these parameters still have requires_grad=True: "
+        f"{still_trainable}; set requires_grad_(False) on every parameter of the module",
+    )
+    check_true(
+        all(p.requires_grad for p in model.trained.parameters()),
+        exercise,
+        "freeze(model.frozen) also froze parameters of model.trained: freeze only the module you are given",
+    )
 
     model.train()
-    check_true(model.trained.training, exercise,
-               "after model.train(), model.trained is not in training mode: only the frozen module must stay in eval mode")
+    check_true(
+        model.trained.training,
+        exercise,
+        "after model.train(), model.trained is not in training mode: only the frozen module must stay in eval mode",
+    )
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=0.1)
     generator = torch.Generator().manual_seed(1)
     for _ in range(2):
@@ -98,27 +107,40 @@ def check_freeze(freeze) -> None:
         check_true(not with_grad, exercise, f"the frozen module's parameters {with_grad} received gradients")
         optimizer.step()
         bn = model.frozen[1]
-        check_true(not bn.training, exercise,
-                   "model.train() followed by a forward pass left the frozen module's BatchNorm in training mode "
-                   "(bn.training is True): in training mode BatchNorm normalises with the batch statistics and "
-                   "updates its running_mean / running_var. Make the frozen module stay in eval mode whenever "
-                   "model.train() is called, e.g. by replacing its train method or with a forward pre-hook")
+        check_true(
+            not bn.training,
+            exercise,
+            "model.train() followed by a forward pass left the frozen module's BatchNorm in training mode "
+            "(bn.training is True): in training mode BatchNorm normalises with the batch statistics and "
+            "updates its running_mean / running_var. Make the frozen module stay in eval mode whenever "
+            "model.train() is called, e.g. by replacing its train method or with a forward pre-hook",
+        )
 
     after = _snapshot(model.frozen)
     changed = [name for name in before if not torch.equal(before[name], after[name])]
-    check_true(not changed, exercise,
-               f"after model.train() and two optimiser steps, these entries of the frozen module changed: {changed} "
-               "(running_mean / running_var / num_batches_tracked change when its BatchNorm runs in training mode)")
+    check_true(
+        not changed,
+        exercise,
+        f"after model.train() and two optimiser steps, these entries of the frozen module changed: {changed} "
+        "(running_mean / running_var / num_batches_tracked change when its BatchNorm runs in training mode)",
+    )
     after_trained = _snapshot(model.trained)
-    moved = [name for name in ("0.weight", "1.running_mean") if not torch.equal(before_trained[name], after_trained[name])]
-    check_true(len(moved) == 2, exercise,
-               "model.trained did not train (its weight or BatchNorm running_mean did not change): "
-               "freeze must leave the rest of the model alone")
+    moved = [
+        name for name in ("0.weight", "1.running_mean") if not torch.equal(before_trained[name], after_trained[name])
+    ]
+    check_true(
+        len(moved) == 2,
+        exercise,
+        "model.trained did not train (its weight or BatchNorm running_mean did not change): "
+        "freeze must leave the rest of the model alone",
+    )
     model.eval()
-    check_true(not model.frozen.training and not model.trained.training, exercise,
-               "model.eval() no longer puts the model into eval mode")
+    check_true(
+        not model.frozen.training and not model.trained.training,
+        exercise,
+        "model.eval() no longer puts the model into eval mode",
+    )
     passed(exercise)
-
 
 
 # ---------------------------------------------------------------- exercise 2
@@ -135,8 +157,10 @@ def _stage_two_setup():
             bn.running_mean.copy_(0.3 * torch.randn(bn.num_features, generator=generator))
             bn.running_var.copy_(0.5 + torch.rand(bn.num_features, generator=generator))
     point_encoder.requires_grad_(False)
-    batch = {"image": torch.rand(4, 3, config.image_size, config.image_size, generator=generator),
-             "points": torch.rand(4, config.n_points, 3, generator=generator) * 2 - 1}
+    batch = {
+        "image": torch.rand(4, 3, config.image_size, config.image_size, generator=generator),
+        "points": torch.rand(4, config.n_points, 3, generator=generator) * 2 - 1,
+    }
     return image_encoder, point_encoder, batch
 
 
@@ -154,13 +178,18 @@ def reference_step(image_encoder, point_encoder, batch, optimizer) -> float:
 
 def _loss_value(value, exercise: str, on_input: str) -> float:
     if isinstance(value, torch.Tensor):
-        check_true(value.numel() == 1, exercise, f"on {on_input}, expected the loss (a float), got a tensor of shape "
-                   f"{tuple(value.shape)}")
+        check_true(
+            value.numel() == 1,
+            exercise,
+            f"on {on_input}, expected the loss (a float), got a tensor of shape {tuple(value.shape)}",
+        )
         value = value.detach()
     try:
         return float(value)
     except (TypeError, ValueError):
-        raise ExerciseError(f"{exercise}: on {on_input}, expected the loss as a float, got {type(value).__name__}") from None
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected the loss as a float, got {type(value).__name__}"
+        ) from None
 
 
 def _first_loss_hint(got: float, image_encoder, point_encoder, batch) -> str:
@@ -173,7 +202,7 @@ def _first_loss_hint(got: float, image_encoder, point_encoder, batch) -> str:
         z_train = train_mode(batch["points"])
     diff = z_image - z_eval
     variants = {
-        "the squared (L2) error; Stage II of 3D-LMNet-L1 uses |z_I - z_P|": (diff ** 2).mean(),
+        "the squared (L2) error; Stage II of 3D-LMNet-L1 uses |z_I - z_P|": (diff**2).mean(),
         "the L1 error summed over the latent dimensions; the released code takes the mean over the batch AND the "
         "latent dimensions": diff.abs().sum(dim=1).mean(),
         "the L1 error summed over everything; take the mean": diff.abs().sum(),
@@ -216,40 +245,62 @@ def check_latent_matching_step(step) -> None:
     for index in range(OVERFIT_STEPS):
         point_encoder.train()  # what model.train() does to every submodule at the start of an epoch
         # The check's own reference_step is blocked too: a student's step may not just call it.
-        value = call_student(lambda: step(image_encoder, point_encoder, batch, optimizer), exercise,
-                             f"step {index + 1} on {on_input}", blocked=(*STAGE_FUNCTIONS, reference_step))
+        value = call_student(
+            lambda: step(image_encoder, point_encoder, batch, optimizer),
+            exercise,
+            f"step {index + 1} on {on_input}",
+            blocked=(*STAGE_FUNCTIONS, reference_step),
+        )
         got.append(_loss_value(value, exercise, f"step {index + 1} on {on_input}"))
         state = point_encoder.state_dict()
         changed = [name for name in frozen_before if not torch.equal(frozen_before[name], state[name])]
-        check_true(not changed, exercise,
-                   f"after step {index + 1} on {on_input}, these entries of the frozen E_P changed: {changed[:4]} "
-                   "(running_mean / running_var move when E_P runs in training mode: call point_encoder.eval() "
-                   "in the step, before computing z_P)")
+        check_true(
+            not changed,
+            exercise,
+            f"after step {index + 1} on {on_input}, these entries of the frozen E_P changed: {changed[:4]} "
+            "(running_mean / running_var move when E_P runs in training mode: call point_encoder.eval() "
+            "in the step, before computing z_P)",
+        )
         if index == 0:
             stale = [name for name, p in point_encoder.named_parameters() if p.grad is not None]
-            check_true(not stale, exercise, f"after step 1 on {on_input}, E_P's parameters {stale[:3]} have gradients: "
-                       "compute z_P under torch.no_grad() (E_P is frozen; only E_I learns)")
+            check_true(
+                not stale,
+                exercise,
+                f"after step 1 on {on_input}, E_P's parameters {stale[:3]} have gradients: "
+                "compute z_P under torch.no_grad() (E_P is frozen; only E_I learns)",
+            )
             if abs(got[0] - expected[0]) > 1e-4 * max(1.0, abs(expected[0])):
                 fresh_image, fresh_point, _ = _stage_two_setup()
                 raise ExerciseError(
                     f"{exercise}: on step 1 of {on_input}, expected the loss {expected[0]:.6f} (mean |z_I - z_P| over "
                     f"the batch and the latent dimensions), got {got[0]:.6f}"
-                    + _first_loss_hint(got[0], fresh_image, fresh_point, batch))
+                    + _first_loss_hint(got[0], fresh_image, fresh_point, batch)
+                )
         elif index < 3 and abs(got[index] - expected[index]) > 1e-4 * max(1.0, abs(expected[index])):
             hint = ""
             if abs(got[index] - got[0]) < 1e-12:
                 hint = ": the loss did not change at all, so E_I did not learn: call optimizer.step() after backward()"
             elif index >= 1:
-                hint = (": step 1 was right, so the update is wrong: call optimizer.zero_grad() before backward() "
-                        "(otherwise the gradients of all earlier steps add up), then optimizer.step() once")
-            raise ExerciseError(f"{exercise}: on step {index + 1} of {on_input}, expected the loss {expected[index]:.6f} "
-                                f"(the reference's steps 1-3: {[round(v, 6) for v in expected]}), got {got[index]:.6f}{hint}")
+                hint = (
+                    ": step 1 was right, so the update is wrong: call optimizer.zero_grad() before backward() "
+                    "(otherwise the gradients of all earlier steps add up), then optimizer.step() once"
+                )
+            raise ExerciseError(
+                f"{exercise}: on step {index + 1} of {on_input}, expected the loss {expected[index]:.6f} "
+                f"(the reference's steps 1-3: {[round(v, 6) for v in expected]}), got {got[index]:.6f}{hint}"
+            )
     moved = [name for name in image_before if not torch.equal(image_before[name], image_encoder.state_dict()[name])]
-    check_true(len(moved) == len(image_before), exercise,
-               f"after {OVERFIT_STEPS} steps, only {len(moved)} of E_I's {len(image_before)} weights changed: "
-               "every parameter of E_I should learn")
+    check_true(
+        len(moved) == len(image_before),
+        exercise,
+        f"after {OVERFIT_STEPS} steps, only {len(moved)} of E_I's {len(image_before)} weights changed: "
+        "every parameter of E_I should learn",
+    )
     best = min(got)
-    check_true(best < OVERFIT_BELOW, exercise,
-               f"overfitting one batch ({on_input}): expected the loss to fall below {OVERFIT_BELOW} within "
-               f"{OVERFIT_STEPS} steps (from {got[0]:.3f}; the reference gets to about 0.02), your lowest was {best:.4f}")
+    check_true(
+        best < OVERFIT_BELOW,
+        exercise,
+        f"overfitting one batch ({on_input}): expected the loss to fall below {OVERFIT_BELOW} within "
+        f"{OVERFIT_STEPS} steps (from {got[0]:.3f}; the reference gets to about 0.02), your lowest was {best:.4f}",
+    )
     passed(exercise)

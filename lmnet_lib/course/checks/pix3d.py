@@ -29,8 +29,14 @@ from lmnet_lib.course.checks.common import ExerciseError, call_student, check_tr
 from lmnet_lib.geometry import normalize_unit_box, rotation_matrix
 
 PREPROCESS_FUNCTIONS = (pix3d.preprocess, pix3d._resized_shape)
-PROTOCOL_FUNCTIONS = (metrics.evaluate, metrics._evaluate_pair, pix3d.evaluate_pix3d, pix3d.category_means,
-                      conventions.score, conventions.prepare)
+PROTOCOL_FUNCTIONS = (
+    metrics.evaluate,
+    metrics._evaluate_pair,
+    pix3d.evaluate_pix3d,
+    pix3d.category_means,
+    conventions.score,
+    conventions.prepare,
+)
 
 # --------------------------------------------------------------------------- #
 # Exercise 1: preprocessing
@@ -40,10 +46,10 @@ PROTOCOL_FUNCTIONS = (metrics.evaluate, metrics._evaluate_pair, pix3d.evaluate_p
 # margins (so the extra padding pixel must go to the bottom/right), a crop at
 # the image border, the course's 64 x 64 and the paper's 128 x 128.
 PREPROCESS_CASES = (
-    (90, 60, (10, 12, 81, 47), 64),     # wide: 71 x 35
-    (70, 96, (20, 5, 47, 90), 64),      # tall: 27 x 85
-    (80, 80, (0, 30, 80, 80), 128),     # at the border, wide: 80 x 50
-    (50, 70, (7, 3, 40, 66), 37),       # an odd size
+    (90, 60, (10, 12, 81, 47), 64),  # wide: 71 x 35
+    (70, 96, (20, 5, 47, 90), 64),  # tall: 27 x 85
+    (80, 80, (0, 30, 80, 80), 128),  # at the border, wide: 80 x 50
+    (50, 70, (7, 3, 40, 66), 37),  # an odd size
 )
 
 
@@ -63,10 +69,22 @@ def _preprocess_input(width: int, height: int, bbox, seed: int):
 def _record(index: int, width: int, height: int, bbox) -> pix3d_records.Pix3DRecord:
     """A minimal record pointing at img/<index>.png and mask/<index>.png."""
     return pix3d_records.Pix3DRecord(
-        index=index, img=f"img/{index}.png", category="chair", img_size=(width, height), mask=f"mask/{index}.png",
-        model="model/none/model.obj", bbox=tuple(bbox), rot_mat=np.eye(3), trans_mat=np.zeros(3),
-        focal_length=35.0, cam_position=np.zeros(3), inplane_rotation=0.0, truncated=False, occluded=False,
-        slightly_occluded=False, raw={},
+        index=index,
+        img=f"img/{index}.png",
+        category="chair",
+        img_size=(width, height),
+        mask=f"mask/{index}.png",
+        model="model/none/model.obj",
+        bbox=tuple(bbox),
+        rot_mat=np.eye(3),
+        trans_mat=np.zeros(3),
+        focal_length=35.0,
+        cam_position=np.zeros(3),
+        inplane_rotation=0.0,
+        truncated=False,
+        occluded=False,
+        slightly_occluded=False,
+        raw={},
     )
 
 
@@ -101,30 +119,39 @@ def _diagnose_preprocess(got: np.ndarray, rgb, mask, bbox, size: int) -> str:
     floor_h, floor_w = max(1, int(crop_h * ratio)), max(1, int(crop_w * ratio))
     top, left = (size - new_h) // 2, (size - new_w) // 2
     want_box, got_box = (top, left, new_h, new_w), _object_box(got)
-    where = (f"the resized crop should be {new_h} x {new_w} pixels at row {top}, column {left}; "
-             f"the non-black part of yours is {got_box[2]} x {got_box[3]} at row {got_box[0]}, column {got_box[1]}"
-             if got_box else "")
+    where = (
+        f"the resized crop should be {new_h} x {new_w} pixels at row {top}, column {left}; "
+        f"the non-black part of yours is {got_box[2]} x {got_box[3]} at row {got_box[0]}, column {got_box[1]}"
+        if got_box
+        else ""
+    )
     if got_box is None:
         return "your image is all black"
     if got_box[2:] == (size, size):
-        return (f"{where}: resize so that the LONGER side is round({size} * 93 / 128) = {longer} pixels, "
-                "keeping the aspect ratio, then pad with black")
+        return (
+            f"{where}: resize so that the LONGER side is round({size} * 93 / 128) = {longer} pixels, "
+            "keeping the aspect ratio, then pad with black"
+        )
     if got_box != want_box:
         if abs(max(got_box[2:]) - longer) > 1:
             return f"{where}: the longer side should be round({size} * 93 / 128) = {longer} pixels"
         if got_box[2:] == (floor_h, floor_w) and (floor_h, floor_w) != (new_h, new_w):
             return f"{where}: round the new size to the nearest integer with round(), not down with int()"
         if got_box[2:] == (new_h, new_w):
-            return (f"{where}: the padding: top = (size - new_h) // 2, left = (size - new_w) // 2 "
-                    "(the extra pixel of an odd margin goes to the bottom/right)")
+            return (
+                f"{where}: the padding: top = (size - new_h) // 2, left = (size - new_w) // 2 "
+                "(the extra pixel of an odd margin goes to the bottom/right)"
+            )
         return where
-    region = got[top:top + new_h, left:left + new_w].astype(np.int64)
+    region = got[top : top + new_h, left : left + new_w].astype(np.int64)
     unmasked = np.asarray(Image.fromarray(rgb[y0:y1, x0:x1]).resize((new_w, new_h), Image.BILINEAR), dtype=np.int64)
     if np.abs(region - unmasked).max() <= 1 and not mask[y0:y1, x0:x1].all():
         return "the background of the photo is still there: multiply the image by the mask BEFORE cropping"
-    return ("the object is in the right place but its pixels differ: mask the full photo, crop, then resize with "
-            "PIL's bilinear filter, Image.fromarray(crop).resize((new_w, new_h), Image.BILINEAR) "
-            "(note PIL wants (width, height))")
+    return (
+        "the object is in the right place but its pixels differ: mask the full photo, crop, then resize with "
+        "PIL's bilinear filter, Image.fromarray(crop).resize((new_w, new_h), Image.BILINEAR) "
+        "(note PIL wants (width, height))"
+    )
 
 
 def check_preprocess(preprocess_image) -> None:
@@ -141,23 +168,37 @@ def check_preprocess(preprocess_image) -> None:
     exercise = "Exercise 1 (preprocess)"
     for seed, (width, height, bbox, size) in enumerate(PREPROCESS_CASES):
         rgb, mask = _preprocess_input(width, height, bbox, seed)
-        on_input = f"a {width}x{height} photo with bbox {list(bbox)} (crop {bbox[2] - bbox[0]}x{bbox[3] - bbox[1]}), size={size}"
-        got = call_student(lambda: preprocess_image(rgb.copy(), mask.copy(), tuple(bbox), size), exercise, on_input,
-                           blocked=PREPROCESS_FUNCTIONS)
+        on_input = (
+            f"a {width}x{height} photo with bbox {list(bbox)} "
+            f"(crop {bbox[2] - bbox[0]}x{bbox[3] - bbox[1]}), size={size}"
+        )
+        got = call_student(
+            lambda: preprocess_image(rgb.copy(), mask.copy(), tuple(bbox), size),
+            exercise,
+            on_input,
+            blocked=PREPROCESS_FUNCTIONS,
+        )
         got = np.asarray(got)
-        check_true(got.shape == (size, size, 3), exercise,
-                   f"on {on_input}, expected an image of shape ({size}, {size}, 3), got shape {got.shape}")
-        check_true(got.dtype == np.uint8, exercise,
-                   f"on {on_input}, expected dtype uint8 (like the photo), got {got.dtype}")
+        check_true(
+            got.shape == (size, size, 3),
+            exercise,
+            f"on {on_input}, expected an image of shape ({size}, {size}, 3), got shape {got.shape}",
+        )
+        check_true(
+            got.dtype == np.uint8, exercise, f"on {on_input}, expected dtype uint8 (like the photo), got {got.dtype}"
+        )
         expected = reference_preprocess(rgb, mask, bbox, size)
         difference = np.abs(got.astype(np.int64) - expected.astype(np.int64))
-        released = np.abs(got.astype(np.int64) - reference_preprocess(rgb, mask, bbox, size, "released").astype(np.int64))
+        released = np.abs(
+            got.astype(np.int64) - reference_preprocess(rgb, mask, bbox, size, "released").astype(np.int64)
+        )
         if difference.max() > 1 and released.max() > 2:  # neither Pillow's resize nor the released cv2 one
             row, col, _ = np.unravel_index(int(np.argmax(difference)), difference.shape)
             raise ExerciseError(
                 f"{exercise}: on {on_input}, pixel (row {row}, column {col}) should be {expected[row, col].tolist()}, "
-                f"yours is {got[row, col].tolist()} ({int((difference.max(axis=2) > 1).sum())} pixels differ from Pillow's "
-                f"BILINEAR resize, {int((released.max(axis=2) > 2).sum())} from the released cv2.resize). Hint: "
+                f"yours is {got[row, col].tolist()} "
+                f"({int((difference.max(axis=2) > 1).sum())} pixels differ from Pillow's BILINEAR resize, "
+                f"{int((released.max(axis=2) > 2).sum())} from the released cv2.resize). Hint: "
                 + _diagnose_preprocess(got, rgb, mask, bbox, size)
             )
     passed(exercise)
@@ -167,20 +208,27 @@ def check_preprocess(preprocess_image) -> None:
 # Exercise 2: Table 4 from scratch
 # --------------------------------------------------------------------------- #
 
+
 def _rows() -> list:
     """Per-record scores with unequal category sizes, so a mean over records differs from Table 4's."""
     rng = np.random.default_rng(5)
     rows = []
     for category, count, level in (("chair", 5, 7.0), ("sofa", 2, 8.0), ("table", 1, 11.0)):
         for _ in range(count):
-            rows.append({"category": category, "chamfer": float(level + rng.normal(0, 0.5)),
-                         "emd": float(level + 2 + rng.normal(0, 0.5))})
+            rows.append(
+                {
+                    "category": category,
+                    "chamfer": float(level + rng.normal(0, 0.5)),
+                    "emd": float(level + 2 + rng.normal(0, 0.5)),
+                }
+            )
     order = rng.permutation(len(rows))
     return [rows[i] for i in order]
 
 
-def check_category_means(category_table, exercise: str = "Exercise 2 (Table 4: category means)",
-                         announce: bool = True) -> None:
+def check_category_means(
+    category_table, exercise: str = "Exercise 2 (Table 4: category means)", announce: bool = True
+) -> None:
     """Part 2 of exercise 2: ``category_table(rows, categories) -> {cat: {"chamfer", "emd", "n"}, "mean": {...}}``.
 
     rows: [{"category", "chamfer", "emd"}, ...]. Compared with
@@ -190,28 +238,41 @@ def check_category_means(category_table, exercise: str = "Exercise 2 (Table 4: c
     rows = _rows()
     categories = pix3d_records.PAPER_CATEGORIES
     on_input = "8 records (5 chairs, 2 sofas, 1 table)"
-    got = call_student(lambda: category_table([dict(r) for r in rows], categories), exercise, on_input,
-                       blocked=PROTOCOL_FUNCTIONS)
+    got = call_student(
+        lambda: category_table([dict(r) for r in rows], categories), exercise, on_input, blocked=PROTOCOL_FUNCTIONS
+    )
     expected = pix3d.category_means(rows, categories)
     for key in list(categories) + ["mean"]:
-        check_true(isinstance(got, dict) and key in got, exercise, f"on {on_input}, expected a row {key!r} in the table, "
-                   f"got keys {sorted(got) if isinstance(got, dict) else type(got).__name__}")
+        check_true(
+            isinstance(got, dict) and key in got,
+            exercise,
+            f"on {on_input}, expected a row {key!r} in the table, "
+            f"got keys {sorted(got) if isinstance(got, dict) else type(got).__name__}",
+        )
         for metric in ("chamfer", "emd", "n"):
             check_true(metric in got[key], exercise, f"on {on_input}, row {key!r} has no {metric!r} entry")
         if got[key]["n"] != expected[key]["n"]:
-            raise ExerciseError(f"{exercise}: on {on_input}, row {key!r}: expected n = {expected[key]['n']}, "
-                                f"got {got[key]['n']}")
+            raise ExerciseError(
+                f"{exercise}: on {on_input}, row {key!r}: expected n = {expected[key]['n']}, got {got[key]['n']}"
+            )
         for metric in ("chamfer", "emd"):
             value, want = got[key][metric], expected[key][metric]
             if isinstance(value, (int, float, np.floating)) and math.isclose(value, want, rel_tol=1e-9, abs_tol=1e-12):
                 continue
             hint = ""
             over_records = float(np.mean([r[metric] for r in rows]))
-            if key == "mean" and isinstance(value, (int, float, np.floating)) and math.isclose(value, over_records, rel_tol=1e-9):
-                hint = (": that is the mean over all 8 records; Table 4's mean is the mean of the three category "
-                        "means, so each category counts the same however many records it has")
-            raise ExerciseError(f"{exercise}: on {on_input}, row {key!r}: expected {metric} = {want:.6f}, "
-                                f"got {value!r}{hint}")
+            if (
+                key == "mean"
+                and isinstance(value, (int, float, np.floating))
+                and math.isclose(value, over_records, rel_tol=1e-9)
+            ):
+                hint = (
+                    ": that is the mean over all 8 records; Table 4's mean is the mean of the three category "
+                    "means, so each category counts the same however many records it has"
+                )
+            raise ExerciseError(
+                f"{exercise}: on {on_input}, row {key!r}: expected {metric} = {want:.6f}, got {value!r}{hint}"
+            )
     if announce:
         passed(exercise)
 
@@ -220,8 +281,13 @@ def check_category_means(category_table, exercise: str = "Exercise 2 (Table 4: c
 # -0.5, -0.25, 0.25, 0.5. Each direction's nearest-neighbour distances are 0, 0.15, 0.15, 0 (mean 0.075), so
 # Chamfer = 100 (0.075 + 0.075) = 15; the sorted matching is the best bijection, EMD = 100 x 0.075 = 7.5.
 # ICP leaves this symmetric pair where it is.
-SCORE_GOLDEN = (np.array([[-0.5, 0, 0], [-0.1, 0, 0], [0.1, 0, 0], [0.5, 0, 0]]),
-                np.array([[-0.5, 0, 0], [-0.25, 0, 0], [0.25, 0, 0], [0.5, 0, 0]]), 4, 15.0, 7.5)
+SCORE_GOLDEN = (
+    np.array([[-0.5, 0, 0], [-0.1, 0, 0], [0.1, 0, 0], [0.5, 0, 0]]),
+    np.array([[-0.5, 0, 0], [-0.25, 0, 0], [0.25, 0, 0], [0.5, 0, 0]]),
+    4,
+    15.0,
+    7.5,
+)
 
 
 def _protocol_pair(seed: int):
@@ -236,6 +302,7 @@ def _protocol_pair(seed: int):
 
 def _score_variants(pred, gt, seed, align, n_points) -> dict:
     """What typical mistakes give, for the hints."""
+
     def finish(p, g, aligned_gt=False, squared=False, scale=100.0):
         if align:
             if aligned_gt:
@@ -255,12 +322,15 @@ def _score_variants(pred, gt, seed, align, n_points) -> dict:
     late_p, late_g = cut(pred, rng), cut(gt, rng)
     return {
         "your scores are not multiplied by 100 (the tables report x100)": finish(p_cut, g_cut, scale=1.0),
-        "you normalised after subsampling: renormalise the full clouds first, then cut the prediction to n_points":
-            finish(normalize_unit_box(late_p), normalize_unit_box(late_g)),
-        "your Chamfer uses squared distances; the tables use Euclidean ones (squared=False)":
-            finish(p_cut, g_cut, squared=True),
-        "your ICP moved the ground truth onto the prediction; the course moves the prediction onto the ground truth":
-            finish(p_cut, g_cut, aligned_gt=True),
+        (
+            "you normalised after subsampling: renormalise the full clouds first, then cut the prediction to n_points"
+        ): finish(normalize_unit_box(late_p), normalize_unit_box(late_g)),
+        "your Chamfer uses squared distances; the tables use Euclidean ones (squared=False)": finish(
+            p_cut, g_cut, squared=True
+        ),
+        (
+            "your ICP moved the ground truth onto the prediction; the course moves the prediction onto the ground truth"
+        ): finish(p_cut, g_cut, aligned_gt=True),
         "you did not renormalise the clouds (bounding box centred, longest side 1)": finish(late_p, late_g),
     }
 
@@ -280,8 +350,12 @@ def check_score_pair(score_pair, exercise: str = "Exercise 2 (Table 4: score one
     pred, gt, n, chamfer, earth = SCORE_GOLDEN
     for align in (True, False):
         on_input = f"pred x = [-0.5, -0.1, 0.1, 0.5], gt x = [-0.5, -0.25, 0.25, 0.5], n_points=4, align={align}"
-        got = call_student(lambda: score_pair(pred.copy(), gt.copy(), np.random.default_rng(0), align=align,
-                                              n_points=n), exercise, on_input, blocked=PROTOCOL_FUNCTIONS)
+        got = call_student(
+            lambda: score_pair(pred.copy(), gt.copy(), np.random.default_rng(0), align=align, n_points=n),
+            exercise,
+            on_input,
+            blocked=PROTOCOL_FUNCTIONS,
+        )
         values = _pair(got, exercise, on_input)
         if not (math.isclose(values[0], chamfer, rel_tol=1e-6) and math.isclose(values[1], earth, rel_tol=1e-6)):
             hint = ""
@@ -289,14 +363,22 @@ def check_score_pair(score_pair, exercise: str = "Exercise 2 (Table 4: score one
                 hint = "; the tables report x100"
             elif math.isclose(values[0], 100 * 0.0225, rel_tol=1e-6):
                 hint = "; 2.25 is the Chamfer of squared distances: take Euclidean ones"
-            raise ExerciseError(f"{exercise}: on {on_input}, expected (Chamfer, EMD) = ({chamfer}, {earth}): every "
-                                f"nearest-neighbour distance is 0 or 0.15, got ({values[0]:.6g}, {values[1]:.6g}){hint}")
+            raise ExerciseError(
+                f"{exercise}: on {on_input}, expected (Chamfer, EMD) = ({chamfer}, {earth}): every "
+                f"nearest-neighbour distance is 0 or 0.15, got ({values[0]:.6g}, {values[1]:.6g}){hint}"
+            )
     for seed, align in ((0, True), (1, False)):
         pred, gt = _protocol_pair(seed)
-        on_input = (f"a prediction of 300 points and a ground truth of 256 (seed {seed}), rng = "
-                    f"np.random.default_rng([{seed}, 0]), align={align}, n_points=256")
-        got = call_student(lambda: score_pair(pred.copy(), gt.copy(), np.random.default_rng([seed, 0]), align=align,
-                                              n_points=256), exercise, on_input, blocked=PROTOCOL_FUNCTIONS)
+        on_input = (
+            f"a prediction of 300 points and a ground truth of 256 (seed {seed}), rng = "
+            f"np.random.default_rng([{seed}, 0]), align={align}, n_points=256"
+        )
+        got = call_student(
+            lambda: score_pair(pred.copy(), gt.copy(), np.random.default_rng([seed, 0]), align=align, n_points=256),
+            exercise,
+            on_input,
+            blocked=PROTOCOL_FUNCTIONS,
+        )
         values = _pair(got, exercise, on_input)
         expected = metrics.evaluate([pred], [gt], n_points=256, align=align, seed=seed, workers=1)
         want = (float(expected["chamfer"][0]), float(expected["emd"][0]))
@@ -306,15 +388,20 @@ def check_score_pair(score_pair, exercise: str = "Exercise 2 (Table 4: score one
                 if all(math.isclose(a, b, rel_tol=1e-6) for a, b in zip(values, variant)):
                     hint = f": {text}"
                     break
-            raise ExerciseError(f"{exercise}: on {on_input}, expected (Chamfer, EMD) = ({want[0]:.4f}, {want[1]:.4f}) "
-                                f"x100, got ({values[0]:.4f}, {values[1]:.4f}){hint}")
+            raise ExerciseError(
+                f"{exercise}: on {on_input}, expected (Chamfer, EMD) = ({want[0]:.4f}, {want[1]:.4f}) "
+                f"x100, got ({values[0]:.4f}, {values[1]:.4f}){hint}"
+            )
     if announce:
         passed(exercise)
 
 
 def _pair(got, exercise: str, on_input: str) -> tuple:
-    check_true(isinstance(got, (tuple, list)) and len(got) == 2, exercise,
-               f"on {on_input}, expected a pair (chamfer, emd), got {type(got).__name__}")
+    check_true(
+        isinstance(got, (tuple, list)) and len(got) == 2,
+        exercise,
+        f"on {on_input}, expected a pair (chamfer, emd), got {type(got).__name__}",
+    )
     try:
         return tuple(float(np.asarray(v.detach() if hasattr(v, "detach") else v)) for v in got)
     except (TypeError, ValueError):
