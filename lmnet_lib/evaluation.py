@@ -35,6 +35,7 @@ from lmnet_lib.losses import azimuth_difference, target_sigma
 from lmnet_lib.metrics import evaluate, f_score, part_recall, table_chamfer
 from lmnet_lib.paper import PAPER_VARIANTS, RELEASED
 from lmnet_lib.train import STAGE_TABLE, StageModel, collated_batches
+from lmnet_lib.utils.validation import check_positive_int
 
 # The rows of Table 1 and the stage that makes each.
 EVAL_POINTS = 1024  # the tables' ground truth: the 1024-point FPS file (the released metrics.py)
@@ -854,3 +855,231 @@ def evaluate_diversity(
         "indices": chair_indices,
     }
     return diversity, data
+
+
+# ---------------------------------------------------------------- one table per finding
+
+
+CONFIDENCE = 0.95  # the bootstrap intervals of the findings' margins
+
+
+def bootstrap_interval(
+    values, categories=None, n_resamples: int = 2000, level: float = CONFIDENCE, seed: int = 0
+) -> tuple:
+    """Percentile bootstrap interval of the mean of ``values`` over categories.
+
+    Args:
+        values: (P,) one number per item (e.g. a per-image margin between two models).
+        categories: [P] the items' categories; each resample draws, with replacement, as many items of each
+            category as it has, and averages the category means (the mean row of Table 1). None: one category.
+        n_resamples: bootstrap resamples. level: the interval's coverage. seed: the resampling's seed.
+
+    Returns:
+        (low, high) floats.
+
+    The interval says how much the mean moves when other items of the same kind are drawn: a margin whose
+    interval excludes 0 is not an accident of the few shapes scored.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1 or len(values) == 0:
+        raise ValueError(f"values: expected a non-empty (P,) array, got shape {values.shape}")
+    categories = ["all"] * len(values) if categories is None else list(categories)
+    if len(categories) != len(values):
+        raise ValueError(f"categories: expected {len(values)} names, one per value, got {len(categories)}")
+    check_positive_int(n_resamples, "n_resamples")
+    if not 0 < level < 1:
+        raise ValueError(f"level: expected a number between 0 and 1, got {level!r}")
+    rng = np.random.default_rng(seed)
+    groups = [values[[i for i, c in enumerate(categories) if c == name]] for name in sorted(set(categories))]
+    means = np.zeros(n_resamples)
+    for group in groups:
+        draws = rng.integers(0, len(group), size=(n_resamples, len(group)))
+        means += group[draws].mean(axis=1)
+    means /= len(groups)
+    tail = (1 - level) / 2 * 100
+    low, high = np.percentile(means, [tail, 100 - tail])
+    return float(low), float(high)
+
+
+def verdict(margin: float, interval: tuple | None = None, spread: float | None = None) -> str:
+    """ "holds", "fails" or "within the noise" for a margin that is positive where the finding holds.
+
+    With an interval (the bootstrap over items): holds when all of it is above 0, fails when all of it is
+    below, else within the noise. With a spread (the seed standard deviation): holds when the margin exceeds
+    it, fails when it is below minus it, else within the noise. With neither (one run, or the paper):
+    the margin's sign.
+    """
+    if interval is not None:
+        low, high = interval
+        return "holds" if low > 0 else "fails" if high < 0 else "within the noise"
+    if spread is not None:
+        return "holds" if margin > spread else "fails" if margin < -spread else "within the noise"
+    return "holds" if margin > 0 else "fails"
+
+
+# The paper's Table 1 orderings: (finding, better, worse); each holds when "better" is lower in both metrics.
+TABLE1_ORDERINGS = (
+    ("LM-L1 is better than LM-Chamfer", "LM-L1", "LM-Chamfer"),
+    ("LM-L2 is better than LM-Chamfer", "LM-L2", "LM-Chamfer"),
+    ("LM-L1 beats the end-to-end baseline", "LM-L1", "Baseline"),
+    ("LM-L1 is better than LM-L2", "LM-L1", "LM-L2"),
+    ("LM-L2 beats the end-to-end baseline", "LM-L2", "Baseline"),
+    ("The autoencoder is better than LM-L1", "AE", "LM-L1"),
+)
+
+
+def ordering_table(
+    better: str,
+    worse: str,
+    quick: dict | None = None,
+    shipped_items: dict | None = None,
+    reproduction: dict | None = None,
+    paper: dict | None = None,
+    seed: int = 0,
+    quick_steps: int | None = None,
+) -> list:
+    """The rows of one Table 1 ordering ("``better`` has the lower Chamfer and EMD"), one per source.
+
+    Args:
+        better, worse: Table 1 row names ("LM-L1", "Baseline", ...).
+        quick: your run's Table 1 ({name: {"chamfer", "emd"}}), labelled with its steps by the caller.
+        shipped_items: the shipped models' per-image scores on the held-out set: {"categories": [P],
+            "scores": {stage: {"chamfer": [P], "emd": [P]}}} (the manifest's ``per_item``).
+        reproduction: the three-seed Table 1 ({name: {"chamfer", "chamfer_sd", "emd", "emd_sd"}}).
+        paper: the paper's Table 1.
+        quick_steps: the steps of your quick run, for its row's label "yours (quick, N steps)".
+
+    Returns:
+        [{"source", "chamfer", "emd", "verdict"}]: per metric {"margin" (worse - better, positive where the
+        ordering holds), "interval" (95 % bootstrap over the held-out images, shipped only), "sd" (seed
+        spread, reproduction only), "verdict"}; the row's verdict is "holds" when both metrics hold, "fails"
+        when one fails, else "within the noise".
+    """
+    rows = []
+    sources = [
+        ("yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)", quick, None),
+        ("shipped, held-out", None, shipped_items),
+        ("reproduction, 3 seeds", reproduction, None),
+        ("paper", paper, None),
+    ]
+    for source, table, items in sources:
+        if table is None and items is None:
+            continue
+        row = {"source": source}
+        for metric in ("chamfer", "emd"):
+            if items is not None:
+                a = np.asarray(items["scores"][TABLE1_STAGES[better]][metric])
+                b = np.asarray(items["scores"][TABLE1_STAGES[worse]][metric])
+                margin_items = b - a
+                margin = float(
+                    np.mean(
+                        [
+                            margin_items[[i for i, c in enumerate(items["categories"]) if c == name]].mean()
+                            for name in sorted(set(items["categories"]))
+                        ]
+                    )
+                )
+                interval = bootstrap_interval(margin_items, items["categories"], seed=seed)
+                entry = {"margin": margin, "interval": interval, "sd": None}
+            else:
+                margin = table[worse][metric] - table[better][metric]
+                spreads = [
+                    s for s in (table[worse].get(f"{metric}_sd"), table[better].get(f"{metric}_sd")) if s is not None
+                ]
+                entry = {"margin": margin, "interval": None, "sd": max(spreads) if spreads else None}
+            entry["verdict"] = verdict(entry["margin"], entry["interval"], entry["sd"])
+            row[metric] = entry
+        both = (row["chamfer"]["verdict"], row["emd"]["verdict"])
+        row["verdict"] = "holds" if both == ("holds", "holds") else "fails" if "fails" in both else "within the noise"
+        rows.append(row)
+    return rows
+
+
+def format_ordering_table(finding: str, rows: list) -> str:
+    """``format_finding_table`` of an ordering: margins x100, worse - better, 95 % intervals in brackets."""
+    return format_finding_table(
+        f"{finding} (margin = worse - better, x100; > 0 where it holds)",
+        rows,
+        {"chamfer": "Chamfer margin", "emd": "EMD margin"},
+    )
+
+
+def latent_table(
+    quick: dict | None = None,
+    shipped_items: dict | None = None,
+    reproduction: dict | None = None,
+    paper: dict | None = None,
+    factor: float = 2.0,
+    seed: int = 0,
+    quick_steps: int | None = None,
+) -> list:
+    """The rows of Table 2's finding ("LM-L1's and LM-L2's latent errors are ``factor`` x below LM-Chamfer's").
+
+    Args:
+        quick, reproduction, paper: Table 2s ({name: {"l1", "l2"}}; the reproduction's with "l1_sd", "l2_sd").
+        shipped_items: per-image latent errors of the shipped models, {name: {"l1": [P], "l2": [P]}} (the mean
+            over the latent dimensions per image, x100, as ``latent_errors``).
+        factor, seed, quick_steps: the finding's factor, the bootstrap's seed, your quick run's steps.
+
+    Returns:
+        [{"source", "LM-L1 l1", "LM-L1 l2", "LM-L2 l1", "LM-L2 l2", "verdict"}]: each entry as in
+        ``ordering_table`` for the margin LM-Chamfer's error - ``factor`` x the variant's (> 0 where it holds).
+    """
+    rows = []
+    sources = [
+        ("yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)", quick, None),
+        ("shipped, held-out", None, shipped_items),
+        ("reproduction, 3 seeds", reproduction, None),
+        ("paper", paper, None),
+    ]
+    for source, table, items in sources:
+        if table is None and items is None:
+            continue
+        row = {"source": source}
+        for name in ("LM-L1", "LM-L2"):
+            for error in ("l1", "l2"):
+                if items is not None:
+                    per_image = np.asarray(items["LM-Chamfer"][error]) - factor * np.asarray(items[name][error])
+                    entry = {
+                        "margin": float(per_image.mean()),
+                        "interval": bootstrap_interval(per_image, seed=seed),
+                        "sd": None,
+                    }
+                else:
+                    sd_a, sd_b = table["LM-Chamfer"].get(f"{error}_sd"), table[name].get(f"{error}_sd")
+                    spreads = [s for s in (sd_a, None if sd_b is None else factor * sd_b) if s is not None]
+                    entry = {
+                        "margin": table["LM-Chamfer"][error] - factor * table[name][error],
+                        "interval": None,
+                        "sd": max(spreads) if spreads else None,
+                    }
+                entry["verdict"] = verdict(entry["margin"], entry["interval"], entry["sd"])
+                row[f"{name} {error}"] = entry
+        verdicts = [row[f"{n} {e}"]["verdict"] for n in ("LM-L1", "LM-L2") for e in ("l1", "l2")]
+        row["verdict"] = (
+            "holds" if all(v == "holds" for v in verdicts) else "fails" if "fails" in verdicts else "within the noise"
+        )
+        rows.append(row)
+    return rows
+
+
+def format_finding_table(finding: str, rows: list, columns: dict) -> str:
+    """A markdown table of a finding's rows (``ordering_table``, ``latent_table``): {row key: column title}."""
+
+    def cell(entry):
+        text = f"{entry['margin']:+.2f}"
+        if entry["interval"] is not None:
+            text += f" [{entry['interval'][0]:+.2f}, {entry['interval'][1]:+.2f}]"
+        if entry["sd"] is not None:
+            text += f" (sd {entry['sd']:.2f})"
+        return text
+
+    lines = [
+        f"**{finding}**",
+        "",
+        "| source | " + " | ".join(columns.values()) + " | verdict |",
+        "|---" * (len(columns) + 2) + "|",
+    ]
+    for row in rows:
+        lines.append(f"| {row['source']} | " + " | ".join(cell(row[key]) for key in columns) + f" | {row['verdict']} |")
+    return "\n".join(lines)

@@ -293,3 +293,75 @@ def test_at_the_papers_size_the_tables_score_against_the_1024_point_fps_file(tin
     assert half["chamfer"] != pytest.approx(by_hand["chamfer"], rel=1e-6)
     # at the course size (1024 points) the training cloud is that file already: nothing is read
     assert table_ground_truth(val, indices, fps) is fps
+
+
+def test_bootstrap_interval_resamples_within_each_category():
+    from lmnet_lib.evaluation import bootstrap_interval
+
+    assert bootstrap_interval([2.0] * 5) == (2.0, 2.0)
+    values = np.array([1.0, 2.0, 3.0, 10.0, 11.0, 30.0])
+    categories = ["a", "a", "a", "b", "b", "b"]
+    low, high = bootstrap_interval(values, categories, n_resamples=500, seed=4)
+    # By hand: each resample draws 3 of a's and 3 of b's values and averages the two category means.
+    rng = np.random.default_rng(4)
+    draws_a = rng.integers(0, 3, size=(500, 3))
+    draws_b = rng.integers(0, 3, size=(500, 3))
+    means = (values[:3][draws_a].mean(axis=1) + values[3:][draws_b].mean(axis=1)) / 2
+    assert (low, high) == tuple(np.percentile(means, [2.5, 97.5]))
+    assert low < (2.0 + 17.0) / 2 < high
+    with pytest.raises(ValueError, match="categories: expected 6 names"):
+        bootstrap_interval(values, categories[:5])
+
+
+def test_an_ordering_holds_fails_or_is_within_the_noise_by_its_interval_or_spread():
+    from lmnet_lib.evaluation import format_ordering_table, ordering_table, verdict
+
+    assert verdict(0.3, interval=(0.1, 0.5)) == "holds" and verdict(-0.3, interval=(-0.5, -0.1)) == "fails"
+    assert verdict(0.1, interval=(-0.2, 0.4)) == "within the noise"
+    assert verdict(0.1, spread=0.2) == "within the noise" and verdict(0.3, spread=0.2) == "holds"
+    assert verdict(-0.3, spread=0.2) == "fails" and verdict(0.01) == "holds"
+    rng = np.random.default_rng(0)
+    categories = ["chair"] * 20 + ["table"] * 20
+    worse = rng.normal(6.0, 0.5, 40)
+    items = {"categories": categories, "scores": {
+        "lm-l1": {"chamfer": list(worse - 1.0), "emd": list(worse + rng.normal(0, 0.5, 40))},
+        "baseline": {"chamfer": list(worse), "emd": list(worse)}}}
+    three_seeds = {"LM-L1": {"chamfer": 5.0, "chamfer_sd": 0.1, "emd": 9.0, "emd_sd": 0.1},
+                   "Baseline": {"chamfer": 5.5, "chamfer_sd": 0.2, "emd": 8.0, "emd_sd": 0.3}}
+    rows = ordering_table("LM-L1", "Baseline", quick={"LM-L1": {"chamfer": 7.0, "emd": 12.0},
+                                                      "Baseline": {"chamfer": 7.5, "emd": 13.0}},
+                          shipped_items=items, reproduction=three_seeds, paper=PAPER_TABLE1)
+    by_source = {row["source"]: row for row in rows}
+    assert list(by_source) == ["yours (quick)", "shipped, held-out", "reproduction, 3 seeds", "paper"]
+    assert by_source["yours (quick)"]["verdict"] == "holds"
+    shipped = by_source["shipped, held-out"]
+    assert shipped["chamfer"]["margin"] == pytest.approx(1.0) and shipped["chamfer"]["verdict"] == "holds"
+    assert shipped["emd"]["verdict"] == "within the noise" and shipped["verdict"] == "within the noise"
+    low, high = shipped["emd"]["interval"]
+    assert low < 0 < high
+    assert by_source["reproduction, 3 seeds"]["chamfer"]["sd"] == 0.2
+    assert by_source["reproduction, 3 seeds"]["verdict"] == "fails"  # EMD: -1.0, beyond the spread
+    assert by_source["paper"]["verdict"] == "holds"
+    text = format_ordering_table("LM-L1 beats the baseline", rows)
+    assert "| shipped, held-out | +1.00 [" in text and "| paper |" in text
+
+
+def test_the_latent_finding_table_compares_lm_chamfer_with_twice_each_variant():
+    from lmnet_lib.evaluation import format_finding_table, latent_table
+
+    rng = np.random.default_rng(1)
+    items = {"LM-Chamfer": {"l1": list(rng.normal(30, 3, 50)), "l2": list(rng.normal(20, 2, 50))},
+             "LM-L1": {"l1": list(rng.normal(14, 1, 50)), "l2": list(rng.normal(5, 1, 50))},
+             "LM-L2": {"l1": list(rng.normal(15, 1, 50)), "l2": list(rng.normal(9.9, 1, 50))}}
+    reproduction = {"LM-Chamfer": {"l1": 80.0, "l1_sd": 9.0, "l2": 130.0, "l2_sd": 20.0},
+                    "LM-L1": {"l1": 24.0, "l1_sd": 1.0, "l2": 14.0, "l2_sd": 1.0},
+                    "LM-L2": {"l1": 27.0, "l1_sd": 0.5, "l2": 16.0, "l2_sd": 0.2}}
+    rows = latent_table(shipped_items=items, reproduction=reproduction, paper=PAPER_TABLE2, quick_steps=12)
+    by_source = {row["source"]: row for row in rows}
+    shipped = by_source["shipped, held-out"]
+    assert shipped["LM-L1 l1"]["verdict"] == "holds" and shipped["LM-L2 l2"]["verdict"] == "within the noise"
+    assert shipped["verdict"] == "within the noise"
+    assert by_source["reproduction, 3 seeds"]["LM-L1 l1"]["margin"] == pytest.approx(32.0)
+    assert by_source["reproduction, 3 seeds"]["LM-L1 l1"]["sd"] == 9.0 and by_source["paper"]["verdict"] == "holds"
+    text = format_finding_table("Table 2", rows, {"LM-L1 l1": "L1, LM-L1", "LM-L2 l2": "L2, LM-L2"})
+    assert text.splitlines()[2] == "| source | L1, LM-L1 | L2, LM-L2 | verdict |"

@@ -338,3 +338,49 @@ def test_train_refuses_a_results_folder_with_a_run_unless_resumed(tmp_path, tiny
     )
     err = capsys.readouterr().err
     assert "already holds a run" in err and "--resume" in err and len(err.strip().splitlines()) == 1
+
+
+def fake_seed(seed: int) -> dict:
+    """A one-seed results.json with the keys the reproduction summary reads."""
+    from test_evaluation import fake_results
+
+    shift = 0.1 * seed
+    table1 = {"AE": (4.5 + shift, 8.0), "Baseline": (5.5, 11.0 - shift), "LM-Chamfer": (5.0, 8.4),
+              "LM-L2": (5.2 - shift, 8.5), "LM-L1": (5.1, 8.45 + shift)}
+    table2 = {"LM-Chamfer": (35.0, 22.0), "LM-L2": (16.0, 5.4), "LM-L1": (14.0 + seed, 4.8)}
+    results = fake_results(table1, table2, 180.0, 4.0 + seed)
+    results["diversity"]["back_front_spread_ratio_variant1"] = 1.0
+    results["diversity"]["coverage"] = None
+    results.update(per_category={}, icp_direction=None, training={},
+                   meta={"seeds": [seed], "seconds": {}, "schedule": "course", "preset": "small"})
+    return results
+
+
+def test_the_reproduction_summary_keeps_the_seed_means_spreads_and_each_seeds_verdicts(tmp_path, capsys):
+    import statistics
+
+    from lmnet_lib.reproduce import aggregate_seeds
+
+    per_seed = [fake_seed(seed) for seed in (0, 1, 2)]
+    results = tmp_path / "seeds"
+    for seed, seed_results in zip((0, 1, 2), per_seed):
+        (results / f"seed{seed}").mkdir(parents=True)
+        (results / f"seed{seed}" / "results.json").write_text(json.dumps(seed_results))
+    aggregated = aggregate_seeds(copy.deepcopy(per_seed))
+    (results / "results.json").write_text(json.dumps(aggregated))
+    assert main(["reproduction", "--results", str(results), "--out", str(tmp_path)]) == 0
+    assert "seeds [0, 1, 2]" in capsys.readouterr().out
+    summary = pretrained.read_reproduction(tmp_path)
+    values = [5.2 - 0.1 * seed for seed in (0, 1, 2)]
+    row = summary["table1"]["LM-L2"]
+    assert row["chamfer"] == pytest.approx(statistics.mean(values))
+    assert row["chamfer_sd"] == pytest.approx(statistics.stdev(values))
+    assert summary["diversity"]["back_front_spread_ratio_sd"] == pytest.approx(1.0)
+    assert [seed["seed"] for seed in summary["per_seed"]] == [0, 1, 2]
+    assert summary["per_seed"][2]["table2"]["LM-L1"]["l1"] == 16.0
+    assert all(len(seed["held"]) == len(summary["findings"]) for seed in summary["per_seed"])
+    with pytest.raises(PretrainedError, match="seed1/results.json not found"):
+        (results / "seed1" / "results.json").unlink()
+        pretrained.write_reproduction(results, tmp_path)
+    with pytest.raises(PretrainedError, match="no reproduction summary"):
+        pretrained.read_reproduction(tmp_path / "nowhere")

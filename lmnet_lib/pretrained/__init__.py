@@ -51,6 +51,7 @@ from lmnet_lib.config import RUNS, ModelConfig, reproduction_settings
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
 from lmnet_lib.evaluation import (
     TABLE1_STAGES,
+    compute_findings,
     evaluate_diversity,
     evaluate_table1,
     part_recall_table,
@@ -529,3 +530,107 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
         manifest["shipped_results"] = measure(out_dir)
     write_text_atomic(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return manifest
+
+
+# ---------------------------------------------------------------- the three-seed reproduction
+
+REPRODUCTION = "reproduction.json"
+
+
+def _seed_numbers(results: dict) -> dict:
+    """The numbers of one seed's results.json that the findings compare."""
+    diversity = results["diversity"]
+    return {
+        "table1": {name: {m: row[m] for m in ("chamfer", "emd")} for name, row in results["table1"].items()},
+        "table2": {name: {e: row[e] for e in ("l1", "l2")} for name, row in results["table2"].items()},
+        "back_front_spread_ratio": diversity["back_front_spread_ratio"],
+        "variants": {name: {m: row[m] for m in ("chamfer", "emd")} for name, row in diversity["variants"].items()},
+        "coverage": None
+        if not diversity.get("coverage")
+        else {name: diversity["coverage"][name]["coverage"] for name in ("Variant II", "Variant I")},
+        "held": {item["finding"]: item["held"] for item in compute_findings(results)},
+    }
+
+
+def reproduction_summary(aggregated: dict, per_seed: list) -> dict:
+    """What the package keeps of a several-seed reproduction (``python -m lmnet_lib.reproduce --seeds 0 1 2``).
+
+    Args:
+        aggregated: the run's results.json (seed means, ``*_sd`` spreads; ``reproduce.aggregate_seeds``).
+        per_seed: each seed's results.json, in the order of ``aggregated["meta"]["seeds"]``.
+
+    Returns:
+        {"seeds", "schedule", "preset", "code_version", "table1" / "table2" (means and sd), "diversity" (the
+        back / front spread ratio and its sd, Variant I / II with sd, the coverage means), "findings"
+        (``compute_findings`` on the means), "per_seed": [{"seed", "table1", "table2",
+        "back_front_spread_ratio", "variants", "coverage", "held"}]}. The notebooks read it
+        (``read_reproduction``) for the "reproduction, 3 seeds" row of each finding's table.
+    """
+    seeds = aggregated["meta"]["seeds"]
+    if len(seeds) < 2 or len(per_seed) != len(seeds):
+        raise PretrainedError(
+            f"reproduction: expected the results of two or more seeds, got seeds {seeds} and "
+            f"{len(per_seed)} per-seed results"
+        )
+    diversity = aggregated["diversity"]
+    coverage = diversity.get("coverage")
+    return {
+        "seeds": seeds,
+        "schedule": aggregated["meta"].get("schedule", "course"),
+        "preset": aggregated["meta"].get("preset"),
+        "code_version": code_version(),
+        "table1": {
+            name: {key: row[key] for key in ("chamfer", "chamfer_sd", "emd", "emd_sd")}
+            for name, row in aggregated["table1"].items()
+        },
+        "table2": {
+            name: {key: row[key] for key in ("l1", "l1_sd", "l2", "l2_sd")}
+            for name, row in aggregated["table2"].items()
+        },
+        "diversity": {
+            "back_front_spread_ratio": diversity["back_front_spread_ratio"],
+            "back_front_spread_ratio_sd": diversity["back_front_spread_ratio_sd"],
+            "back_front_spread_ratio_variant1": diversity["back_front_spread_ratio_variant1"],
+            "variants": diversity["variants"],
+            "coverage": None
+            if not coverage
+            else {
+                "single_answer": coverage["single_answer"],
+                **{name: coverage[name]["coverage"] for name in ("Variant II", "Variant I")},
+            },
+        },
+        "findings": compute_findings(aggregated),
+        "per_seed": [{"seed": seed, **_seed_numbers(results)} for seed, results in zip(seeds, per_seed)],
+    }
+
+
+def write_reproduction(results_dir, out=HERE) -> dict:
+    """``reproduction_summary`` of a several-seed run in ``results_dir`` (its results.json and
+    ``seed<N>/results.json``), written to ``out/reproduction.json``; returns it."""
+    results_dir = Path(results_dir)
+    aggregated_path = results_dir / "results.json"
+    if not aggregated_path.is_file():
+        raise PretrainedError(
+            f"--results: {aggregated_path} not found; run python -m lmnet_lib.reproduce --seeds 0 1 2 first"
+        )
+    aggregated = json.loads(aggregated_path.read_text(encoding="utf-8"))
+    per_seed = []
+    for seed in aggregated["meta"].get("seeds", []):
+        path = results_dir / f"seed{seed}" / "results.json"
+        if not path.is_file():
+            raise PretrainedError(f"--results: {path} not found (seed {seed} of {aggregated_path})")
+        per_seed.append(json.loads(path.read_text(encoding="utf-8")))
+    summary = reproduction_summary(aggregated, per_seed)
+    write_text_atomic(Path(out) / REPRODUCTION, json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def read_reproduction(folder=HERE) -> dict:
+    """The course's three-seed reproduction (``reproduction_summary``), as shipped in the package."""
+    path = Path(folder) / REPRODUCTION
+    if not path.is_file():
+        raise PretrainedError(
+            f"{path}: no reproduction summary; write it with python -m lmnet_lib.pretrained "
+            "reproduction --results RESULTS"
+        )
+    return json.loads(path.read_text(encoding="utf-8"))

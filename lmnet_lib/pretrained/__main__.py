@@ -1,5 +1,11 @@
 """python -m lmnet_lib.pretrained train --data DATA --results RESULTS [--resume]
 python -m lmnet_lib.pretrained build --results RESULTS --data DATA
+python -m lmnet_lib.pretrained reproduction --results SEEDS
+
+``reproduction`` writes lmnet_lib/pretrained/reproduction.json, the seed means,
+spreads and per-seed numbers of a finished ``python -m lmnet_lib.reproduce
+--data DATA --out SEEDS --seeds 0 1 2`` (the 10-minute schedule), which the
+notebooks read for each finding's "reproduction, 3 seeds" row.
 
 ``train`` runs the converged reproduction (``lmnet_lib.reproduce`` with
 ``--schedule converged``) and then does what ``build`` does.
@@ -24,6 +30,7 @@ from lmnet_lib.course import course_settings, ensure_heldout, ensure_pix3d
 from lmnet_lib.evaluation import evaluate_table1, load_splits
 from lmnet_lib.pretrained import (
     HERE,
+    REPRODUCTION,
     TOLERANCE,
     PretrainedError,
     build,
@@ -31,6 +38,7 @@ from lmnet_lib.pretrained import (
     heldout_numbers,
     load,
     score_items,
+    write_reproduction,
 )
 from lmnet_lib.reproduce import reproduce
 from lmnet_lib.utils.cli import ArgumentParser, UsageError, check_output_folder, report
@@ -137,7 +145,18 @@ def main(argv=None) -> int:
     train_parser.add_argument("--no-progress", action="store_true")
     build_parser = sub.add_parser("build", help="write the shipped models from a finished reproduction (seed 0)")
     _add_build_options(build_parser)
+    seeds_parser = sub.add_parser("reproduction", help="write reproduction.json from a finished several-seed run")
+    seeds_parser.add_argument("--results", required=True, help="the --out folder of reproduce --seeds 0 1 2")
+    seeds_parser.add_argument("--out", default=str(HERE), help="where reproduction.json goes (default: the package)")
     args = parser.parse_args(argv)
+    if args.command == "reproduction":
+        try:
+            summary = write_reproduction(Path(args.results), Path(args.out))
+        except (ValueError, OSError) as error:
+            return report(error)
+        held = [sum(bool(h) for h in seed["held"].values()) for seed in summary["per_seed"]]
+        print(f"wrote {Path(args.out) / REPRODUCTION}: seeds {summary['seeds']}, findings held per seed {held}")
+        return 0
     try:
         results_dir, data_root = Path(args.results), Path(args.data)
         if args.command == "train":
