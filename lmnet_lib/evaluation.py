@@ -1083,3 +1083,67 @@ def format_finding_table(finding: str, rows: list, columns: dict) -> str:
     for row in rows:
         lines.append(f"| {row['source']} | " + " | ".join(cell(row[key]) for key in columns) + f" | {row['verdict']} |")
     return "\n".join(lines)
+
+
+def back_front_ratio_interval(
+    values, azimuth, phi_o: float = RELEASED["phi_o"], n_resamples: int = 2000, level: float = CONFIDENCE, seed: int = 0
+) -> tuple:
+    """Percentile bootstrap interval of ``back_front_ratio``: back and front views resampled, each on its own.
+
+    Args:
+        values: (P,) one number per image (e.g. the spread of its samples). azimuth: (P,) radians.
+        phi_o, n_resamples, level, seed: as in ``back_front_masks`` and ``bootstrap_interval``.
+
+    Returns:
+        (low, high) floats.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    back, front = back_front_masks(azimuth, phi_o)
+    if not back.any() or not front.any():
+        raise ValueError(
+            f"azimuth: expected back and front views, got {int(back.sum())} back and {int(front.sum())} front views"
+        )
+    check_positive_int(n_resamples, "n_resamples")
+    rng = np.random.default_rng(seed)
+    back_values, front_values = values[back], values[front]
+    back_means = back_values[rng.integers(0, len(back_values), (n_resamples, len(back_values)))].mean(axis=1)
+    front_means = front_values[rng.integers(0, len(front_values), (n_resamples, len(front_values)))].mean(axis=1)
+    tail = (1 - level) / 2 * 100
+    low, high = np.percentile(back_means / front_means, [tail, 100 - tail])
+    return float(low), float(high)
+
+
+def spread_ratio_table(
+    quick: float | None = None,
+    shipped: tuple | None = None,
+    reproduction: tuple | None = None,
+    threshold: float = 3.0,
+    quick_steps: int | None = None,
+) -> list:
+    """The rows of the finding "sampled reconstructions spread ``threshold`` x more for back views than for front".
+
+    Args:
+        quick: your run's back / front spread ratio.
+        shipped: (ratio, (low, high)) of the shipped Variant II on the held-out chairs
+            (``back_front_ratio_interval``).
+        reproduction: (mean, sd) over the three seeds.
+        threshold: the finding's factor. quick_steps: your plm run's steps, for its label.
+
+    Returns:
+        [{"source", "ratio": {"margin" (ratio - threshold), "interval", "sd", "verdict"}, "verdict"}].
+    """
+    rows = []
+    label = "yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)"
+    if quick is not None:
+        rows.append((label, quick - threshold, None, None))
+    if shipped is not None:
+        ratio, (low, high) = shipped
+        rows.append(("shipped, held-out", ratio - threshold, (low - threshold, high - threshold), None))
+    if reproduction is not None:
+        mean, sd = reproduction
+        rows.append(("reproduction, 3 seeds", mean - threshold, None, sd))
+    table = []
+    for source, margin, interval, sd in rows:
+        entry = {"margin": margin, "interval": interval, "sd": sd, "verdict": verdict(margin, interval, sd)}
+        table.append({"source": source, "ratio": entry, "verdict": entry["verdict"]})
+    return table

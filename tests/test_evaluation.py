@@ -365,3 +365,21 @@ def test_the_latent_finding_table_compares_lm_chamfer_with_twice_each_variant():
     assert by_source["reproduction, 3 seeds"]["LM-L1 l1"]["sd"] == 9.0 and by_source["paper"]["verdict"] == "holds"
     text = format_finding_table("Table 2", rows, {"LM-L1 l1": "L1, LM-L1", "LM-L2 l2": "L2, LM-L2"})
     assert text.splitlines()[2] == "| source | L1, LM-L1 | L2, LM-L2 | verdict |"
+
+
+def test_the_back_front_ratio_interval_and_its_finding_table():
+    from lmnet_lib.evaluation import back_front_ratio, back_front_ratio_interval, spread_ratio_table
+
+    rng = np.random.default_rng(2)
+    azimuth = np.radians(np.concatenate([rng.uniform(160, 200, 30), rng.uniform(-20, 20, 30), [90.0] * 5]))
+    spread = np.concatenate([rng.normal(8.0, 1.0, 30), rng.normal(2.0, 0.3, 30), [50.0] * 5])  # side views ignored
+    ratio = back_front_ratio(spread, azimuth)
+    low, high = back_front_ratio_interval(spread, azimuth, seed=1)
+    assert low < ratio < high and 3.0 < low and high < 6.0
+    assert back_front_ratio_interval(spread, azimuth, seed=1) == (low, high)
+    with pytest.raises(ValueError, match="expected back and front views"):
+        back_front_ratio_interval(spread[:30], azimuth[:30])
+    rows = spread_ratio_table(quick=1.5, shipped=(ratio, (low, high)), reproduction=(3.7, 0.4), quick_steps=90)
+    assert [row["source"] for row in rows] == ["yours (quick, 90 steps)", "shipped, held-out", "reproduction, 3 seeds"]
+    assert [row["verdict"] for row in rows] == ["fails", "holds", "holds"]
+    assert rows[1]["ratio"]["interval"] == pytest.approx((low - 3.0, high - 3.0))
