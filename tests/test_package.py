@@ -237,7 +237,9 @@ def test_the_paper_modules_do_not_import_the_machinery():
         course = {
             target
             for target in graph[name]
-            if target.startswith(("lmnet_lib.course", "lmnet_lib.pretrained", "lmnet_lib.reproduce"))
+            if target.startswith(
+                ("lmnet_lib.course", "lmnet_lib.pretrained", "lmnet_lib.reproduce", "lmnet_lib.synthetic")
+            )
         }
         assert not course, f"{name} imports {sorted(course)}"
 
