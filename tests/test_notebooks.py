@@ -53,7 +53,9 @@ def test_readme_lists_each_notebook_once():
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_every_exercise_has_a_check(path):
     nb = read(path)
-    solutions = [i for i, c in enumerate(nb.cells) if exercises.is_solution_cell(c)]
+    solutions = [
+        i for i, c in enumerate(nb.cells) if exercises.is_solution_cell(c) and not exercises.is_prediction_cell(c)
+    ]
     checks = [i for i, c in enumerate(nb.cells) if exercises.is_check_cell(c)]
     if path.name.startswith("00_"):
         return  # the introduction has no exercises
@@ -100,3 +102,23 @@ def test_released_copies_hold_no_solutions(tmp_path):
                     if len(line.strip()) > 12 and line.strip() not in shown:
                         assert line.strip() not in student_text, f"{source_path.name}: solution line left: {line!r}"
         assert all(not c.get("outputs") for c in student.cells if c.cell_type == "code")
+
+
+PREDICTING = ("02_autoencoder.ipynb", "03_latent_matching.ipynb", "04_diversity_loss.ipynb")
+
+
+@pytest.mark.parametrize("name", PREDICTING)
+def test_predict_then_run_questions_hide_their_answer_and_are_revealed_after_the_run(name, tmp_path):
+    """A prediction cell holds the answer for the instructor; the student copy asks for it; a later cell prints
+    the prediction beside what was measured."""
+    nb = read(ROOT / "notebooks" / name)
+    predictions = [i for i, c in enumerate(nb.cells) if exercises.is_prediction_cell(c)]
+    assert 1 <= len(predictions) <= 2, f"{name}: expected one or two predict-then-run questions"
+    for index in predictions:
+        assert "Predict, then run" in nb.cells[index - 1].source, f"{name} cell {index}: no question before it"
+        later = [c.source for c in nb.cells[index + 2 : index + 6] if c.cell_type == "code"]
+        assert any("prediction" in source and "measured" in source for source in later), f"{name} cell {index}"
+        assert not exercises.is_check_cell(nb.cells[index]) and nb.cells[index].outputs == []
+        released = exercises.release_notebook(nb).cells[index].source
+        assert exercises.PREDICTION_STUB in released and exercises.BEGIN_SOLUTION not in released
+        assert "prediction = None" in released and "NotImplementedError" not in released

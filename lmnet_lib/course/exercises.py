@@ -15,7 +15,10 @@ Without nbgrader, two commands do the same job:
     python -m lmnet_lib.course.exercises grade SUBMISSIONS --report grades.csv [--source notebooks]
 
 ``release`` writes student copies: solutions replaced by a stub that raises
-``NotImplementedError``, hidden tests removed, outputs cleared.
+``NotImplementedError``, hidden tests removed, outputs cleared. A "predict,
+then run" question is a solution cell tagged ``prediction`` (ungraded): its
+answer is replaced by ``prediction = None``, for the student to fill in
+before running the cell that measures it.
 
 ``grade`` grades one submission (the notebooks directly in SUBMISSIONS) or a
 class (one folder per student in SUBMISSIONS, the notebooks in it or one
@@ -90,6 +93,8 @@ STUB = 'raise NotImplementedError("Exercise: replace this line with your code")'
 NOTEBOOK_NAME = re.compile(r"^\d\d_[a-z0-9_]+\.ipynb$")
 TOTAL = "(total)"
 TIMEOUT_ENAME = "CellTimeoutError"
+PREDICTION_TAG = "prediction"
+PREDICTION_STUB = "prediction = None  # YOUR PREDICTION HERE: write it before you run the next cell"
 PROBE_SECONDS = 10
 
 
@@ -105,6 +110,12 @@ def is_solution_cell(cell) -> bool:
 
 def is_check_cell(cell) -> bool:
     return bool(nbgrader_meta(cell).get("grade"))
+
+
+def is_prediction_cell(cell) -> bool:
+    """A "predict, then run" cell: a solution cell tagged ``prediction``, ungraded. The instructor's copy holds
+    the answer; the student's asks for a prediction (``PREDICTION_STUB``) to write before the next cell runs."""
+    return is_solution_cell(cell) and PREDICTION_TAG in cell.get("metadata", {}).get("tags", [])
 
 
 def course_notebooks(folder) -> list[Path]:
@@ -140,8 +151,12 @@ def _replace_regions(source: str, begin: str, end: str, replacement, where: str)
     return "\n".join(out)
 
 
-def student_source(source: str, where: str = "cell") -> str:
-    """A solution cell's source with each solution replaced by the stub."""
+def student_source(source: str, where: str = "cell", prediction: bool = False) -> str:
+    """A solution cell's source with each solution replaced by the stub (a prediction cell's: the question's)."""
+    if prediction:
+        return _replace_regions(
+            source, BEGIN_SOLUTION, END_SOLUTION, lambda indent: [f"{indent}{PREDICTION_STUB}"], where
+        )
     return _replace_regions(
         source,
         BEGIN_SOLUTION,
@@ -164,7 +179,7 @@ def release_notebook(notebook, where: str = "notebook") -> nbformat.NotebookNode
         if cell.cell_type == "code":
             cell.outputs, cell.execution_count = [], None
         if is_solution_cell(cell):
-            cell.source = student_source(cell.source, cell_where)
+            cell.source = student_source(cell.source, cell_where, prediction=is_prediction_cell(cell))
         if is_check_cell(cell):
             cell.source = without_hidden_tests(cell.source, cell_where)
         if BEGIN_SOLUTION in cell.source or BEGIN_HIDDEN in cell.source:
