@@ -104,7 +104,7 @@ def test_released_copies_hold_no_solutions(tmp_path):
         assert all(not c.get("outputs") for c in student.cells if c.cell_type == "code")
 
 
-PREDICTING = ("02_autoencoder.ipynb", "03_latent_matching.ipynb", "04_diversity_loss.ipynb")
+PREDICTING = ("01_point_sampling.ipynb", "02_autoencoder.ipynb", "03_latent_matching.ipynb", "04_diversity_loss.ipynb")
 
 
 @pytest.mark.parametrize("name", PREDICTING)
