@@ -5,6 +5,7 @@ calls the library's version fails (the library is unavailable inside the
 check); typical wrong answers fail with a message that says what went wrong.
 """
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 import torch
 from PIL import Image
 
-from lmnet_lib import metrics, pix3d
+from lmnet_lib import metrics, pix3d, pix3d_records
 from lmnet_lib.course.checks import pix3d as checks
 from lmnet_lib.course.checks.common import ExerciseError
 from lmnet_lib.course.exercises import solution_namespace
@@ -23,15 +24,22 @@ NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "05_pix3d_evaluat
 
 @pytest.fixture(scope="module")
 def solutions():
-    return solution_namespace(NOTEBOOK, "05_pix3d_evaluation_ex1_solution", "05_pix3d_evaluation_ex2_solution")
+    return solution_namespace(
+        NOTEBOOK,
+        "05_pix3d_evaluation_ex1_solution",
+        "05_pix3d_evaluation_ex3_solution",
+        "05_pix3d_evaluation_ex2_solution",
+    )
 
 
 def test_the_notebooks_solutions_pass(solutions, capsys):
     checks.check_preprocess(solutions["preprocess_image"])
     checks.check_table4(solutions["score_pair"], solutions["category_table"])
+    checks.check_project(solutions["project_points"])
     assert capsys.readouterr().out.splitlines() == [
         "Exercise 1 (preprocess): all checks passed",
-        "Exercise 2 (Table 4): all checks passed",
+        "Exercise 3 (Table 4): all checks passed",
+        "Exercise 2 (camera projection): all checks passed",
     ]
 
 
@@ -46,6 +54,7 @@ def library_score(pred, gt, rng, align=True, n_points=1024):
         (checks.check_preprocess, (checks.reference_preprocess,)),
         (checks.check_table4, (library_score, lambda rows, categories: None)),
         (checks.check_category_means, (pix3d.category_means,)),
+        (checks.check_project, (pix3d_records.project_points,)),
     ],
 )
 def test_calling_the_library_fails(check, arguments):
@@ -155,7 +164,7 @@ def test_preprocess_stub_raises_not_implemented():
         checks.check_preprocess(stub)
 
 
-# ----------------------------------------------------------------- Exercise 2 (Table 4): category means
+# ----------------------------------------------------------------- Exercise 3 (Table 4): category means
 
 
 def category_table(rows, categories):
@@ -201,7 +210,7 @@ def test_category_means_missing_row_fails():
         checks.check_category_means(no_mean)
 
 
-# ----------------------------------------------------------------- Exercise 2 (Table 4): one pair
+# ----------------------------------------------------------------- Exercise 3 (Table 4): one pair
 
 
 def score_pair(pred, gt, rng, align=True, n_points=1024, normalise_first=True, scale=100.0, squared=False):
@@ -225,7 +234,7 @@ def score_pair(pred, gt, rng, align=True, n_points=1024, normalise_first=True, s
 
 def test_score_pair_reference_passes(capsys):
     checks.check_table4(score_pair, category_table)
-    assert capsys.readouterr().out == "Exercise 2 (Table 4): all checks passed\n"
+    assert capsys.readouterr().out == "Exercise 3 (Table 4): all checks passed\n"
 
 
 @pytest.mark.parametrize(
@@ -246,3 +255,120 @@ def test_score_pair_ignoring_align_fails():
         checks.check_score_pair(
             lambda pred, gt, rng, align=True, n_points=1024: score_pair(pred, gt, rng, True, n_points)
         )
+
+
+# ----------------------------------------------------------------- Exercise 2 (camera projection)
+
+
+def project_points(points, rot_mat, trans_mat, focal_length, img_size, mistake=None):
+    """Pix3D's projection, with switches for the usual mistakes."""
+    width, height = img_size
+    if mistake == "(H, W)":
+        height, width = img_size
+    rot_mat = np.asarray(rot_mat)
+    if mistake == "R transposed":
+        camera = points @ rot_mat + trans_mat
+    elif mistake == "t first":
+        camera = (points + trans_mat) @ rot_mat.T
+    else:
+        camera = points @ rot_mat.T + trans_mat
+    f = {"f in mm": focal_length, "f from H": focal_length * height / 32}.get(mistake, focal_length * width / 32)
+    depth = 1.0 if mistake == "no divide" else camera[:, 2]
+    sign_u = 1 if mistake in ("u sign", "both signs") else -1
+    sign_v = 1 if mistake in ("v sign", "both signs") else -1
+    centre_u, centre_v = (0.0, 0.0) if mistake == "no centre" else (width / 2, height / 2)
+    u = centre_u + sign_u * f * camera[:, 0] / depth
+    v = centre_v + sign_v * f * camera[:, 1] / depth
+    if mistake == "u and v swapped":
+        return np.stack([v, u], axis=1)
+    if mistake == "(2, N)":
+        return np.stack([u, v])
+    if mistake == "homogeneous":
+        return np.stack([u, v, np.ones_like(u)], axis=1)
+    return np.stack([u, v], axis=1)
+
+
+def test_project_reference_passes(capsys):
+    checks.check_project(project_points)
+    checks.check_project(lambda *args: torch.from_numpy(project_points(*args)))  # a tensor is fine too
+    assert capsys.readouterr().out == "Exercise 2 (camera projection): all checks passed\n" * 2
+
+
+def test_project_golden_case_is_the_library_and_by_hand():
+    points, want = checks.PROJECT_GOLDEN
+    assert np.allclose(pix3d_records.project_points(points, np.eye(3), np.zeros(3), 32.0, (100, 60)), want)
+    # The cameras' points are all in front of the camera, and every image is non-square.
+    for seed, (turns, trans_mat, _, img_size) in enumerate(checks.PROJECT_CAMERAS):
+        rot_mat = checks._camera_rotation(turns, seed)
+        assert np.allclose(rot_mat @ rot_mat.T, np.eye(3)) and np.isclose(np.linalg.det(rot_mat), 1.0)
+        assert not np.allclose(rot_mat, rot_mat.T)
+        points = checks._points_in_front(rot_mat, np.array(trans_mat), 50, seed)
+        assert ((points @ rot_mat.T + np.array(trans_mat))[:, 2] >= 1.5).all()
+        assert img_size[0] != img_size[1]
+
+
+@pytest.mark.parametrize(
+    "mistake, message",
+    [
+        ("u sign", "the sign of u"),
+        ("v sign", "the sign of v"),
+        ("both signs", "the signs of u and v"),
+        ("f in mm", "the focal length is in mm"),
+        ("f from H", "scales with the image WIDTH"),
+        ("(H, W)", "img_size is (W, H)"),
+        ("R transposed", "rot_mat is transposed"),
+        ("u and v swapped", "u and v are swapped"),
+        ("t first", "rotate first, then translate"),
+        ("no divide", "the perspective divide is missing"),
+        ("no centre", "the principal point"),
+        ("(2, N)", "got shape (2, 3)"),
+        ("homogeneous", "got shape (3, 3)"),
+    ],
+)
+def test_project_wrong_solutions_fail_with_a_hint(mistake, message):
+    with pytest.raises(ExerciseError, match=r"Exercise 2 \(camera projection\): on ") as error:
+        checks.check_project(lambda *args: project_points(*args, mistake=mistake))
+    assert message in str(error.value)
+    assert "Hint: " in str(error.value) and "img_size" in str(error.value)  # names the input
+
+
+def test_project_transposed_rotation_passes_the_identity_but_not_a_turned_camera():
+    with pytest.raises(ExerciseError, match="a camera turned 30 deg about y"):
+        checks.check_project(lambda *args: project_points(*args, mistake="R transposed"))
+
+
+def test_project_unknown_mistake_gets_the_formula():
+    with pytest.raises(ExerciseError, match="follow the formula step by step"):
+        checks.check_project(lambda *args: project_points(*args) + 0.5)
+
+
+def test_project_calling_the_record_projection_fails():
+    def through_a_record(points, rot_mat, trans_mat, focal_length, img_size):
+        record = dataclasses.replace(
+            checks._record(0, img_size[0], img_size[1], (0, 0, 1, 1)),
+            rot_mat=rot_mat,
+            trans_mat=trans_mat,
+            focal_length=focal_length,
+        )
+        return pix3d_records.project(points, record)
+
+    with pytest.raises(ExerciseError, match=r"called lmnet_lib\.pix3d_records\.project, .*may not be called here"):
+        checks.check_project(through_a_record)
+    # Restored afterwards.
+    points, want = checks.PROJECT_GOLDEN
+    assert np.allclose(pix3d_records.project_points(points, np.eye(3), np.zeros(3), 32.0, (100, 60)), want)
+
+
+def test_project_errors_and_stub():
+    with pytest.raises(ExerciseError, match="returned None"):
+        checks.check_project(lambda *args: None)
+    with pytest.raises(ExerciseError, match="your function raised ZeroDivisionError"):
+        checks.check_project(lambda *args: 1 / 0)
+    with pytest.raises(ExerciseError, match="NaN or inf"):
+        checks.check_project(lambda *args: project_points(*args) * np.nan)
+
+    def stub(points, rot_mat, trans_mat, focal_length, img_size):
+        raise NotImplementedError
+
+    with pytest.raises(NotImplementedError):
+        checks.check_project(stub)

@@ -175,12 +175,21 @@ EXERCISES = (
     ),
     Exercise(
         "05_pix3d_evaluation.ipynb",
-        2,
+        3,
         "Table 4 from scratch",
         "the evaluation protocol for one pair (normalise, subsample, ICP or not, CD/EMD x100) and the "
         "per-category table",
         25,
         4,
         "pix3d.check_table4",
+    ),
+    Exercise(
+        "05_pix3d_evaluation.ipynb",
+        2,
+        "the camera projection",
+        "Pix3D's camera: X_cam = R X + t, f = focal_length * W / 32, u and v with their minus signs",
+        15,
+        3,
+        "pix3d.check_project",
     ),
 )

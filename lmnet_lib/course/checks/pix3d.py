@@ -6,13 +6,17 @@
   (prediction, ground truth) pair (``check_score_pair``: renormalise,
   subsample, ICP or not, Chamfer and EMD x100) and the per-category table
   (``check_category_means``: the mean of the category means).
+- ``check_project``     Pix3D's camera: model-frame points -> pixels
+  (X_cam = R X + t, u = W/2 - f X_cam/Z_cam, v = H/2 - f Y_cam/Z_cam,
+  f = focal_length * W / 32).
 
 Each check calls the student's function on small fixed inputs, compares with
 ``lmnet_lib.pix3d`` / ``lmnet_lib.metrics.evaluate`` (computed outside the
 guard) and with cases worked out by hand, and raises ``ExerciseError`` with
 what was expected, on which input and what came back. While the student's
 code runs, ``pix3d.preprocess``, ``metrics.evaluate``, ``pix3d.evaluate_pix3d``,
-``pix3d.category_means`` and ``conventions.score`` raise ``ExerciseError``.
+``pix3d.category_means``, ``conventions.score``, ``pix3d_records.project_points``
+and ``pix3d_records.project`` raise ``ExerciseError``.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 from PIL import Image
 
 from lmnet_lib import conventions, metrics, pix3d, pix3d_records
-from lmnet_lib.course.checks.common import ExerciseError, call_student, check_true, passed
+from lmnet_lib.course.checks.common import ExerciseError, _as_numpy, call_student, check_true, passed
 from lmnet_lib.geometry import normalize_unit_box, rotation_matrix
 
 PREPROCESS_FUNCTIONS = (pix3d.preprocess, pix3d._resized_shape)
@@ -37,6 +41,8 @@ PROTOCOL_FUNCTIONS = (
     conventions.score,
     conventions.prepare,
 )
+# lmnet_lib.pix3d does not re-export these; blocking the functions themselves blocks every name bound to them.
+PROJECT_FUNCTIONS = (pix3d_records.project_points, pix3d_records.project)
 
 # --------------------------------------------------------------------------- #
 # Exercise 1: preprocessing
@@ -205,7 +211,7 @@ def check_preprocess(preprocess_image) -> None:
 
 
 # --------------------------------------------------------------------------- #
-# Exercise 2: Table 4 from scratch
+# Exercise 3: Table 4 from scratch
 # --------------------------------------------------------------------------- #
 
 
@@ -227,7 +233,7 @@ def _rows() -> list:
 
 
 def check_category_means(
-    category_table, exercise: str = "Exercise 2 (Table 4: category means)", announce: bool = True
+    category_table, exercise: str = "Exercise 3 (Table 4: category means)", announce: bool = True
 ) -> None:
     """Part 2 of exercise 2: ``category_table(rows, categories) -> {cat: {"chamfer", "emd", "n"}, "mean": {...}}``.
 
@@ -335,7 +341,7 @@ def _score_variants(pred, gt, seed, align, n_points) -> dict:
     }
 
 
-def check_score_pair(score_pair, exercise: str = "Exercise 2 (Table 4: score one pair)", announce: bool = True) -> None:
+def check_score_pair(score_pair, exercise: str = "Exercise 3 (Table 4: score one pair)", announce: bool = True) -> None:
     """Part 1 of exercise 2: ``score_pair(pred, gt, rng, align=True, n_points=1024) -> (chamfer, emd)``.
 
     The protocol of ``lmnet_lib.metrics.evaluate`` for one pair: renormalise
@@ -409,7 +415,199 @@ def _pair(got, exercise: str, on_input: str) -> tuple:
 
 
 def check_table4(score_pair, category_table) -> None:
-    """Exercise 2: Table 4 from scratch: ``check_score_pair`` then ``check_category_means``."""
+    """Exercise 3: Table 4 from scratch: ``check_score_pair`` then ``check_category_means``."""
     check_score_pair(score_pair, announce=False)
     check_category_means(category_table, announce=False)
-    passed("Exercise 2 (Table 4)")
+    passed("Exercise 3 (Table 4)")
+
+
+# --------------------------------------------------------------------------- #
+# Exercise 2: the camera projection
+# --------------------------------------------------------------------------- #
+
+# Worked out by hand: R = I, t = 0, focal_length 32 mm on a 100 x 60 image, so f = 32 * 100 / 32 = 100 pixels.
+# (0, 0, 5) is on the optical axis: the image centre (50, 30); (1, 0, 2): u = 50 - 100 * 1/2 = 0;
+# (0, 1, 4): v = 30 - 100 * 1/4 = 5.
+PROJECT_GOLDEN = (
+    np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 2.0], [0.0, 1.0, 4.0]]),
+    np.array([[50.0, 30.0], [0.0, 30.0], [50.0, 5.0]]),
+)
+
+# (rotations applied in order, trans_mat, focal_length in mm, img_size (W, H)): none of the images is square (so
+# W and H cannot be mixed up unnoticed), none of the rotations but the first is symmetric (so R and R^T differ).
+PROJECT_CAMERAS = (
+    ((("y", 30.0), ("x", -15.0)), (0.1, -0.2, 2.5), 50.0, (90, 160)),  # tall
+    ((("x", 20.0), ("y", -140.0), ("z", 10.0)), (-0.05, 0.1, 3.2), 35.0, (320, 240)),  # wide, like Pix3D's photos
+    (None, (0.3, 0.2, 4.0), 28.0, (137, 101)),  # a random rotation, odd sizes
+)
+N_PROJECT_POINTS = 50
+
+
+def _camera_rotation(turns, seed: int) -> np.ndarray:
+    """The product of the turns (the first applied first), or a random rotation when turns is None."""
+    if turns is None:
+        q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+        q = q * np.sign(np.diag(r))
+        return q if np.linalg.det(q) > 0 else -q
+    rotation = np.eye(3)
+    for axis, degrees in turns:
+        rotation = rotation_matrix(axis, degrees) @ rotation
+    return rotation
+
+
+def _points_in_front(rot_mat, trans_mat, n: int, seed: int) -> np.ndarray:
+    """n model-frame points that the camera sees at depths 1.5 to 5, inside a 60 degree cone."""
+    rng = np.random.default_rng([seed, 3])
+    depth = rng.uniform(1.5, 5.0, size=n)
+    camera = np.stack([rng.uniform(-0.5, 0.5, n) * depth, rng.uniform(-0.5, 0.5, n) * depth, depth], axis=1)
+    return (camera - np.asarray(trans_mat)) @ rot_mat  # X = R^T (X_cam - t), for row vectors
+
+
+def _projection_variants(points, rot_mat, trans_mat, focal_length, img_size) -> dict:
+    """What the usual mistakes give, for the hints: {hint: (N, 2) pixels}."""
+    width, height = img_size
+    points, rot_mat, trans_mat = np.asarray(points, float), np.asarray(rot_mat, float), np.asarray(trans_mat, float)
+
+    def pixels(rotate="R", f=None, centre=(width / 2, height / 2), signs=(-1, -1), divide=True):
+        if rotate == "R":
+            camera = points @ rot_mat.T + trans_mat
+        elif rotate == "R^T":
+            camera = points @ rot_mat + trans_mat
+        else:  # the translation before the rotation
+            camera = (points + trans_mat) @ rot_mat.T
+        f = focal_length * width / pix3d_records.SENSOR_WIDTH_MM if f is None else f
+        depth = camera[:, 2] if divide else 1.0
+        return np.stack(
+            [centre[0] + signs[0] * f * camera[:, 0] / depth, centre[1] + signs[1] * f * camera[:, 1] / depth], axis=1
+        )
+
+    right = pixels()
+    return {
+        "the sign of u: u = W/2 - f X_cam/Z_cam (the camera's x axis points LEFT, image u grows to the right)": pixels(
+            signs=(1, -1)
+        ),
+        "the sign of v: v = H/2 - f Y_cam/Z_cam (the camera's y axis points UP, image v grows DOWNWARDS)": pixels(
+            signs=(-1, 1)
+        ),
+        "the signs of u and v: both have a minus, u = W/2 - f X_cam/Z_cam and v = H/2 - f Y_cam/Z_cam": pixels(
+            signs=(1, 1)
+        ),
+        (
+            "the focal length is in mm: convert it to pixels first, f = focal_length * W / 32 "
+            "(a 32 mm wide sensor spans the W pixels of the image)"
+        ): pixels(f=focal_length),
+        (
+            "f in pixels scales with the image WIDTH: f = focal_length * W / 32, not focal_length * H / 32 "
+            "(the 32 mm are the sensor's width)"
+        ): pixels(f=focal_length * height / pix3d_records.SENSOR_WIDTH_MM),
+        ("img_size is (W, H), the width first (as in pix3d.json and PIL), not (H, W) like an array's shape"): pixels(
+            f=focal_length * height / pix3d_records.SENSOR_WIDTH_MM, centre=(height / 2, width / 2)
+        ),
+        (
+            "rot_mat is transposed: X_cam = rot_mat @ X + trans_mat for each point; with one point per row that is "
+            "points @ rot_mat.T + trans_mat, not points @ rot_mat"
+        ): pixels(rotate="R^T"),
+        "u and v are swapped: return the columns (u, v), u (the column, from W) first": right[:, ::-1],
+        "rotate first, then translate: X_cam = rot_mat @ X + trans_mat, not rot_mat @ (X + trans_mat)": pixels(
+            rotate="t first"
+        ),
+        "the perspective divide is missing: divide X_cam and Y_cam by Z_cam": pixels(divide=False),
+        (
+            "the principal point: add W/2 to u and H/2 to v (a point on the optical axis lands on the image centre)"
+        ): pixels(centre=(0.0, 0.0)),
+    }
+
+
+def _project_shape(got, n: int, exercise: str, on_input: str) -> np.ndarray:
+    try:
+        array = _as_numpy(got).astype(np.float64)
+    except (TypeError, ValueError):
+        raise ExerciseError(f"{exercise}: on {on_input}, expected an (N, 2) array, got {type(got).__name__}") from None
+    if array.shape != (n, 2):
+        if array.shape == (2, n):
+            hint = "one row (u, v) per point: stack the columns with np.stack([u, v], axis=1), not axis=0"
+        elif array.shape == (n, 3):
+            hint = "return only (u, v), two columns, not three"
+        else:
+            hint = "one row (u, v) per point of the input"
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected an array of shape ({n}, 2), got shape {array.shape}. Hint: {hint}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise ExerciseError(f"{exercise}: on {on_input}, your pixels contain NaN or inf")
+    return array
+
+
+def _compare_projection(got, expected, points, camera, exercise: str, on_input: str) -> None:
+    """Raise ExerciseError unless got matches expected; name the worst point and the mistake it looks like."""
+    wrong = ~np.isclose(got, expected, rtol=1e-6, atol=1e-6).all(axis=1)
+    if not wrong.any():
+        return
+    worst = int(np.argmax(np.abs(got - expected).max(axis=1)))
+    hint = next(
+        (
+            text
+            for text, variant in _projection_variants(points, *camera).items()
+            if np.allclose(got, variant, rtol=1e-6, atol=1e-6)
+        ),
+        "follow the formula step by step: X_cam = rot_mat @ X + trans_mat, f = focal_length * W / 32, "
+        "u = W/2 - f X_cam/Z_cam, v = H/2 - f Y_cam/Z_cam",
+    )
+    raise ExerciseError(
+        f"{exercise}: on {on_input}, point {worst} {np.round(points[worst], 4).tolist()} should land on pixel "
+        f"(u, v) = ({expected[worst, 0]:.4f}, {expected[worst, 1]:.4f}), yours is "
+        f"({got[worst, 0]:.4f}, {got[worst, 1]:.4f}) ({int(wrong.sum())} of {len(points)} points differ). "
+        f"Hint: {hint}"
+    )
+
+
+def check_project(project_points) -> None:
+    """Exercise 2: ``project_points(points, rot_mat, trans_mat, focal_length, img_size) -> (N, 2)`` pixels.
+
+    Pix3D's camera: X_cam = rot_mat @ X + trans_mat, u = W/2 - f X_cam/Z_cam,
+    v = H/2 - f Y_cam/Z_cam with f = focal_length * W / 32 and img_size = (W, H).
+    Checked on three points worked out by hand, then on random points in
+    front of three cameras (turned about one, two or three axes or at random,
+    shifted, 28 to 50 mm, tall, wide and odd-sized images) against
+    ``pix3d_records.project_points``. A wrong answer that matches a usual
+    mistake (a sign of u or v, f left in mm or scaled by H, img_size read as
+    (H, W), rot_mat transposed, u and v swapped, the translation before the
+    rotation, no perspective divide, no image centre) is named.
+    """
+    exercise = "Exercise 2 (camera projection)"
+    points, want = PROJECT_GOLDEN
+    camera = (np.eye(3), np.zeros(3), 32.0, (100, 60))
+    on_input = (
+        "points [[0, 0, 5], [1, 0, 2], [0, 1, 4]], rot_mat = identity, trans_mat = 0, focal_length = 32 mm, "
+        "img_size = (100, 60) (so f = 100 pixels)"
+    )
+    got = call_student(
+        lambda: project_points(points.copy(), camera[0].copy(), camera[1].copy(), camera[2], camera[3]),
+        exercise,
+        on_input,
+        blocked=PROJECT_FUNCTIONS,
+    )
+    _compare_projection(_project_shape(got, len(points), exercise, on_input), want, points, camera, exercise, on_input)
+    for seed, (turns, trans_mat, focal_length, img_size) in enumerate(PROJECT_CAMERAS):
+        rot_mat = _camera_rotation(turns, seed)
+        trans_mat = np.array(trans_mat)
+        points = _points_in_front(rot_mat, trans_mat, N_PROJECT_POINTS, seed)
+        expected = pix3d_records.project_points(points, rot_mat, trans_mat, focal_length, img_size)
+        turned = (
+            "a random rotation"
+            if turns is None
+            else "a camera turned " + ", then ".join(f"{degrees:g} deg about {axis}" for axis, degrees in turns)
+        )
+        on_input = (
+            f"{N_PROJECT_POINTS} points in front of {turned}, trans_mat = {trans_mat.tolist()}, "
+            f"focal_length = {focal_length:g} mm, img_size = {img_size}"
+        )
+        got = call_student(
+            lambda: project_points(points.copy(), rot_mat.copy(), trans_mat.copy(), focal_length, img_size),
+            exercise,
+            on_input,
+            blocked=PROJECT_FUNCTIONS,
+        )
+        got = _project_shape(got, len(points), exercise, on_input)
+        _compare_projection(got, expected, points, (rot_mat, trans_mat, focal_length, img_size), exercise, on_input)
+    passed(exercise)
