@@ -323,14 +323,25 @@ def test_an_ordering_holds_fails_or_is_within_the_noise_by_its_interval_or_sprea
     rng = np.random.default_rng(0)
     categories = ["chair"] * 20 + ["table"] * 20
     worse = rng.normal(6.0, 0.5, 40)
-    items = {"categories": categories, "scores": {
-        "lm-l1": {"chamfer": list(worse - 1.0), "emd": list(worse + rng.normal(0, 0.5, 40))},
-        "baseline": {"chamfer": list(worse), "emd": list(worse)}}}
-    three_seeds = {"LM-L1": {"chamfer": 5.0, "chamfer_sd": 0.1, "emd": 9.0, "emd_sd": 0.1},
-                   "Baseline": {"chamfer": 5.5, "chamfer_sd": 0.2, "emd": 8.0, "emd_sd": 0.3}}
-    rows = ordering_table("LM-L1", "Baseline", quick={"LM-L1": {"chamfer": 7.0, "emd": 12.0},
-                                                      "Baseline": {"chamfer": 7.5, "emd": 13.0}},
-                          shipped_items=items, reproduction=three_seeds, paper=PAPER_TABLE1)
+    items = {
+        "categories": categories,
+        "scores": {
+            "lm-l1": {"chamfer": list(worse - 1.0), "emd": list(worse + rng.normal(0, 0.5, 40))},
+            "baseline": {"chamfer": list(worse), "emd": list(worse)},
+        },
+    }
+    three_seeds = {
+        "LM-L1": {"chamfer": 5.0, "chamfer_sd": 0.1, "emd": 9.0, "emd_sd": 0.1},
+        "Baseline": {"chamfer": 5.5, "chamfer_sd": 0.2, "emd": 8.0, "emd_sd": 0.3},
+    }
+    rows = ordering_table(
+        "LM-L1",
+        "Baseline",
+        quick={"LM-L1": {"chamfer": 7.0, "emd": 12.0}, "Baseline": {"chamfer": 7.5, "emd": 13.0}},
+        shipped_items=items,
+        reproduction=three_seeds,
+        paper=PAPER_TABLE1,
+    )
     by_source = {row["source"]: row for row in rows}
     assert list(by_source) == ["yours (quick)", "shipped, held-out", "reproduction, 3 seeds", "paper"]
     assert by_source["yours (quick)"]["verdict"] == "holds"
@@ -350,12 +361,16 @@ def test_the_latent_finding_table_compares_lm_chamfer_with_twice_each_variant():
     from lmnet_lib.evaluation import format_finding_table, latent_table
 
     rng = np.random.default_rng(1)
-    items = {"LM-Chamfer": {"l1": list(rng.normal(30, 3, 50)), "l2": list(rng.normal(20, 2, 50))},
-             "LM-L1": {"l1": list(rng.normal(14, 1, 50)), "l2": list(rng.normal(5, 1, 50))},
-             "LM-L2": {"l1": list(rng.normal(15, 1, 50)), "l2": list(rng.normal(9.9, 1, 50))}}
-    reproduction = {"LM-Chamfer": {"l1": 80.0, "l1_sd": 9.0, "l2": 130.0, "l2_sd": 20.0},
-                    "LM-L1": {"l1": 24.0, "l1_sd": 1.0, "l2": 14.0, "l2_sd": 1.0},
-                    "LM-L2": {"l1": 27.0, "l1_sd": 0.5, "l2": 16.0, "l2_sd": 0.2}}
+    items = {
+        "LM-Chamfer": {"l1": list(rng.normal(30, 3, 50)), "l2": list(rng.normal(20, 2, 50))},
+        "LM-L1": {"l1": list(rng.normal(14, 1, 50)), "l2": list(rng.normal(5, 1, 50))},
+        "LM-L2": {"l1": list(rng.normal(15, 1, 50)), "l2": list(rng.normal(9.9, 1, 50))},
+    }
+    reproduction = {
+        "LM-Chamfer": {"l1": 80.0, "l1_sd": 9.0, "l2": 130.0, "l2_sd": 20.0},
+        "LM-L1": {"l1": 24.0, "l1_sd": 1.0, "l2": 14.0, "l2_sd": 1.0},
+        "LM-L2": {"l1": 27.0, "l1_sd": 0.5, "l2": 16.0, "l2_sd": 0.2},
+    }
     rows = latent_table(shipped_items=items, reproduction=reproduction, paper=PAPER_TABLE2, quick_steps=12)
     by_source = {row["source"]: row for row in rows}
     shipped = by_source["shipped, held-out"]

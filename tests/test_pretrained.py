@@ -345,14 +345,23 @@ def fake_seed(seed: int) -> dict:
     from test_evaluation import fake_results
 
     shift = 0.1 * seed
-    table1 = {"AE": (4.5 + shift, 8.0), "Baseline": (5.5, 11.0 - shift), "LM-Chamfer": (5.0, 8.4),
-              "LM-L2": (5.2 - shift, 8.5), "LM-L1": (5.1, 8.45 + shift)}
+    table1 = {
+        "AE": (4.5 + shift, 8.0),
+        "Baseline": (5.5, 11.0 - shift),
+        "LM-Chamfer": (5.0, 8.4),
+        "LM-L2": (5.2 - shift, 8.5),
+        "LM-L1": (5.1, 8.45 + shift),
+    }
     table2 = {"LM-Chamfer": (35.0, 22.0), "LM-L2": (16.0, 5.4), "LM-L1": (14.0 + seed, 4.8)}
     results = fake_results(table1, table2, 180.0, 4.0 + seed)
     results["diversity"]["back_front_spread_ratio_variant1"] = 1.0
     results["diversity"]["coverage"] = None
-    results.update(per_category={}, icp_direction=None, training={},
-                   meta={"seeds": [seed], "seconds": {}, "schedule": "course", "preset": "small"})
+    results.update(
+        per_category={},
+        icp_direction=None,
+        training={},
+        meta={"seeds": [seed], "seconds": {}, "schedule": "course", "preset": "small"},
+    )
     return results
 
 
@@ -384,3 +393,25 @@ def test_the_reproduction_summary_keeps_the_seed_means_spreads_and_each_seeds_ve
         pretrained.write_reproduction(results, tmp_path)
     with pytest.raises(PretrainedError, match="no reproduction summary"):
         pretrained.read_reproduction(tmp_path / "nowhere")
+
+
+def test_the_shipped_reproduction_summary_is_the_mean_and_spread_of_its_seeds():
+    """reproduction.json (three seeds of the 10-minute schedule) holds together: its means and spreads are those
+    of its per-seed numbers, and its findings are what compute_findings says of the means."""
+    import statistics
+
+    from lmnet_lib.evaluation import compute_findings
+
+    summary = pretrained.read_reproduction()
+    assert summary["seeds"] == [0, 1, 2] and summary["schedule"] == "course" and summary["preset"] == "small"
+    for name, row in summary["table1"].items():
+        for metric in ("chamfer", "emd"):
+            values = [seed["table1"][name][metric] for seed in summary["per_seed"]]
+            assert row[metric] == pytest.approx(statistics.mean(values))
+            assert row[f"{metric}_sd"] == pytest.approx(statistics.stdev(values))
+    ratios = [seed["back_front_spread_ratio"] for seed in summary["per_seed"]]
+    assert summary["diversity"]["back_front_spread_ratio_sd"] == pytest.approx(statistics.stdev(ratios))
+    findings = compute_findings({"table1": summary["table1"], "table2": summary["table2"]})
+    stored = {item["finding"]: item["held"] for item in summary["findings"]}
+    assert all(stored[item["finding"]] == item["held"] for item in findings)
+    assert "reproduction.json" in (pretrained.HERE.parent.parent / "pyproject.toml").read_text()
