@@ -87,7 +87,9 @@ def test_student_pages_keep_the_outputs_and_drop_the_solutions(tmp_path):
         for before, after in zip(instructor.cells, cells):
             assert after.get("outputs") == before.get("outputs"), f"{path.name}: stored outputs changed"
             assert exercises.BEGIN_SOLUTION not in after.source and exercises.BEGIN_HIDDEN not in after.source
-            if exercises.is_solution_cell(before):
+            if exercises.is_prediction_cell(before):
+                assert exercises.PREDICTION_STUB in after.source and "prediction" in after.metadata["tags"]
+            elif exercises.is_solution_cell(before):
                 assert exercises.STUB in after.source and "exercise" in after.metadata["tags"]
             assert "attachment:" not in after.source
     attached = sum(
@@ -273,12 +275,17 @@ def test_the_exercises_are_stubs(site_html):
     """Each exercise cell shows the stub, marked as an exercise; its check cell is marked as a check."""
     for path in NOTEBOOKS:
         notebook = nbformat.read(path, as_version=4)
-        solutions = sum(exercises.is_solution_cell(cell) for cell in notebook.cells)
+        solutions = sum(
+            exercises.is_solution_cell(cell) and not exercises.is_prediction_cell(cell) for cell in notebook.cells
+        )
+        predictions = sum(exercises.is_prediction_cell(cell) for cell in notebook.cells)
         checks = sum(exercises.is_check_cell(cell) for cell in notebook.cells)
         page = (site_html / "notebooks" / f"{path.stem}.html").read_text(encoding="utf-8")
         assert len(re.findall(r'class="cell tag_exercise[ "]', page)) == solutions, path.name
         assert len(re.findall(r'class="cell tag_exercise-check[ "]', page)) == checks, path.name
         assert page_text(site_html / "notebooks" / f"{path.stem}.html").count("# YOUR CODE HERE") >= solutions
+        assert len(re.findall(r'class="cell tag_prediction[ "]', page)) == predictions, path.name
+        assert page_text(site_html / "notebooks" / f"{path.stem}.html").count("YOUR PREDICTION HERE") >= predictions
 
 
 # --------------------------------------------------------------------------- #

@@ -48,6 +48,7 @@ from lmnet_lib.course.exercises import (
     BEGIN_SOLUTION,
     course_notebooks,
     is_check_cell,
+    is_prediction_cell,
     is_solution_cell,
     student_source,
     without_hidden_tests,
@@ -272,8 +273,9 @@ def student_page(path: Path, entries: list[tuple[str, str]], attachments: Path) 
         if cell.cell_type == "markdown":
             save_attachments(cell, attachments, f"{path.stem}_{index}")
         if is_solution_cell(cell):
-            cell.source = student_source(cell.source, where)
-            _tag(cell, "exercise")
+            prediction = is_prediction_cell(cell)  # a predict-then-run question, not an exercise
+            cell.source = student_source(cell.source, where, prediction=prediction)
+            _tag(cell, "prediction" if prediction else "exercise")
         if is_check_cell(cell):
             cell.source = without_hidden_tests(cell.source, where)
             _tag(cell, "exercise-check")
