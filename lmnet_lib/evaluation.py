@@ -917,6 +917,26 @@ def verdict(margin: float, interval: tuple | None = None, spread: float | None =
     return "holds" if margin > 0 else "fails"
 
 
+def _quick_label(quick_steps: int | None) -> str:
+    return "yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)"
+
+
+def _finding_sources(quick, shipped_items, reproduction, paper, quick_steps) -> list:
+    """(label, table, per-item scores) of each source given, in the order of a finding's table."""
+    sources = [
+        (_quick_label(quick_steps), quick, None),
+        ("shipped, held-out", None, shipped_items),
+        ("reproduction, 3 seeds", reproduction, None),
+        ("paper", paper, None),
+    ]
+    return [source for source in sources if source[1] is not None or source[2] is not None]
+
+
+def _row_verdict(verdicts: list) -> str:
+    """A row's verdict: "holds" when every column holds, "fails" when one fails, else "within the noise"."""
+    return "holds" if all(v == "holds" for v in verdicts) else "fails" if "fails" in verdicts else "within the noise"
+
+
 # The paper's Table 1 orderings: (finding, better, worse); each holds when "better" is lower in both metrics.
 TABLE1_ORDERINGS = (
     ("LM-L1 is better than LM-Chamfer", "LM-L1", "LM-Chamfer"),
@@ -956,15 +976,7 @@ def ordering_table(
         when one fails, else "within the noise".
     """
     rows = []
-    sources = [
-        ("yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)", quick, None),
-        ("shipped, held-out", None, shipped_items),
-        ("reproduction, 3 seeds", reproduction, None),
-        ("paper", paper, None),
-    ]
-    for source, table, items in sources:
-        if table is None and items is None:
-            continue
+    for source, table, items in _finding_sources(quick, shipped_items, reproduction, paper, quick_steps):
         row = {"source": source}
         for metric in ("chamfer", "emd"):
             if items is not None:
@@ -989,8 +1001,7 @@ def ordering_table(
                 entry = {"margin": margin, "interval": None, "sd": max(spreads) if spreads else None}
             entry["verdict"] = verdict(entry["margin"], entry["interval"], entry["sd"])
             row[metric] = entry
-        both = (row["chamfer"]["verdict"], row["emd"]["verdict"])
-        row["verdict"] = "holds" if both == ("holds", "holds") else "fails" if "fails" in both else "within the noise"
+        row["verdict"] = _row_verdict([row["chamfer"]["verdict"], row["emd"]["verdict"]])
         rows.append(row)
     return rows
 
@@ -1026,15 +1037,7 @@ def latent_table(
         ``ordering_table`` for the margin LM-Chamfer's error - ``factor`` x the variant's (> 0 where it holds).
     """
     rows = []
-    sources = [
-        ("yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)", quick, None),
-        ("shipped, held-out", None, shipped_items),
-        ("reproduction, 3 seeds", reproduction, None),
-        ("paper", paper, None),
-    ]
-    for source, table, items in sources:
-        if table is None and items is None:
-            continue
+    for source, table, items in _finding_sources(quick, shipped_items, reproduction, paper, quick_steps):
         row = {"source": source}
         for name in ("LM-L1", "LM-L2"):
             for error in ("l1", "l2"):
@@ -1055,10 +1058,7 @@ def latent_table(
                     }
                 entry["verdict"] = verdict(entry["margin"], entry["interval"], entry["sd"])
                 row[f"{name} {error}"] = entry
-        verdicts = [row[f"{n} {e}"]["verdict"] for n in ("LM-L1", "LM-L2") for e in ("l1", "l2")]
-        row["verdict"] = (
-            "holds" if all(v == "holds" for v in verdicts) else "fails" if "fails" in verdicts else "within the noise"
-        )
+        row["verdict"] = _row_verdict([row[f"{n} {e}"]["verdict"] for n in ("LM-L1", "LM-L2") for e in ("l1", "l2")])
         rows.append(row)
     return rows
 
@@ -1133,7 +1133,7 @@ def spread_ratio_table(
         [{"source", "ratio": {"margin" (ratio - threshold), "interval", "sd", "verdict"}, "verdict"}].
     """
     rows = []
-    label = "yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)"
+    label = _quick_label(quick_steps)
     if quick is not None:
         rows.append((label, quick - threshold, None, None))
     if shipped is not None:
