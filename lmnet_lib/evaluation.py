@@ -553,35 +553,29 @@ def compute_findings(results: dict) -> list:
         f"{table1[best_other['chamfer']]['chamfer']:.2f} EMD {table1[best_other['emd']]['emd']:.2f}",
         [compare("AE", best_other[m], m) for m in ("chamfer", "emd")],
     )
-    for name in ("LM-L1", "LM-L2"):
-        better = all(table1[name][m] < table1["LM-Chamfer"][m] for m in ("chamfer", "emd"))
+
+    def ordering(text, better, worse):
+        """A finding "``better`` has the lower Chamfer and EMD than ``worse``"."""
         add(
-            f"{name} is better than LM-Chamfer in both Chamfer and EMD",
-            better,
-            f"{name} {table1[name]['chamfer']:.2f}/{table1[name]['emd']:.2f} vs LM-Chamfer "
-            f"{table1['LM-Chamfer']['chamfer']:.2f}/{table1['LM-Chamfer']['emd']:.2f}",
-            [compare(name, "LM-Chamfer", m) for m in ("chamfer", "emd")],
+            text,
+            all(table1[better][m] < table1[worse][m] for m in ("chamfer", "emd")),
+            f"{better} {table1[better]['chamfer']:.2f}/{table1[better]['emd']:.2f} vs {worse} "
+            f"{table1[worse]['chamfer']:.2f}/{table1[worse]['emd']:.2f}",
+            [compare(better, worse, m) for m in ("chamfer", "emd")],
         )
-    add(
-        "Latent matching (LM-L1) beats the end-to-end baseline in both metrics",
-        all(table1["LM-L1"][m] < table1["Baseline"][m] for m in ("chamfer", "emd")),
-        f"LM-L1 {table1['LM-L1']['chamfer']:.2f}/{table1['LM-L1']['emd']:.2f} vs Baseline "
-        f"{table1['Baseline']['chamfer']:.2f}/{table1['Baseline']['emd']:.2f}",
-        [compare("LM-L1", "Baseline", m) for m in ("chamfer", "emd")],
-    )
-    add(
+
+    for name in ("LM-L1", "LM-L2"):
+        ordering(f"{name} is better than LM-Chamfer in both Chamfer and EMD", name, "LM-Chamfer")
+    ordering("Latent matching (LM-L1) beats the end-to-end baseline in both metrics", "LM-L1", "Baseline")
+    ordering(
         "LM-L1 is better than LM-L2 in both Chamfer and EMD (the paper's Table 1: the L1 loss matches best)",
-        all(table1["LM-L1"][m] < table1["LM-L2"][m] for m in ("chamfer", "emd")),
-        f"LM-L1 {table1['LM-L1']['chamfer']:.2f}/{table1['LM-L1']['emd']:.2f} vs LM-L2 "
-        f"{table1['LM-L2']['chamfer']:.2f}/{table1['LM-L2']['emd']:.2f}",
-        [compare("LM-L1", "LM-L2", m) for m in ("chamfer", "emd")],
+        "LM-L1",
+        "LM-L2",
     )
-    add(
+    ordering(
         "Latent matching with the L2 loss (LM-L2) also beats the end-to-end baseline in both metrics",
-        all(table1["LM-L2"][m] < table1["Baseline"][m] for m in ("chamfer", "emd")),
-        f"LM-L2 {table1['LM-L2']['chamfer']:.2f}/{table1['LM-L2']['emd']:.2f} vs Baseline "
-        f"{table1['Baseline']['chamfer']:.2f}/{table1['Baseline']['emd']:.2f}",
-        [compare("LM-L2", "Baseline", m) for m in ("chamfer", "emd")],
+        "LM-L2",
+        "Baseline",
     )
     table2 = results["table2"]
     ratios = {
