@@ -131,7 +131,7 @@ def graded(tmp_path_factory):
     report = root / "grades.csv"
     probe, exercises.PROBE_SECONDS = exercises.PROBE_SECONDS, 3
     try:
-        rows = exercises.grade(subs, source, report, timeout=TIMEOUT)
+        rows = exercises.grade(subs, source, report, timeout=TIMEOUT, workers=3)
     finally:
         exercises.PROBE_SECONDS = probe
     return {"rows": rows, "report": report, "source": source, "csv": list(csv.DictReader(report.open()))}
@@ -144,6 +144,8 @@ def rows_of(graded, student):
 def test_report_has_one_row_per_student_and_exercise_and_a_summary(graded):
     students = ["alice", "bob", "carol", "dave", "erin", "frank", "hank", "ivan", "judy"]
     assert sorted({r["student"] for r in graded["csv"]}) == students
+    order = [r["student"] for r in graded["csv"]]
+    assert order == sorted(order, key=students.index)  # graded three at once, reported in the students' order
     for student in students:
         assert sorted(rows_of(graded, student)) == ["(total)", "ex1_check", "ex2_check"], student
     assert list(graded["csv"][0]) == exercises.REPORT_COLUMNS

@@ -76,6 +76,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -580,6 +581,20 @@ def grading_limit(path: Path, timeout: int, probe_seconds: int) -> float:
     return 180.0 + 2.0 * (cells + 10) * (timeout + probe_seconds)
 
 
+def grading_context():
+    """Where each notebook's grading process comes from: a fresh process either way, never a fork of the grader.
+
+    With "forkserver" (Linux, macOS) a server process is started once, imports this module once, and forks a
+    process per notebook from that clean state: a notebook's process starts in milliseconds instead of the seconds
+    a "spawn" spends importing the package again (the fallback elsewhere).
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([__name__])  # read when the server starts; later calls change nothing
+    return context
+
+
 def grade_notebook_isolated(
     path: Path,
     instructor: InstructorNotebook,
@@ -594,11 +609,11 @@ def grade_notebook_isolated(
     The kernel's parent is that process, not the grader: a submission that kills
     its parent (or its process group) ends this notebook's grading only, and the
     notebook scores 0 with the reason. So does a grading that outlives
-    ``grading_limit``. The process is started fresh ("spawn"), so nothing of
-    the grader's state is shared with it.
+    ``grading_limit``. The process is started fresh (``grading_context``), so
+    nothing of the grader's state is shared with it.
     """
     probe_seconds = PROBE_SECONDS if probe_seconds is None else probe_seconds
-    context = multiprocessing.get_context("spawn")
+    context = grading_context()
     receiver, sender = context.Pipe(duplex=False)
     process = context.Process(
         target=_grade_in_own_process,
@@ -727,29 +742,40 @@ def check_report_path(report) -> Path:
 
 
 def grade(
-    submissions, source_folder, report, timeout: int = 600, kernel_name: str = "python3", progress=None
+    submissions,
+    source_folder,
+    report,
+    timeout: int = 600,
+    kernel_name: str = "python3",
+    progress=None,
+    workers: int = 1,
 ) -> list[ExerciseResult]:
     """Grade one submission or a class; write the CSV report; return every row (summary rows included).
 
     submissions: a folder holding notebooks (one submission, the student is
     the folder's name) or one folder per student. source_folder: the
     instructor notebooks the check cells come from. progress: called with
-    each student's rows as they are graded (the CLI prints them).
+    each student's rows as they are graded (the CLI prints them). workers:
+    students graded at once (each notebook still in a process and kernel of
+    its own); the report keeps the students' order whatever finishes first.
     """
     if isinstance(timeout, bool) or not isinstance(timeout, int) or timeout < 1:
         raise UsageError(f"--timeout: expected a positive number of seconds, got {timeout!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise UsageError(f"--workers: expected a positive number of students graded at once, got {workers!r}")
     report = check_report_path(report)
     instructor = load_instructor(source_folder)
     students = find_students(submissions)
     check_kernel(kernel_name)
     rows = []
-    for student, folder in students:
-        results, notes = grade_student(student, folder, instructor, timeout, kernel_name)
-        rows.extend(results)
-        rows.append(summary(student, results, notes))
-        write_report(rows, report)
-        if progress is not None:
-            progress(results + [rows[-1]])
+    with ThreadPoolExecutor(max_workers=workers) as pool:  # threads only wait: the grading runs in processes
+        graded = pool.map(lambda entry: grade_student(entry[0], entry[1], instructor, timeout, kernel_name), students)
+        for (student, _), (results, notes) in zip(students, graded):
+            rows.extend(results)
+            rows.append(summary(student, results, notes))
+            write_report(rows, report)
+            if progress is not None:
+                progress(results + [rows[-1]])
     return rows
 
 
@@ -776,6 +802,7 @@ def build_parser() -> ArgumentParser:
     gra.add_argument("--source", default="notebooks", help="instructor notebooks (default: notebooks)")
     gra.add_argument("--timeout", type=positive_int, default=600, help="seconds per cell (default 600)")
     gra.add_argument("--kernel", default="python3", help="Jupyter kernel to run the submissions (default python3)")
+    gra.add_argument("--workers", type=positive_int, default=1, help="students graded at once (default 1)")
     return parser
 
 
@@ -797,7 +824,7 @@ def main(argv=None) -> int:
             for path in release(args.notebooks, args.out):
                 print(f"wrote {path}")
             return EXIT_OK
-        rows = grade(args.submissions, args.source, args.report, args.timeout, args.kernel, progress=_print_rows)
+        rows = grade(args.submissions, args.source, args.report, args.timeout, args.kernel, _print_rows, args.workers)
     except (UsageError, DataError) as error:
         return report(error)
     except OSError as error:
