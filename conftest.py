@@ -8,7 +8,8 @@ order, runs on one worker. Two things make that faster rather than slower:
   cores: two workers of two torch threads each on 2 cores run a training
   several times slower than one thread each.
 - The longest files start first, so that the workers finish together instead
-  of one waiting for the other's last notebook.
+  of one waiting for the other's last notebook; and the two first files do
+  not both wait for the course's dataset and autoencoder.
 """
 
 from __future__ import annotations
@@ -17,14 +18,21 @@ import os
 
 # The slowest files of the suite, slowest first (measured on 2 cores); the rest follow in their usual order.
 SLOWEST_FIRST = (
+    # Each worker starts with two files. The first makes the course's dataset and autoencoder (under a lock);
+    # the second worker starts with files that need neither, so it never waits for them.
     "notebooks/03_latent_matching.ipynb",
+    "tests/test_pretrained.py",
     "notebooks/02_autoencoder.ipynb",
     "notebooks/04_diversity_loss.ipynb",
     "notebooks/05_pix3d_evaluation.ipynb",
-    "notebooks/01_point_sampling.ipynb",
-    "tests/test_pretrained.py",
+    "tests/test_exercises.py",
+    "tests/test_browser_3d.py",
     "tests/test_reproduce.py",
+    "tests/test_synthetic.py",
     "tests/test_train.py",
+    "tests/test_grader.py",
+    "tests/test_evaluation.py",
+    "notebooks/01_point_sampling.ipynb",
 )
 
 
