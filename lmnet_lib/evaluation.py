@@ -45,6 +45,9 @@ FRONT_BACK_HALF_WIDTH = math.radians(
 )  # "back": within 30 deg of phi_o, "front": within 30 deg of the opposite view
 
 
+CONFIDENCE = 0.95  # the bootstrap intervals of the findings' margins and of the coverage
+
+
 def view_subset(dataset, views, max_models):
     """Item indices of the first ``max_models`` models, only ``views``.
 
@@ -362,6 +365,43 @@ def latent_errors(z_image: torch.Tensor, z_points: torch.Tensor) -> dict:
     return {"l1": float(diff.abs().mean() * 100), "l2": float((diff**2).mean() * 100)}
 
 
+def null_space_errors(z_image: torch.Tensor, z_points: torch.Tensor, first_layer: torch.Tensor) -> dict:
+    """Table 2's L2 error split into the part the decoder sees and the part it cannot.
+
+    Args:
+        z_image: (P, k) z_I.
+        z_points: (P, k) z_P.
+        first_layer: (h, k) the weight of D_P's first linear layer. D_P(z) depends on z only through
+            ``first_layer @ z``, so a change of z in its null space (dimension k - rank, at least k - h) changes
+            no output point, and no loss on the output (LM-Chamfer's) ever sees it.
+
+    Returns:
+        {"l1", "l2": ``latent_errors``, "null_dim": the null space's dimension, "row_l2", "null_l2": the L2 error
+        of the error's projection on the row space and on the null space (x100, the same reduction, so
+        row_l2 + null_l2 = l2), "null_share": null_l2 / l2}.
+
+    With the course's 128-d latent and 256 hidden units the null space is empty; with the paper's 512-d
+    latent it has 256 dimensions (notebook 03, section 6).
+    """
+    weight = first_layer.detach().to(torch.float64)
+    _, singular, vh = torch.linalg.svd(weight, full_matrices=True)
+    tolerance = singular.max() * max(weight.shape) * torch.finfo(torch.float64).eps
+    rank = int((singular > tolerance).sum())
+    diff = (z_image - z_points).detach().to(torch.float64)
+    row = diff @ vh[:rank].T  # coordinates in an orthonormal basis of the row space
+    null = diff @ vh[rank:].T
+    size = diff.numel()
+    errors = latent_errors(z_image, z_points)
+    row_l2, null_l2 = float((row**2).sum() / size * 100), float((null**2).sum() / size * 100)
+    return {
+        **errors,
+        "null_dim": weight.shape[1] - rank,
+        "row_l2": row_l2,
+        "null_l2": null_l2,
+        "null_share": null_l2 / max(row_l2 + null_l2, 1e-300),
+    }
+
+
 def back_front_masks(azimuth, phi_o: float = RELEASED["phi_o"], half_width: float = FRONT_BACK_HALF_WIDTH):
     """The back and the front views among P azimuths.
 
@@ -484,6 +524,8 @@ def hidden_attribute_coverage(
         "attributes": sorted({alt["attribute"] for _, alt in chosen}),
         "single_answer": float(np.mean([1.0 / len(alt["values"]) for _, alt in chosen])),
     }
+    chairs = [dataset.items[indices[position]][0] for position, _ in chosen]
+    back, front = back_front_masks(azimuth, phi_o)
     for name, samples in samples_by_variant.items():
         scores = [coverage_scores(samples[position], alt["clouds"], alt["true"]) for position, alt in chosen]
         coverage = np.array([score["coverage"] for score in scores])
@@ -493,8 +535,50 @@ def hidden_attribute_coverage(
             "best_of_k_by_azimuth": azimuth_bins(azimuth, best),
             "coverage": back_front_means(coverage, azimuth, phi_o),
             "best_of_k": back_front_means(best, azimuth, phi_o),
+            # Over chairs, not images: the views of one chair share its shape and its alternatives.
+            "coverage_interval": {
+                side: None
+                if not mask.any()
+                else list(cluster_bootstrap_interval(coverage[mask], np.array(chairs)[mask]))
+                for side, mask in (("back", back), ("front", front))
+            },
         }
     return result
+
+
+def cluster_bootstrap_interval(
+    values, clusters, n_resamples: int = 2000, level: float = CONFIDENCE, seed: int = 0
+) -> tuple:
+    """Percentile bootstrap interval of the mean of ``values`` when the items come in clusters.
+
+    Args:
+        values: (P,) one number per item (e.g. the coverage of one image's samples).
+        clusters: [P] the cluster of each item (e.g. the chair an image shows); each resample draws whole
+            clusters with replacement, as many as there are, and takes the mean over all their items.
+        n_resamples, level, seed: as in ``bootstrap_interval``.
+
+    Returns:
+        (low, high) floats.
+
+    The views of one chair are not independent draws: resampling images would make five chairs look like a
+    hundred. Resampling chairs says how the mean moves when other chairs are drawn.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    clusters = list(clusters)
+    if values.ndim != 1 or len(values) == 0:
+        raise ValueError(f"values: expected a non-empty (P,) array, got shape {values.shape}")
+    if len(clusters) != len(values):
+        raise ValueError(f"clusters: expected {len(values)} labels, one per value, got {len(clusters)}")
+    check_positive_int(n_resamples, "n_resamples")
+    names = sorted(set(clusters), key=str)
+    members = [[i for i, c in enumerate(clusters) if c == name] for name in names]
+    sums = np.array([values[m].sum() for m in members])
+    counts = np.array([len(m) for m in members], dtype=np.float64)
+    draws = np.random.default_rng(seed).integers(0, len(names), size=(n_resamples, len(names)))
+    means = sums[draws].sum(axis=1) / counts[draws].sum(axis=1)
+    tail = (1 - level) / 2 * 100
+    low, high = np.percentile(means, [tail, 100 - tail])
+    return float(low), float(high)
 
 
 def _margin(a, b, sd_a=None, sd_b=None):
@@ -628,11 +712,23 @@ def compute_findings(results: dict) -> list:
         coverage = diversity.get("coverage")
         if coverage and "Variant II" in coverage:
             c2 = coverage["Variant II"]["coverage"]
+            intervals = coverage["Variant II"].get("coverage_interval") or {}
+            back_ci, front_ci = intervals.get("back"), intervals.get("front")
             if c2["back"] is not None and c2["front"] is not None:
+                # Held only when the 95 % intervals over chairs separate (a strict ">" of two means of a few
+                # chairs is an accident as often as not); without intervals (older results), the means.
+                separate = back_ci[0] > front_ci[1] if back_ci and front_ci else c2["back"] > c2["front"]
+                shown = (
+                    f" [{back_ci[0]:.2f}, {back_ci[1]:.2f}] vs [{front_ci[0]:.2f}, {front_ci[1]:.2f}] over "
+                    f"{coverage['models']} chairs"
+                    if back_ci and front_ci
+                    else ""
+                )
                 add(
-                    "From behind, Variant II's samples cover more of the hidden alternatives than from the front",
-                    c2["back"] > c2["front"],
-                    f"coverage back {c2['back']:.2f} vs front {c2['front']:.2f} (one answer: "
+                    "From behind, Variant II's samples cover more of the hidden alternatives than from the front "
+                    "(the 95 % intervals over chairs separate)",
+                    separate,
+                    f"coverage back {c2['back']:.2f} vs front {c2['front']:.2f}{shown} (one answer: "
                     f"{coverage['single_answer']:.2f}; Variant I back {coverage['Variant I']['coverage']['back']:.2f})",
                 )
     return findings
@@ -769,8 +865,32 @@ def evaluate_table1(load_stage, val, settings: ReproductionSettings, seed: int =
     }
 
 
+def variant_scores(out: SplitPrediction, gt: torch.Tensor, seed: int = 0, workers: int = 2) -> dict:
+    """The tables' per-image scores of a probabilistic encoder's predictions, from one sampled z and from z = mu.
+
+    Args:
+        out: ``predict_split``'s result for a plm model (its ``pred_sampled`` and ``pred``).
+        gt: (P, 1024, 3) the ground truth (``table_ground_truth``).
+        seed, workers: as in ``metrics.evaluate``.
+
+    Returns:
+        {"sampled": {"chamfer": [P], "emd": [P]}, "mu": {...}}: x100, by the paper's protocol.
+    """
+    scores = {}
+    for kind, pred in (("sampled", out.pred_sampled), ("mu", out.pred)):
+        result = evaluate(pred, gt, n_points=1024, align=True, seed=seed, emd_method="exact", workers=workers)
+        scores[kind] = {"chamfer": result["chamfer"].tolist(), "emd": result["emd"].tolist()}
+    return scores
+
+
 def evaluate_diversity(
-    load_stage, val, settings: ReproductionSettings, seed: int = 0, workers: int = 2, alternatives=None
+    load_stage,
+    val,
+    settings: ReproductionSettings,
+    seed: int = 0,
+    workers: int = 2,
+    alternatives=None,
+    variant_stride: int = 1,
 ) -> tuple:
     """The diversity experiment of Variant II ("plm") and Variant I ("plm-lambda0") on the chairs of ``val``.
 
@@ -782,12 +902,17 @@ def evaluate_diversity(
         workers: as in ``table1_row``.
         alternatives: the chairs' hidden-attribute alternatives for the coverage (see
             ``hidden_attribute_coverage``); None: no coverage (real data).
+        variant_stride: the two variants are scored by the tables' protocol on every ``variant_stride``-th chair
+            image (1, the default: every view of every chair, as the released evaluation scores them; a larger
+            stride re-measures a few of them, as the notebooks do).
 
     Returns:
         (diversity, data): the dict results.json keeps (sigma and sample spread per azimuth bin, the back /
-        front spread ratio, both variants scored on the chairs' Table 1 views, the hidden-attribute coverage)
-        and the per-image arrays {"azimuth", "sigma", "spread", "spread_variant1"}, with the samples
-        ("samples", "samples_variant1") and the item "indices".
+        front spread ratio, both variants scored on every view of every chair: means in "variants" (one
+        sampled z) and "variants_mu" (z = mu), per image in "variant_scores" (``variant_scores``) for the
+        images "variant_positions" of the experiment, the hidden-attribute coverage) and the per-image arrays
+        {"azimuth", "sigma", "spread", "spread_variant1"}, with the samples ("samples", "samples_variant1")
+        and the item "indices".
 
     Taught in notebooks/04_diversity_loss.ipynb, section 7.
     """
@@ -800,16 +925,28 @@ def evaluate_diversity(
     spread2, spread1 = mean_pairwise_chamfer(variant2.samples), mean_pairwise_chamfer(variant1.samples)
     back, front = back_front_masks(azimuth, phi_o)
     sigma_bins = azimuth_bins(azimuth, variant2.sigma_mean.numpy())
-    # The table protocol on the chairs' evaluation views (the views of Table 1):
-    # one sampled z each (the released evaluation), and z = mu.
-    chosen = set(per_category_subset(chairs, "rotate", None))
-    eval_chairs = [i for i, index in enumerate(chair_indices) if index in chosen] or list(range(len(chair_indices)))
-    eval_chairs = eval_chairs[: settings.eval_max_items]
-    variants, variants_mu = {}, {}
-    eval_gt = table_ground_truth(chairs, [chair_indices[i] for i in eval_chairs], variant2.gt[eval_chairs])
-    for name, out in (("Variant I", variant1), ("Variant II", variant2)):
-        variants[name] = table1_row(out.pred_sampled[eval_chairs], eval_gt, seed=seed, workers=workers)
-        variants_mu[name] = table1_row(out.pred[eval_chairs], eval_gt, seed=seed, workers=workers)
+    # The table protocol on every view of every chair (the released evaluation scores every view):
+    # one sampled z each (what the released evaluation scores), and z = mu.
+    check_positive_int(variant_stride, "variant_stride")
+    positions = list(range(0, len(chair_indices), variant_stride))
+    eval_gt = table_ground_truth(chairs, [chair_indices[i] for i in positions], variant2.gt[positions])
+    scores = {
+        name: variant_scores(
+            out._replace(pred=out.pred[positions], pred_sampled=out.pred_sampled[positions]),
+            eval_gt,
+            seed=seed,
+            workers=workers,
+        )
+        for name, out in (("Variant I", variant1), ("Variant II", variant2))
+    }
+    variants, variants_mu = (
+        {
+            name: {metric: float(np.mean(per_image[kind][metric])) for metric in ("chamfer", "emd")}
+            | {"items": len(positions)}
+            for name, per_image in scores.items()
+        }
+        for kind in ("sampled", "mu")
+    )
     coverage = (
         None
         if alternatives is None
@@ -836,6 +973,8 @@ def evaluate_diversity(
         "front_views": int(front.sum()),
         "variants": variants,
         "variants_mu": variants_mu,
+        "variant_positions": positions,
+        "variant_scores": scores,
         "paper_variants": PAPER_VARIANTS,
         "coverage": coverage,
     }
@@ -852,9 +991,6 @@ def evaluate_diversity(
 
 
 # ---------------------------------------------------------------- one table per finding
-
-
-CONFIDENCE = 0.95  # the bootstrap intervals of the findings' margins
 
 
 def bootstrap_interval(

@@ -58,13 +58,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib.config import RUNS, ModelConfig, ReproductionSettings, reproduction_settings, run_stage
+from lmnet_lib.config import (
+    RUNS,
+    ModelConfig,
+    ReproductionSettings,
+    reproduction_settings,
+    run_stage,
+    with_latent_dim,
+)
 from lmnet_lib.evaluation import (
     compute_findings,
     evaluate_diversity,
     evaluate_table1,
     icp_direction_effect,
     load_splits,
+    null_space_errors,
+    predict_split,
+    table1_indices,
+    table1_row,
+    table_ground_truth,
 )
 from lmnet_lib.losses import target_sigma
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2, PAPER_VARIANTS
@@ -506,6 +518,8 @@ def aggregate_seeds(per_seed: list) -> dict:
         for error in ("l1", "l2"):
             row[f"{error}_sd"] = _sd([r["table2"][name][error] for r in per_seed])
     diversity = results["diversity"]
+    for key in ("variant_positions", "variant_scores"):  # one seed's per-image scores: no mean over seeds
+        diversity.pop(key, None)
     for name, row in diversity["variants"].items():
         for metric in ("chamfer", "emd"):
             row[f"{metric}_sd"] = _sd([r["diversity"]["variants"][name][metric] for r in per_seed])
@@ -586,6 +600,104 @@ def reproduce(
     return results
 
 
+def format_latent_study(study: dict) -> str:
+    """The latent study as a Markdown table: per k, LM-Chamfer and LM-L1's latent errors, their ratio, the
+    null space's dimension and its share of the L2 error."""
+    lines = [
+        "| k | null dim | LM-Chamfer L1 | LM-L1 L1 | ratio L1 | LM-Chamfer L2 | LM-L1 L2 | ratio L2 "
+        "| LM-Chamfer L2 in null space | Chamfer LM-Chamfer / LM-L1 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for k, row in study["rows"].items():
+        c, l1 = row["LM-Chamfer"], row["LM-L1"]
+        lines.append(
+            f"| {k} | {c['null_dim']} | {c['l1']:.2f} | {l1['l1']:.2f} | {c['l1'] / l1['l1']:.1f}x | {c['l2']:.2f} "
+            f"| {l1['l2']:.2f} | {c['l2'] / l1['l2']:.1f}x | {100 * c['null_share']:.0f} % "
+            f"| {c['chamfer']:.2f} / {l1['chamfer']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+LATENT_STUDY_RUNS = ("ae", "lm-chamfer", "lm-l1")  # Table 2's two extremes and the autoencoder they need
+
+
+def latent_dim_study(
+    data_root,
+    out_dir,
+    latent_dims=(128, 512),
+    quick: bool = False,
+    device: str = "auto",
+    progress: bool = True,
+    workers: int = 2,
+    seed: int = 0,
+) -> dict:
+    """Table 2's gap against the latent size: ae, LM-Chamfer and LM-L1 trained with each k, their latent errors
+    split by D_P's null space (``evaluation.null_space_errors``); written to ``out_dir/latent_study.json``.
+
+    The paper's LM-Chamfer has about 11x LM-L1's L1 latent error, the course's about 3.6x. With the paper's
+    512-d latent, D_P's first layer (512 -> 256) has a 256-d null space: the Chamfer loss never sees that part
+    of z_I, the latent losses do fit it. Each k trains into ``out_dir/latent<k>/runs`` (course schedule,
+    ``with_latent_dim``; a re-run resumes) and is scored on the val items of Table 1.
+
+    Returns:
+        {"latent_dims", "rows": {str(k): {"LM-Chamfer": ``null_space_errors`` + "chamfer", "emd", "LM-L1": ...,
+        "AE": {"chamfer", "emd"}}}, "meta"}.
+    """
+    started = time.perf_counter()
+    data_root, out_dir = Path(data_root), Path(out_dir)
+    settings = reproduction_settings(quick)
+    ensure_dataset(data_root, settings.preset, progress, workers)
+    rows, seconds = {}, {}
+    for latent_dim in latent_dims:
+        model_cfg = with_latent_dim(settings.model_config, latent_dim)
+        splits = load_splits(data_root, model_cfg)
+        runs = out_dir / f"latent{latent_dim}" / "runs"
+        for run in LATENT_STUDY_RUNS:
+            run_started = time.perf_counter()
+            train_stage(
+                run,
+                data_root,
+                runs,
+                model_cfg,
+                settings.run_train_config(run, seed),
+                device=device,
+                progress=progress,
+                resume=True,
+                datasets=splits,
+            )
+            seconds[f"train {run} (k = {latent_dim})"] = time.perf_counter() - run_started
+        val = splits["val"]
+        indices = table1_indices(val, settings)
+        gt = None
+        row = {}
+        for name, run in (("AE", "ae"), ("LM-Chamfer", "lm-chamfer"), ("LM-L1", "lm-l1")):
+            model = load_model(runs / run / "best.pt")
+            out = predict_split(model, val, indices)
+            gt = table_ground_truth(val, indices, out.gt) if gt is None else gt
+            scores = table1_row(out.pred, gt, seed=seed, workers=workers)
+            row[name] = {"chamfer": scores["chamfer"], "emd": scores["emd"]}
+            if run != "ae":
+                row[name].update(null_space_errors(out.z_image, out.z_points, model.decoder.layers[0].weight))
+        rows[str(latent_dim)] = row
+    study = {
+        "latent_dims": list(latent_dims),
+        "rows": rows,
+        "paper_table2": PAPER_TABLE2,
+        "meta": {
+            "data_name": data_root.name,
+            "preset": _dataset_preset(data_root, settings.preset),
+            "schedule": settings.schedule,
+            "eval_items": len(indices),
+            "seed": seed,
+            "quick": quick,
+            "seconds": dict(seconds, total=time.perf_counter() - started),
+        },
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out_dir / "latent_study.json", json.dumps(study, indent=2) + "\n")
+    return study
+
+
 def main(argv=None) -> int:
     """The command line; returns the exit status (0 done, 1 data problem or non-finite loss, 2 usage error)."""
     parser = ArgumentParser(
@@ -613,6 +725,15 @@ def main(argv=None) -> int:
         default="course",
         help="course: the 10-minute run (default); converged: the shipped models' schedule (~100 min)",
     )
+    parser.add_argument(
+        "--latent-study",
+        type=positive_int,
+        nargs="+",
+        default=None,
+        metavar="K",
+        help="instead: train ae, lm-chamfer and lm-l1 with each latent size K (e.g. 128 512) and write "
+        "OUT/latent_study.json (Table 2's gap and D_P's null space)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -620,6 +741,20 @@ def main(argv=None) -> int:
         if not (data.is_dir() and any(data.iterdir())):  # the dataset will be generated there
             check_output_folder(data, "--data")
         check_output_folder(args.out, "--out")
+        if args.latent_study is not None:
+            study = latent_dim_study(
+                args.data,
+                args.out,
+                latent_dims=tuple(args.latent_study),
+                quick=args.quick,
+                device=args.device,
+                progress=not args.no_progress,
+                workers=args.workers,
+                seed=args.seed,
+            )
+            if not args.no_progress:
+                print(format_latent_study(study))
+            return EXIT_OK
         results = reproduce(
             args.data,
             args.out,

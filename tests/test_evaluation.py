@@ -398,3 +398,72 @@ def test_the_back_front_ratio_interval_and_its_finding_table():
     assert [row["source"] for row in rows] == ["yours (quick, 90 steps)", "shipped, held-out", "reproduction, 3 seeds"]
     assert [row["verdict"] for row in rows] == ["fails", "holds", "holds"]
     assert rows[1]["ratio"]["interval"] == pytest.approx((low - 3.0, high - 3.0))
+
+
+def test_null_space_errors_split_the_l2_error_by_what_the_decoder_can_see():
+    """A change of z in the null space of D_P's first layer moves no output point; the split of the L2 error
+    adds up, and a 512-d latent into 256 hidden units leaves a 256-d null space."""
+    from lmnet_lib.config import course_config, with_latent_dim
+    from lmnet_lib.evaluation import latent_errors, null_space_errors
+    from lmnet_lib.models import PointDecoder
+
+    config = with_latent_dim(course_config(), 512)
+    assert config.latent_dim == 512 and config.point_encoder_widths[-1] == 512 and config.name == "course-512d"
+    assert with_latent_dim(course_config(), 128) == course_config()
+    torch.manual_seed(0)
+    decoder = PointDecoder(config).eval()
+    weight = decoder.layers[0].weight.detach()  # (256, 512)
+    z_points = torch.rand(6, 512)
+    _, _, vh = torch.linalg.svd(weight.double(), full_matrices=True)
+    null_basis = vh[256:].float()  # (256, 512)
+    in_null = torch.randn(6, 256) @ null_basis
+    in_row = torch.randn(6, 256) @ vh[:256].float()
+    with torch.no_grad():
+        assert torch.allclose(decoder(z_points + in_null), decoder(z_points), atol=1e-5)
+        assert not torch.allclose(decoder(z_points + in_row), decoder(z_points), atol=1e-3)
+    only_null = null_space_errors(z_points + in_null, z_points, weight)
+    assert only_null["null_dim"] == 256
+    assert only_null["null_share"] == pytest.approx(1.0, abs=1e-6)
+    assert only_null["l2"] == pytest.approx(latent_errors(z_points + in_null, z_points)["l2"])
+    mixed = null_space_errors(z_points + in_null + in_row, z_points, weight)
+    assert mixed["row_l2"] + mixed["null_l2"] == pytest.approx(mixed["l2"], rel=1e-5)
+    assert mixed["row_l2"] == pytest.approx(float((in_row**2).mean() * 100), rel=1e-4)
+    course = null_space_errors(z_points[:, :128] + 0.1, z_points[:, :128], torch.randn(256, 128))
+    assert course["null_dim"] == 0 and course["null_l2"] == 0.0
+
+
+def test_the_coverage_interval_resamples_chairs_not_images():
+    """Two chairs of 50 views each, one covering 0 and one 1: resampling images would give a narrow interval
+    around 0.5; resampling the two chairs gives [0, 1]. One chair of constant coverage: no width at all."""
+    from lmnet_lib.evaluation import bootstrap_interval, cluster_bootstrap_interval
+
+    values = np.array([0.0] * 50 + [1.0] * 50)
+    chairs = ["a"] * 50 + ["b"] * 50
+    low, high = cluster_bootstrap_interval(values, chairs)
+    assert low == 0.0 and high == 1.0
+    naive = bootstrap_interval(values)
+    assert naive[0] > 0.35 and naive[1] < 0.65
+    assert cluster_bootstrap_interval(np.full(7, 0.4), ["c"] * 7) == pytest.approx((0.4, 0.4))
+    with pytest.raises(ValueError, match="clusters: expected 3 labels"):
+        cluster_bootstrap_interval([1.0, 2.0, 3.0], ["a", "b"])
+
+
+def test_the_coverage_finding_holds_only_when_the_intervals_over_chairs_separate():
+    table1 = {name: (v["chamfer"], v["emd"]) for name, v in PAPER_TABLE1.items()}
+    table2 = {name: (v["l1"], v["l2"]) for name, v in PAPER_TABLE2.items()}
+
+    def finding(back_interval, front_interval):
+        results = fake_results(table1, table2, 180.0, 4.0)
+        side = {"coverage": {"back": 0.62, "front": 0.54}, "coverage_interval": {}}
+        results["diversity"]["coverage"] = {
+            "models": 5,
+            "single_answer": 0.4,
+            "Variant I": {"coverage": {"back": 0.4, "front": 0.4}},
+            "Variant II": dict(side, coverage_interval={"back": back_interval, "front": front_interval}),
+        }
+        return next(f for f in compute_findings(results) if f["finding"].startswith("From behind"))
+
+    apart = finding([0.58, 0.66], [0.50, 0.57])
+    assert apart["held"] is True and "[0.58, 0.66] vs [0.50, 0.57] over 5 chairs" in apart["detail"]
+    overlapping = finding([0.50, 0.74], [0.45, 0.63])  # 0.62 > 0.54, but the intervals overlap
+    assert overlapping["held"] is False

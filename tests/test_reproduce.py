@@ -27,6 +27,16 @@ def test_quick_reproduction_writes_every_table(quick_reproduction):
     )
     assert all(f["margin_exceeds_spread"] is None for f in results["findings"])  # one seed: no spread
     assert set(diversity["variants_mu"]) == {"Variant I", "Variant II"}
+    # Both variants on every chair image of the experiment, with each image's scores kept.
+    assert diversity["variant_positions"] == list(range(diversity["images"]))
+    for name in ("Variant I", "Variant II"):
+        assert diversity["variants"][name]["items"] == diversity["images"]
+        for kind in ("sampled", "mu"):
+            per_image = diversity["variant_scores"][name][kind]
+            assert len(per_image["chamfer"]) == len(per_image["emd"]) == diversity["images"]
+        assert diversity["variants"][name]["chamfer"] == pytest.approx(
+            sum(diversity["variant_scores"][name]["sampled"]["chamfer"]) / diversity["images"]
+        )
     assert results["meta"]["seeds"] == [0] and results["meta"]["seconds"]["total"] > 0
     markdown = (out / "results.md").read_text()
     assert "## Findings" in markdown and "paper 5.40" in markdown
@@ -135,3 +145,29 @@ def test_the_stage_table_answers_every_question_about_a_stage():
         "decodes": ["ae", "baseline", "lm-chamfer"],
     }
     assert [name for name, stage in STAGE_TABLE.items() if stage.input == "points"] == ["ae"]
+
+
+def test_the_latent_study_splits_table2_by_the_decoders_null_space(quick_reproduction, tiny_dataset, tmp_path):
+    """``--latent-study``: each k trains (or resumes) ae, lm-chamfer and lm-l1, and splits their latent errors by
+    D_P's null space: none at k = 32 (tiny decoder: 64 hidden units), k - 64 dimensions above it."""
+    import shutil
+
+    from lmnet_lib.reproduce import format_latent_study, main
+
+    runs = tmp_path / "latent32" / "runs"
+    runs.mkdir(parents=True)
+    for run in ("ae", "lm-chamfer", "lm-l1"):  # the quick reproduction's k = 32 runs: resumed as finished
+        shutil.copytree(quick_reproduction / "runs" / run, runs / run)
+    argv = ["--data", str(tiny_dataset), "--out", str(tmp_path), "--quick", "--device", "cpu", "--no-progress"]
+    assert main(argv + ["--workers", "1", "--latent-study", "32", "96"]) == 0
+    study = json.loads((tmp_path / "latent_study.json").read_text())
+    assert study["latent_dims"] == [32, 96]
+    small, large = study["rows"]["32"], study["rows"]["96"]
+    for name in ("LM-Chamfer", "LM-L1"):
+        assert small[name]["null_dim"] == 0 and small[name]["null_l2"] == 0.0
+        assert large[name]["null_dim"] == 96 - 64
+        assert large[name]["row_l2"] + large[name]["null_l2"] == pytest.approx(large[name]["l2"], rel=1e-4)
+    results = json.loads((quick_reproduction / "results.json").read_text())
+    assert small["LM-L1"]["l1"] == pytest.approx(results["table2"]["LM-L1"]["l1"], rel=1e-6)  # the same runs, items
+    assert (tmp_path / "latent96" / "runs" / "lm-l1" / "best.pt").is_file()
+    assert "| 96 | 32 |" in format_latent_study(study)

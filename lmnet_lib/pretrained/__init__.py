@@ -239,17 +239,19 @@ def heldout_table1(heldout, load_stage=None, workers: int = 2, quick: bool = Fal
 PUBLISHED_TOLERANCE = 0.01  # how far a number measured again may be from the published one (x100 metrics)
 
 
-def check_heldout(heldout, per_item: dict, load_stage=None, tolerance: float = PUBLISHED_TOLERANCE) -> list:
+def check_heldout(
+    heldout, per_item: dict, load_stage=None, tolerance: float = PUBLISHED_TOLERANCE, per_category: int = 1
+) -> list:
     """Re-score a few of the held-out Table 1 images and compare them with the published per-item scores.
 
     heldout: ``heldout_split(...)``. per_item: manifest["shipped_results"]["heldout"]["per_item"]
     ({"indices": Table 1's items, "categories", "scores": {stage: {"chamfer": [...], "emd": [...]}}}).
-    The images re-scored are ``check_items(heldout)`` (two shapes per category), all five Table 1
-    models on each. Returns their indices; raises AssertionError (``published``) naming the first
+    The images re-scored are ``check_items(heldout, per_category)`` (one shape per category), all five
+    Table 1 models on each. Returns their indices; raises AssertionError (``published``) naming the first
     score more than ``tolerance`` away from the published one. The whole table takes minutes on
     2 cores (``heldout_table1``); this check takes seconds.
     """
-    indices = check_items(heldout)
+    indices = check_items(heldout, per_category)
     positions = [per_item["indices"].index(index) for index in indices]
     recorded = {
         stage: {metric: [values[p] for p in positions] for metric, values in scores.items()}
@@ -284,8 +286,15 @@ def heldout_part_recall(heldout, heldout_root, indices, load_stage=None) -> dict
     return table
 
 
-def heldout_diversity(heldout, heldout_root, load_stage=None, workers: int = 2, quick: bool = False) -> tuple:
-    """Variant II and Variant I on the held-out chairs: ``evaluation.evaluate_diversity``'s (diversity, data)."""
+def heldout_diversity(
+    heldout, heldout_root, load_stage=None, workers: int = 2, quick: bool = False, variant_stride: int = 1
+) -> tuple:
+    """Variant II and Variant I on the held-out chairs: ``evaluation.evaluate_diversity``'s (diversity, data).
+
+    variant_stride: 1 scores both variants on every view of every chair by the tables' protocol (what
+    ``build`` records, minutes on 2 cores); a larger stride re-measures every ``variant_stride``-th image
+    only, for ``published_variants``.
+    """
     return evaluate_diversity(
         load_stage or load,
         heldout,
@@ -293,7 +302,43 @@ def heldout_diversity(heldout, heldout_root, load_stage=None, workers: int = 2, 
         seed=0,
         workers=workers,
         alternatives=functools.partial(alternatives_of, heldout_root),
+        variant_stride=variant_stride,
     )
+
+
+VARIANT_KEYS = ("variants", "variants_mu", "variant_positions", "variant_scores")  # the variants' scores
+
+
+def published_variants(measured: dict, recorded: dict, tolerance: float = PUBLISHED_TOLERANCE) -> dict:
+    """The published Variant I / II scores of the held-out chairs, after checking the images measured here.
+
+    Args:
+        measured: ``heldout_diversity(..., variant_stride=S)``'s diversity: its "variant_scores" for the
+            images "variant_positions".
+        recorded: manifest["shipped_results"]["heldout"]["diversity"]: every image's scores.
+        tolerance: as in ``published``.
+
+    Returns:
+        {key: recorded[key]} for the ``VARIANT_KEYS`` (the means over every view of every chair).
+
+    Raises:
+        AssertionError (``published``) naming the first image score more than ``tolerance`` away.
+    """
+    where = {position: i for i, position in enumerate(recorded["variant_positions"])}
+    missing = [p for p in measured["variant_positions"] if p not in where]
+    if missing:
+        raise AssertionError(f"manifest/diversity/variant_positions: images {missing} were not recorded")
+    picked = {
+        name: {
+            kind: {
+                metric: [values[where[p]] for p in measured["variant_positions"]] for metric, values in scores.items()
+            }
+            for kind, scores in per_kind.items()
+        }
+        for name, per_kind in recorded["variant_scores"].items()
+    }
+    published(measured["variant_scores"], picked, tolerance, where="manifest/diversity/variant_scores")
+    return {key: recorded[key] for key in VARIANT_KEYS}
 
 
 PIX3D_STAGES = {"Baseline": "baseline", "LM-L1": "lm-l1"}  # the two course rows of Table 4
@@ -547,7 +592,11 @@ def _seed_numbers(results: dict) -> dict:
         "variants": {name: {m: row[m] for m in ("chamfer", "emd")} for name, row in diversity["variants"].items()},
         "coverage": None
         if not diversity.get("coverage")
-        else {name: diversity["coverage"][name]["coverage"] for name in ("Variant II", "Variant I")},
+        else {
+            name: {"coverage": diversity["coverage"][name]["coverage"]}
+            | {"interval": diversity["coverage"][name].get("coverage_interval")}
+            for name in ("Variant II", "Variant I")
+        },
         "held": {item["finding"]: item["held"] for item in compute_findings(results)},
     }
 
