@@ -104,7 +104,13 @@ def test_released_copies_hold_no_solutions(tmp_path):
         assert all(not c.get("outputs") for c in student.cells if c.cell_type == "code")
 
 
-PREDICTING = ("01_point_sampling.ipynb", "02_autoencoder.ipynb", "03_latent_matching.ipynb", "04_diversity_loss.ipynb")
+PREDICTING = (
+    "00_introduction.ipynb",
+    "01_point_sampling.ipynb",
+    "02_autoencoder.ipynb",
+    "03_latent_matching.ipynb",
+    "04_diversity_loss.ipynb",
+)
 
 
 @pytest.mark.parametrize("name", PREDICTING)
@@ -116,7 +122,7 @@ def test_predict_then_run_questions_hide_their_answer_and_are_revealed_after_the
     assert 1 <= len(predictions) <= 2, f"{name}: expected one or two predict-then-run questions"
     for index in predictions:
         assert "Predict, then run" in nb.cells[index - 1].source, f"{name} cell {index}: no question before it"
-        later = [c.source for c in nb.cells[index + 2 : index + 6] if c.cell_type == "code"]
+        later = [c.source for c in nb.cells[index + 1 : index + 6] if c.cell_type == "code"]
         assert any("prediction" in source and "measured" in source for source in later), f"{name} cell {index}"
         assert not exercises.is_check_cell(nb.cells[index]) and nb.cells[index].outputs == []
         released = exercises.release_notebook(nb).cells[index].source

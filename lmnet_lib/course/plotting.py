@@ -227,19 +227,20 @@ def show_3d(points, title: str = "", interactive: bool | None = None):
 
 
 def pipeline_figure():
-    """The paper's Fig. 2 as a diagram: the two training stages and inference.
+    """The paper's Fig. 2 as a diagram: the two training stages, the baseline and inference.
 
     Stage I trains the point-cloud autoencoder E_P, D_P on Chamfer (Eq. 1);
     Stage II freezes it and trains the image encoder E_I so that E_I(image)
     matches z_P = E_P(X_P) (L1 / L2 latent loss, or Chamfer through D_P);
+    the baseline trains E_I with a decoder of its own, end to end on Chamfer;
     at inference an image goes through E_I and D_P only. Returns the Figure.
     """
-    fig, ax = plt.subplots(figsize=(11, 4.6))
+    fig, ax = plt.subplots(figsize=(11, 6.5))
     ax.set_xlim(0, 11)
-    ax.set_ylim(0, 4.6)
+    ax.set_ylim(0, 6.5)
     ax.set_axis_off()
 
-    def box(x, y, text, colour, width=1.5, height=0.62):
+    def box(x, y, text, colour, width=1.5, height=0.56):
         ax.add_patch(
             FancyBboxPatch(
                 (x - width / 2, y - height / 2),
@@ -252,61 +253,82 @@ def pipeline_figure():
         )
         ax.text(x, y, text, ha="center", va="center", fontsize=9)
 
-    def arrow(x0, y0, x1, y1, text="", style="-|>", colour="0.2"):
+    def arrow(x0, y0, x1, y1, style="-|>", colour="0.2"):
         ax.add_patch(FancyArrowPatch((x0, y0), (x1, y1), arrowstyle=style, mutation_scale=12, color=colour, lw=1.2))
-        if text:
-            ax.text((x0 + x1) / 2, (y0 + y1) / 2 + 0.13, text, ha="center", va="bottom", fontsize=8, color=colour)
 
-    trained, frozen, data = "#cfe3f7", "#e4e4e4", "#fdf1d0"
-    rows = {"I": 3.85, "II": 2.3, "inf": 0.75}
-    for key, label in (
-        ("I", "Stage I: point-cloud autoencoder"),
-        ("II", "Stage II: latent matching"),
-        ("inf", "Inference"),
-    ):
-        ax.text(0.05, rows[key] + 0.5, label, fontsize=10, fontweight="bold", va="bottom")
-    y = rows["I"]
-    box(1.0, y, "GT cloud $X_P$", data)
-    box(3.2, y, "$E_P$ (PointNet)", trained)
-    box(5.4, y, "$z_P$", data, width=0.8)
-    box(7.6, y, "$D_P$ (MLP)", trained)
-    box(9.8, y, "$\\hat X_P$", data, width=0.9)
-    for x0, x1 in ((1.75, 2.45), (3.95, 5.0), (5.8, 6.85), (8.35, 9.35)):
-        arrow(x0, y, x1, y)
-    ax.text(9.8, y - 0.55, "loss: Chamfer($\\hat X_P$, $X_P$)", ha="center", fontsize=8)
-    y = rows["II"]
-    box(1.0, y, "image $I$", data)
-    box(3.2, y, "$E_I$ (CNN)", trained)
-    box(5.4, y, "$z_I$", data, width=0.8)
-    box(7.6, y + 0.0, "$E_P$, $D_P$ frozen", frozen, width=1.8)
-    for x0, x1 in ((1.75, 2.45), (3.95, 5.0)):
-        arrow(x0, y, x1, y)
-    arrow(7.6, rows["I"] - 0.35, 7.6, y + 0.35, "", colour="0.5")
-    arrow(5.8, y, 6.7, y, "", style="<|-|>", colour="#b03030")
+    def chain(y, boxes):
+        """Boxes (x, text, colour, width) left to right on one line, each joined to the next by an arrow."""
+        for x, text, colour, width in boxes:
+            box(x, y, text, colour, width)
+        for (x0, _, _, w0), (x1, _, _, w1) in zip(boxes, boxes[1:]):
+            arrow(x0 + w0 / 2 + 0.05, y, x1 - w1 / 2 - 0.05, y)
+
+    trained, frozen, data, loss = "#cfe3f7", "#e4e4e4", "#fdf1d0", "#b03030"
+    titles = {
+        5.75: "Stage I: point-cloud autoencoder",
+        4.25: "Stage II: latent matching (3D-LMNet)",
+        1.9: "Baseline: the same image encoder, trained end to end",
+        0.75: "Inference (3D-LMNet)",
+    }
+    for y, label in titles.items():
+        ax.text(0.05, y + 0.38, label, fontsize=10, fontweight="bold", va="bottom")
+    chain(
+        5.75,
+        [
+            (1.0, "GT cloud $X_P$", data, 1.5),
+            (3.2, "$E_P$ (PointNet)", trained, 1.5),
+            (5.4, "$z_P$", data, 0.8),
+            (7.6, "$D_P$ (MLP)", trained, 1.5),
+            (9.8, "$\\hat X_P$", data, 0.9),
+        ],
+    )
+    ax.text(9.8, 5.75 - 0.5, "loss: Chamfer($\\hat X_P$, $X_P$)", ha="center", fontsize=8)
+    # Stage II: the target z_P = E_P(X_P) from the frozen encoder, and z_I = E_I(I) trained to land on it.
+    chain(4.25, [(1.0, "GT cloud $X_P$", data, 1.5), (3.2, "$E_P$ (frozen)", frozen, 1.5), (5.4, "$z_P$", data, 0.8)])
+    chain(3.3, [(1.0, "image $I$", data, 1.5), (3.2, "$E_I$ (CNN)", trained, 1.5), (5.4, "$z_I$", data, 0.8)])
+    arrow(5.4, 4.25 - 0.3, 5.4, 3.3 + 0.3, style="<|-|>", colour=loss)
     ax.text(
-        5.4,
-        y - 0.58,
-        "loss: $\\|z_I - z_P\\|_1$ or $\\|z_I - z_P\\|_2^2$  (LM-Chamfer: Chamfer($D_P(z_I)$, $X_P$))",
-        ha="left",
+        5.65, 3.78, "loss: $\\|z_I - z_P\\|_1$ or $\\|z_I - z_P\\|_2^2$", ha="left", va="center", fontsize=8, color=loss
+    )
+    chain(3.3, [(5.4, "$z_I$", data, 0.8), (7.6, "$D_P$ (frozen)", frozen, 1.5), (9.8, "$\\hat X_P$", data, 0.9)])
+    ax.text(
+        8.7,
+        3.3 - 0.5,
+        "LM-Chamfer instead: Chamfer($D_P(z_I)$, $X_P$)",
+        ha="center",
         fontsize=8,
-        color="#b03030",
+        color=loss,
     )
     ax.text(
         9.8,
-        y,
+        4.25,
         "Variant II: $z_I = \\mu + \\epsilon\\sigma$,\n$\\sigma$ pulled towards a\nview-dependent target",
         ha="center",
         va="center",
         fontsize=8,
     )
-    y = rows["inf"]
-    box(1.0, y, "image $I$", data)
-    box(3.2, y, "$E_I$", trained)
-    box(5.4, y, "$z_I$", data, width=0.8)
-    box(7.6, y, "$D_P$", frozen)
-    box(9.8, y, "point cloud", data, width=1.3)
-    for x0, x1 in ((1.75, 2.45), (3.95, 5.0), (5.8, 6.85), (8.35, 9.15)):
-        arrow(x0, y, x1, y)
+    arrow(7.6, 5.75 - 0.3, 7.6, 3.3 + 0.3, colour="0.55")  # the trained D_P, frozen for Stage II
+    chain(
+        1.9,
+        [
+            (1.0, "image $I$", data, 1.5),
+            (3.2, "$E_I$ (CNN)", trained, 1.5),
+            (5.4, "$z$", data, 0.8),
+            (7.6, "decoder (its own)", trained, 1.5),
+            (9.8, "$\\hat X_P$", data, 0.9),
+        ],
+    )
+    ax.text(9.8, 1.9 - 0.5, "loss: Chamfer($\\hat X_P$, $X_P$)", ha="center", fontsize=8)
+    chain(
+        0.75,
+        [
+            (1.0, "image $I$", data, 1.5),
+            (3.2, "$E_I$", trained, 1.5),
+            (5.4, "$z_I$", data, 0.8),
+            (7.6, "$D_P$", frozen, 1.5),
+            (9.8, "point cloud", data, 1.3),
+        ],
+    )
     ax.text(
         10.95, 0.05, "blue: trained in that stage, grey: frozen, yellow: data", ha="right", fontsize=8, color="0.35"
     )
