@@ -110,6 +110,7 @@ PREDICTING = (
     "02_autoencoder.ipynb",
     "03_latent_matching.ipynb",
     "04_diversity_loss.ipynb",
+    "05_pix3d_evaluation.ipynb",
 )
 
 
