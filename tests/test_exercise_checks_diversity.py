@@ -22,17 +22,19 @@ NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "04_diversity_los
 
 @pytest.fixture(scope="module")
 def solutions():
-    return solution_namespace(NOTEBOOK, *[f"04_diversity_loss_ex{k}_solution" for k in (1, 2, 3)])
+    return solution_namespace(NOTEBOOK, *[f"04_diversity_loss_ex{k}_solution" for k in (1, 2, 3, 4)])
 
 
 def test_the_notebooks_solutions_pass(solutions, capsys):
     diversity.check_probabilistic_encoder(solutions["MyProbabilisticEncoder"])
     diversity.check_diversity(solutions["my_target_sigma"], solutions["my_diversity_loss"])
     diversity.check_mixture_target(solutions["my_mixture_target"])
+    diversity.check_variant2_step(solutions["variant2_step"])
     assert capsys.readouterr().out.splitlines() == [
         "Exercise 1 (probabilistic encoder): all checks passed",
         "Exercise 2 (diversity loss): all checks passed",
         "Exercise 3 (mixture target): all checks passed",
+        "Exercise 4 (Variant II training step): all checks passed",
     ]
 
 
@@ -298,3 +300,56 @@ def test_mixture_check_rejects_the_max_rule():
     """Taking the largest bump instead of the sum differs only where bumps overlap."""
     with pytest.raises(ExerciseError, match="adds them up"):
         diversity.check_mixture_target(mixture_max)
+
+
+def _variant2_step(latent="z", weight=True, l1=False, per_dimension=False, eval_mode=True, step=True, zero=True):
+    """A Variant II step with one of the usual mistakes switched on."""
+
+    def variant2_step(image_encoder, point_encoder, batch, optimizer, generator, lam, eta, delta, phi_o):
+        if eval_mode:
+            point_encoder.eval()
+        with torch.no_grad():
+            z_points = point_encoder(batch["points"])
+        z, mu, sigma = image_encoder(batch["image"], generator=generator)
+        error = (z if latent == "z" else mu) - z_points
+        latent_loss = error.abs().mean() if l1 else (error**2).mean()
+        difference = torch.remainder(batch["azimuth"] - phi_o + math.pi, 2 * math.pi) - math.pi
+        target = eta * torch.exp(-(difference**2) / delta**2)
+        spread = sigma if per_dimension else sigma.mean(dim=1)
+        divergence = ((spread - (target[:, None] if per_dimension else target)) ** 2).mean()
+        loss = latent_loss + (lam if weight else 1.0) * divergence
+        if zero:
+            optimizer.zero_grad()
+        loss.backward()
+        if step:
+            optimizer.step()
+        return loss.item()
+
+    return variant2_step
+
+
+def test_the_variant2_step_check_accepts_the_reference_and_sigma_rises_at_the_back(capsys):
+    diversity.check_variant2_step(_variant2_step())
+    assert capsys.readouterr().out.strip() == "Exercise 4 (Variant II training step): all checks passed"
+
+
+@pytest.mark.parametrize(
+    "wrong, message",
+    [
+        (_variant2_step(latent="mu"), "your loss is the latent loss on mu"),
+        (_variant2_step(weight=False), "L_lm \\+ L_div without the weight lambda"),
+        (_variant2_step(l1=True), "your loss is the L1 latent loss"),
+        (_variant2_step(per_dimension=True), "L_div on every latent dimension of sigma"),
+        (_variant2_step(step=False), "no weight of E_I changed, so E_I did not learn"),
+        (_variant2_step(zero=False), "zero the gradients before backward"),
+        (_variant2_step(eval_mode=False), "entries of the frozen E_P changed"),
+    ],
+)
+def test_the_variant2_step_check_names_the_usual_mistakes(wrong, message):
+    with pytest.raises(ExerciseError, match=message):
+        diversity.check_variant2_step(wrong)
+
+
+def test_the_variant2_step_may_not_call_the_checks_reference():
+    with pytest.raises(ExerciseError, match="the library's version may not be called here"):
+        diversity.check_variant2_step(diversity.reference_variant2_step)

@@ -113,6 +113,30 @@ def test_check_heldout_rescores_a_few_images_against_the_published_per_item_scor
         pretrained.check_heldout(heldout, tampered, load_stage)
 
 
+def test_published_diversity_rescores_every_nth_chair_image_against_the_published_per_image_scores(built, tiny_dataset):
+    """The manifest keeps both variants' table scores of every chair image; a notebook re-scores every n-th one
+    (``variant_stride``) and shows the published means over all of them."""
+    manifest = json.loads((built / "manifest.json").read_text())
+    recorded = manifest["shipped_results"]["heldout"]["diversity"]
+    assert recorded["variant_positions"] == list(range(recorded["images"]))  # every view of every chair
+    for name in ("Variant I", "Variant II"):
+        per_image = recorded["variant_scores"][name]["sampled"]["chamfer"]
+        assert recorded["variants"][name]["chamfer"] == pytest.approx(np.mean(per_image))
+    heldout = pretrained.heldout_split(tiny_dataset, ModelConfig.from_dict(manifest["model_config"]))
+
+    def load_stage(stage):
+        return pretrained.load(stage, folder=built)
+
+    measured, _ = pretrained.heldout_diversity(heldout, tiny_dataset, load_stage, quick=True, variant_stride=3)
+    assert measured["variant_positions"] == list(range(0, recorded["images"], 3))
+    shown = pretrained.published_diversity(measured, recorded)
+    assert shown["variants"] == recorded["variants"] and shown["sigma_by_azimuth"] == recorded["sigma_by_azimuth"]
+    tampered = copy.deepcopy(recorded)
+    tampered["variant_scores"]["Variant II"]["mu"]["emd"][3] += 0.5
+    with pytest.raises(AssertionError, match="manifest/diversity/variant_scores/Variant II/mu/emd"):
+        pretrained.published_diversity(measured, tampered)
+
+
 def test_missing_corrupt_and_foreign_files_are_named(built, tmp_path):
     folder = tmp_path / "copy"
     shutil.copytree(built, folder)
@@ -415,3 +439,22 @@ def test_the_shipped_reproduction_summary_is_the_mean_and_spread_of_its_seeds():
     stored = {item["finding"]: item["held"] for item in summary["findings"]}
     assert all(stored[item["finding"]] == item["held"] for item in findings)
     assert "reproduction.json" in (pretrained.HERE.parent.parent / "pyproject.toml").read_text()
+
+
+def test_the_shipped_latent_study_splits_table2_by_the_null_space_of_d_ps_first_layer(tmp_path, capsys):
+    """latent_study.json (``--latent-study 128 512``): no null space at the course's 128-d latent, 512 - 256 at the
+    paper's size; each L2 error is its row-space part plus its null-space part. And the command that writes it
+    refuses a folder without a study."""
+    study = pretrained.read_latent_study()
+    assert study["latent_dims"] == [128, 512] and study["meta"]["schedule"] == "course"
+    for k, row in study["rows"].items():
+        for name in ("LM-Chamfer", "LM-L1"):
+            entry = row[name]
+            assert entry["null_dim"] == max(0, int(k) - 256)
+            assert entry["row_l2"] + entry["null_l2"] == pytest.approx(entry["l2"], rel=1e-4)
+            assert entry["chamfer"] > 0 and entry["emd"] > 0
+    assert "latent_study.json" in (pretrained.HERE.parent.parent / "pyproject.toml").read_text()
+    assert main(["latent-study", "--results", str(tmp_path), "--out", str(tmp_path)]) == 1
+    assert "latent_study.json not found" in capsys.readouterr().err
+    with pytest.raises(pretrained.PretrainedError, match="no latent study"):
+        pretrained.read_latent_study(tmp_path)

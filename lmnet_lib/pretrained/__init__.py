@@ -293,7 +293,7 @@ def heldout_diversity(
 
     variant_stride: 1 scores both variants on every view of every chair by the tables' protocol (what
     ``build`` records, minutes on 2 cores); a larger stride re-measures every ``variant_stride``-th image
-    only, for ``published_variants``.
+    only, for ``published_diversity``.
     """
     return evaluate_diversity(
         load_stage or load,
@@ -306,23 +306,24 @@ def heldout_diversity(
     )
 
 
-VARIANT_KEYS = ("variants", "variants_mu", "variant_positions", "variant_scores")  # the variants' scores
+VARIANT_KEYS = ("variants", "variants_mu", "variant_positions", "variant_scores")  # the variants' table scores
+SIGMA_TOLERANCE = 1e-4  # sigma is about 0.01-0.2: its published bins are checked more closely than the x100 metrics
 
 
-def published_variants(measured: dict, recorded: dict, tolerance: float = PUBLISHED_TOLERANCE) -> dict:
-    """The published Variant I / II scores of the held-out chairs, after checking the images measured here.
+def published_diversity(measured: dict, recorded: dict, tolerance: float = PUBLISHED_TOLERANCE) -> dict:
+    """The published diversity numbers of the held-out chairs, after checking the ones measured here.
 
     Args:
-        measured: ``heldout_diversity(..., variant_stride=S)``'s diversity: its "variant_scores" for the
-            images "variant_positions".
-        recorded: manifest["shipped_results"]["heldout"]["diversity"]: every image's scores.
-        tolerance: as in ``published``.
+        measured: ``heldout_diversity(..., variant_stride=S)``'s diversity: everything measured on every image,
+            the variants' table scores ("variant_scores") only on the images "variant_positions".
+        recorded: manifest["shipped_results"]["heldout"]["diversity"] (every image's variant scores).
+        tolerance: as in ``published`` (sigma within ``SIGMA_TOLERANCE``).
 
     Returns:
-        {key: recorded[key]} for the ``VARIANT_KEYS`` (the means over every view of every chair).
+        ``recorded``'s numbers, in ``measured``'s layout: the means over every view of every chair.
 
     Raises:
-        AssertionError (``published``) naming the first image score more than ``tolerance`` away.
+        AssertionError (``published``) naming the first number, or image score, too far from the published one.
     """
     where = {position: i for i, position in enumerate(recorded["variant_positions"])}
     missing = [p for p in measured["variant_positions"] if p not in where]
@@ -338,7 +339,11 @@ def published_variants(measured: dict, recorded: dict, tolerance: float = PUBLIS
         for name, per_kind in recorded["variant_scores"].items()
     }
     published(measured["variant_scores"], picked, tolerance, where="manifest/diversity/variant_scores")
-    return {key: recorded[key] for key in VARIANT_KEYS}
+    sigma = {"sigma_by_azimuth": recorded["sigma_by_azimuth"]}
+    rest = {key: value for key, value in recorded.items() if key not in sigma and key not in VARIANT_KEYS}
+    others = {key: value for key, value in measured.items() if key not in VARIANT_KEYS}
+    checked = published(published(others, sigma, SIGMA_TOLERANCE, where="manifest/diversity"), rest, tolerance)
+    return checked | {key: recorded[key] for key in VARIANT_KEYS}
 
 
 PIX3D_STAGES = {"Baseline": "baseline", "LM-L1": "lm-l1"}  # the two course rows of Table 4
@@ -681,5 +686,41 @@ def read_reproduction(folder=HERE) -> dict:
         raise PretrainedError(
             f"{path}: no reproduction summary; write it with python -m lmnet_lib.pretrained "
             "reproduction --results RESULTS"
+        )
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+# ---------------------------------------------------------------- Table 2's gap against the latent size
+
+LATENT_STUDY = "latent_study.json"
+
+
+def write_latent_study(results_dir, out=HERE) -> dict:
+    """The latent study of ``python -m lmnet_lib.reproduce --latent-study 128 512`` (its --out folder's
+    latent_study.json), checked and written to ``out/latent_study.json``; returns it."""
+    path = Path(results_dir) / LATENT_STUDY
+    if not path.is_file():
+        raise PretrainedError(
+            f"--results: {path} not found; run python -m lmnet_lib.reproduce --data DATA --out RESULTS "
+            "--latent-study 128 512 first"
+        )
+    study = json.loads(path.read_text(encoding="utf-8"))
+    if study.get("meta", {}).get("quick"):
+        raise PretrainedError(f"--results: {path} is a --quick study (the tiny set), not the course's")
+    for k, row in study["rows"].items():
+        for name in ("AE", "LM-Chamfer", "LM-L1"):
+            if name not in row:
+                raise PretrainedError(f"{path}: latent size {k} has no {name} row")
+    study["code_version"] = code_version()
+    write_text_atomic(Path(out) / LATENT_STUDY, json.dumps(study, indent=1) + "\n")
+    return study
+
+
+def read_latent_study(folder=HERE) -> dict:
+    """Table 2's gap against the latent size (``reproduce.latent_dim_study``), as shipped in the package."""
+    path = Path(folder) / LATENT_STUDY
+    if not path.is_file():
+        raise PretrainedError(
+            f"{path}: no latent study; write it with python -m lmnet_lib.pretrained latent-study --results RESULTS"
         )
     return json.loads(path.read_text(encoding="utf-8"))

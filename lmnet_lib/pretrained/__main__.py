@@ -1,11 +1,15 @@
 """python -m lmnet_lib.pretrained train --data DATA --results RESULTS [--resume]
 python -m lmnet_lib.pretrained build --results RESULTS --data DATA
 python -m lmnet_lib.pretrained reproduction --results SEEDS
+python -m lmnet_lib.pretrained latent-study --results STUDY
 
 ``reproduction`` writes lmnet_lib/pretrained/reproduction.json, the seed means,
 spreads and per-seed numbers of a finished ``python -m lmnet_lib.reproduce
 --data DATA --out SEEDS --seeds 0 1 2`` (the 10-minute schedule), which the
-notebooks read for each finding's "reproduction, 3 seeds" row.
+notebooks read for each finding's "reproduction, 3 seeds" row. ``latent-study``
+writes lmnet_lib/pretrained/latent_study.json from a finished ``python -m
+lmnet_lib.reproduce --data DATA --out STUDY --latent-study 128 512`` (Table 2's
+gap and D_P's null space, notebook 03).
 
 ``train`` runs the converged reproduction (``lmnet_lib.reproduce`` with
 ``--schedule converged``) and then does what ``build`` does.
@@ -30,6 +34,7 @@ from lmnet_lib.course import course_settings, ensure_heldout, ensure_pix3d
 from lmnet_lib.evaluation import evaluate_table1, load_splits
 from lmnet_lib.pretrained import (
     HERE,
+    LATENT_STUDY,
     REPRODUCTION,
     TOLERANCE,
     PretrainedError,
@@ -38,6 +43,7 @@ from lmnet_lib.pretrained import (
     heldout_numbers,
     load,
     score_items,
+    write_latent_study,
     write_reproduction,
 )
 from lmnet_lib.reproduce import reproduce
@@ -148,7 +154,17 @@ def main(argv=None) -> int:
     seeds_parser = sub.add_parser("reproduction", help="write reproduction.json from a finished several-seed run")
     seeds_parser.add_argument("--results", required=True, help="the --out folder of reproduce --seeds 0 1 2")
     seeds_parser.add_argument("--out", default=str(HERE), help="where reproduction.json goes (default: the package)")
+    study_parser = sub.add_parser("latent-study", help="write latent_study.json from a finished --latent-study run")
+    study_parser.add_argument("--results", required=True, help="the --out folder of reproduce --latent-study 128 512")
+    study_parser.add_argument("--out", default=str(HERE), help="where latent_study.json goes (default: the package)")
     args = parser.parse_args(argv)
+    if args.command == "latent-study":
+        try:
+            study = write_latent_study(Path(args.results), Path(args.out))
+        except (ValueError, OSError) as error:
+            return report(error)
+        print(f"wrote {Path(args.out) / LATENT_STUDY}: latent sizes {study['latent_dims']}")
+        return 0
     if args.command == "reproduction":
         try:
             summary = write_reproduction(Path(args.results), Path(args.out))

@@ -165,6 +165,15 @@ EXERCISES = (
         True,
     ),
     Exercise(
+        "04_diversity_loss.ipynb",
+        4,
+        "the Variant II training step",
+        "Eq. 3: the L2 loss on the sampled z plus lambda L_div, the frozen E_P; sigma rises on back views",
+        20,
+        3,
+        "diversity.check_variant2_step",
+    ),
+    Exercise(
         "05_pix3d_evaluation.ipynb",
         1,
         "preprocessing a photo",

@@ -10,7 +10,10 @@
   (mean_k(sigma) - target)^2 built on it (``check_diversity_loss``, value and
   gradient);
 - ``check_mixture_target`` (optional exercise) a mixture of Gaussian bumps
-  for several occluded azimuths, compared with values computed by hand.
+  for several occluded azimuths, compared with values computed by hand;
+- ``check_variant2_step``  one training step of Variant II (Eq. 3: the L2
+  loss on the sampled z plus lambda L_div), an overfit-one-batch check in
+  which the back view's sigma must rise above the front view's.
 
 Each check calls the student's function on small fixed inputs and raises
 ``ExerciseError`` with what was expected, on which input and what came back;
@@ -521,4 +524,185 @@ def check_probabilistic_encoder(encoder_class) -> None:
             f"the gradient of z did not reach {head}: z = mu + eps * sigma must be computed from both heads "
             "with torch operations (no .detach(), no torch.no_grad()), so that training moves both",
         )
+    passed(exercise)
+
+
+# ---------------------------------------------------------------- exercise 4: one training step of Variant II
+
+VARIANT2_STEPS = 30  # steps of the overfit-one-batch check
+VARIANT2_LR = 3e-3
+VARIANT2_SIGMA_START = 0.05  # every image's sigma starts here (``start_sigma_at``), below the back view's target
+VARIANT2_AZIMUTHS_DEG = (0.0, 90.0, 180.0, 190.0)  # a front, a side and two back views
+# After the steps the back view's mean sigma (azimuth 180) must have risen by this factor from its start, and be
+# this many times the front view's (the reference: 2.3x and 1.8x).
+VARIANT2_RISE = 1.5
+VARIANT2_BACK_OVER_FRONT = 1.4
+
+
+def _variant2_setup():
+    """E_I (Variant II, tiny sizes, sigma starting at 0.05), a frozen 'trained' E_P, one batch with azimuths."""
+    config = tiny_config()
+    torch.manual_seed(0)
+    image_encoder, point_encoder = models.ProbabilisticImageEncoder(config), models.PointEncoder(config)
+    image_encoder.start_sigma_at(VARIANT2_SIGMA_START)
+    generator = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        # sigma differs from one latent dimension to another (L_div is on its mean over them)
+        image_encoder.fc_logvar.bias.add_(0.6 * torch.randn(config.latent_dim, generator=generator))
+        for bn in (m for m in point_encoder.modules() if isinstance(m, nn.BatchNorm1d)):
+            bn.running_mean.copy_(0.3 * torch.randn(bn.num_features, generator=generator))
+            bn.running_var.copy_(0.5 + torch.rand(bn.num_features, generator=generator))
+    point_encoder.requires_grad_(False)
+    batch = {
+        "image": torch.rand(4, 3, config.image_size, config.image_size, generator=generator),
+        "points": torch.rand(4, config.n_points, 3, generator=generator) * 2 - 1,
+        "azimuth": torch.tensor([math.radians(a) for a in VARIANT2_AZIMUTHS_DEG]),
+    }
+    return image_encoder, point_encoder, batch
+
+
+def _variant2_loss(z, z_points, sigma, azimuth, lam, eta, delta, phi_o):
+    """Eq. 3: the released code's L2 (mean) on the sampled z, plus lambda L_div on sigma averaged over k."""
+    difference = torch.remainder(azimuth - phi_o + math.pi, 2 * math.pi) - math.pi  # wrapped into [-pi, pi)
+    target = eta * torch.exp(-(difference**2) / delta**2)
+    return ((z - z_points) ** 2).mean() + lam * ((sigma.mean(dim=1) - target) ** 2).mean()
+
+
+def reference_variant2_step(image_encoder, point_encoder, batch, optimizer, generator, lam, eta, delta, phi_o):
+    """The check's Variant II step: z_P from the frozen E_P (eval, no gradients), one sampled z, Eq. 3, Adam."""
+    point_encoder.eval()
+    with torch.no_grad():
+        z_points = point_encoder(batch["points"])
+    z, _, sigma = image_encoder(batch["image"], generator=generator)
+    loss = _variant2_loss(z, z_points, sigma, batch["azimuth"], lam, eta, delta, phi_o)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return loss.item()
+
+
+def _variant2_hint(got: float, lam, eta, delta, phi_o) -> str:
+    """Name the typical mistake a first loss matches (computed on a fresh copy of the check's networks)."""
+    image_encoder, point_encoder, batch = _variant2_setup()
+    generator = torch.Generator().manual_seed(2)
+    with torch.no_grad():
+        point_encoder.eval()
+        z_points = point_encoder(batch["points"])
+        z_train = point_encoder.train()(batch["points"])
+        z, mu, sigma = image_encoder(batch["image"], generator=generator)
+    azimuth = batch["azimuth"]
+    wrapped = torch.remainder(azimuth - phi_o + math.pi, 2 * math.pi) - math.pi
+    target = eta * torch.exp(-(wrapped**2) / delta**2)
+    divergence = ((sigma.mean(dim=1) - target) ** 2).mean()
+    variants = {
+        "the latent loss on mu; Variant II matches the sampled z = mu + eps * sigma to z_P (that is what makes "
+        "sigma cost something)": ((mu - z_points) ** 2).mean() + lam * divergence,
+        "the latent loss without lambda * L_div": ((z - z_points) ** 2).mean(),
+        "L_lm + L_div without the weight lambda": ((z - z_points) ** 2).mean() + divergence,
+        "the L1 latent loss; Variant II uses the L2 loss (mean of (z - z_P)^2)": (z - z_points).abs().mean()
+        + lam * divergence,
+        "L_div on every latent dimension of sigma; average sigma over the k dimensions first": (
+            (z - z_points) ** 2
+        ).mean()
+        + lam * ((sigma - target[:, None]) ** 2).mean(),
+        "the L2 loss summed over the latent dimensions; the released code takes the mean over the batch and the "
+        "dimensions": ((z - z_points) ** 2).sum(dim=1).mean() + lam * divergence,
+        "a z_P from E_P's BatchNorm in training mode: run the frozen E_P in eval mode": ((z - z_train) ** 2).mean()
+        + lam * divergence,
+    }
+    for text, value in variants.items():
+        if abs(got - float(value)) <= 1e-4 * max(1.0, abs(float(value))):
+            return f": your loss is {text}"
+    return ""
+
+
+@single_threaded
+def check_variant2_step(step) -> None:
+    """Exercise 4: ``step(image_encoder, point_encoder, batch, optimizer, generator, lam, eta, delta, phi_o)``.
+
+    One training step of Variant II (Eq. 3): z_P from the frozen E_P (eval mode, no gradients); one call of the
+    probabilistic E_I with ``generator`` gives (z, mu, sigma); the loss is the L2 latent loss on the sampled z
+    (the mean over the batch and the latent dimensions) plus lambda times L_div (``batch["azimuth"]``, sigma
+    averaged over the latent dimensions, the wrapped difference); then zero_grad, backward, one optimiser step;
+    it returns the loss as a float. On tiny networks (a batch of a front, a side and two back views, sigma
+    starting at 0.05, Adam lr 3e-3, the paper's lambda = 5.5, eta = 0.2, delta = 20 deg, phi_o = 180 deg) the
+    check verifies: the first 3 losses equal the reference step's; E_P's weights and BatchNorm statistics never
+    move; after 30 steps the back view's mean sigma has risen at least 1.5x from its start and is at least 1.4x
+    the front view's. While it runs, the library's losses, ``train.stage_loss`` and the check's own reference
+    raise ``ExerciseError``.
+    """
+    exercise = "Exercise 4 (Variant II training step)"
+    settings = {"lam": 5.5, "eta": 0.2, "delta": math.radians(20.0), "phi_o": math.pi}
+    image_encoder, point_encoder, batch = _variant2_setup()
+    reference_image, reference_point, _ = _variant2_setup()
+    reference_optimizer = torch.optim.Adam(reference_image.parameters(), lr=VARIANT2_LR)
+    reference_generator = torch.Generator().manual_seed(2)
+    expected = [
+        reference_variant2_step(
+            reference_image, reference_point, batch, reference_optimizer, reference_generator, **settings
+        )
+        for _ in range(3)
+    ]
+    frozen_before = {name: value.clone() for name, value in point_encoder.state_dict().items()}
+    image_before = {name: value.clone() for name, value in image_encoder.state_dict().items()}
+    optimizer = torch.optim.Adam(image_encoder.parameters(), lr=VARIANT2_LR)
+    generator = torch.Generator().manual_seed(2)
+    on_input = (
+        "tiny_config() encoders, 4 images at azimuths 0, 90, 180 and 190 deg, sigma starting at 0.05, Adam lr 3e-3, "
+        "lambda 5.5, eta 0.2, delta 20 deg, phi_o 180 deg"
+    )
+    blocked = (losses.latent_l1, losses.latent_l2, *DIVERSITY_FUNCTIONS, reference_variant2_step)
+    for index in range(VARIANT2_STEPS):
+        point_encoder.train()  # what model.train() does to every submodule at the start of an epoch
+        where = f"step {index + 1} on {on_input}"
+        value = call_student(
+            lambda: step(image_encoder, point_encoder, batch, optimizer, generator, **settings),
+            exercise,
+            where,
+            blocked=blocked,
+        )
+        if isinstance(value, torch.Tensor):
+            check_true(value.numel() == 1, exercise, f"on {where}, expected the loss (a float), got a tensor")
+        try:
+            got = float(value)
+        except (TypeError, ValueError):
+            raise ExerciseError(f"{exercise}: on {where}, expected the loss as a float, got {type(value)}") from None
+        changed = [n for n, v in point_encoder.state_dict().items() if not torch.equal(frozen_before[n], v)]
+        check_true(
+            not changed,
+            exercise,
+            f"after {where}, these entries of the frozen E_P changed: {changed[:4]} (call point_encoder.eval() in "
+            "the step, before computing z_P, and compute it under torch.no_grad())",
+        )
+        if index == 0:
+            state = image_encoder.state_dict()
+            check_true(
+                any(not torch.equal(image_before[name], state[name]) for name in image_before),
+                exercise,
+                f"after {where}, no weight of E_I changed, so E_I did not learn: call optimizer.step() after "
+                "backward()",
+            )
+        if index < 3 and abs(got - expected[index]) > 1e-4 * max(1.0, abs(expected[index])):
+            hint = _variant2_hint(got, **settings) if index == 0 else ""
+            if index > 0:
+                hint = (
+                    ": step 1 was right, so the update or the samples are wrong: zero the gradients before "
+                    "backward(), and call image_encoder(images, generator=generator) once per step (each call "
+                    "draws new eps)"
+                )
+            raise ExerciseError(
+                f"{exercise}: on {where}, expected the loss {expected[index]:.6f} (the reference's steps 1-3: "
+                f"{[round(v, 6) for v in expected]}), got {got:.6f}{hint}"
+            )
+    with torch.no_grad():
+        sigma = image_encoder(batch["image"], sample=False)[2].mean(dim=1)
+    front, back = float(sigma[0]), float(sigma[2])
+    check_true(
+        back >= VARIANT2_RISE * VARIANT2_SIGMA_START and back >= VARIANT2_BACK_OVER_FRONT * front,
+        exercise,
+        f"after {VARIANT2_STEPS} steps on {on_input}: expected the back view's mean sigma to rise from "
+        f"{VARIANT2_SIGMA_START} to at least {VARIANT2_RISE * VARIANT2_SIGMA_START:.3f} and to be at least "
+        f"{VARIANT2_BACK_OVER_FRONT}x the front view's, got back {back:.4f}, front {front:.4f} (is L_div in the "
+        "loss, with the weight lambda?)",
+    )
     passed(exercise)
