@@ -717,7 +717,11 @@ def compute_findings(results: dict) -> list:
             if c2["back"] is not None and c2["front"] is not None:
                 # Held only when the 95 % intervals over chairs separate (a strict ">" of two means of a few
                 # chairs is an accident as often as not); without intervals (older results), the means.
-                separate = back_ci[0] > front_ci[1] if back_ci and front_ci else c2["back"] > c2["front"]
+                separate = (
+                    intervals_verdict(back_ci, front_ci) == "holds"
+                    if back_ci and front_ci
+                    else c2["back"] > c2["front"]
+                )
                 shown = (
                     f" [{back_ci[0]:.2f}, {back_ci[1]:.2f}] vs [{front_ci[0]:.2f}, {front_ci[1]:.2f}] over "
                     f"{coverage['models']} chairs"
@@ -1045,6 +1049,18 @@ def verdict(margin: float, interval: tuple | None = None, spread: float | None =
     if spread is not None:
         return "holds" if margin > spread else "fails" if margin < -spread else "within the noise"
     return "holds" if margin > 0 else "fails"
+
+
+def intervals_verdict(larger: tuple | None, smaller: tuple | None) -> str | None:
+    """ "holds" when the interval of the number that should be larger lies wholly above the other's, "fails" when
+    it lies wholly below, "within the noise" when they overlap; None without both intervals.
+
+    Args:
+        larger, smaller: (low, high) intervals (e.g. the coverage of back views and of front views).
+    """
+    if not larger or not smaller:
+        return None
+    return "holds" if larger[0] > smaller[1] else "fails" if larger[1] < smaller[0] else "within the noise"
 
 
 def _quick_label(quick_steps: int | None) -> str:

@@ -467,3 +467,12 @@ def test_the_coverage_finding_holds_only_when_the_intervals_over_chairs_separate
     assert apart["held"] is True and "[0.58, 0.66] vs [0.50, 0.57] over 5 chairs" in apart["detail"]
     overlapping = finding([0.50, 0.74], [0.45, 0.63])  # 0.62 > 0.54, but the intervals overlap
     assert overlapping["held"] is False
+
+
+def test_intervals_verdict():
+    from lmnet_lib.evaluation import intervals_verdict
+
+    assert intervals_verdict((0.6, 0.7), (0.4, 0.55)) == "holds"
+    assert intervals_verdict((0.3, 0.35), (0.4, 0.55)) == "fails"
+    assert intervals_verdict((0.5, 0.7), (0.4, 0.55)) == "within the noise"
+    assert intervals_verdict(None, (0.4, 0.55)) is None
