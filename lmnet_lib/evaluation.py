@@ -381,7 +381,7 @@ def null_space_errors(z_image: torch.Tensor, z_points: torch.Tensor, first_layer
         row_l2 + null_l2 = l2), "null_share": null_l2 / l2}.
 
     With the course's 128-d latent and 256 hidden units the null space is empty; with the paper's 512-d
-    latent it has 256 dimensions (notebook 03, section 6).
+    latent it has 256 dimensions (notebook 03, section 7).
     """
     weight = first_layer.detach().to(torch.float64)
     _, singular, vh = torch.linalg.svd(weight, full_matrices=True)
