@@ -724,7 +724,7 @@ def compute_findings(results: dict) -> list:
                 )
                 shown = (
                     f" [{back_ci[0]:.2f}, {back_ci[1]:.2f}] vs [{front_ci[0]:.2f}, {front_ci[1]:.2f}] over "
-                    f"{coverage['models']} chairs"
+                    f"{coverage['models']:g} chairs"
                     if back_ci and front_ci
                     else ""
                 )
