@@ -40,6 +40,7 @@ import types
 
 import numpy as np
 import torch
+from torch import nn
 
 
 class ExerciseError(AssertionError):
@@ -121,6 +122,24 @@ def single_threaded(check):
             torch.set_num_threads(threads)
 
     return run
+
+
+def matching_mistake(got: float, mistakes: dict) -> str:
+    """ ": your loss is <mistake>" for the first of ``mistakes`` ({text: value}) whose value equals ``got`` (within a
+    relative 1e-4), else "": the checks of a training step name the usual mistake a wrong first loss matches."""
+    for text, value in mistakes.items():
+        if abs(got - float(value)) <= 1e-4 * max(1.0, abs(float(value))):
+            return f": your loss is {text}"
+    return ""
+
+
+def frozen_trained_point_encoder(point_encoder: nn.Module, generator: torch.Generator) -> nn.Module:
+    """A 'trained' E_P for a Stage II check: non-trivial BatchNorm running statistics (from ``generator``), frozen."""
+    with torch.no_grad():
+        for bn in (m for m in point_encoder.modules() if isinstance(m, nn.BatchNorm1d)):
+            bn.running_mean.copy_(0.3 * torch.randn(bn.num_features, generator=generator))
+            bn.running_var.copy_(0.5 + torch.rand(bn.num_features, generator=generator))
+    return point_encoder.requires_grad_(False)
 
 
 def passed(exercise: str) -> None:

@@ -40,7 +40,9 @@ from lmnet_lib.course.checks.common import (
     check_array_close,
     check_close,
     check_true,
+    frozen_trained_point_encoder,
     library_unavailable,
+    matching_mistake,
     passed,
     single_threaded,
 )
@@ -549,10 +551,7 @@ def _variant2_setup():
     with torch.no_grad():
         # sigma differs from one latent dimension to another (L_div is on its mean over them)
         image_encoder.fc_logvar.bias.add_(0.6 * torch.randn(config.latent_dim, generator=generator))
-        for bn in (m for m in point_encoder.modules() if isinstance(m, nn.BatchNorm1d)):
-            bn.running_mean.copy_(0.3 * torch.randn(bn.num_features, generator=generator))
-            bn.running_var.copy_(0.5 + torch.rand(bn.num_features, generator=generator))
-    point_encoder.requires_grad_(False)
+    frozen_trained_point_encoder(point_encoder, generator)
     batch = {
         "image": torch.rand(4, 3, config.image_size, config.image_size, generator=generator),
         "points": torch.rand(4, config.n_points, 3, generator=generator) * 2 - 1,
@@ -610,10 +609,7 @@ def _variant2_hint(got: float, lam, eta, delta, phi_o) -> str:
         "a z_P from E_P's BatchNorm in training mode: run the frozen E_P in eval mode": ((z - z_train) ** 2).mean()
         + lam * divergence,
     }
-    for text, value in variants.items():
-        if abs(got - float(value)) <= 1e-4 * max(1.0, abs(float(value))):
-            return f": your loss is {text}"
-    return ""
+    return matching_mistake(got, variants)
 
 
 @single_threaded

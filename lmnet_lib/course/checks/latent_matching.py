@@ -26,7 +26,15 @@ from torch import nn
 
 from lmnet_lib import losses, train
 from lmnet_lib.config import tiny_config
-from lmnet_lib.course.checks.common import ExerciseError, call_student, check_true, passed, single_threaded
+from lmnet_lib.course.checks.common import (
+    ExerciseError,
+    call_student,
+    check_true,
+    frozen_trained_point_encoder,
+    matching_mistake,
+    passed,
+    single_threaded,
+)
 from lmnet_lib.models import ImageEncoder, PointEncoder
 
 STAGE_FUNCTIONS = (losses.latent_l1, losses.latent_l2, train.stage_loss, train.StageModel)
@@ -152,11 +160,7 @@ def _stage_two_setup():
     torch.manual_seed(0)
     image_encoder, point_encoder = ImageEncoder(config), PointEncoder(config)
     generator = torch.Generator().manual_seed(1)
-    with torch.no_grad():
-        for bn in (m for m in point_encoder.modules() if isinstance(m, nn.BatchNorm1d)):
-            bn.running_mean.copy_(0.3 * torch.randn(bn.num_features, generator=generator))
-            bn.running_var.copy_(0.5 + torch.rand(bn.num_features, generator=generator))
-    point_encoder.requires_grad_(False)
+    frozen_trained_point_encoder(point_encoder, generator)
     batch = {
         "image": torch.rand(4, 3, config.image_size, config.image_size, generator=generator),
         "points": torch.rand(4, config.n_points, 3, generator=generator) * 2 - 1,
@@ -210,10 +214,7 @@ def _first_loss_hint(got: float, image_encoder, point_encoder, batch) -> str:
         "frozen E_P in eval mode": (z_image - z_train).abs().mean(),
         "the mean of the signed difference: take the absolute value of each difference first": diff.mean().abs(),
     }
-    for text, value in variants.items():
-        if abs(got - float(value)) <= 1e-4 * max(1.0, abs(float(value))):
-            return f": your loss is {text}"
-    return ""
+    return matching_mistake(got, variants)
 
 
 @single_threaded
