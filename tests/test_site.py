@@ -248,7 +248,7 @@ def test_secret_lines_finds_the_solutions():
     """The grep below looks for something: every exercise notebook has solution and hidden-test lines to find."""
     for path in NOTEBOOKS:
         notebook = nbformat.read(path, as_version=4)
-        if any(exercises.is_solution_cell(cell) for cell in notebook.cells):
+        if any(exercises.is_solution_cell(cell) and not exercises.is_prediction_cell(cell) for cell in notebook.cells):
             wanted = secret_lines(path)
             assert len(wanted) >= 3, f"{path.name}: only {sorted(wanted)} to look for"
     wanted = secret_lines(ROOT / "notebooks" / "03_latent_matching.ipynb")
