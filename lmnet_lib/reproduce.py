@@ -648,9 +648,9 @@ def latent_dim_study(
     settings = reproduction_settings(quick)
     ensure_dataset(data_root, settings.preset, progress, workers)
     rows, seconds = {}, {}
+    splits = load_splits(data_root, settings.model_config)  # decoded once: the images do not depend on k
     for latent_dim in latent_dims:
         model_cfg = with_latent_dim(settings.model_config, latent_dim)
-        splits = load_splits(data_root, model_cfg)
         runs = out_dir / f"latent{latent_dim}" / "runs"
         for run in LATENT_STUDY_RUNS:
             run_started = time.perf_counter()

@@ -679,15 +679,18 @@ def write_reproduction(results_dir, out=HERE) -> dict:
     return summary
 
 
+def _read_shipped_json(folder, name: str, what: str, command: str) -> dict:
+    """A results file shipped in the package (``folder/name``); PretrainedError naming ``what`` is missing and
+    the ``python -m lmnet_lib.pretrained`` command that writes it."""
+    path = Path(folder) / name
+    if not path.is_file():
+        raise PretrainedError(f"{path}: no {what}; write it with python -m lmnet_lib.pretrained {command}")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
 def read_reproduction(folder=HERE) -> dict:
     """The course's three-seed reproduction (``reproduction_summary``), as shipped in the package."""
-    path = Path(folder) / REPRODUCTION
-    if not path.is_file():
-        raise PretrainedError(
-            f"{path}: no reproduction summary; write it with python -m lmnet_lib.pretrained "
-            "reproduction --results RESULTS"
-        )
-    return json.loads(path.read_text(encoding="utf-8"))
+    return _read_shipped_json(folder, REPRODUCTION, "reproduction summary", "reproduction --results RESULTS")
 
 
 # ---------------------------------------------------------------- Table 2's gap against the latent size
@@ -718,9 +721,4 @@ def write_latent_study(results_dir, out=HERE) -> dict:
 
 def read_latent_study(folder=HERE) -> dict:
     """Table 2's gap against the latent size (``reproduce.latent_dim_study``), as shipped in the package."""
-    path = Path(folder) / LATENT_STUDY
-    if not path.is_file():
-        raise PretrainedError(
-            f"{path}: no latent study; write it with python -m lmnet_lib.pretrained latent-study --results RESULTS"
-        )
-    return json.loads(path.read_text(encoding="utf-8"))
+    return _read_shipped_json(folder, LATENT_STUDY, "latent study", "latent-study --results RESULTS")
