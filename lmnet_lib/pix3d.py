@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from lmnet_lib.evaluation import bootstrap_interval, verdict
 from lmnet_lib.geometry import N_DENSE, farthest_point_sample, sample_surface
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.paper import PAPER_TABLE4
@@ -450,6 +451,38 @@ def category_means(rows, categories=PAPER_CATEGORIES) -> dict:
 
 def _cell(value) -> str:
     return "-" if value is None else f"{value:.2f}"
+
+
+def compare_models(table: dict, better: str = "LM-L1", worse: str = "Baseline", seed: int = 0) -> dict:
+    """Is ``better`` better than ``worse`` on these photos? The paired margin with its 95 % interval.
+
+    Args:
+        table: the dict of ``evaluate_pix3d`` (its "per_record" scores of both models, the same records).
+        better, worse: model names of the table; the margin is positive where ``better`` is lower.
+        seed: the bootstrap's seed.
+
+    Returns:
+        {"chamfer": {"margin", "interval", "verdict"}, "emd": {...}}: margin = worse - better on the table's
+        mean row (the mean over categories of each record's difference), interval = its 95 % bootstrap
+        interval over records (resampled within each category, ``evaluation.bootstrap_interval``), verdict =
+        "holds" / "fails" / "within the noise" (``evaluation.verdict``).
+
+    Both models saw the same photos, so the per-record differences take out how hard each photo is: the
+    interval is narrower than the two tables' intervals would suggest.
+
+    Taught in notebooks/05_pix3d_evaluation.ipynb, section 7.
+    """
+    rows = {name: table["per_record"][name] for name in (better, worse)}
+    if [r["img"] for r in rows[better]] != [r["img"] for r in rows[worse]]:
+        raise ValueError(f"table: {better!r} and {worse!r} were not scored on the same records")
+    categories = [r["category"] for r in rows[better]]
+    out = {}
+    for metric in ("chamfer", "emd"):
+        differences = np.array([w[metric] - b[metric] for b, w in zip(rows[better], rows[worse])])
+        margin = float(np.mean([differences[[c == k for c in categories]].mean() for k in sorted(set(categories))]))
+        interval = bootstrap_interval(differences, categories, seed=seed)
+        out[metric] = {"margin": margin, "interval": list(interval), "verdict": verdict(margin, interval)}
+    return out
 
 
 def format_table_markdown(table: dict, paper: bool = True) -> str:

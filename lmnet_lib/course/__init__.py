@@ -226,15 +226,21 @@ def describe(settings: CourseSettings) -> str:
     )
 
 
-def ensure_pix3d(settings: CourseSettings) -> Path:
+def ensure_pix3d(settings: CourseSettings, per_category: int | None = None) -> Path:
     """The Pix3D-format synthetic set of this mode (generated if missing, silently).
 
     ``lmnet_lib.synthetic.pix3d.make_synthetic_pix3d`` with chair, sofa and
     table; a complete folder is checked and reused. Records per category:
     8 in quick mode (about 20 s to make; the paper's filter keeps 4 per
-    category and every drop reason appears), 24 in full mode.
+    category and every drop reason appears), 24 in full mode, or
+    ``per_category`` (the shipped models' table uses 48). Record k of a
+    category is the same in every size, so a smaller set is the start of a
+    larger one.
     """
-    per_category = {"quick": 8, "full": 24}[settings.mode]
-    out = settings.cache / "data" / f"pix3d-synthetic-{settings.mode}"
+    if per_category is None:
+        per_category = {"quick": 8, "full": 24}[settings.mode]
+        out = settings.cache / "data" / f"pix3d-synthetic-{settings.mode}"
+    else:
+        out = settings.cache / "data" / f"pix3d-synthetic-{per_category}"
     with cache_lock(out):
         return make_synthetic_pix3d(out, per_category=per_category, seed=settings.seed, progress=False)

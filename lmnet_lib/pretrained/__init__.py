@@ -347,6 +347,9 @@ def published_diversity(measured: dict, recorded: dict, tolerance: float = PUBLI
 
 
 PIX3D_STAGES = {"Baseline": "baseline", "LM-L1": "lm-l1"}  # the two course rows of Table 4
+# Records per category of the synthetic Pix3D the manifest scores; the paper's filter keeps 24 of them. Its first
+# 8 (24) records per category are the quick (full) mode's set, so the notebooks re-measure those.
+PIX3D_PER_CATEGORY = 48
 
 
 def pix3d_table(pix3d_root, gt_cache, load_stage=None, workers: int = 2) -> dict:
@@ -382,8 +385,42 @@ def heldout_numbers(
     table["diversity"] = heldout_diversity(heldout, heldout_root, load_stage, workers, quick)[0]
     if pix3d_root is not None:
         with tempfile.TemporaryDirectory() as gt_cache:
-            table["pix3d"] = pix3d_table(pix3d_root, gt_cache, load_stage, workers)["models"]
+            measured = pix3d_table(pix3d_root, gt_cache, load_stage, workers)
+        table["pix3d"] = {key: value for key, value in measured.items() if key != "paper"}  # the paper's is in paper.py
     return table
+
+
+def published_pix3d(measured: dict, recorded: dict, tolerance: float = PUBLISHED_TOLERANCE) -> dict:
+    """The published Table 4 of the shipped models, after checking the records measured here.
+
+    Args:
+        measured: ``pix3d_table`` on a synthetic Pix3D whose records are among the published ones (this mode's
+            ``course.ensure_pix3d``: the first records of each category of the manifest's set).
+        recorded: manifest["shipped_results"]["heldout"]["pix3d"] (``evaluate_pix3d``'s table without "paper",
+            ``PIX3D_PER_CATEGORY`` records per category).
+        tolerance: as in ``published``.
+
+    Returns:
+        ``recorded`` with the paper's rows: the table ``pix3d.format_table_markdown`` prints.
+
+    Raises:
+        AssertionError naming the record (its "img") that was not published, or whose score is more than
+        ``tolerance`` from the published one, or a record skipped here for another reason than there.
+    """
+    for name, rows in measured["per_record"].items():
+        where = {row["img"]: row for row in recorded["per_record"].get(name, [])}
+        for row in rows:
+            if row["img"] not in where:
+                raise AssertionError(f"manifest/pix3d/per_record/{name}: record {row['img']} was not published")
+            for metric in ("chamfer", "emd"):
+                published(row[metric], where[row["img"]][metric], tolerance, f"manifest/pix3d/{name}/{row['img']}")
+    reasons = {img: reason for _, img, reason in recorded["skipped"]}
+    for _, img, reason in measured["skipped"]:
+        if reasons.get(img) != reason:
+            raise AssertionError(
+                f"manifest/pix3d/skipped: {img} skipped here ({reason}), published: {reasons.get(img)}"
+            )
+    return dict(recorded, paper=measured["paper"])
 
 
 def published(measured, recorded, tolerance: float = PUBLISHED_TOLERANCE, where: str = "manifest"):

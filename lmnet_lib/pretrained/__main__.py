@@ -35,6 +35,7 @@ from lmnet_lib.evaluation import evaluate_table1, load_splits
 from lmnet_lib.pretrained import (
     HERE,
     LATENT_STUDY,
+    PIX3D_PER_CATEGORY,
     REPRODUCTION,
     TOLERANCE,
     PretrainedError,
@@ -112,8 +113,9 @@ def _add_build_options(parser) -> None:
     parser.add_argument(
         "--pix3d",
         default=None,
-        help="the Pix3D folder notebook 05 scores the shipped models on (default: the quick "
-        "mode's synthetic Pix3D in the course cache, as lmnet_lib.course.ensure_pix3d makes it)",
+        help="the Pix3D folder the manifest scores the shipped models on (default: the synthetic Pix3D "
+        "with PIX3D_PER_CATEGORY = 48 records per category in the course cache, "
+        "lmnet_lib.course.ensure_pix3d(..., per_category=48); the notebooks re-measure its first records)",
     )
     parser.add_argument(
         "--dtype",
@@ -189,7 +191,11 @@ def main(argv=None) -> int:
         quick = results["meta"].get("quick", False)
 
         heldout_root = Path(args.heldout) if args.heldout is not None else ensure_heldout(course_settings("quick"))
-        pix3d_root = Path(args.pix3d) if args.pix3d is not None else ensure_pix3d(course_settings("quick"))
+        pix3d_root = (
+            Path(args.pix3d)
+            if args.pix3d is not None
+            else ensure_pix3d(course_settings("quick"), per_category=PIX3D_PER_CATEGORY)
+        )
         manifest = build(
             results_dir,
             data_root,
