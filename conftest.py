@@ -20,11 +20,12 @@ import os
 SLOWEST_FIRST = (
     # Each worker starts with two files. The first makes the course's dataset and autoencoder (under a lock);
     # the second worker starts with files that need neither, so it never waits for them.
-    "notebooks/03_latent_matching.ipynb",
+    "notebooks/04_latent_matching.ipynb",
     "tests/test_pretrained.py",
     "notebooks/02_autoencoder.ipynb",
-    "notebooks/04_diversity_loss.ipynb",
-    "notebooks/05_pix3d_evaluation.ipynb",
+    "notebooks/05_diversity_loss.ipynb",
+    "notebooks/03_evaluation_protocol.ipynb",
+    "notebooks/06_pix3d_evaluation.ipynb",
     "tests/test_exercises.py",
     "tests/test_browser_3d.py",
     "tests/test_reproduce.py",

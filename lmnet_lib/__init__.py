@@ -8,17 +8,19 @@ notebook                    modules
 ==========================  =====================================================
 01_point_sampling           ``geometry`` (surface sampling, FPS, the unit box),
                             ``data`` (the ShapeNet renderings on disk)
-02_autoencoder              ``models`` (E_P, D_P), ``metrics`` (Chamfer, EMD, ICP,
-                            the table protocol), ``losses`` (Eq. 1),
-                            ``train`` (the loop: ``train_step``, ``fit``),
+02_autoencoder              ``models`` (E_P, D_P), ``metrics`` (Chamfer, EMD),
+                            ``losses`` (Eq. 1), ``train`` (the loop:
+                            ``train_step``, ``fit``)
+03_evaluation_protocol      ``metrics`` (Kabsch, ICP, the table protocol,
+                            F-score), ``evaluation`` (thin parts),
                             ``conventions`` (why Chamfer numbers differ)
-03_latent_matching          ``models`` (E_I), ``train`` (``STAGE_TABLE``,
+04_latent_matching          ``models`` (E_I), ``train`` (``STAGE_TABLE``,
                             ``stage_loss``), ``evaluation`` (Tables 1 and 2,
                             the findings), ``paper`` (the paper's numbers)
-04_diversity_loss           ``losses`` (L_div), ``models``
+05_diversity_loss           ``losses`` (L_div), ``models``
                             (``ProbabilisticImageEncoder``), ``evaluation``
                             (sigma and spread by azimuth, coverage)
-05_pix3d_evaluation         ``pix3d_records`` (pix3d.json), ``pix3d``
+06_pix3d_evaluation         ``pix3d_records`` (pix3d.json), ``pix3d``
                             (preprocessing, frames, Table 4)
 ==========================  =====================================================
 

@@ -183,7 +183,7 @@ def tiny_config() -> ModelConfig:
 def with_latent_dim(config: ModelConfig, latent_dim: int) -> ModelConfig:
     """``config`` with a k = ``latent_dim`` latent (E_P's last width too), named "<name>-<k>d".
 
-    The course uses it to test the paper's 512-d latent against its own 128-d one (notebook 03, section 7):
+    The course uses it to test the paper's 512-d latent against its own 128-d one (notebook 04, section 7):
     with k = 512, D_P's first layer (k -> 256) has a null space that no output can see.
     """
     check_positive_int(latent_dim, "latent_dim")

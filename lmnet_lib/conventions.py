@@ -116,7 +116,7 @@ class Convention:
     Raises:
         ValueError: an unknown normalize, align or reduction, or not two weights.
 
-    Taught in notebooks/02_autoencoder.ipynb, section 9.
+    Taught in notebooks/03_evaluation_protocol.ipynb, section 4.
     """
 
     name: str
@@ -376,7 +376,7 @@ def convert(value: float, source, target, n_points: int | None = None) -> float:
     ``n_points`` must give the size of both clouds), and direction weights
     that differ by one common factor.
 
-    Taught in notebooks/02_autoencoder.ipynb, section 9.
+    Taught in notebooks/03_evaluation_protocol.ipynb, section 4.
     """
     source, target = get(source), get(target)
     for field in PROTOCOL_FIELDS:

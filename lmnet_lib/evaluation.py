@@ -147,7 +147,7 @@ def predict_split(
     Returns:
         A ``SplitPrediction``.
 
-    Taught in notebooks/03_latent_matching.ipynb, section 5.
+    Taught in notebooks/04_latent_matching.ipynb, section 5.
     """
     model.eval()
     generator = torch.Generator().manual_seed(seed)
@@ -186,7 +186,7 @@ def mean_pairwise_chamfer(samples: torch.Tensor) -> np.ndarray:
     The mean over the K(K-1)/2 pairs of the table's Chamfer (box-normalised, Euclidean, mean per direction)
     x100, without ICP.
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 6.
+    Taught in notebooks/05_diversity_loss.ipynb, section 6.
     """
     pairs = list(itertools.combinations(range(samples.shape[1]), 2))
     values = torch.zeros(samples.shape[0], dtype=torch.float64)
@@ -206,7 +206,7 @@ def azimuth_bins(azimuth: np.ndarray, values: np.ndarray, n_bins: int = 12) -> d
     Returns:
         {"centre_deg": [n_bins], "mean": [n_bins] (None for an empty bin), "count": [n_bins]}.
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 5.
+    Taught in notebooks/05_diversity_loss.ipynb, section 5.
     """
     azimuth, values = np.asarray(azimuth, dtype=np.float64), np.asarray(values, dtype=np.float64)
     width = 2 * math.pi / n_bins
@@ -256,7 +256,7 @@ def thin_part_scores(pred: torch.Tensor, gt: torch.Tensor) -> dict:
     box-normalised clouds without ICP (as the validation curves). Not in the paper: Chamfer and EMD average
     distances, so they rate a blob near the mean shape well; these count the surface hit.
 
-    Taught in notebooks/02_autoencoder.ipynb, section 10.
+    Taught in notebooks/03_evaluation_protocol.ipynb, section 3.
     """
     scores = {f"f_{tau}": f_score(pred, gt, tau=tau)["f"] for tau in FSCORE_TAUS}
     scores["low_recall_0.02"] = low_zone_recall(pred, gt, 0.02)
@@ -317,7 +317,7 @@ def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int 
     Scores every pair with ``metrics.evaluate`` (box normalisation, 1024 points, ICP, Chamfer and exact EMD,
     x100). Without ``categories`` all pairs are one category, and both means are the same.
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 8.
+    Taught in notebooks/05_diversity_loss.ipynb, section 8.
     """
     scores = evaluate(pred, gt, n_points=1024, align=True, seed=seed, emd_method="exact", workers=workers)
     if categories is not None and len(categories) != pred.shape[0]:
@@ -359,7 +359,7 @@ def latent_errors(z_image: torch.Tensor, z_points: torch.Tensor) -> dict:
 
     Means over images and latent dims (the released reduction), x100: the paper's "scaled by 0.01".
 
-    Taught in notebooks/03_latent_matching.ipynb, section 6.
+    Taught in notebooks/04_latent_matching.ipynb, section 6.
     """
     diff = z_image - z_points
     return {"l1": float(diff.abs().mean() * 100), "l2": float((diff**2).mean() * 100)}
@@ -381,7 +381,7 @@ def null_space_errors(z_image: torch.Tensor, z_points: torch.Tensor, first_layer
         row_l2 + null_l2 = l2), "null_share": null_l2 / l2}.
 
     With the course's 128-d latent and 256 hidden units the null space is empty; with the paper's 512-d
-    latent it has 256 dimensions (notebook 03, section 7).
+    latent it has 256 dimensions (notebook 04, section 7).
     """
     weight = first_layer.detach().to(torch.float64)
     _, singular, vh = torch.linalg.svd(weight, full_matrices=True)
@@ -416,7 +416,7 @@ def back_front_masks(azimuth, phi_o: float = RELEASED["phi_o"], half_width: floa
     back: within ``half_width`` of phi_o (the most occluded view); front: within ``half_width`` of
     phi_o + 180 deg. Both wrap around the circle.
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 6.
+    Taught in notebooks/05_diversity_loss.ipynb, section 6.
     """
     azimuth = np.asarray(azimuth, dtype=np.float64)
     back = np.abs([azimuth_difference(a, phi_o) for a in azimuth]) <= half_width
@@ -602,7 +602,7 @@ def compute_findings(results: dict) -> list:
     behind the finding is larger than the spread over seeds (the larger standard deviation of the two numbers
     compared); None with one seed.
 
-    Taught in notebooks/03_latent_matching.ipynb, section 8.
+    Taught in notebooks/04_latent_matching.ipynb, section 8.
     """
     findings = []
     table1 = results["table1"]
@@ -839,7 +839,7 @@ def evaluate_table1(load_stage, val, settings: ReproductionSettings, seed: int =
         the latent-matching rows, "per_category" {row: the rows' "per_category"}, "examples" the first two
         images, ground truths and image stages' predictions.
 
-    Taught in notebooks/03_latent_matching.ipynb, section 7.
+    Taught in notebooks/04_latent_matching.ipynb, section 7.
     """
     indices = table1_indices(val, settings)
     table1, table2, per_category, examples = {}, {}, {}, {"pred": {}}
@@ -918,7 +918,7 @@ def evaluate_diversity(
         {"azimuth", "sigma", "spread", "spread_variant1"}, with the samples ("samples", "samples_variant1")
         and the item "indices".
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 7.
+    Taught in notebooks/05_diversity_loss.ipynb, section 7.
     """
     chairs = val.select(["chair"])
     chair_indices = view_subset(chairs, settings.diversity_views, settings.diversity_max_models)

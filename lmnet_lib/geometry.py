@@ -274,7 +274,7 @@ def rotation_matrix(axis: str, degrees: float) -> np.ndarray:
         (3, 3) float64 matrix R acting on column vectors, p' = R @ p; for a
         cloud of row vectors (N, 3) write ``points @ R.T``.
 
-    Taught in notebooks/02_autoencoder.ipynb, section 8.
+    Taught in notebooks/03_evaluation_protocol.ipynb, section 1.
     """
     theta = np.radians(degrees)
     c, s = np.cos(theta), np.sin(theta)

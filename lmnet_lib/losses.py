@@ -91,7 +91,7 @@ def latent_l1(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "m
     of k. ``reduction="sum"`` sums over the latent dimensions and averages over
     the batch (the paper's per-example formula); it is k times larger.
 
-    Taught in notebooks/03_latent_matching.ipynb, section 2.
+    Taught in notebooks/04_latent_matching.ipynb, section 2.
     """
     _check_latents(z_image, z_points, reduction)
     error = (z_image - z_points).abs()
@@ -111,7 +111,7 @@ def latent_l2(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "m
 
     Sec. 3.2 of the paper: L_2(z_I - z_P) = ||z_I - z_P||^2 (3D-LMNet-L2).
 
-    Taught in notebooks/03_latent_matching.ipynb, section 2.
+    Taught in notebooks/04_latent_matching.ipynb, section 2.
     """
     _check_latents(z_image, z_points, reduction)
     error = (z_image - z_points) ** 2
@@ -135,7 +135,7 @@ def azimuth_difference(azimuth, phi_o: float = RELEASED["phi_o"], wrap: bool = T
     difference (``wrap=False``), which is correct only when phi_o is far from
     0 / 360 (as with phi_o = 180 deg and azimuths in [0, 360)).
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 3.
+    Taught in notebooks/05_diversity_loss.ipynb, section 3.
     """
     diff = azimuth - phi_o
     if not wrap:
@@ -172,7 +172,7 @@ def target_sigma(
     view phi_o, near 0 for informative views. The defaults phi_o = 180 deg and
     delta = 20 deg are the paper's (Sec. 4.3). For plots.
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 3.
+    Taught in notebooks/05_diversity_loss.ipynb, section 3.
     """
     if delta <= 0:
         raise ValueError(f"delta: expected a positive angle in radians, got {delta}")
@@ -208,7 +208,7 @@ def diversity_loss(
     averaged over the latent dims first, so the loss constrains the overall
     spread, not each dimension.
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 3.
+    Taught in notebooks/05_diversity_loss.ipynb, section 3.
     """
     if sigma.ndim != 2:
         raise ValueError(f"sigma: expected shape (B, k), got {tuple(sigma.shape)}")

@@ -343,7 +343,7 @@ def f_score(pred, gt, tau: float = 0.01, normalize: bool = True) -> dict:
     Not one of the paper's metrics: Chamfer and EMD average distances, so a
     smooth blob near the mean shape scores well, while the F-score counts
     how much of the surface is actually hit, thin parts included.
-    Taught in notebooks/02_autoencoder.ipynb, section "Metrics that see thin parts".
+    Taught in notebooks/03_evaluation_protocol.ipynb, section 3.
     """
     tau = _check_tau(tau)
     if normalize:
@@ -542,7 +542,7 @@ def kabsch(source: np.ndarray, target: np.ndarray):
     cross-covariance H = U S V^T gives R = V U^T; when that is a reflection
     (det = -1) the axis of the smallest singular value is flipped.
 
-    Taught in notebooks/02_autoencoder.ipynb, section 8.
+    Taught in notebooks/03_evaluation_protocol.ipynb, section 1.
     """
     source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
     h = (source - source_mean).T @ (target - target_mean)  # (3, 3)
@@ -583,7 +583,7 @@ def icp(source, target, max_iterations: int = 1000, tolerance: float = 1e-10):
     which is not its inverse (``(pred - t) @ R`` would be). Here the
     prediction is aligned onto the ground truth directly.
 
-    Taught in notebooks/02_autoencoder.ipynb, section 8.
+    Taught in notebooks/03_evaluation_protocol.ipynb, section 1.
     """
     check_points(source, "source", batched=False)
     check_points(target, "target", batched=False)
@@ -709,7 +709,7 @@ def evaluate(
     4. Chamfer as the tables report it (``squared=False, reduction="mean"``)
        and EMD (Eq. 4, mean matched distance, ``emd_method``), both times 100.
 
-    Taught in notebooks/02_autoencoder.ipynb, section 9.
+    Taught in notebooks/03_evaluation_protocol.ipynb, section 2.
     """
     n_points = check_positive_int(n_points, "n_points")
     seed = check_positive_int(seed, "seed", minimum=0)

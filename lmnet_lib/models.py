@@ -121,7 +121,7 @@ class ImageTrunk(nn.Module):
     (Kaiming) init keeps the variance through ReLUs; biases start at zero, as
     tflearn's conv_2d did in the released code.
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 2.
+    Taught in notebooks/05_diversity_loss.ipynb, section 2.
     """
 
     def __init__(self, config: ModelConfig):
@@ -160,7 +160,7 @@ class ImageEncoder(nn.Module):
     Sec. 3.2 of the paper (Fig. 2b), with the layers of the supplementary's
     Image Encoder Architecture.
 
-    Taught in notebooks/03_latent_matching.ipynb, section 1.
+    Taught in notebooks/04_latent_matching.ipynb, section 1.
     """
 
     def __init__(self, config: ModelConfig):
@@ -189,7 +189,7 @@ class ProbabilisticImageEncoder(nn.Module):
     eps comes from ``generator`` if given (reproducible samples), else from
     torch's global RNG; ``sample=False`` returns z = mu.
 
-    Taught in notebooks/04_diversity_loss.ipynb, section 2.
+    Taught in notebooks/05_diversity_loss.ipynb, section 2.
     """
 
     def __init__(self, config: ModelConfig):
@@ -211,7 +211,7 @@ class ProbabilisticImageEncoder(nn.Module):
         log-variance head at log(eta^2) with 10x smaller weights, so a short
         course run need not spend its steps shrinking sigma from 1.
 
-        Taught in notebooks/04_diversity_loss.ipynb, section 4.
+        Taught in notebooks/05_diversity_loss.ipynb, section 4.
         """
         if sigma <= 0:
             raise ValueError(f"sigma: expected a positive number, got {sigma}")

@@ -34,7 +34,7 @@ PAPER_TABLE2 = {
 # is the deterministic E_I of Fig. 2b; in this package "Variant I" is always
 # our stand-in for it, the probabilistic encoder trained without L_div
 # (stage "plm" with lambda 0, run "plm-lambda0"), so the two differ in one
-# term (notebooks/04_diversity_loss.ipynb, section 4).
+# term (notebooks/05_diversity_loss.ipynb, section 4).
 PAPER_VARIANTS = {"Variant I": {"chamfer": 6.48, "emd": 8.10}, "Variant II": {"chamfer": 6.45, "emd": 8.04}}
 
 # Table 4 (Pix3D, real photos): (Chamfer, EMD) per category; mean = mean of

@@ -56,7 +56,7 @@ class Stage(NamedTuple):
         loss: "chamfer" (on the decoded cloud), "latent_l2", "latent_l1" or "latent_l2+diversity".
         image_encoder: "deterministic", "probabilistic" or None.
 
-    Taught in notebooks/03_latent_matching.ipynb, section 2.
+    Taught in notebooks/04_latent_matching.ipynb, section 2.
     """
 
     input: str
@@ -166,7 +166,7 @@ class StageModel(nn.Module):
     Frozen means requires_grad False *and* BatchNorm in inference mode: ``train()`` puts the frozen modules back
     into eval mode every time, so their running statistics never move.
 
-    Taught in notebooks/03_latent_matching.ipynb, sections 2 and 3.
+    Taught in notebooks/04_latent_matching.ipynb, sections 2 and 3.
     """
 
     def __init__(self, stage: str, config: ModelConfig):
@@ -278,7 +278,7 @@ def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainCon
     "latent_l2+diversity": Eq. 3, the L2 loss + lambda * L_div (Eq. 2), the L2 loss alone when ``lambda_div``
     is 0 (Variant I).
 
-    Taught in notebooks/03_latent_matching.ipynb, section 2.
+    Taught in notebooks/04_latent_matching.ipynb, section 2.
     """
     loss_name = STAGE_TABLE[stage].loss
     if loss_name == "chamfer":

@@ -13,9 +13,10 @@ parts:
       - file: notebooks/00_introduction
       - file: notebooks/01_point_sampling
       - file: notebooks/02_autoencoder
-      - file: notebooks/03_latent_matching
-      - file: notebooks/04_diversity_loss
-      - file: notebooks/05_pix3d_evaluation
+      - file: notebooks/03_evaluation_protocol
+      - file: notebooks/04_latent_matching
+      - file: notebooks/05_diversity_loss
+      - file: notebooks/06_pix3d_evaluation
   - caption: Reference
     chapters:
       - file: api

@@ -1,4 +1,4 @@
-"""The checks of notebook 04's exercises.
+"""The checks of notebook 05's exercises.
 
 For each exercise: the notebook's own solution passes; a submission that
 calls the library's version fails (the library is unavailable inside the
@@ -17,12 +17,12 @@ from lmnet_lib import losses, models
 from lmnet_lib.course.checks import ExerciseError, diversity
 from lmnet_lib.course.exercises import solution_namespace
 
-NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "04_diversity_loss.ipynb"
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "05_diversity_loss.ipynb"
 
 
 @pytest.fixture(scope="module")
 def solutions():
-    return solution_namespace(NOTEBOOK, *[f"04_diversity_loss_ex{k}_solution" for k in (1, 2, 3, 4)])
+    return solution_namespace(NOTEBOOK, *[f"05_diversity_loss_ex{k}_solution" for k in (1, 2, 3, 4)])
 
 
 def test_the_notebooks_solutions_pass(solutions, capsys):

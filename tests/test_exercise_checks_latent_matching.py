@@ -1,4 +1,4 @@
-"""The checks of notebook 03's exercises.
+"""The checks of notebook 04's exercises.
 
 For each exercise: the notebook's own solution passes; a submission that
 calls the library's version fails (the library is unavailable inside the
@@ -14,12 +14,12 @@ from lmnet_lib import losses, train
 from lmnet_lib.course.checks import ExerciseError, latent_matching
 from lmnet_lib.course.exercises import solution_namespace
 
-NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "03_latent_matching.ipynb"
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "04_latent_matching.ipynb"
 
 
 @pytest.fixture(scope="module")
 def solutions():
-    return solution_namespace(NOTEBOOK, "03_latent_matching_ex1_solution", "03_latent_matching_ex2_solution")
+    return solution_namespace(NOTEBOOK, "04_latent_matching_ex1_solution", "04_latent_matching_ex2_solution")
 
 
 def test_the_notebooks_solutions_pass(solutions, capsys):

@@ -108,9 +108,10 @@ PREDICTING = (
     "00_introduction.ipynb",
     "01_point_sampling.ipynb",
     "02_autoencoder.ipynb",
-    "03_latent_matching.ipynb",
-    "04_diversity_loss.ipynb",
-    "05_pix3d_evaluation.ipynb",
+    "03_evaluation_protocol.ipynb",
+    "04_latent_matching.ipynb",
+    "05_diversity_loss.ipynb",
+    "06_pix3d_evaluation.ipynb",
 )
 
 

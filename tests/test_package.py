@@ -23,13 +23,14 @@ SYNTHETIC_ALLOWED = {
         "lmnet_lib.synthetic.render.Renderer",
     },  # one generated chair, rendered from four sides
     "01_point_sampling.ipynb": None,  # how the dataset is made
-    "02_autoencoder.ipynb": {
+    "02_autoencoder.ipynb": {"lmnet_lib.synthetic.shapes.make_shape"},  # a ground truth's own mesh, resampled
+    "03_evaluation_protocol.ipynb": {
         "lmnet_lib.synthetic.shapes.make_shape",  # a ground truth's own mesh, resampled
         "lmnet_lib.synthetic.shapenet.ground_truth_parts",  # the part of each point (part recall)
         "lmnet_lib.synthetic.shapenet.read_attributes",
     },
-    "04_diversity_loss.ipynb": None,  # the chairs' hidden attributes
-    "05_pix3d_evaluation.ipynb": {
+    "05_diversity_loss.ipynb": None,  # the chairs' hidden attributes
+    "06_pix3d_evaluation.ipynb": {
         "lmnet_lib.synthetic.pix3d.shape_seed",  # the synthetic Pix3D's model frame
         "lmnet_lib.synthetic.shapes.make_shape",
     },
@@ -126,7 +127,8 @@ FLOORS = (
     ("lmnet_lib.metrics", "lmnet_lib.models"),
     ("lmnet_lib.losses", "lmnet_lib.conventions"),
     ("lmnet_lib.train",),
-    ("lmnet_lib.evaluation", "lmnet_lib.pix3d"),
+    ("lmnet_lib.evaluation",),
+    ("lmnet_lib.pix3d",),  # Table 4 on the photos, with the evaluation's intervals
     ("lmnet_lib.trainer",),
     ("lmnet_lib.reproduce", "lmnet_lib.pretrained", "lmnet_lib.course*"),
     ("lmnet_lib.pretrained.__main__",),

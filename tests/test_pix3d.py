@@ -354,3 +354,37 @@ def test_prepare_pix3d_reports_missing_files_and_bad_checksums(tmp_path, capsys)
         ["--source", str(archive), "--out", str(tmp_path / "out2"), "--sha256", "0" * 64], capsys
     )
     assert code == 2 and "SHA-256" in captured.err
+
+
+def _paired_table(baseline, lm_l1, categories):
+    rows = {
+        name: [
+            {"img": f"img/{c}/{i:04d}.png", "category": c, "chamfer": v, "emd": 2 * v}
+            for i, (c, v) in enumerate(zip(categories, values))
+        ]
+        for name, values in (("Baseline", baseline), ("LM-L1", lm_l1))
+    }
+    return {"per_record": rows}
+
+
+def test_compare_models_gives_the_paired_margin_of_the_mean_row_with_its_interval():
+    categories = ["chair"] * 4 + ["sofa"] * 2
+    baseline = [5.0, 6.0, 7.0, 8.0, 4.0, 4.0]
+    better = pix3d.compare_models(_paired_table(baseline, [v - 1.0 for v in baseline], categories))
+    # every record is 1.0 (Chamfer) and 2.0 (EMD) better: the margin is that, with no spread at all
+    assert better["chamfer"] == {"margin": pytest.approx(1.0), "interval": [1.0, 1.0], "verdict": "holds"}
+    assert better["emd"]["margin"] == pytest.approx(2.0) and better["emd"]["verdict"] == "holds"
+    # the margin is the mean row's: the mean over categories of each category's mean difference
+    mixed = pix3d.compare_models(_paired_table(baseline, [4.0, 6.0, 7.0, 8.0, 6.0, 2.0], categories))
+    assert mixed["chamfer"]["margin"] == pytest.approx((1.0 / 4 + 0.0) / 2)
+    low, high = mixed["chamfer"]["interval"]
+    assert low < 0 < high and mixed["chamfer"]["verdict"] == "within the noise"
+    worse = pix3d.compare_models(_paired_table(baseline, [v + 0.5 for v in baseline], categories))
+    assert worse["chamfer"]["verdict"] == "fails"
+
+
+def test_compare_models_refuses_models_scored_on_different_records():
+    table = _paired_table([1.0, 2.0], [1.0, 2.0], ["chair", "chair"])
+    table["per_record"]["LM-L1"][1]["img"] = "img/chair/0099.png"
+    with pytest.raises(ValueError, match="not scored on the same records"):
+        pix3d.compare_models(table)

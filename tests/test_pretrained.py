@@ -82,7 +82,10 @@ def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_datase
     assert largest_change(manifest["shipped_results"], again) <= 1e-6
     heldout = manifest["shipped_results"]["heldout"]
     assert set(heldout) == {"table1", "table2", "per_category", "part_recall", "diversity", "pix3d", "per_item"}
-    assert set(heldout["pix3d"]) == {"Baseline", "LM-L1"} and heldout["pix3d"]["LM-L1"]["chair"]["n"] >= 1
+    table4 = heldout["pix3d"]  # evaluate_pix3d's table without the paper's rows, every record's score kept
+    assert set(table4) == {"categories", "models", "per_record", "skipped", "protocol"}
+    assert set(table4["models"]) == set(table4["per_record"]) == {"Baseline", "LM-L1"}
+    assert table4["models"]["LM-L1"]["chair"]["n"] >= 1 and table4["skipped"]
     # our columns and the part recall of every Table 1 model (the tiny set stands in for the held-out set here)
     assert {"f_0.01", "f_0.02", "low_recall_0.02"} <= set(heldout["table1"]["AE"])
     assert set(heldout["part_recall"]) == {"AE", "Baseline", "LM-Chamfer", "LM-L2", "LM-L1"}
@@ -135,6 +138,32 @@ def test_published_diversity_rescores_every_nth_chair_image_against_the_publishe
     tampered["variant_scores"]["Variant II"]["mu"]["emd"][3] += 0.5
     with pytest.raises(AssertionError, match="manifest/diversity/variant_scores/Variant II/mu/emd"):
         pretrained.published_diversity(measured, tampered)
+
+
+def test_published_pix3d_checks_the_records_measured_again(built, tmp_path):
+    """A notebook scores the first records of each category (a smaller synthetic Pix3D is the start of the
+    manifest's larger one) and shows the published table after checking each record's score."""
+    from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
+
+    recorded = json.loads((built / "manifest.json").read_text())["shipped_results"]["heldout"]["pix3d"]
+    smaller = make_synthetic_pix3d(tmp_path / "pix3d", per_category=2, seed=0)  # 2 of the 4 per category
+
+    def load_stage(stage):
+        return pretrained.load(stage, folder=built)
+
+    measured = pretrained.pix3d_table(smaller, tmp_path / "gt", load_stage)
+    assert 0 < len(measured["per_record"]["LM-L1"]) < len(recorded["per_record"]["LM-L1"])
+    shown = pretrained.published_pix3d(measured, recorded)
+    assert shown["models"] == recorded["models"] and shown["paper"] == measured["paper"]
+    tampered = copy.deepcopy(recorded)
+    img = measured["per_record"]["Baseline"][0]["img"]
+    next(r for r in tampered["per_record"]["Baseline"] if r["img"] == img)["emd"] += 0.5
+    with pytest.raises(AssertionError, match=f"manifest/pix3d/Baseline/{img}"):
+        pretrained.published_pix3d(measured, tampered)
+    unknown = copy.deepcopy(measured)
+    unknown["per_record"]["LM-L1"][0]["img"] = "img/chair/9999.png"
+    with pytest.raises(AssertionError, match="record img/chair/9999.png was not published"):
+        pretrained.published_pix3d(unknown, recorded)
 
 
 def test_missing_corrupt_and_foreign_files_are_named(built, tmp_path):
@@ -241,7 +270,7 @@ def test_the_heldout_set_shares_no_shape_with_any_training_split():
     for settings in trained:
         ids, seeds = _training_shapes(settings)
         assert ids and not ids & held_ids and not seeds & held_seeds, settings
-        # The synthetic Pix3D of notebook 05 draws its shapes from seeds of its own, too.
+        # The synthetic Pix3D of notebook 06 draws its shapes from seeds of its own, too.
         for per_category in (8, 24):
             pix3d_seeds = {
                 pix3d_synthetic.shape_seed(0, category, index)

@@ -13,7 +13,7 @@ and Colab buttons (from the one repository URL of ``site/_config.yml``), the
 stubbed exercises and the links to its modules on the API page; no page
 loads a script, image or style sheet from the network; a broken link fails
 the build (a second build, with one added). The ``browser`` test opens
-the front page and notebook 03's page in headless Chromium (served from
+the front page and notebook 04's page in headless Chromium (served from
 127.0.0.1) and checks from the DOM that the figures loaded and that MathJax
 typeset every equation; its screenshots stay in the test's ``tmp_path``.
 """
@@ -127,7 +127,7 @@ def test_the_modules_from_the_package_docstring():
 
     taught = site.notebook_modules(lmnet_lib.__doc__)
     assert [module for module, _ in taught["01_point_sampling"]] == ["geometry", "data"]
-    assert [module for module, _ in taught["05_pix3d_evaluation"]] == ["pix3d_records", "pix3d"]
+    assert [module for module, _ in taught["06_pix3d_evaluation"]] == ["pix3d_records", "pix3d"]
     modules = site.paper_modules(lmnet_lib.__doc__)
     assert "config" in modules and "trainer" not in modules and "reproduce" not in modules
     assert {module for entries in taught.values() for module, _ in entries} <= set(modules)
@@ -251,14 +251,14 @@ def test_secret_lines_finds_the_solutions():
         if any(exercises.is_solution_cell(cell) and not exercises.is_prediction_cell(cell) for cell in notebook.cells):
             wanted = secret_lines(path)
             assert len(wanted) >= 3, f"{path.name}: only {sorted(wanted)} to look for"
-    wanted = secret_lines(ROOT / "notebooks" / "03_latent_matching.ipynb")
+    wanted = secret_lines(ROOT / "notebooks" / "04_latent_matching.ipynb")
     assert "parameter.requires_grad_(False)" in wanted
 
 
 def test_no_solution_or_hidden_test_in_the_site(site_html):
     """No solution line and no hidden-test line of any exercise is in any page, notebook copy or search index."""
     texts = {path: page_text(path) for path in site_files(site_html)}
-    assert len(texts) > 10 and any(path.name == "03_latent_matching.html" for path in texts)
+    assert len(texts) > 10 and any(path.name == "04_latent_matching.html" for path in texts)
     leaks = []
     for notebook in NOTEBOOKS:
         wanted = secret_lines(notebook)
@@ -455,7 +455,7 @@ RAW_MATH = re.compile(r"\$[^$\s][^$]*\$|\\[()\[\]]|\\(?:frac|mathbb|mathcal|lVer
 
 
 @pytest.mark.browser
-@pytest.mark.parametrize("page", ["index.html", "notebooks/03_latent_matching.html"])
+@pytest.mark.parametrize("page", ["index.html", "notebooks/04_latent_matching.html"])
 def test_figures_and_equations_render_in_a_browser(site_html, browser, tmp_path, page):
     """The page's figures load and MathJax (the site's own copy) typesets every equation; nothing is missing."""
     with serve(site_html) as (base, missing):

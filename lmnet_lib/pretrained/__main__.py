@@ -9,7 +9,7 @@ spreads and per-seed numbers of a finished ``python -m lmnet_lib.reproduce
 notebooks read for each finding's "reproduction, 3 seeds" row. ``latent-study``
 writes lmnet_lib/pretrained/latent_study.json from a finished ``python -m
 lmnet_lib.reproduce --data DATA --out STUDY --latent-study 128 512`` (Table 2's
-gap and D_P's null space, notebook 03).
+gap and D_P's null space, notebook 04).
 
 ``train`` runs the converged reproduction (``lmnet_lib.reproduce`` with
 ``--schedule converged``) and then does what ``build`` does.

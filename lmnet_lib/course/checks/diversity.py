@@ -1,4 +1,4 @@
-"""Checks for the exercises of ``notebooks/04_diversity_loss.ipynb``.
+"""Checks for the exercises of ``notebooks/05_diversity_loss.ipynb``.
 
 - ``check_probabilistic_encoder``  Variant II's image encoder: a mean and a
   log-variance head on the image trunk, sigma = exp(logvar / 2) and the

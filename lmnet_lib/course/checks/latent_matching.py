@@ -1,4 +1,4 @@
-"""Checks for the exercises of ``notebooks/03_latent_matching.ipynb``.
+"""Checks for the exercises of ``notebooks/04_latent_matching.ipynb``.
 
 - ``check_freeze``  freezing a module properly: requires_grad False *and*
   its BatchNorm kept in inference mode, even after ``model.train()``;
