@@ -18,9 +18,10 @@ notebook                    modules
                             ``stage_loss``), ``evaluation`` (Tables 1 and 2,
                             the findings), ``paper`` (the paper's numbers)
 05_diversity_loss           ``losses`` (L_div), ``models``
-                            (``ProbabilisticImageEncoder``), ``evaluation``
-                            (sigma and spread by azimuth, coverage)
-06_pix3d_evaluation         ``pix3d_records`` (pix3d.json), ``pix3d``
+                            (``ProbabilisticImageEncoder``)
+06_diverse_reconstructions  ``evaluation`` (sigma and spread by azimuth,
+                            coverage, Variant I vs II)
+07_pix3d_evaluation         ``pix3d_records`` (pix3d.json), ``pix3d``
                             (preprocessing, frames, Table 4)
 ==========================  =====================================================
 

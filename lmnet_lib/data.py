@@ -638,7 +638,7 @@ class InMemoryShapeNet:
             An ``InMemoryShapeNet`` (this one when both are None); ValueError when
             no item is left.
 
-        Taught in notebooks/05_diversity_loss.ipynb, section 7.
+        Taught in notebooks/06_diverse_reconstructions.ipynb, section 3.
         """
         if categories is None and views is None:
             return self

@@ -186,7 +186,7 @@ def mean_pairwise_chamfer(samples: torch.Tensor) -> np.ndarray:
     The mean over the K(K-1)/2 pairs of the table's Chamfer (box-normalised, Euclidean, mean per direction)
     x100, without ICP.
 
-    Taught in notebooks/05_diversity_loss.ipynb, section 6.
+    Taught in notebooks/06_diverse_reconstructions.ipynb, section 2.
     """
     pairs = list(itertools.combinations(range(samples.shape[1]), 2))
     values = torch.zeros(samples.shape[0], dtype=torch.float64)
@@ -206,7 +206,7 @@ def azimuth_bins(azimuth: np.ndarray, values: np.ndarray, n_bins: int = 12) -> d
     Returns:
         {"centre_deg": [n_bins], "mean": [n_bins] (None for an empty bin), "count": [n_bins]}.
 
-    Taught in notebooks/05_diversity_loss.ipynb, section 5.
+    Taught in notebooks/06_diverse_reconstructions.ipynb, section 1.
     """
     azimuth, values = np.asarray(azimuth, dtype=np.float64), np.asarray(values, dtype=np.float64)
     width = 2 * math.pi / n_bins
@@ -317,7 +317,7 @@ def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int 
     Scores every pair with ``metrics.evaluate`` (box normalisation, 1024 points, ICP, Chamfer and exact EMD,
     x100). Without ``categories`` all pairs are one category, and both means are the same.
 
-    Taught in notebooks/05_diversity_loss.ipynb, section 8.
+    Taught in notebooks/06_diverse_reconstructions.ipynb, section 4.
     """
     scores = evaluate(pred, gt, n_points=1024, align=True, seed=seed, emd_method="exact", workers=workers)
     if categories is not None and len(categories) != pred.shape[0]:
@@ -416,7 +416,7 @@ def back_front_masks(azimuth, phi_o: float = RELEASED["phi_o"], half_width: floa
     back: within ``half_width`` of phi_o (the most occluded view); front: within ``half_width`` of
     phi_o + 180 deg. Both wrap around the circle.
 
-    Taught in notebooks/05_diversity_loss.ipynb, section 6.
+    Taught in notebooks/06_diverse_reconstructions.ipynb, section 2.
     """
     azimuth = np.asarray(azimuth, dtype=np.float64)
     back = np.abs([azimuth_difference(a, phi_o) for a in azimuth]) <= half_width
@@ -918,7 +918,7 @@ def evaluate_diversity(
         {"azimuth", "sigma", "spread", "spread_variant1"}, with the samples ("samples", "samples_variant1")
         and the item "indices".
 
-    Taught in notebooks/05_diversity_loss.ipynb, section 7.
+    Taught in notebooks/06_diverse_reconstructions.ipynb, section 3.
     """
     chairs = val.select(["chair"])
     chair_indices = view_subset(chairs, settings.diversity_views, settings.diversity_max_models)

@@ -67,7 +67,7 @@ def read_rgb(path) -> np.ndarray:
     Returns:
         (H, W, 3) uint8 RGB.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 2.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 2.
     """
     with Image.open(path) as image:
         return np.asarray(image.convert("RGB"), dtype=np.uint8)
@@ -82,7 +82,7 @@ def read_mask(path) -> np.ndarray:
     Returns:
         (H, W) bool, True where any channel is non-zero.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 3.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 3.
     """
     with Image.open(path) as image:
         mask = np.asarray(image)
@@ -114,7 +114,7 @@ def resize_bilinear_no_antialias(image: np.ndarray, width: int, height: int) -> 
     so on a shrink by 2x or more it skips pixels and thin stripes alias. On a
     smooth photo the two differ by a few grey levels; on noise, by a lot.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 3.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 3.
     """
     image = np.asarray(image)
     in_h, in_w = image.shape[:2]
@@ -164,7 +164,7 @@ def preprocess(record, root, size: int = 128, resize: str = "pillow") -> np.ndar
        goes to the bottom/right, as the reference's copyMakeBorder).
     The reference rounds the new size down (``int()``); we round to nearest.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 3.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 3.
     """
     size = check_positive_int(size, "size", minimum=8)
     if resize not in ("pillow", "released"):
@@ -211,7 +211,7 @@ def to_tensor(images) -> torch.Tensor:
     Returns:
         (B, 3, H, W) float32 in [0, 1].
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 7.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 7.
     """
     images = np.asarray(images)
     if images.ndim != 4 or images.shape[3] != 3:
@@ -239,7 +239,7 @@ def model_cloud(model_path, n_points: int = 1024, n_dense: int = N_DENSE, seed: 
     The recipe of the supplementary's "Training Dataset Details" (16,384
     uniform points, then farthest point sampling).
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 5.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 5.
     """
     n_points = check_positive_int(n_points, "n_points")
     n_dense = check_positive_int(n_dense, "n_dense", minimum=n_points)
@@ -287,7 +287,7 @@ def ground_truth(
     write) under ``cache_dir``; the rotation is applied after reading, so the
     cache does not depend on it. Records sharing a model share the file.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 5.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 5.
     """
     path = cache_path(cache_dir, record, n_points, n_dense, seed)
     if path.exists():
@@ -361,7 +361,7 @@ def evaluate_pix3d(
     image, mask or model cannot be used is skipped and listed with the
     reason; nothing is dropped silently.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 7.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 7.
     """
     if cache_dir is None:
         raise ValueError("cache_dir: expected a folder for the ground-truth clouds, got None")
@@ -429,7 +429,7 @@ def category_means(rows, categories=PAPER_CATEGORIES) -> dict:
 
     The "mean" row of the paper's Table 4: the mean over the categories.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 7.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 7.
     """
     table = {}
     for category in categories:
@@ -470,7 +470,7 @@ def compare_models(table: dict, better: str = "LM-L1", worse: str = "Baseline", 
     Both models saw the same photos, so the per-record differences take out how hard each photo is: the
     interval is narrower than the two tables' intervals would suggest.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 7.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 7.
     """
     rows = {name: table["per_record"][name] for name in (better, worse)}
     if [r["img"] for r in rows[better]] != [r["img"] for r in rows[worse]]:
@@ -495,7 +495,7 @@ def format_table_markdown(table: dict, paper: bool = True) -> str:
     Returns:
         The markdown text, a str.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 7.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 7.
     """
     columns = list(table["categories"]) + ["mean"]
     header = "| model | " + " | ".join(f"{c} CD | {c} EMD" for c in columns) + " |"

@@ -11,7 +11,7 @@ every record left out is listed in ``records.skipped`` with the reason.
 The records' camera and frames are here too (``project``,
 ``PIX3D_TO_SHAPENET``): the synthetic Pix3D writes records with them, and
 ``lmnet_lib.pix3d`` is the protocol that uses them (preprocessing, ground
-truth, Table 4). Taught in notebooks/06_pix3d_evaluation.ipynb, sections 1
+truth, Table 4). Taught in notebooks/07_pix3d_evaluation.ipynb, sections 1
 to 5.
 
 Conventions (checked on real Pix3D records by ``tests/test_pix3d.py``):
@@ -71,7 +71,7 @@ class Pix3DRecord:
         raw: the json record as released (every field, including keypoints,
             voxel and sources).
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 1.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 1.
     """
 
     index: int
@@ -100,7 +100,7 @@ class Skipped(NamedTuple):
         img: its ``img``.
         reason: why it was left out.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 2.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 2.
     """
 
     index: int
@@ -118,7 +118,7 @@ class Records(list):
             (reason "category 'bed' not selected", "truncated", "occluded" or
             "slightly_occluded").
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 2.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 2.
     """
 
     def __init__(self, kept=(), skipped=()):
@@ -346,7 +346,7 @@ def load_records(root, categories=PAPER_CATEGORIES, strict: bool = True, drop_fl
     without the images having occlusion and truncation (the released
     metrics.py: chair, sofa, table).
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 1.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 1.
     """
     if isinstance(categories, str):
         categories = (categories,)
@@ -381,7 +381,7 @@ def count_reasons(skipped) -> dict:
     Returns:
         {reason: count}, malformed ones grouped as 'malformed'.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 2.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 2.
     """
     counts = {}
     for entry in skipped:
@@ -476,7 +476,7 @@ def reference_rotation() -> np.ndarray:
     ``ground_truth(..., rotation=reference_rotation())`` reproduces the
     released code's clouds from model.obj.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 5.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 5.
     """
     rx = rotation_matrix("x", -90.0)
     ry_released = rotation_matrix("y", -90.0).T
@@ -500,7 +500,7 @@ def to_shapenet_frame(points, rotation: np.ndarray = PIX3D_TO_SHAPENET) -> np.nd
     Returns:
         (N, 3) float64 in the ShapeNet frame.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 5.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 5.
     """
     check_points(points, "points", batched=False)
     rotation = np.asarray(rotation, dtype=np.float64)
@@ -525,7 +525,7 @@ def project_points(points, rot_mat, trans_mat, focal_length: float, img_size) ->
     X_cam = rot_mat @ X + trans_mat (camera x left, y up, z forward), then
     u = W/2 - f X_cam/Z_cam, v = H/2 - f Y_cam/Z_cam, f = focal_length * W / 32.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 4.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 4.
     """
     check_points(points, "points", batched=False)
     camera = np.asarray(points, dtype=np.float64) @ np.asarray(rot_mat).T + np.asarray(trans_mat)
@@ -546,6 +546,6 @@ def project(points, record) -> np.ndarray:
     Returns:
         (N, 2) pixel coordinates.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 4.
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 4.
     """
     return project_points(points, record.rot_mat, record.trans_mat, record.focal_length, record.img_size)

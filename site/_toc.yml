@@ -16,7 +16,8 @@ parts:
       - file: notebooks/03_evaluation_protocol
       - file: notebooks/04_latent_matching
       - file: notebooks/05_diversity_loss
-      - file: notebooks/06_pix3d_evaluation
+      - file: notebooks/06_diverse_reconstructions
+      - file: notebooks/07_pix3d_evaluation
   - caption: Reference
     chapters:
       - file: api

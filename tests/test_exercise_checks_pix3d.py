@@ -1,4 +1,4 @@
-"""The checks of notebook 06's exercises.
+"""The checks of notebook 07's exercises.
 
 For each exercise: the notebook's own solution passes; a submission that
 calls the library's version fails (the library is unavailable inside the
@@ -19,16 +19,16 @@ from lmnet_lib.course.checks.common import ExerciseError
 from lmnet_lib.course.exercises import solution_namespace
 from lmnet_lib.geometry import normalize_unit_box
 
-NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "06_pix3d_evaluation.ipynb"
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "07_pix3d_evaluation.ipynb"
 
 
 @pytest.fixture(scope="module")
 def solutions():
     return solution_namespace(
         NOTEBOOK,
-        "06_pix3d_evaluation_ex1_solution",
-        "06_pix3d_evaluation_ex3_solution",
-        "06_pix3d_evaluation_ex2_solution",
+        "07_pix3d_evaluation_ex1_solution",
+        "07_pix3d_evaluation_ex3_solution",
+        "07_pix3d_evaluation_ex2_solution",
     )
 
 

@@ -173,7 +173,7 @@ def test_every_check_cell_of_the_course_is_a_listed_exercise():
     assert found == listed
     for notebook in {e.notebook for e in EXERCISES}:
         assert notebook in {p.name for p in NOTEBOOKS.glob("*.ipynb")}
-    assert {e.notebook[:2] for e in EXERCISES} == {"01", "02", "03", "04", "05", "06"}
+    assert {e.notebook[:2] for e in EXERCISES} == {"01", "02", "03", "04", "05", "06", "07"}
 
 
 @pytest.mark.parametrize("exercise", EXERCISES, ids=lambda e: e.check_id)
@@ -206,7 +206,7 @@ def test_nbgrader_generate_assignment_accepts_the_notebooks(tmp_path):
     pytest.importorskip("nbgrader")
     course = tmp_path / "course"
     (course / "source" / "ps1").mkdir(parents=True)
-    for path in sorted(NOTEBOOKS.glob("0[1-6]_*.ipynb")):
+    for path in sorted(NOTEBOOKS.glob("0[1-7]_*.ipynb")):
         shutil.copy(path, course / "source" / "ps1" / path.name)
     bin_dir = str(Path(sys.executable).parent)  # nbgrader runs `alembic` from the PATH
     env = {**os.environ, "PATH": bin_dir + os.pathsep + os.environ.get("PATH", "")}
@@ -229,7 +229,7 @@ def test_nbgrader_generate_assignment_accepts_the_notebooks(tmp_path):
     )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     released = sorted(p.name for p in (course / "release" / "ps1").glob("*.ipynb"))
-    assert released == sorted(p.name for p in NOTEBOOKS.glob("0[1-6]_*.ipynb"))
+    assert released == sorted(p.name for p in NOTEBOOKS.glob("0[1-7]_*.ipynb"))
     for path in (course / "release" / "ps1").glob("*.ipynb"):
         text = path.read_text()
         assert "BEGIN SOLUTION" not in text and "BEGIN HIDDEN TESTS" not in text, path.name

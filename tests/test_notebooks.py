@@ -111,7 +111,8 @@ PREDICTING = (
     "03_evaluation_protocol.ipynb",
     "04_latent_matching.ipynb",
     "05_diversity_loss.ipynb",
-    "06_pix3d_evaluation.ipynb",
+    "06_diverse_reconstructions.ipynb",
+    "07_pix3d_evaluation.ipynb",
 )
 
 

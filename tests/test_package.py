@@ -29,8 +29,9 @@ SYNTHETIC_ALLOWED = {
         "lmnet_lib.synthetic.shapenet.ground_truth_parts",  # the part of each point (part recall)
         "lmnet_lib.synthetic.shapenet.read_attributes",
     },
-    "05_diversity_loss.ipynb": None,  # the chairs' hidden attributes
-    "06_pix3d_evaluation.ipynb": {
+    "05_diversity_loss.ipynb": None,  # one image, several shapes: two chairs built and rendered
+    "06_diverse_reconstructions.ipynb": {"lmnet_lib.synthetic.shapenet.alternatives_of"},  # the hidden attributes
+    "07_pix3d_evaluation.ipynb": {
         "lmnet_lib.synthetic.pix3d.shape_seed",  # the synthetic Pix3D's model frame
         "lmnet_lib.synthetic.shapes.make_shape",
     },

@@ -140,13 +140,16 @@ def test_published_diversity_rescores_every_nth_chair_image_against_the_publishe
         pretrained.published_diversity(measured, tampered)
 
 
-def test_published_pix3d_checks_the_records_measured_again(built, tmp_path):
+def test_published_pix3d_checks_the_records_measured_again(built, synthetic_pix3d, tmp_path):
     """A notebook scores the first records of each category (a smaller synthetic Pix3D is the start of the
     manifest's larger one) and shows the published table after checking each record's score."""
     from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
 
     recorded = json.loads((built / "manifest.json").read_text())["shipped_results"]["heldout"]["pix3d"]
     smaller = make_synthetic_pix3d(tmp_path / "pix3d", per_category=2, seed=0)  # 2 of the 4 per category
+    larger = {r["img"]: r for r in json.loads((synthetic_pix3d / "pix3d.json").read_text())}
+    for record in json.loads((smaller / "pix3d.json").read_text()):
+        assert larger[record["img"]] == record  # record k of a category is the same in every size
 
     def load_stage(stage):
         return pretrained.load(stage, folder=built)
@@ -270,7 +273,7 @@ def test_the_heldout_set_shares_no_shape_with_any_training_split():
     for settings in trained:
         ids, seeds = _training_shapes(settings)
         assert ids and not ids & held_ids and not seeds & held_seeds, settings
-        # The synthetic Pix3D of notebook 06 draws its shapes from seeds of its own, too.
+        # The synthetic Pix3D of notebook 07 draws its shapes from seeds of its own, too.
         for per_category in (8, 24):
             pix3d_seeds = {
                 pix3d_synthetic.shape_seed(0, category, index)

@@ -127,7 +127,7 @@ def test_the_modules_from_the_package_docstring():
 
     taught = site.notebook_modules(lmnet_lib.__doc__)
     assert [module for module, _ in taught["01_point_sampling"]] == ["geometry", "data"]
-    assert [module for module, _ in taught["06_pix3d_evaluation"]] == ["pix3d_records", "pix3d"]
+    assert [module for module, _ in taught["07_pix3d_evaluation"]] == ["pix3d_records", "pix3d"]
     modules = site.paper_modules(lmnet_lib.__doc__)
     assert "config" in modules and "trainer" not in modules and "reproduce" not in modules
     assert {module for entries in taught.values() for module, _ in entries} <= set(modules)

@@ -155,7 +155,7 @@ def read_obj(path) -> tuple:
     triangles; ``f`` indices may be ``i``, ``i/t``, ``i/t/n`` or negative.
     Materials and textures are ignored.
 
-    Taught in notebooks/06_pix3d_evaluation.ipynb, section 4 (as ``lmnet_lib.pix3d.read_obj``).
+    Taught in notebooks/07_pix3d_evaluation.ipynb, section 4 (as ``lmnet_lib.pix3d.read_obj``).
     """
     path = Path(path)
     vertices, faces = [], []

@@ -174,7 +174,25 @@ EXERCISES = (
         "diversity.check_variant2_step",
     ),
     Exercise(
-        "06_pix3d_evaluation.ipynb",
+        "06_diverse_reconstructions.ipynb",
+        1,
+        "the spread of K samples",
+        "the mean table Chamfer over the K(K-1)/2 pairs of an image's sampled reconstructions",
+        10,
+        2,
+        "diverse_reconstructions.check_spread",
+    ),
+    Exercise(
+        "06_diverse_reconstructions.ipynb",
+        2,
+        "back and front views",
+        "the back / front ratio of a per-image number with the wrapped azimuth difference",
+        10,
+        2,
+        "diverse_reconstructions.check_back_front_ratio",
+    ),
+    Exercise(
+        "07_pix3d_evaluation.ipynb",
         1,
         "preprocessing a photo",
         "mask -> crop -> resize (longer side 93/128) -> centred padding, pixel-exact",
@@ -183,7 +201,7 @@ EXERCISES = (
         "pix3d.check_preprocess",
     ),
     Exercise(
-        "06_pix3d_evaluation.ipynb",
+        "07_pix3d_evaluation.ipynb",
         3,
         "Table 4 from scratch",
         "the evaluation protocol for one pair (normalise, subsample, ICP or not, CD/EMD x100) and the "
@@ -193,7 +211,7 @@ EXERCISES = (
         "pix3d.check_table4",
     ),
     Exercise(
-        "06_pix3d_evaluation.ipynb",
+        "07_pix3d_evaluation.ipynb",
         2,
         "the camera projection",
         "Pix3D's camera: X_cam = R X + t, f = focal_length * W / 32, u and v with their minus signs",

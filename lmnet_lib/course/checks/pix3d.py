@@ -1,4 +1,4 @@
-"""Checks for the exercises of ``notebooks/06_pix3d_evaluation.ipynb``.
+"""Checks for the exercises of ``notebooks/07_pix3d_evaluation.ipynb``.
 
 - ``check_preprocess``  3D-LMNet's input image from a photo, its mask and
   its bbox: mask -> crop -> resize (longer side 93/128 of the size) -> centre pad;
