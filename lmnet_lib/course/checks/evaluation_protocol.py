@@ -6,12 +6,9 @@
 - ``check_convert``  converting a reported Chamfer number between the metric
   conventions of ``lmnet_lib.conventions``.
 
-Each check calls the student's code on small fixed inputs and raises
-``ExerciseError`` with what was expected, on which input and what came back.
-While the student's code runs, the library's versions (``metrics.kabsch``,
-``metrics.icp``, ``conventions.convert``...) raise ``ExerciseError``;
-expected values come from the library outside that guard and from cases
-worked out by hand.
+They work as ``lmnet_lib.course.checks`` describes; while the student's code
+runs, ``metrics.kabsch``, ``metrics.icp`` and ``conventions.convert`` (and
+what calls them) are the library's versions made unavailable.
 """
 
 from __future__ import annotations
