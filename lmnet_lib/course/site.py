@@ -1,4 +1,4 @@
-"""Build the course website: a Jupyter Book 1 site of the six notebooks, offline.
+"""Build the course website: a Jupyter Book 1 site of the course notebooks, offline.
 
     python -m lmnet_lib.course.site build --out DIR [--python SITE_PYTHON] [--mathjax MATHJAX_DIR]
 
