@@ -472,6 +472,9 @@ def compare_models(table: dict, better: str = "LM-L1", worse: str = "Baseline", 
 
     Taught in notebooks/07_pix3d_evaluation.ipynb, section 7.
     """
+    missing = [name for name in (better, worse) if name not in table["per_record"]]
+    if missing:
+        raise ValueError(f"better, worse: {missing} not in the table's models {sorted(table['per_record'])}")
     rows = {name: table["per_record"][name] for name in (better, worse)}
     if [r["img"] for r in rows[better]] != [r["img"] for r in rows[worse]]:
         raise ValueError(f"table: {better!r} and {worse!r} were not scored on the same records")

@@ -388,3 +388,5 @@ def test_compare_models_refuses_models_scored_on_different_records():
     table["per_record"]["LM-L1"][1]["img"] = "img/chair/0099.png"
     with pytest.raises(ValueError, match="not scored on the same records"):
         pix3d.compare_models(table)
+    with pytest.raises(ValueError, match=r"better, worse: \['PSGN'\] not in the table's models"):
+        pix3d.compare_models(table, better="PSGN")
