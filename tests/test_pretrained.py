@@ -114,6 +114,10 @@ def test_check_heldout_rescores_a_few_images_against_the_published_per_item_scor
     tampered["scores"]["lm-l1"]["emd"][per_item["indices"].index(checked[-1])] += 0.5
     with pytest.raises(AssertionError, match="manifest/per_item/lm-l1/emd"):
         pretrained.check_heldout(heldout, tampered, load_stage)
+    # one model only (notebook 03 re-scores the autoencoder): the tampered LM-L1 score is not looked at
+    assert pretrained.check_heldout(heldout, tampered, load_stage, stages=("ae",)) == checked
+    with pytest.raises(ValueError, match=r"stages: \['psgn'\] have no published per-item scores"):
+        pretrained.check_heldout(heldout, per_item, load_stage, stages=("psgn",))
 
 
 def test_published_diversity_rescores_every_nth_chair_image_against_the_published_per_image_scores(built, tiny_dataset):

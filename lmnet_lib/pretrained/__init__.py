@@ -188,11 +188,12 @@ def check_items(val, per_category: int = CHECK_MODELS_PER_CATEGORY) -> list:
     return per_category_subset(val, "rotate", per_category)
 
 
-def score_items(load_stage, val, indices: list, seed: int = 0) -> dict:
+def score_items(load_stage, val, indices: list, seed: int = 0, stages=None) -> dict:
     """{stage: {"chamfer": [...], "emd": [...]}} per item of ``indices`` (x100, the paper's protocol,
-    against the ground truth Table 1 uses: ``evaluation.table_ground_truth``)."""
+    against the ground truth Table 1 uses: ``evaluation.table_ground_truth``), for ``stages`` (default: the
+    five Table 1 models)."""
     scores, gt = {}, None
-    for stage in TABLE1_STAGES.values():
+    for stage in TABLE1_STAGES.values() if stages is None else stages:
         out = predict_split(load_stage(stage), val, indices)
         gt = table_ground_truth(val, indices, out.gt) if gt is None else gt
         result = evaluate(out.pred, gt, n_points=1024, align=True, seed=seed, workers=2)
@@ -240,24 +241,36 @@ PUBLISHED_TOLERANCE = 0.01  # how far a number measured again may be from the pu
 
 
 def check_heldout(
-    heldout, per_item: dict, load_stage=None, tolerance: float = PUBLISHED_TOLERANCE, per_category: int = 1
+    heldout,
+    per_item: dict,
+    load_stage=None,
+    tolerance: float = PUBLISHED_TOLERANCE,
+    per_category: int = 1,
+    stages=None,
 ) -> list:
     """Re-score a few of the held-out Table 1 images and compare them with the published per-item scores.
 
     heldout: ``heldout_split(...)``. per_item: manifest["shipped_results"]["heldout"]["per_item"]
     ({"indices": Table 1's items, "categories", "scores": {stage: {"chamfer": [...], "emd": [...]}}}).
-    The images re-scored are ``check_items(heldout, per_category)`` (one shape per category), all five
-    Table 1 models on each. Returns their indices; raises AssertionError (``published``) naming the first
-    score more than ``tolerance`` away from the published one. The whole table takes minutes on
-    2 cores (``heldout_table1``); this check takes seconds.
+    The images re-scored are ``check_items(heldout, per_category)`` (one shape per category), with each of
+    ``stages`` (default: all five Table 1 models). Returns their indices; raises AssertionError
+    (``published``) naming the first score more than ``tolerance`` away from the published one. The whole
+    table takes minutes on 2 cores (``heldout_table1``); this check takes seconds.
     """
+    stages = list(TABLE1_STAGES.values()) if stages is None else list(stages)
+    unknown = [stage for stage in stages if stage not in per_item["scores"]]
+    if unknown:
+        raise ValueError(
+            f"stages: {unknown} have no published per-item scores (expected some of {sorted(per_item['scores'])})"
+        )
     indices = check_items(heldout, per_category)
     positions = [per_item["indices"].index(index) for index in indices]
     recorded = {
-        stage: {metric: [values[p] for p in positions] for metric, values in scores.items()}
-        for stage, scores in per_item["scores"].items()
+        stage: {metric: [values[p] for p in positions] for metric, values in per_item["scores"][stage].items()}
+        for stage in stages
     }
-    published(score_items(load_stage or load, heldout, indices), recorded, tolerance, where="manifest/per_item")
+    measured = score_items(load_stage or load, heldout, indices, stages=stages)
+    published(measured, recorded, tolerance, where="manifest/per_item")
     return indices
 
 
