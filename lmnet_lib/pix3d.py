@@ -479,11 +479,15 @@ def compare_models(table: dict, better: str = "LM-L1", worse: str = "Baseline", 
     if [r["img"] for r in rows[better]] != [r["img"] for r in rows[worse]]:
         raise ValueError(f"table: {better!r} and {worse!r} were not scored on the same records")
     categories = [r["category"] for r in rows[better]]
+    differences = [
+        {"category": b["category"], **{metric: w[metric] - b[metric] for metric in ("chamfer", "emd")}}
+        for b, w in zip(rows[better], rows[worse])
+    ]
+    mean_row = category_means(differences, sorted(set(categories)))["mean"]  # the table's mean row, of the differences
     out = {}
     for metric in ("chamfer", "emd"):
-        differences = np.array([w[metric] - b[metric] for b, w in zip(rows[better], rows[worse])])
-        margin = float(np.mean([differences[[c == k for c in categories]].mean() for k in sorted(set(categories))]))
-        interval = bootstrap_interval(differences, categories, seed=seed)
+        margin = mean_row[metric]
+        interval = bootstrap_interval([d[metric] for d in differences], categories, seed=seed)
         out[metric] = {"margin": margin, "interval": list(interval), "verdict": verdict(margin, interval)}
     return out
 
