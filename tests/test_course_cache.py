@@ -10,6 +10,7 @@ import time
 import pytest
 
 from lmnet_lib import course, pix3d_records
+from lmnet_lib.synthetic import pix3d as synthetic_pix3d
 
 pytestmark = pytest.mark.skipif(course.fcntl is None, reason="no POSIX file locks on this system")
 
@@ -58,7 +59,7 @@ def test_the_lock_is_released_when_the_body_raises(tmp_path):
 def test_ensure_pix3d_of_a_given_size_has_a_folder_of_its_own_and_is_reused(tmp_path):
     settings = course.course_settings("quick", cache=tmp_path)
     root = course.ensure_pix3d(settings, per_category=1)
-    assert root == tmp_path / "data" / "pix3d-synthetic-1"  # not the quick mode's folder
+    assert root == tmp_path / "data" / f"pix3d-synthetic-1-v{synthetic_pix3d.VERSION}"  # not the quick mode's folder
     assert len(pix3d_records.load_records(root, drop_flags=())) == 3  # one record of chair, sofa, table
     stamps = {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
     assert course.ensure_pix3d(settings, per_category=1) == root

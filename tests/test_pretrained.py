@@ -242,6 +242,17 @@ def test_the_shipped_models_reproduce_their_manifest(tmp_path):
             assert np.allclose(again[stage][metric], scores[metric], atol=SHIPPED_TOLERANCE), (stage, metric)
 
 
+def test_the_shipped_models_were_trained_on_this_version_of_the_synthetic_data():
+    """A change to what the generator writes bumps shapenet.FORMAT_VERSION (the part colours did, in version 2);
+    the shipped models, and the numbers the notebooks check them against, must then be built again."""
+    from lmnet_lib.synthetic import shapenet as synthetic
+
+    if not (pretrained.HERE / "manifest.json").is_file():
+        pytest.skip("no shipped models yet: python -m lmnet_lib.pretrained build --results RESULTS --data DATA")
+    settings = pretrained.read_manifest()["dataset"]["settings"]
+    assert settings == synthetic.resolve_settings("small", seed=0), "rebuild: python -m lmnet_lib.pretrained train"
+
+
 def _training_shapes(settings: dict) -> tuple:
     """(model ids, shape seeds) of the train split of a synthetic dataset with these settings."""
     from lmnet_lib.synthetic import shapenet as synthetic

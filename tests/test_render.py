@@ -170,3 +170,24 @@ def test_textured_meshes_render_with_their_texture_colour(renderer):
     rgba = renderer.render(box, azimuth=30, elevation=27, distance_ratio=0.8)
     inside = rgba[rgba[..., 3] == 255]
     assert len(inside) > 0 and (inside[:, 1] > inside[:, 0]).all() and (inside[:, 1] > inside[:, 2]).all()
+
+
+def test_every_part_colour_stays_visible_on_the_background_when_shaded(renderer):
+    """A box in each part colour, from three views: even its most shaded face keeps a contrast of at least
+    1.4:1 with the background the network sees; the old near-black colours fall below it."""
+    from lmnet_lib.data import BACKGROUND, composite
+    from lmnet_lib.synthetic.shapes import PALETTE, contrast_ratio
+
+    def darkest(rgb) -> float:
+        worst = np.inf
+        for azimuth, elevation in ((0, 25), (135, 40), (250, 10)):
+            rgba = renderer.render(coloured_box((0, 0, 0), (0.6, 0.3, 0.4), rgb), azimuth, elevation, 0.8)
+            pixels = composite(rgba, BACKGROUND)[rgba[:, :, 3] == 255]
+            assert len(pixels) > 100
+            worst = min(worst, min(contrast_ratio(p, BACKGROUND) for p in np.unique(pixels.round(), axis=0)))
+        return worst
+
+    ratios = {rgb: round(darkest(rgb), 2) for rgb in PALETTE}
+    assert min(ratios.values()) >= 1.4, ratios
+    for dark in ((30, 30, 30), (90, 60, 40), (80, 80, 90)):  # black, dark wood, charcoal of format version 1
+        assert darkest(dark) < 1.4

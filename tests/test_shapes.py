@@ -255,3 +255,22 @@ def test_near_the_back_the_hidden_attribute_starts_to_show(renderer, case):
                 assert changed(azimuth, elevation, ratio) <= 0.004, (seed, azimuth, elevation, ratio)
             for azimuth in (160, 200):
                 assert changed(azimuth, elevation, ratio) < min(front, 0.04), (seed, azimuth, elevation, ratio, front)
+
+
+def test_contrast_ratio_follows_wcag():
+    assert shapes.contrast_ratio((0, 0, 0), (255, 255, 255)) == pytest.approx(21.0)
+    assert shapes.contrast_ratio((255, 255, 255), (0, 0, 0)) == pytest.approx(21.0)  # either order
+    assert shapes.contrast_ratio((118, 118, 118), (118, 118, 118)) == pytest.approx(1.0)
+    # WCAG's familiar pair: mid grey #767676 on white is just above 4.5:1.
+    assert shapes.contrast_ratio((118, 118, 118), (255, 255, 255)) == pytest.approx(4.54, abs=0.01)
+
+
+def test_every_part_colour_stands_out_from_the_background():
+    from lmnet_lib.data import BACKGROUND
+
+    ratios = {colour: shapes.contrast_ratio(colour, BACKGROUND) for colour in shapes.PALETTE}
+    assert min(ratios.values()) >= shapes.MIN_CONTRAST, ratios
+    assert len(set(shapes.PALETTE)) == len(shapes.PALETTE)
+    # The colours of format version 1 that this rule removed fail it.
+    for dark in ((30, 30, 30), (90, 60, 40), (80, 80, 90)):
+        assert shapes.contrast_ratio(dark, BACKGROUND) < shapes.MIN_CONTRAST

@@ -40,8 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lmnet_lib.config import ModelConfig, TrainConfig, course_config, course_train_config
-from lmnet_lib.synthetic.pix3d import make_synthetic_pix3d
-from lmnet_lib.synthetic.shapenet import make_dataset
+from lmnet_lib.synthetic import pix3d as synthetic_pix3d
+from lmnet_lib.synthetic import shapenet as synthetic_shapenet
 from lmnet_lib.train import STAGE_TABLE, load_model, run_name
 from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.paths import cache_dir
@@ -131,8 +131,11 @@ def cache_lock(folder: Path):
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+# The cache folders name the generator's version, so that a cache made by an older
+# version of the package is left aside (and its runs retrained), not reused.
 def dataset_dir(settings: CourseSettings) -> Path:
-    return settings.cache / "data" / f"shapenet-{settings.preset}-seed{settings.seed}"
+    version = synthetic_shapenet.FORMAT_VERSION
+    return settings.cache / "data" / f"shapenet-{settings.preset}-seed{settings.seed}-v{version}"
 
 
 def ensure_dataset(settings: CourseSettings) -> Path:
@@ -142,7 +145,9 @@ def ensure_dataset(settings: CourseSettings) -> Path:
     this again is cheap.
     """
     with cache_lock(dataset_dir(settings)):
-        return make_dataset(dataset_dir(settings), preset=settings.preset, seed=settings.seed, progress=False)
+        return synthetic_shapenet.make_dataset(
+            dataset_dir(settings), preset=settings.preset, seed=settings.seed, progress=False
+        )
 
 
 # The shipped models (``lmnet_lib.pretrained``) were trained on the small set of
@@ -159,7 +164,7 @@ HELDOUT_GENERATION = {"preset": "tiny", "seed": HELDOUT_SEED, "val_fraction": 1.
 
 
 def heldout_dir(settings: CourseSettings) -> Path:
-    return settings.cache / "data" / f"shapenet-heldout-seed{HELDOUT_SEED}"
+    return settings.cache / "data" / f"shapenet-heldout-seed{HELDOUT_SEED}-v{synthetic_shapenet.FORMAT_VERSION}"
 
 
 def ensure_heldout(settings: CourseSettings) -> Path:
@@ -169,7 +174,7 @@ def ensure_heldout(settings: CourseSettings) -> Path:
     ``HELDOUT_SEED`` and every model in the val split; the same in both modes.
     """
     with cache_lock(heldout_dir(settings)):
-        return make_dataset(heldout_dir(settings), progress=False, **HELDOUT_GENERATION)
+        return synthetic_shapenet.make_dataset(heldout_dir(settings), progress=False, **HELDOUT_GENERATION)
 
 
 def _digest(data) -> str:
@@ -182,6 +187,7 @@ def runs_dir(settings: CourseSettings) -> Path:
         "mode": settings.mode,
         "preset": settings.preset,
         "seed": settings.seed,
+        "data_version": synthetic_shapenet.FORMAT_VERSION,
         "model": settings.model.to_dict(),
         "train": {stage: settings.train_config(stage).to_dict() for stage in QUICK_CHANGES},
     }
@@ -239,8 +245,9 @@ def ensure_pix3d(settings: CourseSettings, per_category: int | None = None) -> P
     """
     if per_category is None:
         per_category = {"quick": 8, "full": 24}[settings.mode]
-        out = settings.cache / "data" / f"pix3d-synthetic-{settings.mode}"
+        name = settings.mode
     else:
-        out = settings.cache / "data" / f"pix3d-synthetic-{per_category}"
+        name = per_category
+    out = settings.cache / "data" / f"pix3d-synthetic-{name}-v{synthetic_pix3d.VERSION}"
     with cache_lock(out):
-        return make_synthetic_pix3d(out, per_category=per_category, seed=settings.seed, progress=False)
+        return synthetic_pix3d.make_synthetic_pix3d(out, per_category=per_category, seed=settings.seed, progress=False)

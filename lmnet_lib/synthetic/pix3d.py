@@ -64,7 +64,7 @@ from lmnet_lib.utils.validation import check_positive_int
 
 MARKER = ".pix3d_synthetic.json"
 OBJ_HEADER = "# lmnet_lib.synthetic.pix3d: a procedural model in Pix3D's model frame"  # model.obj's first line
-VERSION = 1
+VERSION = 2  # 2: shapes.PALETTE without colours near black (as shapenet.FORMAT_VERSION 2)
 WIDTH_RANGE = (320, 640)
 ASPECT_RANGE = (0.62, 0.9)  # H / W
 FOCAL_RANGE_MM = (28.0, 45.0)

@@ -38,7 +38,8 @@ recorded hashes, and makes again any other one; so an interrupted run is
 resumed, and a complete folder is left untouched. A folder made with other
 settings is refused (use another folder, or ``force=True`` to replace it).
 Settings are compared, not code: after changing the shapes or the renderer,
-regenerate with ``force=True`` (``--force``).
+regenerate with ``force=True`` (``--force``), and bump ``FORMAT_VERSION`` (it is
+one of the settings, so a folder of the old version is refused, not reused).
 """
 
 from __future__ import annotations
@@ -65,7 +66,9 @@ from lmnet_lib.utils.fileio import obj_text, save_npy_atomic, sha256_file, write
 from lmnet_lib.utils.validation import check_positive_int, check_seed
 
 GENERATOR = "lmnet_lib.synthetic.shapenet"
-FORMAT_VERSION = 1
+# 1: the first release. 2: the part colours (shapes.PALETTE) without the three near
+# black; the shapes, their point clouds and the splits are those of version 1.
+FORMAT_VERSION = 2
 RENDERING_SIZE = 137  # as the 3D-R2N2 renderings
 # POINT_CLOUD_SIZES (lmnet_lib.data) and N_DENSE (lmnet_lib.geometry) are imported above.
 VAL_FRACTION = 0.2

@@ -63,21 +63,39 @@ CATEGORIES = {
 # faces and none shows through it in a rendering (z-fighting).
 HIDE_MARGIN = 0.01
 
-# Colours the parts are drawn from (RGB, 0-255), distinct enough to tell parts apart.
+# Colours the parts are drawn from (RGB, 0-255), distinct enough to tell parts apart,
+# and each at least 4.5:1 in contrast with the black background the renderings are
+# composited onto (data.BACKGROUND; ``contrast_ratio``, WCAG 2.1's ratio). The
+# renderer's shading darkens a face to as little as a third of its colour, so a
+# dark part (a black leg, say) would vanish into the background, for the network too.
 PALETTE = (
-    (166, 97, 48),  # walnut
+    (176, 106, 54),  # walnut
     (222, 184, 135),  # beech
-    (90, 60, 40),  # dark wood
+    (30, 150, 150),  # teal
     (200, 200, 205),  # light grey
-    (80, 80, 90),  # charcoal
-    (180, 40, 40),  # red
-    (40, 90, 160),  # blue
-    (60, 130, 80),  # green
+    (125, 135, 150),  # slate
+    (215, 60, 55),  # red
+    (70, 125, 205),  # blue
+    (70, 150, 90),  # green
     (230, 190, 60),  # mustard
-    (120, 70, 140),  # plum
+    (160, 100, 180),  # plum
     (240, 240, 235),  # off-white
-    (30, 30, 30),  # black
+    (225, 120, 35),  # orange
 )
+MIN_CONTRAST = 4.5
+
+
+def relative_luminance(rgb) -> float:
+    """WCAG 2.1 relative luminance of an sRGB colour (0-255 ints): 0 for black, 1 for white."""
+    channels = np.asarray(rgb, dtype=np.float64) / 255.0
+    linear = np.where(channels <= 0.04045, channels / 12.92, ((channels + 0.055) / 1.055) ** 2.4)
+    return float(linear @ (0.2126, 0.7152, 0.0722))
+
+
+def contrast_ratio(a, b) -> float:
+    """WCAG 2.1 contrast ratio of two sRGB colours, from 1 (the same) to 21 (black on white)."""
+    lighter, darker = sorted((relative_luminance(a), relative_luminance(b)), reverse=True)
+    return (lighter + 0.05) / (darker + 0.05)
 
 
 @dataclass
