@@ -64,3 +64,17 @@ def test_ensure_pix3d_of_a_given_size_has_a_folder_of_its_own_and_is_reused(tmp_
     stamps = {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
     assert course.ensure_pix3d(settings, per_category=1) == root
     assert {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()} == stamps
+
+
+def test_the_cache_folders_follow_the_synthetic_data_version(tmp_path, monkeypatch):
+    """A cache made by another version of the generator is left aside: its data and runs get other folders."""
+    from lmnet_lib.synthetic import shapenet as synthetic_shapenet
+
+    settings = course.course_settings("quick", cache=tmp_path)
+    before = (course.dataset_dir(settings), course.heldout_dir(settings), course.runs_dir(settings))
+    assert before[0].name.endswith(f"-v{synthetic_shapenet.FORMAT_VERSION}")
+    monkeypatch.setattr(synthetic_shapenet, "FORMAT_VERSION", synthetic_shapenet.FORMAT_VERSION + 1)
+    after = (course.dataset_dir(settings), course.heldout_dir(settings), course.runs_dir(settings))
+    assert all(a != b for a, b in zip(before, after))
+    # Settings of the same version give the same folders: the cache is found again.
+    assert course.runs_dir(course.course_settings("quick", cache=tmp_path)) == after[2]

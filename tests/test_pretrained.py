@@ -167,6 +167,9 @@ def test_published_pix3d_checks_the_records_measured_again(built, synthetic_pix3
     next(r for r in tampered["per_record"]["Baseline"] if r["img"] == img)["emd"] += 0.5
     with pytest.raises(AssertionError, match=f"manifest/pix3d/Baseline/{img}"):
         pretrained.published_pix3d(measured, tampered)
+    nudged = copy.deepcopy(recorded)  # as far as another CPU's ICP may move a record: accepted
+    next(r for r in nudged["per_record"]["Baseline"] if r["img"] == img)["emd"] += 0.5 * pretrained.PIX3D_TOLERANCE
+    pretrained.published_pix3d(measured, nudged)
     unknown = copy.deepcopy(measured)
     unknown["per_record"]["LM-L1"][0]["img"] = "img/chair/9999.png"
     with pytest.raises(AssertionError, match="record img/chair/9999.png was not published"):

@@ -238,6 +238,10 @@ def heldout_table1(heldout, load_stage=None, workers: int = 2, quick: bool = Fal
 
 
 PUBLISHED_TOLERANCE = 0.01  # how far a number measured again may be from the published one (x100 metrics)
+# A Pix3D record's score is looser: its ICP, from the photo's predicted cloud, can settle a little differently on
+# another arithmetic path (PyTorch's scalar kernels moved one record's EMD by 0.043 and its Chamfer by 0.010, the
+# other 47 scores by 0.003 at most); a wrong model or record moves them by far more.
+PIX3D_TOLERANCE = 0.1
 
 
 def check_heldout(
@@ -403,7 +407,7 @@ def heldout_numbers(
     return table
 
 
-def published_pix3d(measured: dict, recorded: dict, tolerance: float = PUBLISHED_TOLERANCE) -> dict:
+def published_pix3d(measured: dict, recorded: dict, tolerance: float = PIX3D_TOLERANCE) -> dict:
     """The published Table 4 of the shipped models, after checking the records measured here.
 
     Args:
@@ -411,7 +415,7 @@ def published_pix3d(measured: dict, recorded: dict, tolerance: float = PUBLISHED
             ``course.ensure_pix3d``: the first records of each category of the manifest's set).
         recorded: manifest["shipped_results"]["heldout"]["pix3d"] (``evaluate_pix3d``'s table without "paper",
             ``PIX3D_PER_CATEGORY`` records per category).
-        tolerance: as in ``published``.
+        tolerance: as in ``published``, per record (``PIX3D_TOLERANCE``).
 
     Returns:
         ``recorded`` with the paper's rows: the table ``pix3d.format_table_markdown`` prints.
