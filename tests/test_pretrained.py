@@ -450,10 +450,23 @@ def test_the_reproduction_summary_keeps_the_seed_means_spreads_and_each_seeds_ve
         (results / f"seed{seed}").mkdir(parents=True)
         (results / f"seed{seed}" / "results.json").write_text(json.dumps(seed_results))
     aggregated = aggregate_seeds(copy.deepcopy(per_seed))
+    aggregated["meta"]["data_name"] = "data"
     (results / "results.json").write_text(json.dumps(aggregated))
-    assert main(["reproduction", "--results", str(results), "--out", str(tmp_path)]) == 0
+    data = tmp_path / "data"
+    data.mkdir()
+    # Without the run's data folder's manifest the summary would not say which version of the set it measured.
+    assert main(["reproduction", "--results", str(results), "--data", str(data), "--out", str(tmp_path)]) == 1
+    assert "--data" in capsys.readouterr().err
+    (data / "manifest.json").write_text(json.dumps({"settings": {"seed": 0, "format_version": 2}}))
+    elsewhere = tmp_path / "other"
+    elsewhere.mkdir()
+    (elsewhere / "manifest.json").write_text((data / "manifest.json").read_text())
+    with pytest.raises(PretrainedError, match="names 'data'"):
+        pretrained.write_reproduction(results, elsewhere, tmp_path)
+    assert main(["reproduction", "--results", str(results), "--data", str(data), "--out", str(tmp_path)]) == 0
     assert "seeds [0, 1, 2]" in capsys.readouterr().out
     summary = pretrained.read_reproduction(tmp_path)
+    assert summary["dataset"]["name"] == "data" and summary["dataset"]["settings"]["format_version"] == 2
     values = [5.2 - 0.1 * seed for seed in (0, 1, 2)]
     row = summary["table1"]["LM-L2"]
     assert row["chamfer"] == pytest.approx(statistics.mean(values))
@@ -464,7 +477,7 @@ def test_the_reproduction_summary_keeps_the_seed_means_spreads_and_each_seeds_ve
     assert all(len(seed["held"]) == len(summary["findings"]) for seed in summary["per_seed"])
     with pytest.raises(PretrainedError, match="seed1/results.json not found"):
         (results / "seed1" / "results.json").unlink()
-        pretrained.write_reproduction(results, tmp_path)
+        pretrained.write_reproduction(results, data, tmp_path)
     with pytest.raises(PretrainedError, match="no reproduction summary"):
         pretrained.read_reproduction(tmp_path / "nowhere")
 
@@ -491,6 +504,22 @@ def test_the_shipped_reproduction_summary_is_the_mean_and_spread_of_its_seeds():
     assert "reproduction.json" in (pretrained.HERE.parent.parent / "pyproject.toml").read_text()
 
 
+def test_the_shipped_reproduction_and_latent_study_were_measured_on_the_current_synthetic_set():
+    """reproduction.json and latent_study.json record the --data folder's settings, which include
+    ``FORMAT_VERSION``: after a change to the synthetic data they must be measured again (the README's commands),
+    or the notebooks would set old numbers beside the shipped models' new ones."""
+    from lmnet_lib.synthetic import shapenet as synthetic
+
+    for name, record in (
+        ("reproduction.json", pretrained.read_reproduction()),
+        ("latent_study.json", pretrained.read_latent_study()),
+    ):
+        settings = (record.get("dataset") or {}).get("settings")
+        assert settings == synthetic.resolve_settings("small", seed=0), (
+            f"{name} was measured on another synthetic set; run it again (README, 'three seeds')"
+        )
+
+
 def test_the_shipped_latent_study_splits_table2_by_the_null_space_of_d_ps_first_layer(tmp_path, capsys):
     """latent_study.json (``--latent-study 128 512``): no null space at the course's 128-d latent, 512 - 256 at the
     paper's size; each L2 error is its row-space part plus its null-space part. And the command that writes it
@@ -504,7 +533,7 @@ def test_the_shipped_latent_study_splits_table2_by_the_null_space_of_d_ps_first_
             assert entry["row_l2"] + entry["null_l2"] == pytest.approx(entry["l2"], rel=1e-4)
             assert entry["chamfer"] > 0 and entry["emd"] > 0
     assert "latent_study.json" in (pretrained.HERE.parent.parent / "pyproject.toml").read_text()
-    assert main(["latent-study", "--results", str(tmp_path), "--out", str(tmp_path)]) == 1
+    assert main(["latent-study", "--results", str(tmp_path), "--data", str(tmp_path), "--out", str(tmp_path)]) == 1
     assert "latent_study.json not found" in capsys.readouterr().err
     with pytest.raises(pretrained.PretrainedError, match="no latent study"):
         pretrained.read_latent_study(tmp_path)

@@ -582,6 +582,37 @@ def _check_shared_autoencoder(state: dict, ae_path: Path, source: Path) -> None:
             )
 
 
+def dataset_record(data_root, results_meta: dict | None = None) -> dict:
+    """What a shipped file records of the synthetic set it was measured on.
+
+    Args:
+        data_root: the run's --data folder (its manifest.json holds the generator's settings, which include
+            ``synthetic.shapenet.FORMAT_VERSION``).
+        results_meta: the run's results.json "meta"; when given, the folder must be the run's (the same
+            ``data_name``) and must have a manifest.
+
+    Returns {"name", "settings" (None without a manifest), "manifest_sha256"}; a test compares the settings
+    with the current code's, so a shipped number measured on an older version of the data is caught.
+    """
+    data_root = Path(data_root)
+    dataset_manifest = data_root / "manifest.json"
+    if results_meta is not None:
+        if not dataset_manifest.is_file():
+            raise PretrainedError(f"--data: {dataset_manifest} not found; pass the run's synthetic --data folder")
+        if results_meta.get("data_name") not in (None, data_root.name):
+            raise PretrainedError(
+                f"--data: {data_root} is not the run's data folder (its results.json names "
+                f"{results_meta['data_name']!r})"
+            )
+    if not dataset_manifest.is_file():
+        return {"name": data_root.name, "settings": None, "manifest_sha256": None}
+    return {
+        "name": data_root.name,
+        "settings": json.loads(dataset_manifest.read_text(encoding="utf-8")).get("settings"),
+        "manifest_sha256": sha256_file(dataset_manifest),
+    }
+
+
 def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYPE) -> dict:
     """Write the shipped files and manifest from a finished reproduction.
 
@@ -612,20 +643,12 @@ def build(results_dir, data_root, out_dir=HERE, measure=None, dtype=STORAGE_DTYP
         with open(target, "wb") as handle:
             torch.save(state, handle)
         files[stage] = {"file": target.name, "sha256": sha256_file(target), "size": target.stat().st_size}
-    dataset_manifest = data_root / "manifest.json"
-    dataset_settings = (
-        json.loads(dataset_manifest.read_text(encoding="utf-8")).get("settings") if dataset_manifest.is_file() else None
-    )
     manifest = {
         "files": files,
         "storage_dtype": {stage: ("float32" if stage == "ae" else str(dtype).replace("torch.", "")) for stage in RUNS},
         "model_config": model_config,
         "train_configs": train_configs,
-        "dataset": {
-            "name": data_root.name,
-            "settings": dataset_settings,
-            "manifest_sha256": sha256_file(dataset_manifest) if dataset_manifest.is_file() else None,
-        },
+        "dataset": dataset_record(data_root),
         "code_version": code_version(),
         "results": run_summary(results),
     }
@@ -660,15 +683,16 @@ def _seed_numbers(results: dict) -> dict:
     }
 
 
-def reproduction_summary(aggregated: dict, per_seed: list) -> dict:
+def reproduction_summary(aggregated: dict, per_seed: list, dataset: dict | None = None) -> dict:
     """What the package keeps of a several-seed reproduction (``python -m lmnet_lib.reproduce --seeds 0 1 2``).
 
     Args:
         aggregated: the run's results.json (seed means, ``*_sd`` spreads; ``reproduce.aggregate_seeds``).
         per_seed: each seed's results.json, in the order of ``aggregated["meta"]["seeds"]``.
+        dataset: ``dataset_record`` of the run's --data folder.
 
     Returns:
-        {"seeds", "schedule", "preset", "code_version", "table1" / "table2" (means and sd), "diversity" (the
+        {"seeds", "schedule", "preset", "dataset", "code_version", "table1" / "table2" (means and sd), "diversity" (the
         back / front spread ratio and its sd, Variant I / II with sd, the coverage means), "findings"
         (``compute_findings`` on the means), "per_seed": [{"seed", "table1", "table2",
         "back_front_spread_ratio", "variants", "coverage", "held"}]}. The notebooks read it
@@ -686,6 +710,7 @@ def reproduction_summary(aggregated: dict, per_seed: list) -> dict:
         "seeds": seeds,
         "schedule": aggregated["meta"].get("schedule", "course"),
         "preset": aggregated["meta"].get("preset"),
+        "dataset": dataset,
         "code_version": code_version(),
         "table1": {
             name: {key: row[key] for key in ("chamfer", "chamfer_sd", "emd", "emd_sd")}
@@ -712,9 +737,10 @@ def reproduction_summary(aggregated: dict, per_seed: list) -> dict:
     }
 
 
-def write_reproduction(results_dir, out=HERE) -> dict:
+def write_reproduction(results_dir, data_root, out=HERE) -> dict:
     """``reproduction_summary`` of a several-seed run in ``results_dir`` (its results.json and
-    ``seed<N>/results.json``), written to ``out/reproduction.json``; returns it."""
+    ``seed<N>/results.json``) on the synthetic set in ``data_root``, written to ``out/reproduction.json``;
+    returns it."""
     results_dir = Path(results_dir)
     aggregated_path = results_dir / "results.json"
     if not aggregated_path.is_file():
@@ -728,7 +754,7 @@ def write_reproduction(results_dir, out=HERE) -> dict:
         if not path.is_file():
             raise PretrainedError(f"--results: {path} not found (seed {seed} of {aggregated_path})")
         per_seed.append(json.loads(path.read_text(encoding="utf-8")))
-    summary = reproduction_summary(aggregated, per_seed)
+    summary = reproduction_summary(aggregated, per_seed, dataset_record(data_root, aggregated["meta"]))
     write_text_atomic(Path(out) / REPRODUCTION, json.dumps(summary, indent=1) + "\n")
     return summary
 
@@ -752,9 +778,10 @@ def read_reproduction(folder=HERE) -> dict:
 LATENT_STUDY = "latent_study.json"
 
 
-def write_latent_study(results_dir, out=HERE) -> dict:
-    """The latent study of ``python -m lmnet_lib.reproduce --latent-study 128 512`` (its --out folder's
-    latent_study.json), checked and written to ``out/latent_study.json``; returns it."""
+def write_latent_study(results_dir, data_root, out=HERE) -> dict:
+    """The latent study of ``python -m lmnet_lib.reproduce --data DATA --latent-study 128 512`` (its --out
+    folder's latent_study.json, with ``dataset_record`` of ``data_root``), checked and written to
+    ``out/latent_study.json``; returns it."""
     path = Path(results_dir) / LATENT_STUDY
     if not path.is_file():
         raise PretrainedError(
@@ -768,6 +795,7 @@ def write_latent_study(results_dir, out=HERE) -> dict:
         for name in ("AE", "LM-Chamfer", "LM-L1"):
             if name not in row:
                 raise PretrainedError(f"{path}: latent size {k} has no {name} row")
+    study["dataset"] = dataset_record(data_root, study["meta"])
     study["code_version"] = code_version()
     write_text_atomic(Path(out) / LATENT_STUDY, json.dumps(study, indent=1) + "\n")
     return study

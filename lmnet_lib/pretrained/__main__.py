@@ -1,7 +1,7 @@
 """python -m lmnet_lib.pretrained train --data DATA --results RESULTS [--resume]
 python -m lmnet_lib.pretrained build --results RESULTS --data DATA
-python -m lmnet_lib.pretrained reproduction --results SEEDS
-python -m lmnet_lib.pretrained latent-study --results STUDY
+python -m lmnet_lib.pretrained reproduction --results SEEDS --data DATA
+python -m lmnet_lib.pretrained latent-study --results STUDY --data DATA
 
 ``reproduction`` writes lmnet_lib/pretrained/reproduction.json, the seed means,
 spreads and per-seed numbers of a finished ``python -m lmnet_lib.reproduce
@@ -155,21 +155,23 @@ def main(argv=None) -> int:
     _add_build_options(build_parser)
     seeds_parser = sub.add_parser("reproduction", help="write reproduction.json from a finished several-seed run")
     seeds_parser.add_argument("--results", required=True, help="the --out folder of reproduce --seeds 0 1 2")
+    seeds_parser.add_argument("--data", required=True, help="the run's --data folder (its version is recorded)")
     seeds_parser.add_argument("--out", default=str(HERE), help="where reproduction.json goes (default: the package)")
     study_parser = sub.add_parser("latent-study", help="write latent_study.json from a finished --latent-study run")
     study_parser.add_argument("--results", required=True, help="the --out folder of reproduce --latent-study 128 512")
+    study_parser.add_argument("--data", required=True, help="the run's --data folder (its version is recorded)")
     study_parser.add_argument("--out", default=str(HERE), help="where latent_study.json goes (default: the package)")
     args = parser.parse_args(argv)
     if args.command == "latent-study":
         try:
-            study = write_latent_study(Path(args.results), Path(args.out))
+            study = write_latent_study(Path(args.results), Path(args.data), Path(args.out))
         except (ValueError, OSError) as error:
             return report(error)
         print(f"wrote {Path(args.out) / LATENT_STUDY}: latent sizes {study['latent_dims']}")
         return 0
     if args.command == "reproduction":
         try:
-            summary = write_reproduction(Path(args.results), Path(args.out))
+            summary = write_reproduction(Path(args.results), Path(args.data), Path(args.out))
         except (ValueError, OSError) as error:
             return report(error)
         held = [sum(bool(h) for h in seed["held"].values()) for seed in summary["per_seed"]]
