@@ -8,6 +8,7 @@ import textwrap
 import time
 
 import pytest
+import torch
 
 from lmnet_lib import course, pix3d_records
 from lmnet_lib.synthetic import pix3d as synthetic_pix3d
@@ -78,3 +79,119 @@ def test_the_cache_folders_follow_the_synthetic_data_version(tmp_path, monkeypat
     assert all(a != b for a, b in zip(before, after))
     # Settings of the same version give the same folders: the cache is found again.
     assert course.runs_dir(course.course_settings("quick", cache=tmp_path)) == after[2]
+
+
+# ------------------------------------------------------------ one run per request (ensure_stage)
+
+
+@pytest.fixture(scope="module")
+def quick_cache(tmp_path_factory):
+    """A course cache in quick mode holding the tiny dataset and the default autoencoder (about 30 s, made once)."""
+    from conftest import shared_folder
+
+    def make(folder):
+        course.ensure_stage("ae", course.course_settings("quick", cache=folder))
+
+    return shared_folder(tmp_path_factory, "quick_course_cache", make)
+
+
+@pytest.fixture
+def trainings(monkeypatch):
+    """The stages ``course.ensure_stage`` really trains in this test, in order (the real trainer runs)."""
+    calls = []
+    real = course.train_stage
+
+    def counted(stage, *args, **kwargs):
+        calls.append(stage)
+        return real(stage, *args, **kwargs)
+
+    monkeypatch.setattr(course, "train_stage", counted)
+    return calls
+
+
+def recorded_train_config(settings, stage, **changes) -> dict:
+    """The TrainConfig the run's best.pt was trained with."""
+    from lmnet_lib.train import load_checkpoint
+
+    history = course.ensure_stage(stage, settings, **changes)
+    return load_checkpoint(course.stage_dir(stage, settings, **changes) / history["run"] / "best.pt")["train_config"]
+
+
+def test_an_override_and_the_default_make_two_runs_with_their_own_configs(quick_cache, trainings):
+    settings = course.course_settings("quick", cache=quick_cache)
+    default_lambda = settings.train_config("plm").lambda_div
+    assert default_lambda != 1.0
+    varied = course.ensure_stage("plm", settings, lambda_div=1.0)
+    default = course.ensure_stage("plm", settings)
+    assert trainings == ["plm", "plm"], "the default call returned the lambda = 1.0 run instead of training its own"
+    assert course.stage_dir("plm", settings, lambda_div=1.0) != course.stage_dir("plm", settings)
+    assert recorded_train_config(settings, "plm", lambda_div=1.0)["lambda_div"] == 1.0
+    assert recorded_train_config(settings, "plm")["lambda_div"] == default_lambda
+    assert varied["train_loss"] != default["train_loss"]
+    assert course.load_stage_model("plm", settings).training is False
+    assert trainings == ["plm", "plm"], "reading the runs back trained nothing"
+
+
+def test_the_same_request_twice_trains_once(quick_cache, trainings):
+    settings = course.course_settings("quick", cache=quick_cache)
+    first = course.ensure_stage("plm", settings, epochs=1, seed=5)
+    again = course.ensure_stage("plm", settings, epochs=1, seed=5)
+    assert trainings == ["plm"]
+    assert again == first
+
+
+@pytest.mark.parametrize("change", [{"lr": 1e-4}, {"seed": 7}, {"epochs": 2}, {"eta": 0.5}])
+def test_any_other_override_gets_a_run_of_its_own(quick_cache, trainings, change):
+    settings = course.course_settings("quick", cache=quick_cache)
+    base = {"epochs": 1}
+    course.ensure_stage("plm", settings, **base)
+    trainings.clear()
+    course.ensure_stage("plm", settings, **{**base, **change})
+    assert trainings == ["plm"]
+    assert course.stage_dir("plm", settings, **base) != course.stage_dir("plm", settings, **{**base, **change})
+    recorded = recorded_train_config(settings, "plm", **{**base, **change})
+    assert all(recorded[key] == value for key, value in {**base, **change}.items())
+
+
+def test_an_image_stage_is_keyed_by_its_autoencoder_run_and_decodes_through_it(quick_cache):
+    from lmnet_lib.train import load_checkpoint
+
+    settings = course.course_settings("quick", cache=quick_cache)
+    key = course.run_key("plm", settings, epochs=1)
+    assert key["autoencoder"] == course.stage_dir("ae", settings).name
+    assert course.run_key("ae", settings).keys() == {"stage", "model", "train"}
+    history = course.ensure_stage("plm", settings, epochs=1)
+    plm = load_checkpoint(course.stage_dir("plm", settings, epochs=1) / history["run"] / "best.pt")["model"]
+    ae = load_checkpoint(course.stage_dir("ae", settings) / "ae" / "best.pt")["model"]
+    decoder = [name for name in ae if name.startswith("decoder.")]
+    assert decoder and all(torch.equal(plm[name], ae[name]) for name in decoder)
+
+
+def test_a_cached_run_whose_recorded_key_differs_from_the_request_is_refused(quick_cache, trainings):
+    import json
+
+    settings = course.course_settings("quick", cache=quick_cache)
+    course.ensure_stage("plm", settings, epochs=1, seed=11)
+    key_file = course.stage_dir("plm", settings, epochs=1, seed=11) / "key.json"
+    key = json.loads(key_file.read_text())
+    key["train"]["seed"] = 12
+    key_file.write_text(json.dumps(key))
+    with pytest.raises(ValueError, match="other settings than requested"):
+        course.ensure_stage("plm", settings, epochs=1, seed=11)
+    assert trainings == ["plm"], "the run was neither returned nor trained over"
+
+
+def test_a_run_cached_before_runs_were_keyed_is_left_aside(quick_cache, trainings):
+    """The old layout, ``<runs_dir>/<run name>/``, is never read: the request gets a run of its own."""
+    import json
+    import shutil
+
+    settings = course.course_settings("quick", cache=quick_cache)
+    made = course.ensure_stage("plm", settings, epochs=1, seed=21)
+    old = course.runs_dir(settings) / "plm"
+    shutil.copytree(course.stage_dir("plm", settings, epochs=1, seed=21) / "plm", old, dirs_exist_ok=True)
+    stale = {**made, "best_val_chamfer": -1.0}
+    (old / "history.json").write_text(json.dumps(stale))
+    trainings.clear()
+    fresh = course.ensure_stage("plm", settings, epochs=1, seed=22)
+    assert trainings == ["plm"] and fresh["best_val_chamfer"] != -1.0

@@ -27,7 +27,10 @@ Two modes, chosen in each notebook's first cell and passed in from there:
   minutes on a GPU). Set ``LMNET_COURSE_MODE=full`` before starting JupyterLab.
 
 Runs are cached under a folder named after a hash of every setting that
-shapes them, so changing a setting never reuses a stale checkpoint.
+shapes them (``run_key``: the full TrainConfig with any override, the model
+sizes, the autoencoder an image stage decodes through), so changing a setting
+never reuses a stale checkpoint, and a cached run whose recorded key differs
+from the request is refused.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from lmnet_lib.synthetic import pix3d as synthetic_pix3d
 from lmnet_lib.synthetic import shapenet as synthetic_shapenet
 from lmnet_lib.train import STAGE_TABLE, load_model, run_name
 from lmnet_lib.trainer import train_stage
+from lmnet_lib.utils.fileio import write_text_atomic
 from lmnet_lib.utils.paths import cache_dir
 
 try:
@@ -194,32 +198,67 @@ def runs_dir(settings: CourseSettings) -> Path:
     return settings.cache / "runs" / f"{settings.mode}-{_digest(key)}"
 
 
-def ensure_stage(stage: str, settings: CourseSettings, **changes) -> dict:
-    """Train ``stage`` unless its run is cached; return its history.
+def run_key(stage: str, settings: CourseSettings, **changes) -> dict:
+    """Everything that makes a run of ``stage``: its full TrainConfig, the model sizes and the autoencoder it decodes
+    through (that run's folder name, itself a hash of its own key)."""
+    key = {
+        "stage": stage,
+        "model": settings.model.to_dict(),
+        "train": settings.train_config(stage, **changes).to_dict(),
+    }
+    if STAGE_TABLE[stage].needs_autoencoder:
+        key["autoencoder"] = stage_dir("ae", settings).name
+    return key
 
-    changes: TrainConfig overrides, e.g. ``lambda_div=0.0`` for Variant I of
-    ``plm``. The autoencoder is made first when a stage needs it.
+
+def stage_dir(stage: str, settings: CourseSettings, **changes) -> Path:
+    """The cache folder of one run: ``<runs_dir>/<run name>-<hash of run_key>/``.
+
+    The trainer writes its usual ``<run name>/`` (best.pt, last.pt, history.json) inside it, beside ``key.json``.
+    """
+    name = run_name(stage, settings.train_config(stage, **changes))
+    return runs_dir(settings) / f"{name}-{_digest(run_key(stage, settings, **changes))}"
+
+
+def ensure_stage(stage: str, settings: CourseSettings, **changes) -> dict:
+    """Train ``stage`` unless this exact run is cached; return its history.
+
+    changes: TrainConfig overrides, e.g. ``lambda_div=0.0`` for Variant I of ``plm``; each request gets a run of its
+    own (``stage_dir``). The default autoencoder is made first when a stage needs it.
     """
     train_config = settings.train_config(stage, **changes)
-    out = runs_dir(settings)
-    history_path = out / run_name(stage, train_config) / "history.json"
-    if history_path.is_file():
-        return json.loads(history_path.read_text())
-    data = ensure_dataset(settings)
-    if STAGE_TABLE[stage].needs_autoencoder:
-        ensure_stage("ae", settings)
-    with cache_lock(out / run_name(stage, train_config)):
-        if history_path.is_file():  # made by another process while this one waited
-            return json.loads(history_path.read_text())
-        # A run interrupted earlier (a kernel restart) resumes exactly where it stopped.
-        resume = (out / run_name(stage, train_config) / "last.pt").is_file()
-        return train_stage(stage, data, out, settings.model, train_config, progress=False, resume=resume)
+    key, folder = run_key(stage, settings, **changes), stage_dir(stage, settings, **changes)
+    run = folder / run_name(stage, train_config)
+    with cache_lock(folder):
+        if (run / "history.json").is_file():  # made earlier, or by another process while this one waited
+            check_run_key(folder, key)
+            return json.loads((run / "history.json").read_text())
+        ae = None
+        if STAGE_TABLE[stage].needs_autoencoder:
+            ae = stage_dir("ae", settings) / ensure_stage("ae", settings)["run"] / "best.pt"
+        data = ensure_dataset(settings)
+        if (folder / "key.json").is_file():  # an interrupted run (a kernel restart) resumes exactly where it stopped
+            check_run_key(folder, key)
+        else:
+            write_text_atomic(folder / "key.json", json.dumps(key, indent=2, sort_keys=True) + "\n")
+        resume = (run / "last.pt").is_file()
+        return train_stage(
+            stage, data, folder, settings.model, train_config, progress=False, ae_checkpoint=ae, resume=resume
+        )
+
+
+def check_run_key(folder: Path, key: dict) -> None:
+    """Raise ValueError unless the run in ``folder`` was made for ``key`` (its ``key.json``)."""
+    path = folder / "key.json"
+    recorded = json.loads(path.read_text()) if path.is_file() else None
+    if recorded != json.loads(json.dumps(key)):
+        raise ValueError(f"course cache: {folder} holds a run made with other settings than requested; delete it")
 
 
 def load_stage_model(stage: str, settings: CourseSettings, **changes):
     """The best checkpoint of ``stage`` as a model in eval mode (trained if missing)."""
     history = ensure_stage(stage, settings, **changes)
-    return load_model(Path(runs_dir(settings)) / history["run"] / "best.pt")
+    return load_model(stage_dir(stage, settings, **changes) / history["run"] / "best.pt")
 
 
 def describe(settings: CourseSettings) -> str:
