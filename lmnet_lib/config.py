@@ -500,6 +500,7 @@ class ReproductionSettings:
       eval_max_models, eval_max_items: the items of Table 1 (None: all).
     diversity_views, diversity_max_models: the chair views of the diversity
       experiment (None: all). samples: K, sampled reconstructions per image.
+    precision: None (the schedule's) or every run's ``TrainConfig.precision``.
     """
 
     preset: str
@@ -515,6 +516,7 @@ class ReproductionSettings:
     diversity_views: tuple | None = None
     diversity_max_models: int | None = None
     samples: int = 5
+    precision: str | None = None
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -531,6 +533,8 @@ class ReproductionSettings:
         )
         if self.epochs is not None:
             config = config.replace(epochs=self.epochs.get(run_stage(run), self.epochs["other"]))
+        if self.precision is not None:
+            config = config.replace(precision=self.precision)
         return config
 
 
@@ -538,7 +542,9 @@ def reproduction_settings(quick: bool = False, schedule: str = "course") -> Repr
     """The reproduction's settings: full or quick.
 
     Full: the small preset, the course model, every val model, 5 samples per
-    image. Quick (``--quick``): a smoke test of the whole pipeline in a minute.
+    image. Quick (``--quick``): a smoke test of the whole pipeline in a minute,
+    in float32 on every CPU (as the course's quick mode: a CPU with native
+    bfloat16 would otherwise take another arithmetic path than one without).
     schedule: "course" or "converged" (see ``ReproductionSettings``).
     """
     if quick:
@@ -555,5 +561,6 @@ def reproduction_settings(quick: bool = False, schedule: str = "course") -> Repr
             diversity_views=(0, 6, 12, 18),
             diversity_max_models=2,
             samples=3,
+            precision="float32",
         )
     return ReproductionSettings(preset="small", model_config=course_config(), schedule=schedule)
