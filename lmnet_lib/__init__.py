@@ -35,9 +35,9 @@ What a student need not read lives in subpackages:
 - ``utils``       file writing, paths, validation, the command lines' errors, downloads
 - ``pretrained``  the course's published models
 
-and two command lines: ``trainer`` (one stage, with checkpoints, exact
-resume and several GPUs) and ``reproduce`` (the whole course-scale
-reproduction).
+and three command lines: ``trainer`` (one stage, with checkpoints, exact
+resume and several GPUs), ``reproduce`` (the whole course-scale
+reproduction) and ``studies`` (the converged models' studies).
 """
 
 __version__ = "0.1.0"

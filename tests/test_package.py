@@ -132,7 +132,7 @@ FLOORS = (
     ("lmnet_lib.pix3d",),  # Table 4 on the photos, with the evaluation's intervals
     ("lmnet_lib.trainer",),
     ("lmnet_lib.reproduce", "lmnet_lib.pretrained", "lmnet_lib.course*"),
-    ("lmnet_lib.pretrained.__main__",),
+    ("lmnet_lib.pretrained.__main__", "lmnet_lib.studies"),  # commands that train and ship
 )
 PAPER_MODULES = (
     "lmnet_lib.config",
@@ -234,6 +234,7 @@ def test_the_paper_modules_do_not_import_the_machinery():
             "lmnet_lib.utils",
             "lmnet_lib.pretrained",
             "lmnet_lib.reproduce",
+            "lmnet_lib.studies",
         )
     ]
     for name in paper_modules:

@@ -9,7 +9,7 @@ The site is at ``DIR/_build/html/index.html``. The build
    ``site/_config.yml``, ``site/_toc.yml`` and ``site/_static``; the front page,
    set-up, modes and grading pages, cut from README.md's sections; an API page
    (Sphinx autodoc of the paper's modules: the package's top-level modules
-   but its two command lines); the notebooks in their **student version**
+   but its command lines); the notebooks in their **student version**
    with their stored outputs (solutions replaced by the stub and hidden tests
    removed, by ``exercises.student_source`` / ``without_hidden_tests``), each
    with a note linking the modules it teaches (the package docstring's table);
@@ -69,7 +69,7 @@ MATHJAX_PARTS = (
     "fonts/HTML-CSS/TeX/otf",
     "localization/en",
 )
-COMMAND_LINES = ("trainer", "reproduce")  # top-level modules that are commands, not the paper's concepts
+COMMAND_LINES = ("trainer", "reproduce", "studies")  # top-level modules that are commands, not the paper's concepts
 # Pages cut from README.md: name -> (title, the README sections it holds).
 PAGES = {
     "setup": ("Set-up", ["Quick start"]),
