@@ -205,11 +205,30 @@ def make_zip(path: Path, members: list) -> Path:
     return path
 
 
+@pytest.fixture(params=["data_filter", "fallback"])
+def tar_extraction(request, monkeypatch):
+    """Each tar test twice: with tarfile's data filter, and as on a Python without it (before 3.10.12 / 3.11.4).
+
+    Where a test is parametrized on it (indirect), None means a zip: nothing to change.
+    """
+    if request.param == "fallback":
+        monkeypatch.delattr(tarfile, "data_filter")  # safe_extract looks for it on every call
+    return request.param
+
+
+# maker, suffix, tar_extraction (indirect): every archive test on a zip and on both ways to unpack a tar.
+FORMATS = [
+    pytest.param(make_tar, "tar.gz", "data_filter", id="tar"),
+    pytest.param(make_tar, "tar.gz", "fallback", id="tar-fallback"),
+    pytest.param(make_zip, "zip", None, id="zip"),
+]
+WITH_FORMATS = pytest.mark.parametrize("maker,suffix,tar_extraction", FORMATS, indirect=["tar_extraction"])
+
 GOOD = [("data/", "dir", None), ("data/a.txt", "file", b"hello"), ("data/sub/b.txt", "file", b"world")]
 
 
-@pytest.mark.parametrize("maker,suffix", [(make_tar, "tar.gz"), (make_zip, "zip")])
-def test_safe_extract_good_archive(tmp_path, maker, suffix):
+@WITH_FORMATS
+def test_safe_extract_good_archive(tmp_path, maker, suffix, tar_extraction):
     archive = maker(tmp_path / f"good.{suffix}", GOOD + [("data/link", "symlink", "a.txt")])
     target = tmp_path / "target"
     paths = safe_extract(archive, target)
@@ -218,7 +237,7 @@ def test_safe_extract_good_archive(tmp_path, maker, suffix):
     assert (target / "data/link").is_symlink() and (target / "data/link").read_bytes() == b"hello"
 
 
-def test_safe_extract_tar_hardlink_inside(tmp_path):
+def test_safe_extract_tar_hardlink_inside(tmp_path, tar_extraction):
     archive = make_tar(tmp_path / "h.tar.gz", GOOD + [("data/copy.txt", "hardlink", "data/a.txt")])
     safe_extract(archive, tmp_path / "t")
     assert (tmp_path / "t/data/copy.txt").read_bytes() == b"hello"
@@ -226,7 +245,8 @@ def test_safe_extract_tar_hardlink_inside(tmp_path):
 
 BAD = {
     "absolute path": ([("/etc/evil.txt", "file", b"x")], "absolute path"),
-    "dotdot": ([("data/../../evil.txt", "file", b"x")], "'..' component"),
+    # tarfile's data filter names where the member would land, the module's own check the '..'
+    "dotdot": ([("data/../../evil.txt", "file", b"x")], "'..' component|would be written outside the target"),
     "symlink out": ([("data/link", "symlink", "../../outside")], "outside the target"),
     "symlink absolute": ([("data/link", "symlink", "/etc/passwd")], "absolute path"),
     # 'data/s' -> '..' is the target itself; 'data/x' -> 's/../..' looks like the
@@ -237,8 +257,8 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
-@pytest.mark.parametrize("maker,suffix", [(make_tar, "tar.gz"), (make_zip, "zip")])
-def test_safe_extract_refuses_before_writing(tmp_path, case, maker, suffix):
+@WITH_FORMATS
+def test_safe_extract_refuses_before_writing(tmp_path, case, maker, suffix, tar_extraction):
     bad_members, expected = BAD[case]
     archive = maker(tmp_path / f"bad.{suffix}", GOOD + bad_members)  # good members first
     target = tmp_path / "target"
@@ -249,10 +269,15 @@ def test_safe_extract_refuses_before_writing(tmp_path, case, maker, suffix):
     assert not (tmp_path / "evil.txt").exists()
 
 
-def test_safe_extract_refuses_tar_hardlink_outside_and_devices(tmp_path):
+def test_safe_extract_refuses_tar_hardlink_outside_and_devices(tmp_path, tar_extraction):
     archive = make_tar(tmp_path / "h.tar.gz", GOOD + [("data/h", "hardlink", "../../etc/passwd")])
     with pytest.raises(ValueError, match="'data/h'"):
         safe_extract(archive, tmp_path / "t")
+    # A hard link to a symlink member is that symlink in another folder: '../x' from data/sub is
+    # data/x, from the top it is beside the target. tarfile's data filter lets it through.
+    links = [("data/sub/", "dir", None), ("data/sub/s", "symlink", "../x"), ("h", "hardlink", "data/sub/s")]
+    with pytest.raises(ValueError, match="'h' is a hard link to the symlink member 'data/sub/s'"):
+        safe_extract(make_tar(tmp_path / "s.tar.gz", GOOD + links), tmp_path / "t")
     device = tmp_path / "dev.tar"
     with tarfile.open(device, "w") as tf:
         info = tarfile.TarInfo("data/null")
@@ -320,7 +345,7 @@ def prepare_argv(archives: Path, out: Path, *extra) -> list:
     ]
 
 
-def test_prepare_extracts_checks_and_is_idempotent(real_archives, tmp_path, capsys):
+def test_prepare_extracts_checks_and_is_idempotent(real_archives, tmp_path, capsys, tar_extraction):
     prepare = load_prepare()
     out = tmp_path / "data"
     digest = sha((real_archives / "ShapeNetRendering.tgz").read_bytes())
@@ -357,7 +382,7 @@ def np_save_wrong_shape(path: Path) -> None:
     np.save(path, np.zeros((5, 3), np.float32))
 
 
-def test_prepare_refuses_bad_checksums_and_malicious_archives(real_archives, tmp_path, capsys):
+def test_prepare_refuses_bad_checksums_and_malicious_archives(real_archives, tmp_path, capsys, tar_extraction):
     prepare = load_prepare()
     out = tmp_path / "data"
     assert prepare.main(prepare_argv(real_archives, out, "--sha256-pointclouds", "0" * 64)) == 2

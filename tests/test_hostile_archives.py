@@ -19,7 +19,9 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from test_download import tar_extraction  # noqa: F401 (a fixture: each tar test with and without the data filter)
 
+from lmnet_lib.utils import download
 from lmnet_lib.utils.download import IncompleteDownload, extract_once, fetch, safe_extract
 
 REPO = Path(__file__).resolve().parents[1]
@@ -65,6 +67,35 @@ def zip_with(path: Path, members: dict, symlinks: dict = (), compression=zipfile
     return path
 
 
+def tar_with(path: Path, members: dict, symlinks: dict = ()) -> Path:
+    """zip_with for a tar: members {name: bytes or None (a folder)}; symlinks {name: link target}."""
+    with tarfile.open(path, "w") as tf:
+        for name, data in members.items():
+            info = tarfile.TarInfo(name.rstrip("/"))
+            if data is None:
+                info.type = tarfile.DIRTYPE
+            else:
+                info.size = len(data)
+            tf.addfile(info, None if data is None else io.BytesIO(data))
+        for name, link in dict(symlinks).items():
+            info = tarfile.TarInfo(name)
+            info.type, info.linkname = tarfile.SYMTYPE, link
+            tf.addfile(info)
+    return path
+
+
+# writer, suffix, tar_extraction (indirect): a test on a zip and on both ways to unpack a tar.
+WITH_FORMATS = pytest.mark.parametrize(
+    "writer,suffix,tar_extraction",
+    [
+        pytest.param(zip_with, "zip", None, id="zip"),
+        pytest.param(tar_with, "tar", "data_filter", id="tar"),
+        pytest.param(tar_with, "tar", "fallback", id="tar-fallback"),
+    ],
+    indirect=["tar_extraction"],
+)
+
+
 def patch(path: Path, old: bytes, new: bytes, count: int) -> None:
     """Replace ``old`` by ``new`` (same length) exactly ``count`` times in the file."""
     data = path.read_bytes()
@@ -81,12 +112,14 @@ def files_under(folder: Path) -> list:
 # --------------------------------------------------------------------------- #
 
 
-def test_links_chained_over_three_archives_do_not_escape(tmp_path, capsys):
+@WITH_FORMATS
+@pytest.mark.usefixtures("tar_extraction")
+def test_links_chained_over_three_archives_do_not_escape(tmp_path, capsys, writer, suffix):
     out = tmp_path / "box" / "out"
     out.parent.mkdir()
-    first = zip_with(tmp_path / "renderings.zip", {"deep/": None}, symlinks={"deep/s": ".."})
-    second = zip_with(tmp_path / "pointclouds.zip", {}, symlinks={"t": "deep/s/.."})
-    third = zip_with(tmp_path / "splits.zip", {"t/": None, "t/evil/": None, "t/evil/x.txt": b"x"})
+    first = writer(tmp_path / f"renderings.{suffix}", {"deep/": None}, symlinks={"deep/s": ".."})
+    second = writer(tmp_path / f"pointclouds.{suffix}", {}, symlinks={"t": "deep/s/.."})
+    third = writer(tmp_path / f"splits.{suffix}", {"t/": None, "t/evil/": None, "t/evil/x.txt": b"x"})
     code, _, err = run_script(
         "prepare_shapenet",
         [
@@ -104,38 +137,48 @@ def test_links_chained_over_three_archives_do_not_escape(tmp_path, capsys):
     )
     assert code == 2
     line = one_error_line(err)
-    assert "pointclouds" in line and "pointclouds.zip" in line and "member 't'" in line and "outside" in line
+    assert f"pointclouds: {second}" in line and "member 't'" in line and "outside" in line
     assert sorted(p.name for p in out.parent.iterdir()) == ["out"]  # nothing beside the target
     assert not (out / "t").exists() and not (out / "t").is_symlink()
 
 
-def test_a_link_already_on_disk_is_never_followed_out(tmp_path):
+@WITH_FORMATS
+@pytest.mark.usefixtures("tar_extraction")
+def test_a_link_already_on_disk_is_never_followed_out(tmp_path, writer, suffix):
     outside = tmp_path / "outside"
     outside.mkdir()
     out = tmp_path / "out"
     out.mkdir()
     (out / "t").symlink_to(outside)  # left behind by some earlier tool
     # Folder entries, files and links under t/ are all refused, before anything is written.
-    for members, links in (
-        ({"t/evil/": None}, {}),
-        ({"t/x.txt": b"x"}, {}),
-        ({}, {"t/l": "."}),
-        ({"ok.txt": b"fine"}, {"u": "t/.."}),
+    for members, links, expected in (
+        ({"t/evil/": None}, {}, "'t/evil' would be written outside"),
+        ({"t/x.txt": b"x"}, {}, "'t/x.txt' would be written outside"),
+        ({}, {"t/l": "."}, "'t/l' would be written outside"),
+        ({"ok.txt": b"fine"}, {"u": "t/.."}, "'u' links to 't/..'.* outside"),
     ):
-        archive = zip_with(tmp_path / "a.zip", {"first.txt": b"1", **members}, symlinks=links)
-        with pytest.raises(ValueError, match="outside") as error:
+        archive = writer(tmp_path / f"a.{suffix}", {"first.txt": b"1", **members}, symlinks=links)
+        with pytest.raises(ValueError, match=expected) as error:
             safe_extract(archive, out)
-        assert "a.zip" in str(error.value)
+        assert f"a.{suffix}" in str(error.value)
         assert list(outside.iterdir()) == [] and not (out / "first.txt").exists()
-    # The same for a tar archive.
-    archive = tmp_path / "a.tar"
-    with tarfile.open(archive, "w") as tf:
-        info = tarfile.TarInfo("t/evil")
-        info.type = tarfile.DIRTYPE
-        tf.addfile(info)
-    with pytest.raises(ValueError, match="'t/evil' would be written outside"):
+
+
+@pytest.mark.skipif(not hasattr(tarfile, "data_filter"), reason="tarfile without the data filter")
+def test_the_data_filter_checks_each_member_again_as_it_writes(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    check_size = download._check_size
+
+    def plant_a_link(*args):  # after the members were checked, before they are written
+        (out / "t").symlink_to(tmp_path)
+        check_size(*args)
+
+    monkeypatch.setattr(download, "_check_size", plant_a_link)
+    archive = tar_with(tmp_path / "a.tar", {"t/evil/": None})
+    with pytest.raises(ValueError, match=r"a\.tar: member 't/evil' would be written outside the target"):
         safe_extract(archive, out)
-    assert list(outside.iterdir()) == []
+    assert not (tmp_path / "evil").exists()
 
 
 def test_links_inside_the_target_still_work_across_archives(tmp_path):
@@ -268,6 +311,7 @@ def good_tgz(path: Path) -> Path:
 
 
 @pytest.mark.parametrize("suffix", ["tgz", "tar"])
+@pytest.mark.usefixtures("tar_extraction")
 def test_a_truncated_tar_is_reported(tmp_path, capsys, suffix):
     archive = good_tgz(tmp_path / "full.tgz")
     if suffix == "tar":
@@ -323,6 +367,10 @@ def test_member_names_that_are_not_utf8_are_refused(tmp_path, capsys):
     assert code == 2 and "names.zip: a member name (b'data/caf\\xff\\xfe.txt') is not valid UTF-8" in one_error_line(
         err
     )
+
+
+@pytest.mark.usefixtures("tar_extraction")
+def test_tar_member_names_that_are_not_utf8_are_refused(tmp_path, capsys):
     tar = tmp_path / "names.tar"
     with tarfile.open(tar, "w", format=tarfile.GNU_FORMAT, encoding="latin-1") as tf:
         info = tarfile.TarInfo("data/caf\u00e9.txt")  # written as latin-1: not UTF-8

@@ -19,9 +19,13 @@ file), ``add_archive_options`` (their shared command-line options) and:
   (e.g. one left by an earlier archive), a device file, an encrypted member,
   an unreadable compression method, a name that is not UTF-8, or more bytes
   than ``max_bytes`` / ``max_ratio`` allow is refused before anything is
-  written. Files are written under temporary names and renamed only when the
-  whole archive has been read, so a damaged archive (bad CRC, truncated
-  stream) leaves nothing under the final names.
+  written. A tar is checked and written by ``tarfile``'s own ``data`` filter
+  (Python 3.10.12+ / 3.11.4+; without it, by the checks a zip gets), which
+  also drops ownership and unsafe modes; this module adds what the filter does
+  not do. Zip members are written under temporary names and renamed only when
+  the whole archive has been read, so a damaged archive (bad CRC, truncated
+  stream) leaves nothing under the final names; a tar is read through (all its
+  headers, so all of a compressed stream) before anything is written.
 """
 
 from __future__ import annotations
@@ -319,6 +323,11 @@ def _plan(entries, archive: Path) -> list:
                 raise ValueError(
                     f"{archive}: member {path!r} goes through the symlink member {through!r}; refusing to extract"
                 )
+        if kind == "hardlink" and posixpath.normpath(joined) in symlinks:
+            # The same link read from another folder: its relative target would point elsewhere.
+            raise ValueError(
+                f"{archive}: member {path!r} is a hard link to the symlink member {link!r}; refusing to extract"
+            )
     return plan
 
 
@@ -458,6 +467,27 @@ def _open_tar(archive: Path) -> tuple:
         ) from None
 
 
+def _data_filter(archive: Path):
+    """tarfile's data filter for extractall, its refusals (FilterError) a ValueError naming archive and member."""
+
+    def checked(member: tarfile.TarInfo, target) -> tarfile.TarInfo:
+        try:
+            return tarfile.data_filter(member, target)  # the '/' it strips off a name: _member_path refuses it
+        except tarfile.FilterError as error:
+            link = member.linkname
+            reasons = (
+                (tarfile.AbsolutePathError, "has an absolute path"),
+                (tarfile.OutsideDestinationError, f"would be written outside the target {target}"),
+                (tarfile.SpecialFileError, "is a device or fifo; only files, folders and links are extracted"),
+                (tarfile.AbsoluteLinkError, f"links to the absolute path {link!r}"),
+                (tarfile.LinkOutsideDestinationError, f"links to {link!r}, outside the target {target}"),
+            )
+            reason = next((text for kind, text in reasons if isinstance(error, kind)), f"is refused ({error})")
+            raise ValueError(f"{archive}: member {member.name!r} {reason}; refusing to extract") from None
+
+    return checked
+
+
 def _archive_type(archive: Path) -> str:
     """'zip' or 'tar'; ValueError that says what the file looks like otherwise."""
     if zipfile.is_zipfile(archive):
@@ -542,7 +572,7 @@ def _extract(plan: list, target: Path, archive: Path, open_member) -> None:
             if kind == "symlink":
                 os.symlink(link, out)
             else:
-                os.link(target / joined, out, follow_symlinks=False)
+                os.link(target / joined, out)  # to the file a link on disk names (checked inside), not to the link
     finally:
         for temporary in temporaries.values():  # what was not renamed: an error happened
             temporary.unlink(missing_ok=True)
@@ -556,14 +586,16 @@ def safe_extract(
     Every member is checked before anything is written. Refused (ValueError
     naming the archive and the member): absolute paths, ``..`` components,
     symlinks or hard links pointing outside ``target``, paths through a
-    symlink member, members that resolve outside ``target`` through links
-    already on disk, device files or fifos, encrypted zip members, zip
-    compression methods other than store/deflate/bzip2/lzma, names that are
-    not UTF-8, and archives whose members add up to more than ``max_bytes``
-    or (beyond 16 MiB) more than ``max_ratio`` times the archive's size
-    (None: no limit). A damaged archive (bad CRC, truncated) raises
-    ValueError and leaves nothing under the final names. Returns
-    ``target / member`` for every member, in archive order.
+    symlink member, hard links to a symlink member, members that resolve
+    outside ``target`` through links already on disk, device files or fifos,
+    encrypted zip members, zip compression methods other than
+    store/deflate/bzip2/lzma, names that are not UTF-8, and archives whose
+    members add up to more than ``max_bytes`` or (beyond 16 MiB) more than
+    ``max_ratio`` times the archive's size (None: no limit). A tar is checked
+    and written with ``tarfile``'s ``data`` filter where Python has it. A
+    damaged archive (bad CRC, truncated) raises ValueError and leaves nothing
+    under the final names. Returns ``target / member`` for every member, in
+    archive order.
     """
     archive, target = Path(archive), Path(target)
     if not archive.is_file():
@@ -582,11 +614,20 @@ def safe_extract(
     else:
         tf, members = _open_tar(archive)
         with tf:
+            checked = _data_filter(archive) if hasattr(tarfile, "data_filter") else None  # 3.10.12+, 3.11.4+
+            for member in members if checked else ():  # the stdlib's checks first: a refusal names them
+                checked(member, target)
+            # What the filter does not do: names that are not UTF-8, '/' and '..' in names, paths through
+            # this archive's own symlinks (it sees a link only once it is written) and hard links to them.
             plan = _plan([(m.name, _tar_kind(m), m.linkname or None) for m in members], archive)
             _check_size(sum(m.size for m in members if m.isreg()), archive, max_bytes, max_ratio)
-            _check_on_disk(plan, target, archive)
-            target.mkdir(parents=True, exist_ok=True)
-            _extract(plan, target, archive, lambda index: tf.extractfile(members[index]))
+            if checked:
+                target.mkdir(parents=True, exist_ok=True)
+                tf.extractall(target, members, filter=checked)  # which checks each member again as it goes
+            else:
+                _check_on_disk(plan, target, archive)
+                target.mkdir(parents=True, exist_ok=True)
+                _extract(plan, target, archive, lambda index: tf.extractfile(members[index]))
     return [target / path for path, _, _, _ in plan]
 
 
