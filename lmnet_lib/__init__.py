@@ -1,7 +1,7 @@
 """lmnet_lib: the package behind the 3D-LMNet course notebooks (Mandikal et al., BMVC 2018).
 
-The paper's concepts are the top-level modules; read them beside the notebook
-that teaches them:
+The paper's concepts are the top-level modules and the modules of the
+``evaluation`` subpackage; read them beside the notebook that teaches them:
 
 ==========================  =====================================================
 notebook                    modules
@@ -12,15 +12,25 @@ notebook                    modules
                             ``losses`` (Eq. 1), ``train`` (the loop:
                             ``train_step``, ``fit``)
 03_evaluation_protocol      ``metrics`` (Kabsch, ICP, the table protocol,
-                            F-score), ``evaluation`` (thin parts),
-                            ``conventions`` (why Chamfer numbers differ)
+                            F-score), ``evaluation.scoring`` (thin parts,
+                            part recall), ``conventions`` (why Chamfer
+                            numbers differ)
 04_latent_matching          ``models`` (E_I), ``train`` (``STAGE_TABLE``,
-                            ``stage_loss``), ``evaluation`` (Tables 1 and 2,
-                            the findings), ``paper`` (the paper's numbers)
+                            ``stage_loss``), ``evaluation.scoring`` (a
+                            model's predictions, Tables 1 and 2's numbers),
+                            ``evaluation.experiments`` (the items scored,
+                            ``evaluate_table1``), ``evaluation.findings``
+                            (the findings and one table each),
+                            ``evaluation.statistics`` (bootstrap intervals,
+                            verdicts), ``paper`` (the paper's numbers)
 05_diversity_loss           ``losses`` (L_div), ``models``
                             (``ProbabilisticImageEncoder``)
-06_diverse_reconstructions  ``evaluation`` (sigma and spread by azimuth,
-                            coverage, Variant I vs II)
+06_diverse_reconstructions  ``evaluation.scoring`` (sigma and spread by
+                            azimuth, back and front views, coverage),
+                            ``evaluation.experiments`` (Variant I vs II:
+                            ``evaluate_diversity``), ``evaluation.findings``
+                            (the spread ratio's table),
+                            ``evaluation.statistics`` (intervals over chairs)
 07_pix3d_evaluation         ``pix3d_records`` (pix3d.json), ``pix3d``
                             (preprocessing, frames, Table 4)
 ==========================  =====================================================

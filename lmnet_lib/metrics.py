@@ -38,6 +38,10 @@ from lmnet_lib.utils.validation import check_points, check_positive_int, check_s
 
 CHAMFER_BACKENDS = ("auto", "kdtree", "chunked", "brute")
 EMD_METHODS = ("exact", "auction")
+# The metrics of the paper's tables (Tables 1, 3 and 4), in their order: the key of every score and table
+# row -> the label a table prints. A new column is one entry here.
+TABLE_METRICS = {"chamfer": "Chamfer", "emd": "EMD"}
+EVAL_POINTS = 1024  # the points compared in each cloud (Sec. 4): the released 1024-point FPS ground truth
 
 
 # ---------------------------------------------------------------------------
@@ -680,7 +684,13 @@ def table_chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def evaluate(
-    pred, gt, n_points: int = 1024, align: bool = True, seed: int = 0, emd_method: str = "exact", workers: int = 2
+    pred,
+    gt,
+    n_points: int = EVAL_POINTS,
+    align: bool = True,
+    seed: int = 0,
+    emd_method: str = "exact",
+    workers: int = 2,
 ) -> dict:
     """The paper's evaluation protocol for P (prediction, ground truth) pairs.
 

@@ -36,7 +36,7 @@ from PIL import Image
 
 from lmnet_lib.evaluation import bootstrap_interval, verdict
 from lmnet_lib.geometry import N_DENSE, farthest_point_sample, sample_surface
-from lmnet_lib.metrics import evaluate
+from lmnet_lib.metrics import EVAL_POINTS, TABLE_METRICS, evaluate
 from lmnet_lib.paper import PAPER_TABLE4
 from lmnet_lib.pix3d_records import (
     PAPER_CATEGORIES,
@@ -224,7 +224,7 @@ def to_tensor(images) -> torch.Tensor:
 # --------------------------------------------------------------------------- #
 
 
-def model_cloud(model_path, n_points: int = 1024, n_dense: int = N_DENSE, seed: int = 0) -> np.ndarray:
+def model_cloud(model_path, n_points: int = EVAL_POINTS, n_dense: int = N_DENSE, seed: int = 0) -> np.ndarray:
     """The paper's GT recipe on one model: n_dense uniform points -> FPS n_points.
 
     Args:
@@ -266,7 +266,7 @@ def ground_truth(
     record,
     root,
     cache_dir,
-    n_points: int = 1024,
+    n_points: int = EVAL_POINTS,
     n_dense: int = N_DENSE,
     seed: int = 0,
     rotation: np.ndarray = PIX3D_TO_SHAPENET,
@@ -324,7 +324,7 @@ def evaluate_pix3d(
     size: int = 128,
     cache_dir=None,
     batch_size: int = 16,
-    n_points: int = 1024,
+    n_points: int = EVAL_POINTS,
     seed: int = 0,
     align: bool = True,
     emd_method: str = "exact",
@@ -480,12 +480,12 @@ def compare_models(table: dict, better: str = "LM-L1", worse: str = "Baseline", 
         raise ValueError(f"table: {better!r} and {worse!r} were not scored on the same records")
     categories = [r["category"] for r in rows[better]]
     differences = [
-        {"category": b["category"], **{metric: w[metric] - b[metric] for metric in ("chamfer", "emd")}}
+        {"category": b["category"], **{metric: w[metric] - b[metric] for metric in TABLE_METRICS}}
         for b, w in zip(rows[better], rows[worse])
     ]
     mean_row = category_means(differences, sorted(set(categories)))["mean"]  # the table's mean row, of the differences
     out = {}
-    for metric in ("chamfer", "emd"):
+    for metric in TABLE_METRICS:
         margin = mean_row[metric]
         interval = bootstrap_interval([d[metric] for d in differences], categories, seed=seed)
         out[metric] = {"margin": margin, "interval": list(interval), "verdict": verdict(margin, interval)}
@@ -598,7 +598,7 @@ def main(argv=None) -> int:
     parser.add_argument("--categories", default=",".join(PAPER_CATEGORIES))
     parser.add_argument("--emd", default="exact", choices=("exact", "auction"))
     parser.add_argument(
-        "--points", type=positive_int, default=1024, help="points per cloud in the metrics (paper: 1024)"
+        "--points", type=positive_int, default=EVAL_POINTS, help="points per cloud in the metrics (paper: 1024)"
     )
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--device", default="cpu")

@@ -79,6 +79,7 @@ from lmnet_lib.evaluation import (
     table_ground_truth,
 )
 from lmnet_lib.losses import target_sigma
+from lmnet_lib.metrics import TABLE_METRICS
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2, PAPER_VARIANTS
 from lmnet_lib.synthetic.shapenet import alternatives_of, make_dataset
 from lmnet_lib.train import load_model
@@ -163,7 +164,7 @@ def results_markdown(results: dict) -> str:
         "| Metric | " + " | ".join(table1) + " |",
         "|---" * (len(table1) + 1) + "|",
     ]
-    for metric in ("chamfer", "emd"):
+    for metric in TABLE_METRICS:
         cells = [
             f"{_fmt(table1[n][metric], 2, table1[n].get(metric + '_sd'))} ({_fmt(table1[n][metric + '_items'])}; "
             f"paper {PAPER_TABLE1[n][metric]:.2f})"
@@ -512,7 +513,7 @@ def aggregate_seeds(per_seed: list) -> dict:
     keep = ("table1", "table2", "per_category", "diversity", "icp_direction")
     results = {key: _mean_tree([r[key] for r in per_seed]) if per_seed[0][key] is not None else None for key in keep}
     for name, row in results["table1"].items():
-        for metric in ("chamfer", "emd"):
+        for metric in TABLE_METRICS:
             row[f"{metric}_sd"] = _sd([r["table1"][name][metric] for r in per_seed])
     for name, row in results["table2"].items():
         for error in ("l1", "l2"):
@@ -521,7 +522,7 @@ def aggregate_seeds(per_seed: list) -> dict:
     for key in ("variant_positions", "variant_scores"):  # one seed's per-image scores: no mean over seeds
         diversity.pop(key, None)
     for name, row in diversity["variants"].items():
-        for metric in ("chamfer", "emd"):
+        for metric in TABLE_METRICS:
             row[f"{metric}_sd"] = _sd([r["diversity"]["variants"][name][metric] for r in per_seed])
     diversity["back_front_spread_ratio_sd"] = _sd([r["diversity"]["back_front_spread_ratio"] for r in per_seed])
     results.update(paper_table1=PAPER_TABLE1, paper_table2=PAPER_TABLE2)
@@ -675,7 +676,7 @@ def latent_dim_study(
             out = predict_split(model, val, indices)
             gt = table_ground_truth(val, indices, out.gt) if gt is None else gt
             scores = table1_row(out.pred, gt, seed=seed, workers=workers)
-            row[name] = {"chamfer": scores["chamfer"], "emd": scores["emd"]}
+            row[name] = {metric: scores[metric] for metric in TABLE_METRICS}
             if run != "ae":
                 row[name].update(null_space_errors(out.z_image, out.z_points, model.decoder.layers[0].weight))
         rows[str(latent_dim)] = row

@@ -261,6 +261,7 @@ def test_part_recall_table_per_category_and_the_legs():
     assert table["legs"] == pytest.approx((table["chair"]["leg"] + 1.0) / 2)  # chairs and tables, not airplanes
 
 
+@pytest.mark.slow
 def test_at_the_papers_size_the_tables_score_against_the_1024_point_fps_file(tiny_dataset):
     """A 2048-point network is scored against pointcloud_1024.npy (the released metrics.py), not a random half
     of the 2048-point cloud it was trained on."""
@@ -353,8 +354,46 @@ def test_an_ordering_holds_fails_or_is_within_the_noise_by_its_interval_or_sprea
     assert by_source["reproduction, 3 seeds"]["chamfer"]["sd"] == 0.2
     assert by_source["reproduction, 3 seeds"]["verdict"] == "fails"  # EMD: -1.0, beyond the spread
     assert by_source["paper"]["verdict"] == "holds"
-    text = format_ordering_table("LM-L1 beats the baseline", rows)
+    text = format_ordering_table("LM-L1 beats the end-to-end baseline", rows)
+    assert text.splitlines()[0].startswith("**Latent matching (LM-L1) beats the end-to-end baseline in both metrics")
     assert "| shipped, held-out | +1.00 [" in text and "| paper |" in text
+    with pytest.raises(ValueError, match="finding: expected the key of a Table 1 ordering"):
+        format_ordering_table("LM-L1 beats the baseline", rows)
+
+
+def test_each_finding_is_defined_once_for_compute_findings_and_the_tables():
+    from lmnet_lib.evaluation import FINDINGS, TABLE1_ORDERINGS, format_latent_table, format_spread_ratio_table
+
+    table1 = {name: (v["chamfer"], v["emd"]) for name, v in PAPER_TABLE1.items()}
+    table2 = {name: (v["l1"], v["l2"]) for name, v in PAPER_TABLE2.items()}
+    results = fake_results(table1, table2, 180.0, 4.0)
+    results["diversity"]["coverage"] = {
+        "models": 5,
+        "single_answer": 0.4,
+        "Variant I": {"coverage": {"back": 0.4, "front": 0.4}},
+        "Variant II": {"coverage": {"back": 0.62, "front": 0.54}},
+    }
+    texts = [f["finding"] for f in compute_findings(results)]
+    assert texts == [finding.text for finding in FINDINGS.values() if finding.reported]
+    assert all(key == finding.key for key, finding in FINDINGS.items())
+    assert TABLE1_ORDERINGS == (
+        ("LM-L1 is better than LM-Chamfer", "LM-L1", "LM-Chamfer"),
+        ("LM-L2 is better than LM-Chamfer", "LM-L2", "LM-Chamfer"),
+        ("LM-L1 beats the end-to-end baseline", "LM-L1", "Baseline"),
+        ("LM-L1 is better than LM-L2", "LM-L1", "LM-L2"),
+        ("LM-L2 beats the end-to-end baseline", "LM-L2", "Baseline"),
+        ("The autoencoder is better than LM-L1", "AE", "LM-L1"),
+    )
+    # The tables print the finding's text above them.
+    rows = [{"source": "paper", "ratio": {"margin": 1.0, "interval": None, "sd": None}, "verdict": "holds"}]
+    assert format_spread_ratio_table(rows).splitlines()[0] == (
+        f"**{FINDINGS['back / front spread'].text} (margin = ratio - 3)**"
+    )
+    entry = {"margin": 1.0, "interval": None, "sd": None, "verdict": "holds"}
+    rows = [
+        {"source": "paper", "verdict": "holds"} | {f"{n} {e}": entry for n in ("LM-L1", "LM-L2") for e in ("l1", "l2")}
+    ]
+    assert format_latent_table(rows).splitlines()[0].startswith(f"**{FINDINGS['latent errors'].text} (margin =")
 
 
 def test_the_latent_finding_table_compares_lm_chamfer_with_twice_each_variant():

@@ -1,0 +1,129 @@
+"""Scoring trained models the paper's way: Tables 1 and 2, diversity, the findings.
+
+One concept per module, read beside the notebook that teaches it:
+
+- ``evaluation.scoring``      each number of the tables: a model's predictions
+  (``predict_split``), one Table 1 entry (``table1_row``), the latent errors
+  of Table 2, thin parts, sigma and spread by azimuth, back / front views,
+  coverage (notebooks 03, 04 and 06)
+- ``evaluation.statistics``   bootstrap intervals and the verdict they give
+  (notebooks 04 and 06)
+- ``evaluation.findings``     the paper's findings, each defined once (``FINDINGS``),
+  checked (``compute_findings``) and one table each (notebooks 04 and 06)
+- ``evaluation.experiments``  the items scored, and the whole experiments
+  (``evaluate_table1``, ``evaluate_diversity``) (notebooks 04 and 06)
+
+Every name is importable from ``lmnet_lib.evaluation`` itself.
+"""
+
+from lmnet_lib.evaluation.experiments import (
+    EVAL_POINTS,
+    evaluate_diversity,
+    evaluate_table1,
+    load_splits,
+    per_category_subset,
+    table1_indices,
+    table_ground_truth,
+    variant_scores,
+    view_subset,
+)
+from lmnet_lib.evaluation.findings import (
+    FINDINGS,
+    TABLE1_ORDERINGS,
+    Finding,
+    compute_findings,
+    format_finding_table,
+    format_latent_table,
+    format_ordering_table,
+    format_spread_ratio_table,
+    latent_table,
+    ordering_table,
+    spread_ratio_table,
+)
+from lmnet_lib.evaluation.scoring import (
+    FRONT_BACK_HALF_WIDTH,
+    FSCORE_TAUS,
+    LEG_CATEGORIES,
+    LOW_ZONE,
+    OURS,
+    TABLE1_STAGES,
+    SplitPrediction,
+    azimuth_bins,
+    back_front_masks,
+    back_front_means,
+    back_front_ratio,
+    back_front_ratio_interval,
+    coverage_scores,
+    hidden_attribute_coverage,
+    icp_direction_effect,
+    latent_errors,
+    low_zone_recall,
+    mean_pairwise_chamfer,
+    null_space_errors,
+    part_recall_table,
+    predict_split,
+    table1_row,
+    thin_part_scores,
+)
+from lmnet_lib.evaluation.statistics import (
+    CONFIDENCE,
+    bootstrap_interval,
+    cluster_bootstrap_interval,
+    intervals_verdict,
+    verdict,
+)
+
+__all__ = [
+    # scoring
+    "FRONT_BACK_HALF_WIDTH",
+    "FSCORE_TAUS",
+    "LEG_CATEGORIES",
+    "LOW_ZONE",
+    "OURS",
+    "TABLE1_STAGES",
+    "SplitPrediction",
+    "azimuth_bins",
+    "back_front_masks",
+    "back_front_means",
+    "back_front_ratio",
+    "back_front_ratio_interval",
+    "coverage_scores",
+    "hidden_attribute_coverage",
+    "icp_direction_effect",
+    "latent_errors",
+    "low_zone_recall",
+    "mean_pairwise_chamfer",
+    "null_space_errors",
+    "part_recall_table",
+    "predict_split",
+    "table1_row",
+    "thin_part_scores",
+    # statistics
+    "CONFIDENCE",
+    "bootstrap_interval",
+    "cluster_bootstrap_interval",
+    "intervals_verdict",
+    "verdict",
+    # findings
+    "FINDINGS",
+    "TABLE1_ORDERINGS",
+    "Finding",
+    "compute_findings",
+    "format_finding_table",
+    "format_latent_table",
+    "format_ordering_table",
+    "format_spread_ratio_table",
+    "latent_table",
+    "ordering_table",
+    "spread_ratio_table",
+    # experiments
+    "EVAL_POINTS",
+    "evaluate_diversity",
+    "evaluate_table1",
+    "load_splits",
+    "per_category_subset",
+    "table1_indices",
+    "table_ground_truth",
+    "variant_scores",
+    "view_subset",
+]
