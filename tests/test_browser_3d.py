@@ -386,6 +386,7 @@ def test_without_vtk_wasm_blocks_only_inside():
     assert (name in sys.modules) == had
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_show_3d_rotatable_in_jupyterlab(chromium, jupyter_lab, tmp_path):
     """JupyterLab runs the cell; its output is pyvista's trame view of the cloud, and a drag turns it."""

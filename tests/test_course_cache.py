@@ -16,6 +16,7 @@ from lmnet_lib.synthetic import pix3d as synthetic_pix3d
 pytestmark = pytest.mark.skipif(course.fcntl is None, reason="no POSIX file locks on this system")
 
 
+@pytest.mark.slow
 def test_a_second_process_waits_until_the_first_has_made_the_cache_entry(tmp_path):
     entry = tmp_path / "runs" / "ae"
     child = subprocess.Popen(
@@ -57,6 +58,7 @@ def test_the_lock_is_released_when_the_body_raises(tmp_path):
         pass
 
 
+@pytest.mark.slow
 def test_ensure_pix3d_of_a_given_size_has_a_folder_of_its_own_and_is_reused(tmp_path):
     settings = course.course_settings("quick", cache=tmp_path)
     root = course.ensure_pix3d(settings, per_category=1)
@@ -117,6 +119,7 @@ def recorded_train_config(settings, stage, **changes) -> dict:
     return load_checkpoint(course.stage_dir(stage, settings, **changes) / history["run"] / "best.pt")["train_config"]
 
 
+@pytest.mark.slow
 def test_an_override_and_the_default_make_two_runs_with_their_own_configs(quick_cache, trainings):
     settings = course.course_settings("quick", cache=quick_cache)
     default_lambda = settings.train_config("plm").lambda_div
@@ -132,6 +135,7 @@ def test_an_override_and_the_default_make_two_runs_with_their_own_configs(quick_
     assert trainings == ["plm", "plm"], "reading the runs back trained nothing"
 
 
+@pytest.mark.slow
 def test_the_same_request_twice_trains_once(quick_cache, trainings):
     settings = course.course_settings("quick", cache=quick_cache)
     first = course.ensure_stage("plm", settings, epochs=1, seed=5)
@@ -140,6 +144,7 @@ def test_the_same_request_twice_trains_once(quick_cache, trainings):
     assert again == first
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("change", [{"lr": 1e-4}, {"seed": 7}, {"epochs": 2}, {"eta": 0.5}])
 def test_any_other_override_gets_a_run_of_its_own(quick_cache, trainings, change):
     settings = course.course_settings("quick", cache=quick_cache)
@@ -153,6 +158,7 @@ def test_any_other_override_gets_a_run_of_its_own(quick_cache, trainings, change
     assert all(recorded[key] == value for key, value in {**base, **change}.items())
 
 
+@pytest.mark.slow
 def test_an_image_stage_is_keyed_by_its_autoencoder_run_and_decodes_through_it(quick_cache):
     from lmnet_lib.train import load_checkpoint
 
@@ -167,6 +173,7 @@ def test_an_image_stage_is_keyed_by_its_autoencoder_run_and_decodes_through_it(q
     assert decoder and all(torch.equal(plm[name], ae[name]) for name in decoder)
 
 
+@pytest.mark.slow
 def test_a_cached_run_whose_recorded_key_differs_from_the_request_is_refused(quick_cache, trainings):
     import json
 
@@ -181,6 +188,7 @@ def test_a_cached_run_whose_recorded_key_differs_from_the_request_is_refused(qui
     assert trainings == ["plm"], "the run was neither returned nor trained over"
 
 
+@pytest.mark.slow
 def test_a_run_cached_before_runs_were_keyed_is_left_aside(quick_cache, trainings):
     """The old layout, ``<runs_dir>/<run name>/``, is never read: the request gets a run of its own."""
     import json

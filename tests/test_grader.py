@@ -141,6 +141,7 @@ def rows_of(graded, student):
     return {r["exercise"]: r for r in graded["csv"] if r["student"] == student}
 
 
+@pytest.mark.slow
 def test_report_has_one_row_per_student_and_exercise_and_a_summary(graded):
     students = ["alice", "bob", "carol", "dave", "erin", "frank", "hank", "ivan", "judy"]
     assert sorted({r["student"] for r in graded["csv"]}) == students
@@ -152,12 +153,14 @@ def test_report_has_one_row_per_student_and_exercise_and_a_summary(graded):
     assert all(r["max_points"] in ("2.0", "1.0", "3.0") for r in graded["csv"])
 
 
+@pytest.mark.slow
 def test_good_student_gets_full_marks(graded):
     alice = rows_of(graded, "alice")
     assert alice["(total)"]["points"] == "3.0" and alice["(total)"]["max_points"] == "3.0"
     assert alice["ex1_check"]["message"] == "ok"
 
 
+@pytest.mark.slow
 def test_looping_cell_fails_its_exercise_and_grading_goes_on(graded):
     bob = rows_of(graded, "bob")
     assert bob["ex1_check"]["passed"] == "0" and "timed out" in bob["ex1_check"]["message"]
@@ -166,18 +169,21 @@ def test_looping_cell_fails_its_exercise_and_grading_goes_on(graded):
     assert bob["(total)"]["points"] == "1.0"
 
 
+@pytest.mark.slow
 def test_dead_kernel_scores_that_notebook_zero(graded):
     carol = rows_of(graded, "carol")
     assert carol["(total)"]["points"] == "0.0"
     assert "kernel died" in carol["ex1_check"]["message"] and "scores 0" in carol["ex1_check"]["message"]
 
 
+@pytest.mark.slow
 def test_invalid_json_is_named_and_scored_zero(graded):
     dave = rows_of(graded, "dave")
     assert dave["(total)"]["points"] == "0.0"
     assert "01_toy.ipynb is not a valid notebook" in dave["ex1_check"]["message"]
 
 
+@pytest.mark.slow
 def test_added_duplicated_and_renamed_check_cells_count_nothing(graded):
     erin = rows_of(graded, "erin")
     assert erin["(total)"]["max_points"] == "3.0"  # not 100, 50 or 40 more
@@ -189,6 +195,7 @@ def test_added_duplicated_and_renamed_check_cells_count_nothing(graded):
     )
 
 
+@pytest.mark.slow
 def test_deleted_check_cell_is_restored_and_relative_paths_cannot_reach_the_source(graded):
     frank = rows_of(graded, "frank")
     for exercise in ("ex1_check", "ex2_check"):
@@ -198,6 +205,7 @@ def test_deleted_check_cell_is_restored_and_relative_paths_cannot_reach_the_sour
     assert frank["(total)"]["points"] == "3.0"
 
 
+@pytest.mark.slow
 def test_a_kernel_that_ignores_the_interrupt_stops_only_that_notebook(graded):
     ivan = rows_of(graded, "ivan")
     assert "timed out" in ivan["ex1_check"]["message"]
@@ -205,6 +213,7 @@ def test_a_kernel_that_ignores_the_interrupt_stops_only_that_notebook(graded):
     assert ivan["(total)"]["points"] == "0.0"
 
 
+@pytest.mark.slow
 def test_a_submission_that_kills_its_grading_process_scores_zero_and_the_class_is_still_graded(graded):
     """Each notebook is graded in a process of its own: killing the kernel's parent ends only that one."""
     judy = rows_of(graded, "judy")
@@ -214,11 +223,13 @@ def test_a_submission_that_kills_its_grading_process_scores_zero_and_the_class_i
     assert graded["csv"][-1]["student"] == "judy" and graded["csv"][-1]["exercise"] == "(total)"
 
 
+@pytest.mark.slow
 def test_missing_notebook_scores_zero(graded):
     hank = rows_of(graded, "hank")
     assert hank["ex1_check"]["message"] == "notebook not submitted" and hank["(total)"]["points"] == "0.0"
 
 
+@pytest.mark.slow
 def test_nbgrader_layout_and_unknown_notebooks(tmp_path):
     source = tmp_path / "source"
     write(source, instructor_notebook())

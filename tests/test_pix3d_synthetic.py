@@ -18,6 +18,8 @@ from lmnet_lib.synthetic.shapes import make_shape
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO.parent / "shared" / "fixtures" / "pix3d-sample"
 
+pytestmark = pytest.mark.slow  # every test reads the session's synthetic Pix3D (made in seconds)
+
 
 @pytest.fixture(scope="module")
 def dataset(synthetic_pix3d) -> Path:

@@ -141,6 +141,7 @@ def test_closed_renderer_refuses_to_render():
         r.render(coloured_box((0, 0, 0), (0.2, 0.2, 0.2), (9, 9, 9)), 0, 25, 0.8)
 
 
+@pytest.mark.slow
 def test_headless_rendering_writes_nothing_to_stderr():
     """A fresh process without a display renders through EGL and prints nothing on stderr."""
     script = textwrap.dedent("""

@@ -10,6 +10,7 @@ from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
 from lmnet_lib.reproduce import aggregate_seeds, spread_note
 
 
+@pytest.mark.slow
 def test_quick_reproduction_writes_every_table(quick_reproduction):
     out = quick_reproduction
     results = json.loads((out / "results.json").read_text())
@@ -147,6 +148,7 @@ def test_the_stage_table_answers_every_question_about_a_stage():
     assert [name for name, stage in STAGE_TABLE.items() if stage.input == "points"] == ["ae"]
 
 
+@pytest.mark.slow
 def test_the_latent_study_splits_table2_by_the_decoders_null_space(quick_reproduction, tiny_dataset, tmp_path):
     """``--latent-study``: each k trains (or resumes) ae, lm-chamfer and lm-l1, and splits their latent errors by
     D_P's null space: none at k = 32 (tiny decoder: 64 hidden units), k - 64 dimensions above it."""

@@ -145,6 +145,7 @@ def test_a_model_is_the_same_whatever_the_dataset_size(tiny_dataset, tmp_path):
         assert sha256_file(out / relative) == sha256_file(tiny_dataset / relative), relative
 
 
+@pytest.mark.slow
 def test_two_worker_processes_write_the_same_files(tmp_path, capfd):
     one = small(tmp_path / "one", models_per_category=3)
     two = small(tmp_path / "two", models_per_category=3, workers=2)
@@ -266,6 +267,7 @@ def test_force_with_the_same_settings_regenerates(tmp_path):
     assert all(after[k][0] != before[k][0] for k in before if not k.startswith(".markers"))  # all written anew
 
 
+@pytest.mark.slow
 def test_a_killed_run_is_resumed(tmp_path):
     import subprocess
     import sys

@@ -277,6 +277,7 @@ def test_cosine_run_cannot_resume_with_other_epochs(tiny_dataset, ae_runs, tmp_p
         )
 
 
+@pytest.mark.slow
 def test_two_process_ddp_on_cpu(tiny_dataset, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     command = [

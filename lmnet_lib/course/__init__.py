@@ -78,6 +78,16 @@ QUICK_CHANGES = {
     "plm": {"epochs": 12, "precision": "float32"},
 }
 
+# The notebook that teaches (and first trains) each stage of ``lmnet_lib.train.STAGE_TABLE``; 00's stage table agrees.
+STAGE_NOTEBOOKS = {
+    "ae": "02_autoencoder",
+    "baseline": "04_latent_matching",
+    "lm-chamfer": "04_latent_matching",
+    "lm-l2": "04_latent_matching",
+    "lm-l1": "04_latent_matching",
+    "plm": "05_diversity_loss",
+}
+
 
 @dataclass(frozen=True)
 class CourseSettings:
