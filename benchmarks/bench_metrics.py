@@ -1,6 +1,6 @@
 """Benchmark of lmnet_lib.metrics, everything measured side by side in one run.
 
-    .venv/bin/python benchmarks/bench_metrics.py [--quick]
+    .venv/bin/python benchmarks/bench_metrics.py [--quick] [--json benchmarks/results/bench_metrics.json]
 
 1. Chamfer forward+backward at the training size (B=32, N=M=2048, float32,
    2 threads): the straightforward torch.cdist version ("brute") against the
@@ -10,6 +10,9 @@
 2. EMD at 1024 points: exact (linear_sum_assignment) and auction time per
    pair, and the auction's relative error against exact.
 3. evaluate() throughput in pairs per second with workers=1 and workers=2.
+
+``--json PATH`` also writes the numbers, with the machine and the date, for the
+documentation's tables (``python -m lmnet_lib.pretrained docs``).
 """
 
 from __future__ import annotations
@@ -22,11 +25,13 @@ import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from lmnet_lib.metrics import chamfer_distance, emd, evaluate
+from lmnet_lib.utils.machine import describe
 
 THREADS = 2
 
@@ -58,7 +63,7 @@ def run_chamfer_child(backend: str, batch: int, n: int, repeats: int) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def bench_chamfer(batch: int, n: int, repeats: int) -> None:
+def bench_chamfer(batch: int, n: int, repeats: int) -> list:
     print(
         f"== Chamfer fwd+bwd, B={batch}, N=M={n}, float32, {THREADS} threads, median of {repeats} "
         f"(each method in a fresh process) =="
@@ -74,6 +79,16 @@ def bench_chamfer(batch: int, n: int, repeats: int) -> None:
         )
     spread = max(abs(r["loss"] - base["loss"]) / abs(base["loss"]) for r in results.values())
     print(f"largest relative difference of the loss between backends: {spread:.1e}")
+    names = {"brute": "torch.cdist + min", "kdtree": 'ours, backend="kdtree"', "chunked": 'ours, backend="chunked"'}
+    return [
+        {
+            "backend": names[name],
+            "seconds": r["seconds"],
+            "speedup": base["seconds"] / r["seconds"],
+            "extra_peak_mib": r["extra_peak_mib"],
+        }
+        for name, r in results.items()
+    ]
 
 
 def surface_cloud(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -83,7 +98,7 @@ def surface_cloud(rng: np.random.Generator, n: int) -> np.ndarray:
     return directions * np.array([0.5, 0.3, 0.15])
 
 
-def bench_emd(n: int, pairs_per_kind: int) -> None:
+def bench_emd(n: int, pairs_per_kind: int) -> list:
     print(f"\n== EMD, {n} points, {pairs_per_kind} pairs per kind (time per pair, auction error vs exact) ==")
     rng = np.random.default_rng(0)
     kinds = {
@@ -91,6 +106,7 @@ def bench_emd(n: int, pairs_per_kind: int) -> None:
         "noisy copy": lambda: _noisy_copy(rng, n),
     }
     print(f"{'pairs':11s} {'exact ms':>9s} {'auction ms':>11s} {'rel. error %':>13s} {'bound (eps/exact) %':>20s}")
+    rows = []
     for kind, make in kinds.items():
         exact_t, auction_t, errors, bounds = [], [], [], []
         for _ in range(pairs_per_kind):
@@ -108,6 +124,15 @@ def bench_emd(n: int, pairs_per_kind: int) -> None:
             f"{kind:11s} {1e3 * np.mean(exact_t):9.1f} {1e3 * np.mean(auction_t):11.1f} "
             f"{100 * np.mean(errors):13.4f} {100 * np.mean(bounds):20.2f}"
         )
+        rows.append(
+            {
+                "pairs": f"{kind} ({n} points)",
+                "exact_ms": 1e3 * float(np.mean(exact_t)),
+                "auction_ms": 1e3 * float(np.mean(auction_t)),
+                "auction_error": float(np.mean(errors)),
+            }
+        )
+    return rows
 
 
 def _noisy_copy(rng: np.random.Generator, n: int):
@@ -116,7 +141,7 @@ def _noisy_copy(rng: np.random.Generator, n: int):
     return pred[rng.permutation(n)], gt
 
 
-def bench_evaluate(pairs: int) -> None:
+def bench_evaluate(pairs: int) -> list:
     print(f"\n== evaluate(): {pairs} prediction-like pairs (2048-point prediction, 1024-point GT, ICP, exact EMD) ==")
     rng = np.random.default_rng(1)
     gts, preds = [], []
@@ -125,22 +150,25 @@ def bench_evaluate(pairs: int) -> None:
     for _ in range(pairs):
         gts.append(surface_cloud(rng, 1024))
         preds.append((surface_cloud(rng, 2048) + 0.01 * rng.standard_normal((2048, 3))) @ rotation.T)
-    results = {}
+    results, rows = {}, []
     for workers in (1, 2):
         start = time.perf_counter()
         results[workers] = evaluate(preds, gts, n_points=1024, workers=workers)
         seconds = time.perf_counter() - start
         print(f"workers={workers}: {pairs / seconds:6.1f} pairs/s ({seconds:.2f} s)")
+        rows.append({"workers": workers, "pairs_per_s": pairs / seconds})
     same = all(np.array_equal(results[1][k], results[2][k]) for k in ("chamfer", "emd"))
     print(
         f"identical results for workers=1 and 2: {same}; mean Chamfer x100 {results[1]['chamfer'].mean():.3f}, "
         f"mean EMD x100 {results[1]['emd'].mean():.3f}"
     )
+    return rows
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes, a few seconds")
+    parser.add_argument("--json", default=None, help="also write the numbers here, with the machine and the date")
     parser.add_argument("--child", nargs=4, metavar=("BACKEND", "B", "N", "REPEATS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -148,14 +176,24 @@ def main() -> None:
         print(json.dumps(chamfer_child(backend, int(batch), int(n), int(repeats))))
         return
     torch.set_num_threads(THREADS)
-    if args.quick:
-        bench_chamfer(batch=8, n=1024, repeats=2)
-        bench_emd(n=512, pairs_per_kind=1)
-        bench_evaluate(pairs=8)
-    else:
-        bench_chamfer(batch=32, n=2048, repeats=3)
-        bench_emd(n=1024, pairs_per_kind=3)
-        bench_evaluate(pairs=40)
+    sizes = (
+        {"chamfer": (8, 1024, 2), "emd": (512, 1), "evaluate": 8}
+        if args.quick
+        else {"chamfer": (32, 2048, 3), "emd": (1024, 3), "evaluate": 40}
+    )
+    results = {
+        "chamfer": bench_chamfer(*sizes["chamfer"]),
+        "emd": bench_emd(*sizes["emd"]),
+        "evaluate": bench_evaluate(sizes["evaluate"]),
+    }
+    if args.json:
+        write_results(args.json, {**describe(), "quick": args.quick, **results})
+
+
+def write_results(path, results: dict) -> None:
+    """The numbers as JSON, for ``python -m lmnet_lib.pretrained docs``."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Seconds per training step of every stage, course and paper size, on 2 CPU threads.
 
-    python benchmarks/bench_train.py [--steps 3] [--threads 2] [--batch-size 32]
+    python benchmarks/bench_train.py [--steps 3] [--threads 2] [--batch-size 32] [--json PATH]
 
 Random inputs (images in [0, 1], Gaussian clouds), batch 32, one warm-up step
 and then the mean of ``--steps`` timed steps (forward, loss, backward, Adam).
@@ -8,18 +8,23 @@ Also times the paper-size AE step with a torch.cdist Chamfer (all pairwise
 distances, then min; the ``brute`` backend) next to ours (k-d tree nearest
 neighbours, then distances recomputed for autograd). The cdist step measured 4.5 s
 for the cdist version of that step on 2 cores; the target for ours is < 2 s.
+``--json PATH`` also writes the seconds per step, with the machine and the date,
+for the documentation's table (``python -m lmnet_lib.pretrained docs benchmark-train``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import torch
 
 from lmnet_lib.config import STAGES, course_config, course_train_config, paper_config
 from lmnet_lib.metrics import chamfer_distance
 from lmnet_lib.train import StageModel, stage_loss
+from lmnet_lib.utils.machine import describe
 
 
 def random_batch(config, batch_size, generator):
@@ -63,6 +68,7 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--json", default=None, help="also write the seconds per step here, with the machine")
     parser.add_argument(
         "--only-ae",
         action="store_true",
@@ -98,6 +104,11 @@ def main(argv=None):
         f"\npaper-size AE step: ours (k-d tree Chamfer) {ours:.3f} s, torch.cdist Chamfer {cdist:.3f} s, "
         f"ratio cdist/ours {cdist / ours:.1f}x (target: ours < 2 s; the cdist step took 4.5 s on this kind of machine)"
     )
+    if args.json:
+        record = {**describe(), "threads": args.threads, "batch_size": args.batch_size, "steps": results}
+        record["paper_ae_cdist"] = cdist
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -444,7 +444,7 @@ def converged_train_config(stage: str) -> TrainConfig:
     The same stages, losses and learning rates as ``course_train_config``,
     run for many more steps on the ``small`` set (the budget: 100 minutes on
     2 cores for all seven runs; the autoencoder alone took 78 minutes on one
-    thread of a busy 2-core machine, see the README). The 10-minute schedule leaves every model
+    thread of a busy 2-core machine, see docs/shipped-models.md). The 10-minute schedule leaves every model
     under-fitted (the autoencoder's 340 steps reconstruct blobs, and every
     latent-matching stage decodes through it); "converged" here means the
     validation Chamfer improved by less than 2 % over the last 20 % of a

@@ -1,7 +1,7 @@
 """Studies of the converged models: do their Table 1 verdicts survive another seed and a longer baseline?
 
     python -m lmnet_lib.studies train --data DATA --out OUT [--seed 1] [--runs baseline lm-chamfer lm-l1]
-        [--baseline-epochs N]
+        [--baseline-epochs N] [--latent-dim 512]
 
 The shipped models (``lmnet_lib.pretrained``) are one converged seed, seed 0. A verdict over seeds needs a second
 one: ``train`` trains the Table 1 image stages again with the converged schedule
@@ -9,33 +9,68 @@ one: ``train`` trains the Table 1 image stages again with the converged schedule
 autoencoder (``lmnet_lib/pretrained/ae.pt``, float32), so that seed 0 and seed s differ in the image stage only.
 ``--baseline-epochs`` trains the baseline for that many epochs instead of the schedule's 12 (the shipped baseline's
 validation Chamfer still fell over its last 20 %: does a longer one change "LM-L1 beats the baseline"?).
+``--latent-dim K`` trains the whole chain at latent size K instead (its own autoencoder first, converged, then the
+image stages through it): does the paper's 512-d latent give the paper's order at convergence?
 
 Runs go to ``OUT/seed<s>/runs/<run>/`` (the trainer's layout); a re-run reuses finished runs and resumes an
 interrupted one exactly. DATA is the shipped models' dataset (the ``small`` preset, dataset seed 0), generated there
 when the folder is missing or empty.
+
+    python -m lmnet_lib.studies evaluate --data DATA --out OUT [--heldout HELDOUT]
+
+scores every run of OUT, the shipped models and four rows that are not networks on **every view** of the held-out
+set (``lmnet_lib.course.ensure_heldout``: 70 shapes x 24 views, the released evaluation's protocol), with Table 1's
+protocol (``metrics.evaluate``), one score per image, into ``OUT/study.json``:
+
+- the decoder's ceiling: z* = argmin_z CD(D_P(z), X), by Adam from z_P through the shipped D_P on the training
+  Chamfer (``decoder_ceiling``): what LM-Chamfer's loss aims at, against the AE row (D_P(z_P)) that LM-L1 and LM-L2
+  aim at;
+- reconstruct or recognise (Tatarchenko et al., CVPR 2019): the training shape nearest to the ground truth (an
+  oracle of any retrieval; also how close each held-out shape is to the training set), each category's medoid
+  training shape (a classifier's best single answer), and the training shape whose z_P is nearest to the image's
+  z_I (LM-L1's encoder, no ground truth needed).
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
 
-from lmnet_lib.config import reproduction_settings, run_stage
-from lmnet_lib.evaluation import load_splits
+import numpy as np
+import torch
+
+from lmnet_lib import pretrained
+from lmnet_lib.config import reproduction_settings, run_stage, with_latent_dim
+from lmnet_lib.evaluation import (
+    TABLE1_STAGES,
+    cluster_bootstrap_interval,
+    latent_errors,
+    load_splits,
+    predict_split,
+    verdict,
+)
+from lmnet_lib.losses import chamfer_loss
+from lmnet_lib.metrics import TABLE_METRICS, evaluate, table_chamfer
 from lmnet_lib.pretrained import HERE as PRETRAINED
 from lmnet_lib.synthetic.shapenet import make_dataset
-from lmnet_lib.train import STAGE_TABLE
+from lmnet_lib.train import STAGE_TABLE, load_model
 from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
+from lmnet_lib.utils.fileio import write_text_atomic
 
 SEED_RUNS = ("lm-l1", "lm-chamfer", "baseline")  # the converged verdicts' three image stages
 
 
-def seed_runs_dir(out_dir, seed: int, baseline_epochs: int | None = None) -> Path:
-    """Where ``train_converged_seed`` writes: ``OUT/seed<s>/runs`` (``OUT/baseline<N>-seed<s>/runs`` for a longer
-    baseline)."""
-    name = f"seed{seed}" if baseline_epochs is None else f"baseline{baseline_epochs}-seed{seed}"
+def seed_runs_dir(out_dir, seed: int, baseline_epochs: int | None = None, latent_dim: int | None = None) -> Path:
+    """Where ``train_converged_seed`` writes: ``OUT/seed<s>/runs``, ``OUT/baseline<N>-seed<s>/runs`` for a longer
+    baseline, ``OUT/latent<K>-seed<s>/runs`` for another latent size."""
+    name = f"seed{seed}"
+    if baseline_epochs is not None:
+        name = f"baseline{baseline_epochs}-{name}"
+    if latent_dim is not None:
+        name = f"latent{latent_dim}-{name}"
     return Path(out_dir) / name / "runs"
 
 
@@ -45,6 +80,7 @@ def train_converged_seed(
     seed: int,
     runs=SEED_RUNS,
     baseline_epochs: int | None = None,
+    latent_dim: int | None = None,
     ae_checkpoint=None,
     device: str = "auto",
     progress: bool = False,
@@ -58,7 +94,10 @@ def train_converged_seed(
         seed: added to the released seed, as ``ReproductionSettings.run_train_config`` does.
         runs: which of the image stages (their run names).
         baseline_epochs: None (the schedule's) or the baseline's epochs (only "baseline" is then allowed in runs).
-        ae_checkpoint: the autoencoder the latent stages decode through (default: the shipped ``ae.pt``).
+        latent_dim: None (the shipped models' k) or another latent size: the run folder's own autoencoder is
+            trained first (converged schedule) and the latent stages decode through it.
+        ae_checkpoint: the autoencoder the latent stages decode through (default: the shipped ``ae.pt``, or the
+            folder's own with ``latent_dim``).
 
     Returns:
         {run: its history} (also in each run's history.json), with "seconds" per run.
@@ -69,9 +108,15 @@ def train_converged_seed(
     data_root = Path(data_root)
     if not (data_root.is_dir() and any(data_root.iterdir())):
         make_dataset(data_root, preset=settings.preset, workers=workers, progress=progress)
-    splits = load_splits(data_root, settings.model_config)
-    folder = seed_runs_dir(out_dir, seed, baseline_epochs)
-    ae = Path(ae_checkpoint) if ae_checkpoint is not None else PRETRAINED / "ae.pt"
+    model_config = settings.model_config if latent_dim is None else with_latent_dim(settings.model_config, latent_dim)
+    splits = load_splits(data_root, model_config)  # the images and clouds do not depend on k
+    folder = seed_runs_dir(out_dir, seed, baseline_epochs, latent_dim)
+    if latent_dim is not None:
+        runs = ("ae", *[run for run in runs if run != "ae"])
+        ae = folder / "ae" / "best.pt"
+    else:
+        ae = PRETRAINED / "ae.pt"
+    ae = Path(ae_checkpoint) if ae_checkpoint is not None else ae
     histories = {}
     for run in runs:
         config = settings.run_train_config(run, seed)
@@ -82,7 +127,7 @@ def train_converged_seed(
             run_stage(run),
             data_root,
             folder,
-            settings.model_config,
+            model_config,
             config,
             device=device,
             progress=progress,
@@ -94,6 +139,343 @@ def train_converged_seed(
     return histories
 
 
+# ---------------------------------------------------------------- scoring on every view of the held-out set
+
+STUDY = "study.json"
+RUN_NAMES = {stage: name for name, stage in TABLE1_STAGES.items()}  # "lm-l1" -> "LM-L1"
+CEILING_STEPS = 500
+# The study's own runs (other seeds, the longer baseline, k = 512) are scored on every third view of each held-out
+# shape (8 of 24, 560 images: the time of the exact EMD), the shipped models and the retrieval on all 24 (1680).
+RUN_VIEWS = tuple(range(0, 24, 3))
+
+
+def score(pred: torch.Tensor, gt: torch.Tensor, workers: int = 2) -> dict:
+    """Table 1's protocol for each (prediction, ground truth) pair: {"chamfer": [P], "emd": [P]} x100, rounded to
+    1e-4 (the numbers a study file keeps)."""
+    scores = evaluate(pred, gt, workers=workers)
+    return {metric: np.round(scores[metric], 4).tolist() for metric in TABLE_METRICS}
+
+
+def decoder_ceiling(decoder, clouds: torch.Tensor, z_start: torch.Tensor, steps: int = CEILING_STEPS, lr=1e-2):
+    """The latent D_P decodes closest to each cloud: z* = argmin_z CD(D_P(z), X), by Adam from z_start.
+
+    Args:
+        decoder: a trained D_P, kept frozen. clouds: (M, N, 3) the targets X. z_start: (M, k) where Adam starts
+            (z_P = E_P(X)). steps, lr: Adam's.
+
+    Returns:
+        (M, k) z*. The loss is the training Chamfer (``losses.chamfer_loss``) and z is unconstrained: LM-Chamfer's
+        loss aims at this point, LM-L1's and LM-L2's at z_P. Each cloud's z only moves its own term of the batch's
+        mean, so the M problems are solved at once and stay independent.
+    """
+    decoder.eval()
+    for parameter in decoder.parameters():
+        parameter.requires_grad_(False)
+    z = z_start.detach().clone().requires_grad_(True)
+    optimizer = torch.optim.Adam([z], lr=lr)
+    for _ in range(steps):
+        optimizer.zero_grad(set_to_none=True)
+        loss = chamfer_loss(decoder(z), clouds) * len(z)  # the sum: each z sees its own cloud's gradient at full size
+        loss.backward()
+        optimizer.step()
+    return z.detach()
+
+
+def nearest_shapes(queries: torch.Tensor, pool: torch.Tensor) -> tuple:
+    """For each query cloud, the pool's nearest one by the tables' Chamfer (no ICP).
+
+    Args:
+        queries: (M, N, 3). pool: (T, N, 3).
+
+    Returns:
+        (index (M,) long, chamfer (M,) x100).
+    """
+    distances = torch.stack([table_chamfer(query.expand_as(pool), pool) for query in queries])  # (M, T)
+    best = distances.min(dim=1)
+    return best.indices, best.values
+
+
+def category_medoids(pool: torch.Tensor, categories: list) -> dict:
+    """{category: the index (into pool) of its medoid: the shape with the lowest mean Chamfer to the others}."""
+    medoids = {}
+    for name in sorted(set(categories)):
+        members = [i for i, c in enumerate(categories) if c == name]
+        shapes = pool[members]
+        distances = torch.stack([table_chamfer(shape.expand_as(shapes), shapes) for shape in shapes])
+        medoids[name] = members[int(distances.mean(dim=1).argmin())]
+    return medoids
+
+
+def trained_runs(out_dir) -> dict:
+    """{"<folder> <row>": best.pt} of every finished run in ``OUT/*/runs/`` (e.g. "seed1 LM-L1")."""
+    runs = {}
+    for path in sorted(Path(out_dir).glob("*/runs/*/best.pt")):
+        if (path.parent / "history.json").is_file():
+            runs[f"{path.parents[2].name} {RUN_NAMES[path.parent.name]}"] = path
+    return runs
+
+
+def evaluate_study(data_root, heldout_root, out_dir, workers: int = 2, ceiling_steps: int = CEILING_STEPS) -> dict:
+    """Score every row on every held-out view and write ``OUT/study.json``; the study dict.
+
+    Returns:
+        {"items": {"model", "category", "azimuth_deg"} per image (P = 1680), "shapes": {"category"} per shape
+        (70), "image_rows": {row: {"chamfer", "emd", "items": the images it scored (all, or ``RUN_VIEWS``)}},
+        "shape_rows": {row: {"chamfer": [70], "emd": [70]}}
+        (rows that do not depend on the view: the autoencoders, the ceiling, the oracle, the medoids),
+        "latent": {"ceiling": ||z* - z_P|| as ``latent_errors``, "LM-L1", "LM-Chamfer", ...: Table 2's errors on
+        every view}, "nearest_training_chamfer": [70] (no ICP), "meta": {"seconds", "ceiling_steps"}}.
+    """
+    started = time.perf_counter()
+    heldout = pretrained.heldout_split(heldout_root)
+    items = list(range(len(heldout)))
+    run_items = [i for i, (_, view) in enumerate(heldout.items) if view in RUN_VIEWS]
+    first_views = [int((heldout.item_model == m).nonzero()[0]) for m in range(len(heldout.models))]
+    shapes = heldout.points  # (70, 1024, 3): the held-out ground truth, one per shape
+    gt = shapes[heldout.item_model]  # (1680, 1024, 3)
+    study = {
+        "items": {
+            "model": heldout.item_model.tolist(),
+            "category": [heldout.categories[m] for m in heldout.item_model.tolist()],
+            "azimuth_deg": np.round(np.degrees(heldout.azimuth.numpy()), 3).tolist(),
+        },
+        "shapes": {"category": list(heldout.categories)},
+        "image_rows": {},
+        "shape_rows": {},
+        "latent": {},
+        "meta": {"ceiling_steps": ceiling_steps, "seconds": {}},
+    }
+    earlier = Path(out_dir) / STUDY
+    if earlier.is_file():  # a re-run scores only the rows it does not have yet (a run finished since, say)
+        done = json.loads(earlier.read_text(encoding="utf-8"))
+        if done["items"] == study["items"] and done["meta"]["ceiling_steps"] == ceiling_steps:
+            study = done
+
+    def image_row(name, model, subset):
+        out = predict_split(model, heldout, subset)
+        study["image_rows"][name] = {**score(out.pred, gt[subset], workers), "items": subset}
+        if out.z_image is not None and out.z_points is not None:
+            study["latent"][name] = latent_errors(out.z_image, out.z_points)
+        return out
+
+    def shape_row(name, pred):
+        study["shape_rows"][name] = score(pred, shapes, workers)
+
+    def timed(label, work):
+        begin = time.perf_counter()
+        result = work()
+        study["meta"]["seconds"][label] = time.perf_counter() - begin
+        write_text_atomic(Path(out_dir) / STUDY, json.dumps(study) + "\n")  # an interrupted study keeps its rows
+        return result
+
+    def needed(name):
+        return name not in study["image_rows"] and name not in study["shape_rows"]
+
+    # The shipped models (seed 0), then every run of the study folder.
+    rows = {f"shipped {name}": stage for name, stage in TABLE1_STAGES.items()}
+    rows.update(trained_runs(out_dir))
+    for name, source in rows.items():
+        if not needed(name):
+            continue
+        model = load_model(source) if isinstance(source, Path) else pretrained.load(source)
+        if model.stage == "ae":
+            timed(name, lambda: shape_row(name, predict_split(model, heldout, first_views).pred))
+        else:
+            timed(name, lambda: image_row(name, model, items if name.startswith("shipped") else run_items))
+
+    lookups = ("ceiling D_P(z*)", "nearest training shape (oracle)", "category medoid", "retrieval by LM-L1's z_I")
+    if any(needed(name) for name in lookups):
+        # The decoder's ceiling, through the shipped D_P.
+        ae = pretrained.load("ae")
+        with torch.no_grad():
+            z_points = ae.point_encoder(shapes)
+        z_star = timed("ceiling (optimise z)", lambda: decoder_ceiling(ae.decoder, shapes, z_points, ceiling_steps))
+        with torch.no_grad():
+            timed("ceiling", lambda: shape_row(lookups[0], ae.decoder(z_star)))
+        study["latent"]["ceiling"] = latent_errors(z_star, z_points)
+
+        # Reconstruct or recognise: training shapes as answers.
+        train = load_splits(data_root, ae.config)["train"]
+        index, nearest = timed("nearest training shapes", lambda: nearest_shapes(shapes, train.points))
+        study["nearest_training_chamfer"] = np.round(nearest.numpy(), 4).tolist()
+        timed("oracle", lambda: shape_row(lookups[1], train.points[index]))
+        medoids = category_medoids(train.points, train.categories)
+        timed(
+            "medoids",
+            lambda: shape_row(lookups[2], torch.stack([train.points[medoids[c]] for c in heldout.categories])),
+        )
+        with torch.no_grad():
+            z_train = ae.point_encoder(train.points)
+        z_image = predict_split(pretrained.load("lm-l1"), heldout, items).z_image
+        retrieved = torch.cdist(z_image, z_train).argmin(dim=1)
+        timed(
+            "retrieval",
+            lambda: study["image_rows"].update(
+                {lookups[3]: {**score(train.points[retrieved], gt, workers), "items": items}}
+            ),
+        )
+    study["meta"]["seconds"]["total"] = time.perf_counter() - started
+    write_text_atomic(Path(out_dir) / STUDY, json.dumps(study) + "\n")
+    return study
+
+
+# ---------------------------------------------------------------- what the study says
+
+BIN_DEGREES = 30
+# (better, worse): each comparison's margin is worse - better, per image, > 0 where ``better`` is lower.
+COMPARISONS = (("LM-L1", "LM-Chamfer"), ("LM-L2", "LM-Chamfer"), ("LM-L1", "LM-L2"), ("LM-L1", "Baseline"))
+SEED_COMPARISONS = (("LM-L1", "LM-Chamfer"), ("LM-L1", "Baseline"))
+# The other questions, as (label, better row, worse row) of the study; each is judged on the images both scored.
+STUDY_QUESTIONS = (
+    ("LM-L1 vs LM-Chamfer at k = 512", "latent512-seed0 LM-L1", "latent512-seed0 LM-Chamfer"),
+    ("the baseline at 24 epochs vs at 12", "baseline24-seed0 Baseline", "shipped Baseline"),
+    ("LM-L1 vs the baseline at 24 epochs", "shipped LM-L1", "baseline24-seed0 Baseline"),
+    ("LM-L1 vs retrieval by its own z_I", "shipped LM-L1", "retrieval by LM-L1's z_I"),
+    ("LM-Chamfer vs retrieval by LM-L1's z_I", "shipped LM-Chamfer", "retrieval by LM-L1's z_I"),
+)
+
+
+def t_interval(values, level: float = 0.95) -> tuple:
+    """The mean of a few numbers (one per seed) with its Student-t interval (n - 1 degrees of freedom)."""
+    from scipy import stats
+
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1 or len(values) < 2:
+        raise ValueError(f"values: expected at least 2 numbers (one per seed), got {values.tolist()}")
+    half = stats.t.ppf((1 + level) / 2, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
+    return float(values.mean()), (float(values.mean() - half), float(values.mean() + half))
+
+
+def paired_margin(study: dict, better: str, worse: str, metric: str, subset=None, seed: int = 0) -> dict:
+    """worse - better per image on the images both rows scored (``subset``: those of them to keep), its mean and
+    95 % bootstrap interval over held-out shapes (the views of one shape are not independent draws)."""
+    rows = study["image_rows"]
+    shared = sorted(set(rows[better]["items"]) & set(rows[worse]["items"]))
+    if subset is not None:
+        shared = [i for i in shared if i in subset]
+    at = {name: {item: k for k, item in enumerate(rows[name]["items"])} for name in (better, worse)}
+    margin = np.array([rows[worse][metric][at[worse][i]] - rows[better][metric][at[better][i]] for i in shared])
+    models = [study["items"]["model"][i] for i in shared]
+    interval = cluster_bootstrap_interval(margin, models, seed=seed)
+    return {"margin": float(margin.mean()), "interval": interval, "verdict": verdict(margin.mean(), interval)}
+
+
+def azimuth_bin_items(study: dict) -> dict:
+    """{bin centre in degrees: [image indices]}, bins of ``BIN_DEGREES`` centred on 0, 30, ..."""
+    bins = {}
+    for i, azimuth in enumerate(study["items"]["azimuth_deg"]):
+        centre = int(round(azimuth / BIN_DEGREES)) % (360 // BIN_DEGREES) * BIN_DEGREES
+        bins.setdefault(centre, set()).add(i)
+    return dict(sorted(bins.items()))
+
+
+def summarize_study(study: dict) -> dict:
+    """The numbers the course ships and teaches from a study (``evaluate_study``'s dict).
+
+    Returns:
+        {"table1": {row: {"chamfer", "emd", "images"}} (means over the row's images or shapes),
+        "comparisons": {"<better> vs <worse>": {metric: ``paired_margin``}} of the shipped models on every view,
+        "by_azimuth" / "by_category": the same per 30-degree bin / category,
+        "seeds": {"<better> vs <worse>": {metric: {"per_seed": {seed: ``paired_margin``}, "mean", "t_interval",
+        "verdict"}}} over the converged seeds the study has, "questions": {``STUDY_QUESTIONS`` label: {metric:
+        ``paired_margin``}} of those whose rows the study has, "ceiling": the AE row against D_P(z*) and z*'s distance
+        from z_P, "nearest_training_chamfer": its mean against the AE's, "latent": Table 2 on every view}.
+    """
+    table1 = {}
+    for kind in ("shape_rows", "image_rows"):
+        for name, row in study[kind].items():
+            table1[name] = {m: float(np.mean(row[m])) for m in TABLE_METRICS} | {"images": len(row["chamfer"])}
+    shipped = {name: f"shipped {name}" for name in TABLE1_STAGES}
+
+    def renamed(better, worse, **kwargs):
+        return {m: paired_margin(study, shipped[better], shipped[worse], m, **kwargs) for m in TABLE_METRICS}
+
+    comparisons = {f"{b} vs {w}": renamed(b, w) for b, w in COMPARISONS}
+    bins = azimuth_bin_items(study)
+    by_azimuth = {
+        f"{b} vs {w}": {str(centre): renamed(b, w, subset=items) for centre, items in bins.items()}
+        for b, w in COMPARISONS[:2]
+    }
+    categories = sorted(set(study["items"]["category"]))
+    by_category = {
+        f"{b} vs {w}": {
+            c: renamed(b, w, subset={i for i, name in enumerate(study["items"]["category"]) if name == c})
+            for c in categories
+        }
+        for b, w in COMPARISONS[:2]
+    }
+
+    # Converged seeds: the study's seed<s> folders, trained on one machine with one arithmetic path (their images:
+    # every third view). The shipped models (seed 0, trained elsewhere) are shown beside them, not counted: a
+    # retrained seed 0 shares their initialisation and batches. A verdict holds only where every seed's interval
+    # excludes zero on the same side.
+    folders = sorted({name.split()[0] for name in study["image_rows"]})
+    seeds = {folder[len("seed") :]: folder for folder in folders if folder.startswith("seed")}
+    seeds["shipped"] = "shipped"
+    rows, seed_table = study["image_rows"], {}
+    for better, worse in SEED_COMPARISONS:
+        pairs = {label: (f"{folder} {better}", f"{folder} {worse}") for label, folder in seeds.items()}
+        pairs = {label: names for label, names in pairs.items() if all(name in rows for name in names)}
+        common = set.intersection(*(set(rows[name]["items"]) for names in pairs.values() for name in names))
+        entry = {}
+        for metric in TABLE_METRICS:
+            per_seed = {label: paired_margin(study, *names, metric, subset=common) for label, names in pairs.items()}
+            counted = [value for label, value in per_seed.items() if label != "shipped"]
+            verdicts = {value["verdict"] for value in counted}
+            row = {"per_seed": per_seed, "images": len(common), "seeds": len(counted)}
+            if len(counted) >= 2:
+                row["mean"], row["t_interval"] = t_interval([value["margin"] for value in counted])
+            row["verdict"] = verdicts.pop() if len(verdicts) == 1 else "within the noise"
+            entry[metric] = row
+        seed_table[f"{better} vs {worse}"] = entry
+
+    questions = {
+        label: {m: paired_margin(study, better, worse, m) for m in TABLE_METRICS}
+        for label, better, worse in STUDY_QUESTIONS
+        if better in rows and worse in rows
+    }
+    shapes = study["shape_rows"]
+    ceiling = {
+        m: {
+            "ae": float(np.mean(shapes["shipped AE"][m])),
+            "ceiling": float(np.mean(shapes["ceiling D_P(z*)"][m])),
+            "interval": cluster_bootstrap_interval(
+                np.array(shapes["shipped AE"][m]) - np.array(shapes["ceiling D_P(z*)"][m]),
+                list(range(len(shapes["shipped AE"][m]))),
+            ),
+        }
+        for m in TABLE_METRICS
+    }
+    return {
+        "table1": table1,
+        "comparisons": comparisons,
+        "by_azimuth": by_azimuth,
+        "by_category": by_category,
+        "seeds": seed_table,
+        "questions": questions,
+        "ceiling": ceiling,
+        "latent": study["latent"],
+        "nearest_training_chamfer": float(np.mean(study["nearest_training_chamfer"])),
+        "views": {"shipped": 24, "runs": list(RUN_VIEWS)},
+        "ceiling_steps": study["meta"]["ceiling_steps"],
+        "seconds": study["meta"]["seconds"],
+    }
+
+
+def ship_study(out_dir, data_root, target=PRETRAINED) -> dict:
+    """Write ``lmnet_lib/pretrained/converged_study.json`` (``python -m lmnet_lib.pretrained converged-study``):
+    ``summarize_study`` of ``OUT/study.json`` with the data record and code version, as
+    ``pretrained.write_latent_study`` does; read back by ``pretrained.read_converged_study``."""
+    path = Path(out_dir) / STUDY
+    if not path.is_file():
+        raise ValueError(f"--out: {path} not found; run python -m lmnet_lib.studies evaluate first")
+    summary = summarize_study(json.loads(path.read_text(encoding="utf-8")))
+    summary["dataset"] = pretrained.dataset_record(Path(data_root))
+    summary["code_version"] = pretrained.code_version()
+    write_text_atomic(Path(target) / pretrained.CONVERGED_STUDY, json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
 def main(argv=None) -> int:
     parser = ArgumentParser(prog="python -m lmnet_lib.studies", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -103,9 +485,17 @@ def main(argv=None) -> int:
     train.add_argument("--seed", type=non_negative_int, default=1)
     train.add_argument("--runs", nargs="+", choices=SEED_RUNS, default=list(SEED_RUNS))
     train.add_argument("--baseline-epochs", type=positive_int, default=None)
+    train.add_argument("--latent-dim", type=positive_int, default=None, help="train the chain at this latent size")
     train.add_argument("--device", default="auto")
     train.add_argument("--no-progress", action="store_true")
+    scoring = sub.add_parser("evaluate", help="score every run, the shipped models and the lookups on every view")
+    scoring.add_argument("--data", required=True, help="the shipped models' dataset (its training shapes)")
+    scoring.add_argument("--out", required=True, help="the study folder: its runs are scored, study.json written")
+    scoring.add_argument("--heldout", default=None, help="the held-out set (default: made in the course cache)")
+    scoring.add_argument("--workers", type=positive_int, default=2)
     args = parser.parse_args(argv)
+    if args.command == "evaluate":
+        return evaluate_command(args)
     try:
         check_output_folder(args.out, "--out")
         histories = train_converged_seed(
@@ -114,6 +504,7 @@ def main(argv=None) -> int:
             args.seed,
             runs=args.runs,
             baseline_epochs=args.baseline_epochs,
+            latent_dim=args.latent_dim,
             device=args.device,
             progress=not args.no_progress,
         )
@@ -121,6 +512,20 @@ def main(argv=None) -> int:
         return report(error)
     for run, history in histories.items():
         print(f"{run}: {history['steps']} steps, best val Chamfer {history['best_val_chamfer']:.3f}")
+    return EXIT_OK
+
+
+def evaluate_command(args) -> int:
+    """``evaluate``: the held-out set (made in the course cache unless --heldout), every row, study.json."""
+    from lmnet_lib.course import course_settings, ensure_heldout
+
+    try:
+        heldout = Path(args.heldout) if args.heldout else ensure_heldout(course_settings("quick"))
+        study = evaluate_study(args.data, heldout, args.out, workers=args.workers)
+    except (ValueError, OSError) as error:
+        return report(error)
+    for name, row in {**study["shape_rows"], **study["image_rows"]}.items():
+        print(f"{name:40s} Chamfer {np.mean(row['chamfer']):6.2f}  EMD {np.mean(row['emd']):6.2f}")
     return EXIT_OK
 
 

@@ -1,6 +1,6 @@
-# The site's pages. index, setup, modes, grading and api are written by the
-# build (lmnet_lib/course/site.py) from README.md and the package; the
-# notebooks are the student versions of notebooks/*.ipynb.
+# The site's pages. index is written by the build (lmnet_lib/course/site.py)
+# from README.md, api from the package, the others are docs/*.md (site.PAGES);
+# the notebooks are the student versions of notebooks/*.ipynb.
 format: jb-book
 root: index
 parts:
@@ -8,6 +8,7 @@ parts:
     chapters:
       - file: setup
       - file: modes
+      - file: shipped-models
   - caption: The course
     chapters:
       - file: notebooks/00_introduction
@@ -20,5 +21,9 @@ parts:
       - file: notebooks/07_pix3d_evaluation
   - caption: Reference
     chapters:
+      - file: reproduction
+      - file: instructors
+      - file: real-data
+      - file: performance
+      - file: reference
       - file: api
-      - file: grading

@@ -96,6 +96,7 @@ def test_unclosed_marker_is_an_error():
         exercises.without_hidden_tests("x = 1\n### END HIDDEN TESTS", "cell 4")
 
 
+@pytest.mark.slow
 def test_grading_gives_per_exercise_results(course, tmp_path):
     """Release, solve only exercise 2, tamper with a check: the grades say so."""
     student_dir = tmp_path / "student"
@@ -120,6 +121,7 @@ def test_grading_gives_per_exercise_results(course, tmp_path):
     assert rows[-1]["max_points"] == "3.0" and rows[-1]["message"].startswith("1 of 2 exercises passed")
 
 
+@pytest.mark.slow
 def test_hidden_tests_are_restored_when_grading(course, tmp_path):
     """A solution that passes the visible test but not the hidden one fails."""
     student_dir = tmp_path / "student"
@@ -133,6 +135,7 @@ def test_hidden_tests_are_restored_when_grading(course, tmp_path):
     assert not ex1.passed and "hidden: area(0.5, 4) should be 2.0" in ex1.message
 
 
+@pytest.mark.slow
 def test_cli_release_and_grade(course, tmp_path, capsys):
     assert exercises.main(["release", str(course), "--out", str(tmp_path / "s")]) == 0
     assert (
@@ -202,6 +205,7 @@ def test_each_exercise_has_tests_for_a_library_call_and_the_notebooks_solution(e
     assert "may not be called here" in tests and "test_the_notebooks_solutions_pass" in tests
 
 
+@pytest.mark.slow
 def test_nbgrader_generate_assignment_accepts_the_notebooks(tmp_path):
     pytest.importorskip("nbgrader")
     course = tmp_path / "course"
@@ -235,10 +239,10 @@ def test_nbgrader_generate_assignment_accepts_the_notebooks(tmp_path):
         assert "BEGIN SOLUTION" not in text and "BEGIN HIDDEN TESTS" not in text, path.name
 
 
-def test_readme_lists_each_exercise_with_its_time_and_points():
-    readme = (ROOT / "README.md").read_text()
+def test_the_instructors_page_lists_each_exercise_with_its_time_and_points():
+    page = (ROOT / "docs" / "instructors.md").read_text()
     for e in EXERCISES:
-        rows = [line for line in readme.splitlines() if line.startswith(f"| {e.notebook[:2]} | {e.number} ")]
-        assert len(rows) == 1, f"README.md: expected one row for {e.check_id}"
+        rows = [line for line in page.splitlines() if line.startswith(f"| {e.notebook[:2]} | {e.number} ")]
+        assert len(rows) == 1, f"docs/instructors.md: expected one row for {e.check_id}"
         assert rows[0].rstrip().endswith(f"| {e.minutes} | {e.points} |"), rows[0]
-    assert f"({sum(e.minutes for e in EXERCISES)} minutes) and {sum(e.points for e in EXERCISES)} points" in readme
+    assert f"({sum(e.minutes for e in EXERCISES)} minutes) and {sum(e.points for e in EXERCISES)} points" in page

@@ -128,11 +128,12 @@ FLOORS = (
     ("lmnet_lib.metrics", "lmnet_lib.models"),
     ("lmnet_lib.losses", "lmnet_lib.conventions"),
     ("lmnet_lib.train",),
-    ("lmnet_lib.evaluation",),
+    ("lmnet_lib.evaluation*",),  # scoring, statistics, findings, experiments: they may import each other
     ("lmnet_lib.pix3d",),  # Table 4 on the photos, with the evaluation's intervals
     ("lmnet_lib.trainer",),
-    ("lmnet_lib.reproduce", "lmnet_lib.pretrained", "lmnet_lib.course*"),
-    ("lmnet_lib.pretrained.__main__", "lmnet_lib.studies"),  # commands that train and ship
+    ("lmnet_lib.reproduce", "lmnet_lib.pretrained", "lmnet_lib.pretrained.docs", "lmnet_lib.course*"),
+    ("lmnet_lib.studies",),  # the converged models' studies (a command)
+    ("lmnet_lib.pretrained.__main__",),  # the command that trains and ships
 )
 PAPER_MODULES = (
     "lmnet_lib.config",
@@ -145,9 +146,14 @@ PAPER_MODULES = (
     "lmnet_lib.conventions",
     "lmnet_lib.train",
     "lmnet_lib.evaluation",
+    "lmnet_lib.evaluation.scoring",
+    "lmnet_lib.evaluation.statistics",
+    "lmnet_lib.evaluation.findings",
+    "lmnet_lib.evaluation.experiments",
     "lmnet_lib.pix3d",
     "lmnet_lib.paper",
 )
+PAPER_PACKAGES = ("evaluation",)  # top-level subpackages whose modules are the paper's concepts, one each
 
 
 def floor_of(module: str) -> int:
@@ -192,6 +198,8 @@ def test_the_floor_rule_catches_a_back_arrow():
     assert not same_package("lmnet_lib.evaluation", "lmnet_lib.pix3d") and same_package(
         "lmnet_lib.course.site", "lmnet_lib.course.exercises"
     )
+    assert same_package("lmnet_lib.evaluation.findings", "lmnet_lib.evaluation.scoring")
+    assert floor_of("lmnet_lib.train") < floor_of("lmnet_lib.evaluation.scoring") < floor_of("lmnet_lib.pix3d")
     with pytest.raises(AssertionError, match="on no floor"):
         floor_of("lmnet_lib.nowhere")
 
@@ -226,17 +234,10 @@ def test_the_paper_modules_do_not_import_the_machinery():
     paper_modules = [
         name
         for name in graph
-        if name.count(".") == 1
-        and name
-        not in (
-            "lmnet_lib.course",
-            "lmnet_lib.synthetic",
-            "lmnet_lib.utils",
-            "lmnet_lib.pretrained",
-            "lmnet_lib.reproduce",
-            "lmnet_lib.studies",
-        )
+        if name.count(".") == 1 or name.startswith(tuple(f"lmnet_lib.{package}." for package in PAPER_PACKAGES))
+        if name.split(".")[1] not in ("course", "synthetic", "utils", "pretrained", "reproduce", "studies")
     ]
+    assert "lmnet_lib.evaluation.scoring" in paper_modules and "lmnet_lib.course.site" not in paper_modules
     for name in paper_modules:
         course = {
             target
@@ -295,12 +296,13 @@ def test_a_notebook_imports_the_paper_modules_and_the_course(path):
     assert not utils, f"{path.name} imports {utils}"
 
 
-def test_every_command_in_the_readme_exists():
-    """The README's commands name modules and scripts of this layout (each with a ``main``)."""
+def test_every_command_in_the_readme_and_the_docs_exists():
+    """The commands of the README and the docs pages name modules and scripts of this layout (each with a ``main``)."""
     import importlib
     import re
 
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    readme = "\n".join(page.read_text(encoding="utf-8") for page in pages)
     modules = set(re.findall(r"-m (lmnet_lib[\w.]*)", readme))
     scripts = set(re.findall(r"python (data_scripts/\w+\.py)", readme))
     assert {"lmnet_lib.trainer", "lmnet_lib.reproduce", "lmnet_lib.course.exercises"} <= modules
@@ -308,11 +310,11 @@ def test_every_command_in_the_readme_exists():
         module = importlib.import_module(name)
         if (ROOT / name.replace(".", "/") / "__main__.py").is_file():
             module = importlib.import_module(name + ".__main__")
-        assert callable(getattr(module, "main", None)), f"README.md: python -m {name} has no main()"
+        assert callable(getattr(module, "main", None)), f"README.md or docs/: python -m {name} has no main()"
     for script in sorted(scripts):
-        assert (ROOT / script).is_file(), f"README.md: {script} does not exist"
+        assert (ROOT / script).is_file(), f"README.md or docs/: {script} does not exist"
     for path in re.findall(r"`(lmnet_lib/[\w/]+\.py)`", readme):
-        assert (ROOT / path).is_file(), f"README.md: {path} does not exist"
+        assert (ROOT / path).is_file(), f"README.md or docs/: {path} does not exist"
 
 
 def test_the_package_docstring_maps_every_notebook_and_paper_module():
@@ -326,6 +328,11 @@ def test_the_package_docstring_maps_every_notebook_and_paper_module():
         assert f"``{name}``" in doc, f"lmnet_lib's docstring does not mention {name}"
     for sub in ("synthetic", "course", "utils", "pretrained"):
         assert f"``{sub}``" in doc
+    for package in PAPER_PACKAGES:
+        for path in sorted((PACKAGE / package).glob("*.py")):
+            if path.stem != "__init__":
+                name = f"{package}.{path.stem}"
+                assert f"``{name}``" in doc, f"lmnet_lib's docstring does not mention {name}"
 
 
 def test_the_suites_slowest_first_list_names_existing_files():

@@ -41,6 +41,7 @@ def built(quick_reproduction, tiny_dataset, synthetic_pix3d, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_build_writes_every_stage_with_hashes_and_the_runs_numbers(built, quick_reproduction, tiny_dataset):
     manifest = json.loads((built / "manifest.json").read_text())
     assert set(manifest["files"]) == set(RUNS)
@@ -65,6 +66,7 @@ def test_build_writes_every_stage_with_hashes_and_the_runs_numbers(built, quick_
     )
 
 
+@pytest.mark.slow
 def test_loaded_models_match_the_float32_checkpoints(built, quick_reproduction):
     for stage in ("ae", "lm-l1", "plm"):
         shipped = pretrained.load(stage, folder=built)
@@ -75,6 +77,7 @@ def test_loaded_models_match_the_float32_checkpoints(built, quick_reproduction):
                 torch.testing.assert_close(a, b, atol=2e-3, rtol=2e-3, msg=name)
 
 
+@pytest.mark.slow
 def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_dataset, synthetic_pix3d):
     """The manifest's float16 numbers again, from the files, on the same data."""
     manifest = json.loads((built / "manifest.json").read_text())
@@ -93,6 +96,7 @@ def test_shipped_numbers_are_reproduced_from_regenerated_data(built, tiny_datase
     assert {"seat", "leg"} <= set(chairs) and all(0.0 <= value <= 1.0 for value in chairs.values())
 
 
+@pytest.mark.slow
 def test_check_heldout_rescores_a_few_images_against_the_published_per_item_scores(built, tiny_dataset):
     manifest = json.loads((built / "manifest.json").read_text())
     heldout_numbers = manifest["shipped_results"]["heldout"]
@@ -120,6 +124,7 @@ def test_check_heldout_rescores_a_few_images_against_the_published_per_item_scor
         pretrained.check_heldout(heldout, per_item, load_stage, stages=("psgn",))
 
 
+@pytest.mark.slow
 def test_published_diversity_rescores_every_nth_chair_image_against_the_published_per_image_scores(built, tiny_dataset):
     """The manifest keeps both variants' table scores of every chair image; a notebook re-scores every n-th one
     (``variant_stride``) and shows the published means over all of them."""
@@ -144,6 +149,7 @@ def test_published_diversity_rescores_every_nth_chair_image_against_the_publishe
         pretrained.published_diversity(measured, tampered)
 
 
+@pytest.mark.slow
 def test_published_pix3d_checks_the_records_measured_again(built, synthetic_pix3d, tmp_path):
     """A notebook scores the first records of each category (a smaller synthetic Pix3D is the start of the
     manifest's larger one) and shows the published table after checking each record's score."""
@@ -176,6 +182,7 @@ def test_published_pix3d_checks_the_records_measured_again(built, synthetic_pix3
         pretrained.published_pix3d(unknown, recorded)
 
 
+@pytest.mark.slow
 def test_missing_corrupt_and_foreign_files_are_named(built, tmp_path):
     folder = tmp_path / "copy"
     shutil.copytree(built, folder)
@@ -207,6 +214,7 @@ def test_build_refuses_an_unfinished_run(tmp_path, tiny_dataset, capsys):
 SHIPPED_TOLERANCE = 0.01  # x100: the same code on another machine may round differently
 
 
+@pytest.mark.slow
 def test_the_shipped_models_reproduce_their_manifest(tmp_path):
     """Regenerate the check items' val models from the dataset settings in the
     manifest, load every shipped model, and score them again."""
@@ -301,6 +309,7 @@ def test_the_heldout_set_shares_no_shape_with_any_training_split():
             assert not pix3d_seeds & seeds
 
 
+@pytest.mark.slow
 def test_trained_on_names_the_shipped_models_dataset(built):
     """pretrained.trained_on: the preset and the size of the train split the models saw."""
     from lmnet_lib.synthetic.shapenet import dataset_splits
@@ -502,6 +511,17 @@ def test_the_shipped_reproduction_summary_is_the_mean_and_spread_of_its_seeds():
     stored = {item["finding"]: item["held"] for item in summary["findings"]}
     assert all(stored[item["finding"]] == item["held"] for item in findings)
     assert "reproduction.json" in (pretrained.HERE.parent.parent / "pyproject.toml").read_text()
+
+
+def test_the_shipped_reproduction_stores_each_findings_one_text():
+    """reproduction.json keys its findings by their texts: the registry's, in its order (a text changed in
+    ``evaluation.findings.FINDINGS`` must be rewritten there too, the text keys only)."""
+    from lmnet_lib.evaluation import FINDINGS
+
+    summary = pretrained.read_reproduction()
+    reported = [finding.text for finding in FINDINGS.values() if finding.reported]
+    assert [item["finding"] for item in summary["findings"]] == reported
+    assert all(list(seed["held"]) == reported for seed in summary["per_seed"])
 
 
 def test_the_shipped_reproduction_and_latent_study_were_measured_on_the_current_synthetic_set():

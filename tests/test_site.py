@@ -99,7 +99,7 @@ def test_student_pages_keep_the_outputs_and_drop_the_solutions(tmp_path):
     assert len(written) == attached, "each cell attachment is written out as a file"
 
 
-def test_pages_from_the_readme():
+def test_pages_from_the_readme_and_docs():
     from lmnet_lib.course import site
     from lmnet_lib.utils.cli import DataError
 
@@ -108,17 +108,15 @@ def test_pages_from_the_readme():
     for path in NOTEBOOKS:
         assert f"[`{path.stem}`](notebooks/{path.name})" in front, f"the syllabus does not link {path.name}"
     assert "pip install -r environment.txt" in front and "## Syllabus" in front
-    setup = site.readme_page(readme, "Set-up", ["Quick start"])
-    assert setup.startswith("# Set-up\n") and "\n## Any machine\n" in setup and "## Syllabus" not in setup
+    assert "](docs/" not in front, "the front page links the docs pages where the site has them, beside it"
     with pytest.raises(DataError, match="README.md: no section titled 'No such section'"):
         site.readme_section(readme, "No such section")
-
-
-def test_shift_headings_leaves_code_alone():
-    from lmnet_lib.course import site
-
-    markdown = "### A\n```bash\n# a comment, not a heading\n```\n#### B"
-    assert site.shift_headings(markdown, -1) == "## A\n```bash\n# a comment, not a heading\n```\n### B"
+    docs = sorted(path.stem for path in (ROOT / "docs").glob("*.md"))
+    assert sorted(site.PAGES) == docs, "every docs page is a page of the site, and only those"
+    toc = (ROOT / "site" / "_toc.yml").read_text(encoding="utf-8")
+    assert all(f"- file: {name}\n" in toc for name in site.PAGES), "site/_toc.yml lists every docs page"
+    setup = site.docs_page((ROOT / "docs" / "setup.md").read_text(encoding="utf-8"))
+    assert setup.startswith("# Set-up\n") and "\n## Any machine\n" in setup
 
 
 def test_the_modules_from_the_package_docstring():
@@ -255,6 +253,7 @@ def test_secret_lines_finds_the_solutions():
     assert "parameter.requires_grad_(False)" in wanted
 
 
+@pytest.mark.slow
 def test_no_solution_or_hidden_test_in_the_site(site_html):
     """No solution line and no hidden-test line of any exercise is in any page, notebook copy or search index."""
     texts = {path: page_text(path) for path in site_files(site_html)}
@@ -271,6 +270,7 @@ def test_no_solution_or_hidden_test_in_the_site(site_html):
     assert not leaks, "solution text in the student site:\n" + "\n".join(leaks[:50])
 
 
+@pytest.mark.slow
 def test_the_exercises_are_stubs(site_html):
     """Each exercise cell shows the stub, marked as an exercise; its check cell is marked as a check."""
     for path in NOTEBOOKS:
@@ -308,6 +308,7 @@ def test_the_repository_url_is_in_one_place():
     assert holding == ["site/_config.yml"], holding
 
 
+@pytest.mark.slow
 def test_every_notebook_page_has_binder_and_colab_buttons(site_html):
     url, branch = repository_url()
     org_repo = url.split("github.com/", 1)[1]
@@ -319,6 +320,7 @@ def test_every_notebook_page_has_binder_and_colab_buttons(site_html):
         assert colab in page, f"{path.name}: no Colab button to {colab}"
 
 
+@pytest.mark.slow
 def test_every_notebook_page_links_its_modules(site_html):
     import lmnet_lib
     from lmnet_lib.course import site
@@ -334,6 +336,7 @@ def test_every_notebook_page_links_its_modules(site_html):
             assert f'href="../api.html#module-lmnet_lib.{module}"' in page, f"{stem}: no link to lmnet_lib.{module}"
 
 
+@pytest.mark.slow
 def test_a_broken_link_fails_the_build(site_html, tmp_path, monkeypatch):
     """Sphinx warnings are errors: a link to a page that does not exist fails the build (a second build)."""
     from lmnet_lib.course import site
@@ -344,6 +347,7 @@ def test_a_broken_link_fails_the_build(site_html, tmp_path, monkeypatch):
         site.build(tmp_path / "broken", python=os.environ["LMNET_SITE_PYTHON"])
 
 
+@pytest.mark.slow
 def test_no_page_loads_anything_from_the_network(site_html):
     """Scripts, images and style sheets are all local; MathJax is the site's own copy."""
     remote = re.compile(
@@ -454,6 +458,7 @@ return {
 RAW_MATH = re.compile(r"\$[^$\s][^$]*\$|\\[()\[\]]|\\(?:frac|mathbb|mathcal|lVert|widehat|sum|min)\b")
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 @pytest.mark.parametrize("page", ["index.html", "notebooks/04_latent_matching.html"])
 def test_figures_and_equations_render_in_a_browser(site_html, browser, tmp_path, page):

@@ -61,7 +61,7 @@ What grading does not protect against: code that reaches files by absolute
 path (or by climbing out of the temporary folder), code that signals other
 processes of the same user by their ids (the grader's own included), and code
 that patches the checks in its own kernel. For untrusted submissions, run ``grade`` inside a
-container or as a separate user; see the README, "For instructors".
+container or as a separate user; see docs/instructors.md.
 """
 
 from __future__ import annotations

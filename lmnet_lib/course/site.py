@@ -7,7 +7,7 @@ The site is at ``DIR/_build/html/index.html``. The build
 1. stages the book in ``DIR/source`` (``DIR/source`` and ``DIR/_build`` are
    replaced on every build):
    ``site/_config.yml``, ``site/_toc.yml`` and ``site/_static``; the front page,
-   set-up, modes and grading pages, cut from README.md's sections; an API page
+   the documentation pages of docs/ (``PAGES``); an API page
    (Sphinx autodoc of the paper's modules: the package's top-level modules
    but its command lines); the notebooks in their **student version**
    with their stored outputs (solutions replaced by the stub and hidden tests
@@ -25,7 +25,7 @@ package's are plain text) is shown as written, in a literal block, the way
 ``help()`` shows it, instead of failing the build with docutils' warnings.
 
 Exit status: 0 on success; 1 when the course material is wrong or the
-build fails (a missing README section, an open solution marker, a Sphinx
+build fails (a missing README section or docs page, an open solution marker, a Sphinx
 warning); 2 for a usage error (a missing MathJax, a SITE_PYTHON without
 jupyter-book, an --out that cannot be written).
 """
@@ -70,15 +70,21 @@ MATHJAX_PARTS = (
     "localization/en",
 )
 COMMAND_LINES = ("trainer", "reproduce", "studies")  # top-level modules that are commands, not the paper's concepts
-# Pages cut from README.md: name -> (title, the README sections it holds).
-PAGES = {
-    "setup": ("Set-up", ["Quick start"]),
-    "modes": ("Quick and full mode, the trained models", ["Quick and full mode", "The course's trained models"]),
-    "grading": ("Exercises and grading", ["For instructors"]),
-}
+PAPER_PACKAGES = ("evaluation",)  # subpackages whose modules are the paper's concepts, one each
+# The documentation pages (docs/<name>.md), in the site's order; site/_toc.yml lists the same.
+PAGES = (
+    "setup",
+    "modes",
+    "shipped-models",
+    "reproduction",
+    "instructors",
+    "real-data",
+    "performance",
+    "reference",
+)
 FRONT_LINKS = (
-    "[Set-up](setup.md) · [Quick and full mode](modes.md) · [Exercises and grading](grading.md) · "
-    "[API reference](api.md)"
+    "[Set-up](setup.md) · [Quick and full mode](modes.md) · [The trained models](shipped-models.md) · "
+    "[For instructors](instructors.md) · [API reference](api.md)"
 )
 JUPYTER_BOOK = "import sys; from jupyter_book.cli.main import main; sys.exit(main())"
 
@@ -115,29 +121,20 @@ def readme_section(text: str, title: str, subsections: bool = True) -> tuple[int
     return level, "\n".join(lines[start + 1 : end]).strip()
 
 
-def shift_headings(markdown: str, by: int) -> str:
-    """``markdown`` with every heading (outside code fences) ``by`` levels deeper (or higher, when negative)."""
-    lines = markdown.splitlines()
-    for index, level, title in list(_headings(lines)):
-        lines[index] = "#" * max(1, level + by) + " " + title
-    return "\n".join(lines)
-
-
 def link_notebooks(markdown: str) -> str:
     """Each ```NN_name.ipynb``` becomes a link to that notebook's page."""
     return re.sub(r"`(\d\d_[a-z0-9_]+)\.ipynb`", r"[`\1`](notebooks/\1.ipynb)", markdown)
 
 
-def readme_page(readme: str, title: str, sections: list[str]) -> str:
-    """A page of README sections: one section under the page's title, or several, each under its own."""
-    parts = [f"# {title}"]
-    for section in sections:
-        level, body = readme_section(readme, section)
-        child = 2 if len(sections) == 1 else 3
-        if len(sections) > 1:
-            parts.append(f"## {section}")
-        parts.append(shift_headings(body, child - (level + 1)))
-    return link_notebooks("\n\n".join(parts)) + "\n"
+def docs_page(markdown: str) -> str:
+    """A page of docs/ as the site shows it: its notebooks linked, links to other docs pages kept (the site has them
+    side by side, as docs/ does)."""
+    return link_notebooks(markdown.rstrip("\n")) + "\n"
+
+
+def site_links(markdown: str) -> str:
+    """README.md's links into docs/ (``docs/setup.md``) as the site's (``setup.md``): the pages sit at its root."""
+    return re.sub(r"\]\(docs/([a-z0-9-]+\.md)", r"](\1", markdown)
 
 
 def front_page(readme: str) -> str:
@@ -148,27 +145,20 @@ def front_page(readme: str) -> str:
     opening = "\n".join(line for line in lines[:first] if not line.startswith("# ")).strip()
     _, syllabus = readme_section(readme, "Syllabus", subsections=False)
     _, quick_start = readme_section(readme, "Quick start", subsections=False)
-    return (
-        link_notebooks(
-            "\n\n".join(
-                [
-                    f"# {title}",
-                    opening,
-                    "At test time the network is one image encoder and the frozen decoder of a point-cloud "
-                    "autoencoder, "
-                    "$\\widehat{X}_I = D_P\\big(E_I(I)\\big)$: the paper's Fig. 2, as notebook 00 draws it.",
-                    "```{figure} _static/pipeline.png\n:alt: The 3D-LMNet pipeline\n:width: 100%\n\nThe two stages of "
-                    "3D-LMNet: Stage I learns the shape prior $(E_P, D_P)$, Stage II maps images into it.\n```",
-                    "## Syllabus",
-                    syllabus,
-                    "## Set-up",
-                    quick_start,
-                    FRONT_LINKS,
-                ]
-            )
-        )
-        + "\n"
-    )
+    parts = [
+        f"# {title}",
+        opening,
+        "At test time the network is one image encoder and the frozen decoder of a point-cloud autoencoder, "
+        "$\\widehat{X}_I = D_P\\big(E_I(I)\\big)$: the paper's Fig. 2, as notebook 00 draws it.",
+        "```{figure} _static/pipeline.png\n:alt: The 3D-LMNet pipeline\n:width: 100%\n\nThe two stages of "
+        "3D-LMNet: Stage I learns the shape prior $(E_P, D_P)$, Stage II maps images into it.\n```",
+        "## Syllabus",
+        syllabus,
+        "## Set-up",
+        quick_start,
+        FRONT_LINKS,
+    ]
+    return site_links(link_notebooks("\n\n".join(parts))) + "\n"
 
 
 # --------------------------------------------------------------------------- #
@@ -177,11 +167,18 @@ def front_page(readme: str) -> str:
 
 
 def paper_modules(package_doc: str) -> list[str]:
-    """The package's top-level modules but its command lines, in the order the package docstring names them."""
+    """The package's top-level modules but its command lines, and the modules of the paper's subpackages
+    (``evaluation.scoring``...), in the order the package docstring names them."""
     names = [
         path.stem
         for path in (ROOT / "lmnet_lib").glob("*.py")
         if path.stem != "__init__" and path.stem not in COMMAND_LINES
+    ]
+    names += [
+        f"{package}.{path.stem}"
+        for package in PAPER_PACKAGES
+        for path in sorted((ROOT / "lmnet_lib" / package).glob("*.py"))
+        if path.stem != "__init__"
     ]
     missing = [name for name in names if f"``{name}``" not in package_doc]
     if missing:
@@ -204,7 +201,7 @@ def notebook_modules(package_doc: str) -> dict[str, list[tuple[str, str]]]:
             rows[notebook] = ""
         rows[notebook] += " " + line[column:].strip()
     return {
-        name: [(module, " ".join(what.split())) for module, what in re.findall(r"``(\w+)``\s*\(([^()]*)\)", text)]
+        name: [(module, " ".join(what.split())) for module, what in re.findall(r"``([\w.]+)``\s*\(([^()]*)\)", text)]
         for name, text in rows.items()
     }
 
@@ -323,7 +320,12 @@ def stage(source: Path, mathjax: Path) -> Path:
     import lmnet_lib
 
     site = ROOT / "site"
-    for needed in (site / "_config.yml", site / "_toc.yml", ROOT / "README.md"):
+    for needed in (
+        site / "_config.yml",
+        site / "_toc.yml",
+        ROOT / "README.md",
+        *(ROOT / "docs" / f"{name}.md" for name in PAGES),
+    ):
         if not needed.is_file():
             raise UsageError(f"{needed} is missing: build the site from a checkout of the course repository")
     if source.exists():
@@ -335,8 +337,9 @@ def stage(source: Path, mathjax: Path) -> Path:
 
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     (source / "index.md").write_text(front_page(readme), encoding="utf-8")
-    for name, (title, sections) in PAGES.items():
-        (source / f"{name}.md").write_text(readme_page(readme, title, sections), encoding="utf-8")
+    for name in PAGES:
+        page = (ROOT / "docs" / f"{name}.md").read_text(encoding="utf-8")
+        (source / f"{name}.md").write_text(docs_page(page), encoding="utf-8")
     taught = notebook_modules(lmnet_lib.__doc__)
     (source / "api.md").write_text(api_page(paper_modules(lmnet_lib.__doc__), taught), encoding="utf-8")
 

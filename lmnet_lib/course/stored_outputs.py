@@ -12,7 +12,7 @@ compare and that differs between the two copies: the same cells (nbval's
 execution counts) and the sanitizers of ``notebooks/nbval_sanitize.cfg``.
 
 It answers "does anything nbval checks depend on the machine?": run the
-notebooks under another arithmetic path (the README's variables, e.g.
+notebooks under another arithmetic path (docs/setup.md's variables, e.g.
 ``ATEN_CPU_CAPABILITY=default``) and compare the result with the stored
 notebooks. Exit status: 0 no difference, 1 differences (listed on stdout),
 2 a usage error (a path that does not exist, a notebook that does not load).

@@ -59,7 +59,7 @@ from lmnet_lib.evaluation import (
     predict_split,
     table_ground_truth,
 )
-from lmnet_lib.metrics import evaluate
+from lmnet_lib.metrics import EVAL_POINTS, TABLE_METRICS, evaluate
 from lmnet_lib.synthetic.shapenet import (
     PRESETS,
     alternatives_of,
@@ -196,8 +196,8 @@ def score_items(load_stage, val, indices: list, seed: int = 0, stages=None) -> d
     for stage in TABLE1_STAGES.values() if stages is None else stages:
         out = predict_split(load_stage(stage), val, indices)
         gt = table_ground_truth(val, indices, out.gt) if gt is None else gt
-        result = evaluate(out.pred, gt, n_points=1024, align=True, seed=seed, workers=2)
-        scores[stage] = {"chamfer": result["chamfer"].tolist(), "emd": result["emd"].tolist()}
+        result = evaluate(out.pred, gt, n_points=EVAL_POINTS, align=True, seed=seed, workers=2)
+        scores[stage] = {metric: result[metric].tolist() for metric in TABLE_METRICS}
     return scores
 
 
@@ -429,7 +429,7 @@ def published_pix3d(measured: dict, recorded: dict, tolerance: float = PIX3D_TOL
         for row in rows:
             if row["img"] not in where:
                 raise AssertionError(f"manifest/pix3d/per_record/{name}: record {row['img']} was not published")
-            for metric in ("chamfer", "emd"):
+            for metric in TABLE_METRICS:
                 published(row[metric], where[row["img"]][metric], tolerance, f"manifest/pix3d/{name}/{row['img']}")
     reasons = {img: reason for _, img, reason in recorded["skipped"]}
     for _, img, reason in measured["skipped"]:
@@ -668,10 +668,10 @@ def _seed_numbers(results: dict) -> dict:
     """The numbers of one seed's results.json that the findings compare."""
     diversity = results["diversity"]
     return {
-        "table1": {name: {m: row[m] for m in ("chamfer", "emd")} for name, row in results["table1"].items()},
+        "table1": {name: {m: row[m] for m in TABLE_METRICS} for name, row in results["table1"].items()},
         "table2": {name: {e: row[e] for e in ("l1", "l2")} for name, row in results["table2"].items()},
         "back_front_spread_ratio": diversity["back_front_spread_ratio"],
-        "variants": {name: {m: row[m] for m in ("chamfer", "emd")} for name, row in diversity["variants"].items()},
+        "variants": {name: {m: row[m] for m in TABLE_METRICS} for name, row in diversity["variants"].items()},
         "coverage": None
         if not diversity.get("coverage")
         else {
@@ -713,7 +713,7 @@ def reproduction_summary(aggregated: dict, per_seed: list, dataset: dict | None 
         "dataset": dataset,
         "code_version": code_version(),
         "table1": {
-            name: {key: row[key] for key in ("chamfer", "chamfer_sd", "emd", "emd_sd")}
+            name: {key: row[key] for m in TABLE_METRICS for key in (m, f"{m}_sd")}
             for name, row in aggregated["table1"].items()
         },
         "table2": {
@@ -804,3 +804,14 @@ def write_latent_study(results_dir, data_root, out=HERE) -> dict:
 def read_latent_study(folder=HERE) -> dict:
     """Table 2's gap against the latent size (``reproduce.latent_dim_study``), as shipped in the package."""
     return _read_shipped_json(folder, LATENT_STUDY, "latent study", "latent-study --results RESULTS")
+
+
+# ---------------------------------------------------------------- the converged models' study (lmnet_lib.studies)
+
+CONVERGED_STUDY = "converged_study.json"
+
+
+def read_converged_study(folder=HERE) -> dict:
+    """Every view of the held-out set, the decoder's ceiling, the lookups and the converged seeds
+    (``studies.summarize_study``), as shipped in the package."""
+    return _read_shipped_json(folder, CONVERGED_STUDY, "converged study", "converged-study --results STUDY --data DATA")

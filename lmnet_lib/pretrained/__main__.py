@@ -2,6 +2,8 @@
 python -m lmnet_lib.pretrained build --results RESULTS --data DATA
 python -m lmnet_lib.pretrained reproduction --results SEEDS --data DATA
 python -m lmnet_lib.pretrained latent-study --results STUDY --data DATA
+python -m lmnet_lib.pretrained converged-study --results STUDY --data DATA
+python -m lmnet_lib.pretrained docs [NAME ...] [--check]
 
 ``reproduction`` writes lmnet_lib/pretrained/reproduction.json, the seed means,
 spreads and per-seed numbers of a finished ``python -m lmnet_lib.reproduce
@@ -33,6 +35,7 @@ from lmnet_lib.config import reproduction_settings
 from lmnet_lib.course import course_settings, ensure_heldout, ensure_pix3d
 from lmnet_lib.evaluation import evaluate_table1, load_splits
 from lmnet_lib.pretrained import (
+    CONVERGED_STUDY,
     HERE,
     LATENT_STUDY,
     PIX3D_PER_CATEGORY,
@@ -41,6 +44,7 @@ from lmnet_lib.pretrained import (
     PretrainedError,
     build,
     check_items,
+    docs,
     heldout_numbers,
     load,
     score_items,
@@ -48,6 +52,7 @@ from lmnet_lib.pretrained import (
     write_reproduction,
 )
 from lmnet_lib.reproduce import reproduce
+from lmnet_lib.studies import ship_study
 from lmnet_lib.utils.cli import ArgumentParser, UsageError, check_output_folder, report
 
 
@@ -141,6 +146,25 @@ def train_converged(data_root: Path, results_dir: Path, resume: bool, progress: 
     return reproduce(data_root, results_dir, schedule="converged", progress=progress, seed=0)
 
 
+def docs_command(args) -> int:
+    """``docs``: print the tables named, or check / rewrite every generated table of the pages."""
+    try:
+        if args.names:
+            for name in args.names:
+                print(docs.render(name))
+            return 0
+        if args.check:
+            stale = docs.stale_tables(args.docs)
+            for page, name in stale:
+                print(f"{page}: the table {name!r} differs from its source; run {docs.COMMAND}")
+            return 1 if stale else 0
+        for page in docs.update(args.docs):
+            print(f"rewrote the generated tables of {page}")
+    except (ValueError, OSError) as error:
+        return report(error)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = ArgumentParser(prog="python -m lmnet_lib.pretrained", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -161,7 +185,26 @@ def main(argv=None) -> int:
     study_parser.add_argument("--results", required=True, help="the --out folder of reproduce --latent-study 128 512")
     study_parser.add_argument("--data", required=True, help="the run's --data folder (its version is recorded)")
     study_parser.add_argument("--out", default=str(HERE), help="where latent_study.json goes (default: the package)")
+    converged_parser = sub.add_parser(
+        "converged-study", help="write converged_study.json from a finished python -m lmnet_lib.studies evaluate"
+    )
+    converged_parser.add_argument("--results", required=True, help="the --out folder of lmnet_lib.studies")
+    converged_parser.add_argument("--data", required=True, help="the study's --data folder (its version is recorded)")
+    converged_parser.add_argument("--out", default=str(HERE), help="where the file goes (default: the package)")
+    docs_parser = sub.add_parser("docs", help="regenerate the documentation's tables from the shipped results")
+    docs_parser.add_argument("names", nargs="*", metavar="NAME", help="print these tables instead (docs.TABLES)")
+    docs_parser.add_argument("--check", action="store_true", help="change nothing; exit 1 if a table is stale")
+    docs_parser.add_argument("--docs", default=str(docs.DOCS), help="the folder of the pages (default: docs/)")
     args = parser.parse_args(argv)
+    if args.command == "docs":
+        return docs_command(args)
+    if args.command == "converged-study":
+        try:
+            summary = ship_study(Path(args.results), Path(args.data), Path(args.out))
+        except (ValueError, OSError) as error:
+            return report(error)
+        print(f"wrote {Path(args.out) / CONVERGED_STUDY}: {len(summary['table1'])} rows")
+        return 0
     if args.command == "latent-study":
         try:
             study = write_latent_study(Path(args.results), Path(args.data), Path(args.out))

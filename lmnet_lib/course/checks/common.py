@@ -26,7 +26,7 @@ What it does not stop: code that copied a function's code object or source
 before the check ran, reloads a module, or re-implements the library by
 copying its source. The grader restores the instructor's check cells, so a
 student cannot edit the check itself, but code in the student's own cells
-runs in the same kernel and could patch the check module; see the README,
+runs in the same kernel and could patch the check module; see docs/instructors.md,
 "For instructors", for what that means and how to sandbox grading.
 """
 
