@@ -416,6 +416,8 @@ def summarize_study(study: dict) -> dict:
     for better, worse in SEED_COMPARISONS:
         pairs = {label: (f"{folder} {better}", f"{folder} {worse}") for label, folder in seeds.items()}
         pairs = {label: names for label, names in pairs.items() if all(name in rows for name in names)}
+        if set(pairs) <= {"shipped"}:
+            continue  # no converged seed of the study has both rows yet
         common = set.intersection(*(set(rows[name]["items"]) for names in pairs.values() for name in names))
         entry = {}
         for metric in TABLE_METRICS:
@@ -425,7 +427,9 @@ def summarize_study(study: dict) -> dict:
             row = {"per_seed": per_seed, "images": len(common), "seeds": len(counted)}
             if len(counted) >= 2:
                 row["mean"], row["t_interval"] = t_interval([value["margin"] for value in counted])
-            row["verdict"] = verdicts.pop() if len(verdicts) == 1 else "within the noise"
+                row["verdict"] = verdicts.pop() if len(verdicts) == 1 else "within the noise"
+            else:
+                row["verdict"] = "one seed: no verdict over seeds"
             entry[metric] = row
         seed_table[f"{better} vs {worse}"] = entry
 

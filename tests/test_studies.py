@@ -109,3 +109,25 @@ def test_the_summary_pairs_the_same_images_and_judges_the_seeds():
 def test_seeds_that_disagree_are_within_the_noise():
     seeds = studies.summarize_study(synthetic_study(margin_seed1=0.5, margin_seed2=-0.5))["seeds"]
     assert seeds["LM-L1 vs LM-Chamfer"]["chamfer"]["verdict"] == "within the noise"
+
+
+def test_the_shipped_converged_study_rests_on_every_view_and_its_verdicts_follow_its_intervals():
+    study = pretrained.read_converged_study()
+    shipped = {name: row for name, row in study["table1"].items() if name.startswith("shipped ")}
+    assert shipped["shipped AE"]["images"] == 70, "the autoencoder: one cloud per held-out shape"
+    assert all(row["images"] == 1680 for name, row in shipped.items() if name != "shipped AE"), "24 views x 70 shapes"
+    for entry in [*study["comparisons"].values(), *study["questions"].values()]:
+        for metric in ("chamfer", "emd"):
+            low, high = entry[metric]["interval"]
+            assert low <= entry[metric]["margin"] <= high
+    for entry in study["seeds"].values():
+        for row in entry.values():
+            counted = [value for label, value in row["per_seed"].items() if label != "shipped"]
+            assert row["seeds"] == len(counted) >= 1
+            if len(counted) < 2:
+                assert row["verdict"] == "one seed: no verdict over seeds" and "mean" not in row
+                continue
+            same = {value["verdict"] for value in counted}
+            assert row["verdict"] == (same.pop() if len(same) == 1 else "within the noise")
+    assert study["seeds"]["LM-L1 vs LM-Chamfer"]["chamfer"]["seeds"] >= 2, "the central comparison over seeds"
+    assert study["views"] == {"shipped": 24, "runs": list(studies.RUN_VIEWS)}

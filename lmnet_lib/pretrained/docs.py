@@ -158,7 +158,10 @@ def converged_seeds() -> str:
     rows = []
     for name, entry in study["seeds"].items():
         for metric, row in entry.items():
-            seeds = "; ".join(f"{label}: {_interval(value)}" for label, value in row["per_seed"].items())
+            seeds = "; ".join(
+                f"{'shipped (seed 0)' if label == 'shipped' else 'seed ' + label}: {_interval(value)}"
+                for label, value in row["per_seed"].items()
+            )
             mean = (
                 f"{row['mean']:+.2f} [{row['t_interval'][0]:+.2f}, {row['t_interval'][1]:+.2f}]"
                 if "mean" in row
