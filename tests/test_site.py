@@ -8,7 +8,8 @@ with the Python named by ``LMNET_SITE_PYTHON`` (an environment made from
 (a Sphinx warning, a broken link) fails the tests.
 
 What is checked: no line of any solution or hidden test of the instructor
-notebooks is anywhere in the built site; each notebook page has its Binder
+notebooks is anywhere in the built site, nor any stored output of a reveal
+cell (tagged ``reveal``: "you predicted ..."); each notebook page has its Binder
 and Colab buttons (from the one repository URL of ``site/_config.yml``), the
 stubbed exercises and the links to its modules on the API page; no page
 loads a script, image or style sheet from the network; a broken link fails
@@ -85,7 +86,10 @@ def test_student_pages_keep_the_outputs_and_drop_the_solutions(tmp_path):
         cells = student.cells[:1] + student.cells[2:]
         assert len(cells) == len(instructor.cells)
         for before, after in zip(instructor.cells, cells):
-            assert after.get("outputs") == before.get("outputs"), f"{path.name}: stored outputs changed"
+            if exercises.REVEAL_TAG in before.metadata.get("tags", []):
+                assert after.outputs == [] and after.source == before.source, f"{path.name}: a reveal kept its output"
+            else:
+                assert after.get("outputs") == before.get("outputs"), f"{path.name}: stored outputs changed"
             assert exercises.BEGIN_SOLUTION not in after.source and exercises.BEGIN_HIDDEN not in after.source
             if exercises.is_prediction_cell(before):
                 assert exercises.PREDICTION_STUB in after.source and "prediction" in after.metadata["tags"]
@@ -97,6 +101,52 @@ def test_student_pages_keep_the_outputs_and_drop_the_solutions(tmp_path):
     )
     written = list((tmp_path / "attachments").iterdir()) if attached else []
     assert len(written) == attached, "each cell attachment is written out as a file"
+
+
+REVEALED = "you predicted"  # what a reveal cell prints after the measured value, with the prediction
+
+
+def test_every_reveal_is_tagged():
+    """Each cell whose stored output shows a prediction ("you predicted ...") is tagged ``reveal`` (the site drops
+    its output), each prediction cell has its reveal before the next question, and only code cells are tagged."""
+    for path in NOTEBOOKS:
+        cells = nbformat.read(path, as_version=4).cells
+        tagged = [i for i, cell in enumerate(cells) if exercises.REVEAL_TAG in cell.metadata.get("tags", [])]
+        assert all(cells[i].cell_type == "code" for i in tagged), f"{path.name}: a reveal tag on a markdown cell"
+        for index, cell in enumerate(cells):
+            if any(REVEALED in text.lower() for text in _output_texts(cell)):
+                assert index in tagged, f"{path.name}: cell {index} prints {REVEALED!r} but is not tagged reveal"
+        questions = [i for i, cell in enumerate(cells) if exercises.is_prediction_cell(cell)]
+        for question, after in zip(questions, questions[1:] + [len(cells)]):
+            assert any(question < i < after for i in tagged), f"{path.name}: cell {question} has no reveal cell"
+
+
+def test_student_pages_hide_the_predictions(tmp_path):
+    """No page shows an instructor's prediction: no output with "you predicted", no line of a prediction's
+    solution in any cell; the stored outputs of notebook 05's library-code comparison are dropped too."""
+    from lmnet_lib.course import site
+
+    questions = 0
+    for path in NOTEBOOKS:
+        instructor = nbformat.read(path, as_version=4)
+        answers = {
+            line
+            for cell in instructor.cells
+            if exercises.is_prediction_cell(cell)
+            for line in _regions(cell.source, exercises.BEGIN_SOLUTION, exercises.END_SOLUTION)
+            if line
+        }
+        questions += len(answers)
+        student = site.student_page(path, [("geometry", "sampling")], tmp_path / "attachments")
+        for index, cell in enumerate(student.cells):
+            outputs = _output_texts(cell)
+            assert not any(REVEALED in text.lower() for text in outputs), f"{path.name}: cell {index} shows it"
+            shown = {line.strip() for text in [cell.source] + outputs for line in text.splitlines()}
+            assert not answers & shown, f"{path.name}: cell {index} shows {sorted(answers & shown)}"
+    assert questions >= len(NOTEBOOKS), "every notebook has a prediction to hide"
+    library = site.student_page(ROOT / "notebooks" / "05_diversity_loss.ipynb", [], tmp_path / "attachments")
+    compared = [cell for cell in library.cells if "inspect.getsource(ProbabilisticImageEncoder.forward)" in cell.source]
+    assert len(compared) == 1 and compared[0].outputs == [], "the library's forward is printed on the site"
 
 
 def test_pages_from_the_readme_and_docs():
@@ -268,6 +318,23 @@ def test_no_solution_or_hidden_test_in_the_site(site_html):
                 if line in text
             ]
     assert not leaks, "solution text in the student site:\n" + "\n".join(leaks[:50])
+    # The reveals' outputs ("... you predicted 2.5x") are not in the site either; their code, which prints it, is.
+    revealed = {
+        line.strip()
+        for notebook in NOTEBOOKS
+        for cell in nbformat.read(notebook, as_version=4).cells
+        for text in _output_texts(cell)
+        for line in text.splitlines()
+        if REVEALED in line.lower()
+    }
+    assert len(revealed) >= len(NOTEBOOKS)
+    shown = [
+        f"{line!r} in {path.relative_to(site_html)}"
+        for line in sorted(revealed)
+        for path, text in texts.items()
+        if line in text
+    ]
+    assert not shown, "a prediction's reveal in the student site:\n" + "\n".join(shown[:50])
 
 
 @pytest.mark.slow

@@ -96,6 +96,10 @@ TOTAL = "(total)"
 TIMEOUT_ENAME = "CellTimeoutError"
 PREDICTION_TAG = "prediction"
 PREDICTION_STUB = "prediction = None  # YOUR PREDICTION HERE: write it before you run the next cell"
+# A code cell whose stored output gives an answer away on the course site: the reveal after a prediction cell (it
+# prints the instructor's prediction, "you predicted ..."), or the library's code printed after an exercise's check
+# to compare with yours. The site keeps its code and drops its outputs.
+REVEAL_TAG = "reveal"
 PROBE_SECONDS = 10
 
 

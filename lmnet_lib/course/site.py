@@ -11,7 +11,8 @@ The site is at ``DIR/_build/html/index.html``. The build
    (Sphinx autodoc of the paper's modules: the package's top-level modules
    but its command lines); the notebooks in their **student version**
    with their stored outputs (solutions replaced by the stub and hidden tests
-   removed, by ``exercises.student_source`` / ``without_hidden_tests``), each
+   removed, by ``exercises.student_source`` / ``without_hidden_tests``; the
+   outputs of the cells tagged ``reveal``, which give an answer away, dropped), each
    with a note linking the modules it teaches (the package docstring's table);
    and a local MathJax 2 (Debian's ``libjs-mathjax``, or ``--mathjax``);
 2. runs ``jupyter-book build`` with SITE_PYTHON (``--python``, else
@@ -46,6 +47,7 @@ import nbformat
 from lmnet_lib.course.exercises import (
     BEGIN_HIDDEN,
     BEGIN_SOLUTION,
+    REVEAL_TAG,
     course_notebooks,
     is_check_cell,
     is_prediction_cell,
@@ -262,6 +264,10 @@ def save_attachments(cell, folder: Path, prefix: str) -> None:
 def student_page(path: Path, entries: list[tuple[str, str]], attachments: Path) -> nbformat.NotebookNode:
     """The student version of one instructor notebook, its stored outputs kept, with the module note.
 
+    The outputs of the code cells tagged ``reveal`` (``exercises.REVEAL_TAG``) are dropped, their code kept: made
+    with the instructor's answers, they would show a prediction's answer ("you predicted ...") or the library's
+    solution of an exercise before the student writes theirs.
+
     Cell attachments are written to ``attachments`` (a folder beside the staged notebook).
     """
     notebook = nbformat.read(path, as_version=4)
@@ -276,6 +282,8 @@ def student_page(path: Path, entries: list[tuple[str, str]], attachments: Path) 
         if is_check_cell(cell):
             cell.source = without_hidden_tests(cell.source, where)
             _tag(cell, "exercise-check")
+        if cell.cell_type == "code" and REVEAL_TAG in cell.metadata.get("tags", []):
+            cell.outputs, cell.execution_count = [], None
         if BEGIN_SOLUTION in cell.source or BEGIN_HIDDEN in cell.source:
             raise DataError(
                 f"{where}: solution or hidden-test markers in a cell without the matching nbgrader "
