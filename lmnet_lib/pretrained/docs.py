@@ -22,7 +22,7 @@ import json
 import re
 from pathlib import Path
 
-from lmnet_lib.paper import PAPER_TABLE1
+from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
 from lmnet_lib.pretrained import HERE, read_converged_study, read_latent_study, read_manifest, read_reproduction
 from lmnet_lib.utils.cli import DataError
 
@@ -97,8 +97,6 @@ def shipped_heldout() -> str:
 
 def shipped_table2() -> str:
     """Table 2 of the shipped models on the held-out set, the paper's beside it."""
-    from lmnet_lib.paper import PAPER_TABLE2
-
     table2 = read_manifest()["shipped_results"]["heldout"]["table2"]
     rows = [
         [name, f"{row['l1']:.1f} ({PAPER_TABLE2[name]['l1']:.1f})", f"{row['l2']:.1f} ({PAPER_TABLE2[name]['l2']:.1f})"]
