@@ -500,6 +500,9 @@ class ReproductionSettings:
       eval_max_models, eval_max_items: the items of Table 1 (None: all).
     diversity_views, diversity_max_models: the chair views of the diversity
       experiment (None: all). samples: K, sampled reconstructions per image.
+    variant_stride: Variant I and II are scored by the tables' protocol (ICP,
+      exact EMD: most of the evaluation's time) on every ``variant_stride``-th
+      of those images; sigma, the spread and the coverage use all of them.
     precision: None (the schedule's) or every run's ``TrainConfig.precision``.
     """
 
@@ -516,11 +519,13 @@ class ReproductionSettings:
     diversity_views: tuple | None = None
     diversity_max_models: int | None = None
     samples: int = 5
+    variant_stride: int = 1
     precision: str | None = None
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule: expected one of {sorted(SCHEDULES)}, got {self.schedule!r}")
+        check_positive_int(self.variant_stride, "variant_stride")
 
     def run_train_config(self, run: str, seed: int = 0) -> TrainConfig:
         """The TrainConfig of one of the seven ``RUNS``: its schedule's (``run_train_config``) with
@@ -542,7 +547,11 @@ def reproduction_settings(quick: bool = False, schedule: str = "course") -> Repr
     """The reproduction's settings: full or quick.
 
     Full: the small preset, the course model, every val model, 5 samples per
-    image. Quick (``--quick``): a smoke test of the whole pipeline in a minute,
+    image; Variant I and II scored by the tables' protocol on every third view
+    of every val chair (views 0, 3, ..., 21: every azimuth bin and every chair,
+    a third of the pairs; on the first seed's 480 images the Variant II -
+    Variant I gap moved by at most 0.03 x100 against all of them, and no
+    verdict changed). Quick (``--quick``): a smoke test of the whole pipeline in a minute,
     in float32 on every CPU (as the course's quick mode: a CPU with native
     bfloat16 would otherwise take another arithmetic path than one without).
     schedule: "course" or "converged" (see ``ReproductionSettings``).
@@ -563,4 +572,4 @@ def reproduction_settings(quick: bool = False, schedule: str = "course") -> Repr
             samples=3,
             precision="float32",
         )
-    return ReproductionSettings(preset="small", model_config=course_config(), schedule=schedule)
+    return ReproductionSettings(preset="small", model_config=course_config(), schedule=schedule, variant_stride=3)

@@ -28,6 +28,7 @@ import math
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import ot
 import torch
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
@@ -38,6 +39,9 @@ from lmnet_lib.utils.validation import check_points, check_positive_int, check_s
 
 CHAMFER_BACKENDS = ("auto", "kdtree", "chunked", "brute")
 EMD_METHODS = ("exact", "auction")
+# The solvers of the exact assignment (``exact_assignment``): both give the optimum; the network simplex is the
+# faster on the tables' pairs (benchmarks/bench_reproduce.py measures both side by side).
+EXACT_SOLVERS = ("network_simplex", "linear_sum_assignment")
 # The metrics of the paper's tables (Tables 1, 3 and 4), in their order: the key of every score and table
 # row -> the label a table prints. A new column is one entry here.
 TABLE_METRICS = {"chamfer": "Chamfer", "emd": "EMD"}
@@ -453,7 +457,49 @@ def _auction_assignment(cost: np.ndarray, eps: float, scaling: float = 5.0) -> n
         current = max(current / scaling, eps)
 
 
-def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment: bool = False):
+def exact_assignment(cost: np.ndarray, solver: str = "network_simplex") -> np.ndarray:
+    """The optimal bijection of a square cost matrix.
+
+    Args:
+        cost: (N, N) float array, cost[i, j] the price of matching row i with column j.
+        solver: "network_simplex" (POT's ``ot.emd``, the default) or "linear_sum_assignment" (scipy).
+
+    Returns:
+        (N,) int64 array: row i is matched with column assignment[i], with the smallest total cost.
+
+    The assignment problem is an optimal transport problem with unit masses, and the network simplex
+    (``ot.emd``, POT) solves it exactly: with integer masses every basic solution is integral, so its plan is a
+    permutation matrix. On the tables' pairs (a prediction against its ground truth, clustered points) it is
+    several times faster than scipy's shortest augmenting paths, whose time grows with the number of near ties.
+    Both find the optimal total; where several bijections share it they may pick different ones (the same
+    EMD). Should the simplex stop before optimality (its iteration cap) or return a plan that is not a
+    permutation, ``linear_sum_assignment`` solves the pair instead.
+    """
+    if solver not in EXACT_SOLVERS:
+        raise ValueError(f"solver: expected one of {EXACT_SOLVERS}, got {solver!r}")
+    cost = np.ascontiguousarray(cost, dtype=np.float64)
+    n = cost.shape[0]
+    if solver == "network_simplex" and n > 1:
+        ones = np.ones(n)
+        plan, log = ot.emd(ones, ones, cost, numItermax=max(100_000, 100 * n * n), log=True)
+        rows, cols = np.nonzero(plan > 0.5)
+        if log["warning"] is None and len(rows) == n and np.array_equal(rows, np.arange(n)):
+            if len(np.unique(cols)) == n:
+                return cols.astype(np.int64)
+    rows, cols = linear_sum_assignment(cost)
+    assignment = np.empty(n, dtype=np.int64)
+    assignment[rows] = cols
+    return assignment
+
+
+def emd(
+    x,
+    y,
+    method: str = "exact",
+    eps: float | None = None,
+    return_assignment: bool = False,
+    solver: str = "network_simplex",
+):
     """Earth Mover's Distance as the paper's tables report it: the MEAN matched distance.
 
     Args:
@@ -462,6 +508,8 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
         method: "exact" or "auction" (see below).
         eps: the auction's epsilon (None: the default below).
         return_assignment: also return the matching.
+        solver: the exact method's solver (``exact_assignment``): "network_simplex" or
+            "linear_sum_assignment"; the same optimal EMD either way.
 
     Returns:
         A torch tensor (B,), or 0-d for unbatched input: in x's dtype and
@@ -476,9 +524,10 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
     the sum; the tables divide by N and then multiply by 100).
 
     method:
-      "exact"   scipy.optimize.linear_sum_assignment on the N x N Euclidean
-                cost matrix (shortest augmenting paths, Jonker-Volgenant
-                type): the optimal bijection.
+      "exact"   the optimal bijection of the N x N Euclidean cost matrix
+                (``exact_assignment``: POT's network simplex, or scipy's
+                linear_sum_assignment, shortest augmenting paths of the
+                Jonker-Volgenant type).
       "auction" Bertsekas' auction algorithm with epsilon scaling (the
                 released code used an approximate auction matching).
                 Bound: the total matched distance is at most the optimal
@@ -491,6 +540,8 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
     """
     if method not in EMD_METHODS:
         raise ValueError(f"method: expected one of {EMD_METHODS}, got {method!r}")
+    if solver not in EXACT_SOLVERS:
+        raise ValueError(f"solver: expected one of {EXACT_SOLVERS}, got {solver!r}")
     if eps is not None and not (isinstance(eps, (int, float)) and eps > 0 and math.isfinite(eps)):
         raise ValueError(f"eps: expected a positive finite number, got {eps!r}")
     x, y = _as_tensor(x, "x"), _as_tensor(y, "y")
@@ -513,8 +564,7 @@ def emd(x, y, method: str = "exact", eps: float | None = None, return_assignment
     for b in range(xs.shape[0]):
         cost = cdist(xs[b], ys[b])  # (N, N) Euclidean
         if method == "exact":
-            rows, cols = linear_sum_assignment(cost)
-            assignment[b, rows] = cols
+            assignment[b] = exact_assignment(cost, solver)
         else:
             step = eps if eps is not None else max(float(cost.max()), 1e-12) / 1000.0
             assignment[b] = _auction_assignment(cost, step)
@@ -650,7 +700,14 @@ def _subsample(points: np.ndarray, n_points: int, rng: np.random.Generator, name
 
 
 def _evaluate_pair(
-    pred: np.ndarray, gt: np.ndarray, n_points: int, align: bool, seed: int, index: int, emd_method: str
+    pred: np.ndarray,
+    gt: np.ndarray,
+    n_points: int,
+    align: bool,
+    seed: int,
+    index: int,
+    emd_method: str,
+    emd_solver: str = "network_simplex",
 ):
     """One pair of the protocol; returns (chamfer x100, emd x100)."""
     rng = np.random.default_rng([seed, index])  # per pair: independent of the worker count
@@ -660,7 +717,7 @@ def _evaluate_pair(
         pred, _ = icp(pred, gt)
     pred_t, gt_t = torch.from_numpy(pred), torch.from_numpy(gt)
     chamfer = chamfer_distance(pred_t, gt_t, squared=False, reduction="mean", backend="kdtree", workers=1)
-    earth = emd(pred_t, gt_t, method=emd_method)
+    earth = emd(pred_t, gt_t, method=emd_method, solver=emd_solver)
     return 100.0 * float(chamfer), 100.0 * float(earth)
 
 
@@ -691,6 +748,7 @@ def evaluate(
     seed: int = 0,
     emd_method: str = "exact",
     workers: int = 2,
+    emd_solver: str = "network_simplex",
 ) -> dict:
     """The paper's evaluation protocol for P (prediction, ground truth) pairs.
 
@@ -703,6 +761,7 @@ def evaluate(
         emd_method: "exact" or "auction" (``emd``).
         workers: threads evaluating pairs at once (the k-d tree queries and
             linear_sum_assignment release the GIL); 1 runs in this thread.
+        emd_solver: the exact EMD's solver (``exact_assignment``); the same numbers either way.
 
     Returns:
         {"chamfer": (P,) float64, "emd": (P,) float64} numpy arrays, both x100.
@@ -728,12 +787,14 @@ def evaluate(
         raise ValueError(f"align: expected True or False, got {align!r}")
     if emd_method not in EMD_METHODS:
         raise ValueError(f"emd_method: expected one of {EMD_METHODS}, got {emd_method!r}")
+    if emd_solver not in EXACT_SOLVERS:
+        raise ValueError(f"emd_solver: expected one of {EXACT_SOLVERS}, got {emd_solver!r}")
     preds, gts = _as_cloud_list(pred, "pred"), _as_cloud_list(gt, "gt")
     if len(preds) != len(gts):
         raise ValueError(f"pred and gt: expected the same number of clouds, got {len(preds)} and {len(gts)}")
 
     def one(i):
-        return _evaluate_pair(preds[i], gts[i], n_points, align, seed, i, emd_method)
+        return _evaluate_pair(preds[i], gts[i], n_points, align, seed, i, emd_method, emd_solver)
 
     if workers == 1:
         results = [one(i) for i in range(len(preds))]

@@ -138,6 +138,10 @@ def _fmt(value, digits=2, sd=None):
     return f"{value:.{digits}f}" if sd is None else f"{value:.{digits}f} ± {sd:.{digits}f}"
 
 
+def _stride_words(stride: int) -> str:
+    return "every view" if stride == 1 else f"one view in {stride}"
+
+
 def results_markdown(results: dict) -> str:
     lines = ["# 3D-LMNet reproduction at course scale", ""]
     meta = results["meta"]
@@ -273,10 +277,29 @@ def results_markdown(results: dict) -> str:
             )
         lines += [
             "",
+            f"Both variants are scored on {diversity['variants']['Variant I']['items']} of the "
+            f"{int(diversity['images'])} chair images ({_stride_words(diversity.get('variant_stride', 1))} of every "
+            "chair, in every azimuth bin). "
             "The released evaluation scores the probabilistic encoder on one sampled z = mu + eps sigma; "
             "the paper's Variant I / II numbers most likely come from that.",
             "",
         ]
+        difference = diversity.get("variant_difference")
+        if difference:
+            lines += [
+                "Variant II - Variant I, paired per image, with its 95 % interval over chairs (x100):",
+                "",
+                "| | Chamfer | EMD |",
+                "|---|---|---|",
+            ]
+            for kind, label in (("sampled", "one sampled z"), ("mu", "z = mu")):
+                cells = [
+                    f"{_fmt(difference[kind][m]['mean'])} [{_fmt(difference[kind][m]['interval'][0])}, "
+                    f"{_fmt(difference[kind][m]['interval'][1])}]"
+                    for m in TABLE_METRICS
+                ]
+                lines.append(f"| {label} | {' | '.join(cells)} |")
+            lines.append("")
     icp = results.get("icp_direction")
     if icp:
         lines += [
@@ -443,6 +466,7 @@ def run_seed(
         seed,
         workers,
         alternatives=functools.partial(alternatives_of, data_root),
+        variant_stride=settings.variant_stride,
     )
     seconds["evaluate diversity and coverage"] = time.perf_counter() - started
     started = time.perf_counter()
@@ -519,7 +543,8 @@ def aggregate_seeds(per_seed: list) -> dict:
         for error in ("l1", "l2"):
             row[f"{error}_sd"] = _sd([r["table2"][name][error] for r in per_seed])
     diversity = results["diversity"]
-    for key in ("variant_positions", "variant_scores"):  # one seed's per-image scores: no mean over seeds
+    # One seed's per-image scores and its intervals over chairs: no mean over seeds (the seeds' spread instead).
+    for key in ("variant_positions", "variant_scores", "variant_difference"):
         diversity.pop(key, None)
     for name, row in diversity["variants"].items():
         for metric in TABLE_METRICS:

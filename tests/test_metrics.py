@@ -12,7 +12,11 @@ import numpy as np
 import pytest
 import torch
 
-from lmnet_lib.metrics import chamfer_distance, emd, evaluate, icp, kabsch
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
+
+from lmnet_lib import metrics
+from lmnet_lib.metrics import chamfer_distance, emd, evaluate, exact_assignment, icp, kabsch
 
 FAST_BACKENDS = ["kdtree", "chunked", "auto"]
 
@@ -255,6 +259,61 @@ def test_emd_exact_matches_all_permutations(n):
         assert sorted(assignment.tolist()) == list(range(n))
         assert value.item() == pytest.approx(brute_force_emd(x, y), abs=1e-12)
         assert value.item() == pytest.approx(np.linalg.norm(x - y[assignment], axis=1).mean(), abs=1e-12)
+
+
+def clustered_pair(seed, n=300):
+    """A prediction-like pair: half the predicted points in a tight clump (many near ties), the rest near y."""
+    rng = np.random.default_rng(seed)
+    y = rng.random((n, 3))
+    x = y + 0.02 * rng.standard_normal((n, 3))
+    x[: n // 2] = 0.5 + 0.01 * rng.standard_normal((n // 2, 3))
+    return x, y
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_exact_solvers_find_the_same_optimum(seed):
+    # The network simplex and scipy's shortest augmenting paths: the same optimal total, each a bijection.
+    for x, y in (clustered_pair(seed), np.random.default_rng(seed).random((2, 200, 3))):
+        cost = cdist(x, y)
+        rows, cols = linear_sum_assignment(cost)
+        best = cost[rows, cols].sum()
+        for solver in metrics.EXACT_SOLVERS:
+            assignment = exact_assignment(cost, solver)
+            assert assignment.dtype == np.int64 and sorted(assignment.tolist()) == list(range(len(x)))
+            assert cost[np.arange(len(x)), assignment].sum() == pytest.approx(best, rel=1e-12, abs=1e-12)
+        by_solver = [emd(x, y, solver=solver).item() for solver in metrics.EXACT_SOLVERS]
+        assert by_solver[0] == pytest.approx(by_solver[1], rel=1e-12, abs=1e-12)
+
+
+def test_exact_assignment_falls_back_when_the_simplex_stops_early(monkeypatch):
+    # A simplex that stops at its iteration cap reports a warning: the pair is solved by scipy instead.
+    x, y = clustered_pair(3, n=60)
+    cost = cdist(x, y)
+
+    def capped(a, b, m, numItermax, log):
+        return np.eye(len(a))[::-1], {"warning": "numItermax reached before optimality"}
+
+    monkeypatch.setattr(metrics.ot, "emd", capped)
+    assignment = exact_assignment(cost)
+    rows, cols = linear_sum_assignment(cost)
+    assert cost[np.arange(60), assignment].sum() == pytest.approx(cost[rows, cols].sum(), rel=1e-12)
+
+
+def test_exact_solver_bad_name():
+    with pytest.raises(ValueError, match=r"^solver: expected one of \('network_simplex', 'linear_sum_assignment'\)"):
+        exact_assignment(np.eye(3), "hungarian")
+    with pytest.raises(ValueError, match=r"^solver:"):
+        emd(np.random.rand(4, 3), np.random.rand(4, 3), solver="hungarian")
+    with pytest.raises(ValueError, match=r"^emd_solver:"):
+        evaluate(np.random.rand(1, 8, 3), np.random.rand(1, 8, 3), n_points=8, emd_solver="hungarian")
+
+
+def test_evaluate_is_the_same_with_either_solver():
+    x, y = clustered_pair(4, n=1024)
+    pairs = (np.stack([x, y[::-1]]), np.stack([y, x]))
+    by_solver = [evaluate(*pairs, seed=0, workers=2, emd_solver=solver) for solver in metrics.EXACT_SOLVERS]
+    np.testing.assert_array_equal(by_solver[0]["chamfer"], by_solver[1]["chamfer"])
+    np.testing.assert_allclose(by_solver[0]["emd"], by_solver[1]["emd"], rtol=1e-12)
 
 
 @pytest.mark.parametrize("n", [2, 5, 6])

@@ -21,6 +21,7 @@ import torch
 
 from lmnet_lib.config import ModelConfig, ReproductionSettings
 from lmnet_lib.data import BACKGROUND, InMemoryShapeNet, ShapeNetDataset, load_points
+from lmnet_lib.evaluation.statistics import cluster_bootstrap_interval
 from lmnet_lib.evaluation.scoring import (
     TABLE1_STAGES,
     SplitPrediction,
@@ -242,9 +243,10 @@ def evaluate_diversity(
 
     Returns:
         (diversity, data): the dict results.json keeps (sigma and sample spread per azimuth bin, the back /
-        front spread ratio, both variants scored on every view of every chair: means in "variants" (one
-        sampled z) and "variants_mu" (z = mu), per image in "variant_scores" (``variant_scores``) for the
-        images "variant_positions" of the experiment, the hidden-attribute coverage) and the per-image arrays
+        front spread ratio, both variants scored on every ``variant_stride``-th image: means in "variants"
+        (one sampled z) and "variants_mu" (z = mu), per image in "variant_scores" (``variant_scores``) for the
+        images "variant_positions" of the experiment, "variant_difference" {"sampled", "mu": {metric: {"mean",
+        "interval"}}} Variant II - Variant I with its 95 % interval over chairs, the hidden-attribute coverage) and the per-image arrays
         {"azimuth", "sigma", "spread", "spread_variant1"}, with the samples ("samples", "samples_variant1")
         and the item "indices".
 
@@ -281,6 +283,20 @@ def evaluate_diversity(
         }
         for kind in ("sampled", "mu")
     )
+    # Variant II - Variant I per image (paired: the same image, ground truth and seed), with a 95 % interval
+    # over chairs (the views of one chair are not independent): what the stride leaves of the comparison.
+    chair_of = [chairs.items[chair_indices[i]][0] for i in positions]
+    difference = {
+        kind: {
+            metric: {
+                "mean": float(np.mean(diff)),
+                "interval": list(cluster_bootstrap_interval(diff, chair_of, seed=seed)),
+            }
+            for metric in TABLE_METRICS
+            for diff in [np.subtract(scores["Variant II"][kind][metric], scores["Variant I"][kind][metric])]
+        }
+        for kind in ("sampled", "mu")
+    }
     coverage = (
         None
         if alternatives is None
@@ -307,6 +323,8 @@ def evaluate_diversity(
         "front_views": int(front.sum()),
         "variants": variants,
         "variants_mu": variants_mu,
+        "variant_stride": variant_stride,
+        "variant_difference": difference,
         "variant_positions": positions,
         "variant_scores": scores,
         "paper_variants": PAPER_VARIANTS,
