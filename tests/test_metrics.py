@@ -11,7 +11,6 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 

@@ -21,7 +21,6 @@ import torch
 
 from lmnet_lib.config import ModelConfig, ReproductionSettings
 from lmnet_lib.data import BACKGROUND, InMemoryShapeNet, ShapeNetDataset, load_points
-from lmnet_lib.evaluation.statistics import cluster_bootstrap_interval
 from lmnet_lib.evaluation.scoring import (
     TABLE1_STAGES,
     SplitPrediction,
@@ -34,6 +33,7 @@ from lmnet_lib.evaluation.scoring import (
     predict_split,
     table1_row,
 )
+from lmnet_lib.evaluation.statistics import cluster_bootstrap_interval
 from lmnet_lib.losses import target_sigma
 from lmnet_lib.metrics import EVAL_POINTS, TABLE_METRICS, evaluate
 from lmnet_lib.paper import PAPER_VARIANTS, RELEASED
@@ -246,7 +246,8 @@ def evaluate_diversity(
         front spread ratio, both variants scored on every ``variant_stride``-th image: means in "variants"
         (one sampled z) and "variants_mu" (z = mu), per image in "variant_scores" (``variant_scores``) for the
         images "variant_positions" of the experiment, "variant_difference" {"sampled", "mu": {metric: {"mean",
-        "interval"}}} Variant II - Variant I with its 95 % interval over chairs, the hidden-attribute coverage) and the per-image arrays
+        "interval"}}} Variant II - Variant I with its 95 % interval over chairs, the hidden-attribute
+        coverage) and the per-image arrays
         {"azimuth", "sigma", "spread", "spread_variant1"}, with the samples ("samples", "samples_variant1")
         and the item "indices".
 
