@@ -7,9 +7,11 @@
    k-d tree and chunked backends. Each method runs in a fresh subprocess so
    its extra peak memory can be read from the peak resident set size
    (torch's CPU allocations are invisible to tracemalloc).
-2. EMD at 1024 points: exact (linear_sum_assignment) and auction time per
-   pair, and the auction's relative error against exact.
-3. evaluate() throughput in pairs per second with workers=1 and workers=2.
+2. EMD at 1024 points: exact (POT's network simplex, the default, and scipy's
+   linear_sum_assignment, the same optimum) and auction time per pair, and the
+   auction's relative error against exact.
+3. evaluate() throughput in pairs per second with workers=1 and workers=2, with
+   each exact solver.
 
 ``--json PATH`` also writes the numbers, with the machine and the date, for the
 documentation's tables (``python -m lmnet_lib.pretrained docs``).
@@ -30,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib.metrics import chamfer_distance, emd, evaluate
+from lmnet_lib.metrics import EXACT_SOLVERS, chamfer_distance, emd, evaluate
 from lmnet_lib.utils.machine import describe
 
 THREADS = 2
@@ -105,15 +107,22 @@ def bench_emd(n: int, pairs_per_kind: int) -> list:
         "unrelated": lambda: (rng.random((n, 3)) - 0.5, surface_cloud(rng, n)),
         "noisy copy": lambda: _noisy_copy(rng, n),
     }
-    print(f"{'pairs':11s} {'exact ms':>9s} {'auction ms':>11s} {'rel. error %':>13s} {'bound (eps/exact) %':>20s}")
+    print(
+        f"{'pairs':11s} {'exact ms':>9s} {'scipy LSA ms':>13s} {'auction ms':>11s} {'rel. error %':>13s} "
+        f"{'bound (eps/exact) %':>20s}"
+    )
     rows = []
     for kind, make in kinds.items():
-        exact_t, auction_t, errors, bounds = [], [], [], []
+        exact_t, lsa_t, auction_t, errors, bounds = [], [], [], [], []
         for _ in range(pairs_per_kind):
             x, y = make()
             start = time.perf_counter()
             exact = emd(x, y, method="exact").item()
             exact_t.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            lsa = emd(x, y, method="exact", solver="linear_sum_assignment").item()
+            lsa_t.append(time.perf_counter() - start)
+            assert abs(lsa - exact) <= 1e-12 * max(1.0, exact), (lsa, exact)  # the same optimum
             start = time.perf_counter()
             auction = emd(x, y, method="auction").item()
             auction_t.append(time.perf_counter() - start)
@@ -121,13 +130,14 @@ def bench_emd(n: int, pairs_per_kind: int) -> list:
             eps = np.linalg.norm(x[:, None] - y[None], axis=-1).max() / 1000  # the default eps
             bounds.append(eps / exact)
         print(
-            f"{kind:11s} {1e3 * np.mean(exact_t):9.1f} {1e3 * np.mean(auction_t):11.1f} "
+            f"{kind:11s} {1e3 * np.mean(exact_t):9.1f} {1e3 * np.mean(lsa_t):13.1f} {1e3 * np.mean(auction_t):11.1f} "
             f"{100 * np.mean(errors):13.4f} {100 * np.mean(bounds):20.2f}"
         )
         rows.append(
             {
                 "pairs": f"{kind} ({n} points)",
                 "exact_ms": 1e3 * float(np.mean(exact_t)),
+                "linear_sum_assignment_ms": 1e3 * float(np.mean(lsa_t)),
                 "auction_ms": 1e3 * float(np.mean(auction_t)),
                 "auction_error": float(np.mean(errors)),
             }
@@ -151,16 +161,20 @@ def bench_evaluate(pairs: int) -> list:
         gts.append(surface_cloud(rng, 1024))
         preds.append((surface_cloud(rng, 2048) + 0.01 * rng.standard_normal((2048, 3))) @ rotation.T)
     results, rows = {}, []
-    for workers in (1, 2):
-        start = time.perf_counter()
-        results[workers] = evaluate(preds, gts, n_points=1024, workers=workers)
-        seconds = time.perf_counter() - start
-        print(f"workers={workers}: {pairs / seconds:6.1f} pairs/s ({seconds:.2f} s)")
-        rows.append({"workers": workers, "pairs_per_s": pairs / seconds})
-    same = all(np.array_equal(results[1][k], results[2][k]) for k in ("chamfer", "emd"))
+    for solver in EXACT_SOLVERS:
+        for workers in (1, 2):
+            start = time.perf_counter()
+            results[solver, workers] = evaluate(preds, gts, n_points=1024, workers=workers, emd_solver=solver)
+            seconds = time.perf_counter() - start
+            print(f"{solver}, workers={workers}: {pairs / seconds:6.1f} pairs/s ({seconds:.2f} s)")
+            rows.append({"solver": solver, "workers": workers, "pairs_per_s": pairs / seconds})
+    first = results[EXACT_SOLVERS[0], 1]
+    same = all(np.array_equal(first["chamfer"], r["chamfer"]) for r in results.values()) and all(
+        np.allclose(first["emd"], r["emd"], rtol=1e-12, atol=0) for r in results.values()
+    )
     print(
-        f"identical results for workers=1 and 2: {same}; mean Chamfer x100 {results[1]['chamfer'].mean():.3f}, "
-        f"mean EMD x100 {results[1]['emd'].mean():.3f}"
+        f"the same results for workers=1 and 2 and either solver: {same}; mean Chamfer x100 "
+        f"{first['chamfer'].mean():.3f}, mean EMD x100 {first['emd'].mean():.3f}"
     )
     return rows
 

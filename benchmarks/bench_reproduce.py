@@ -1,6 +1,7 @@
 """The parts of ``python -m lmnet_lib.reproduce``, before and after its speed-ups, side by side.
 
     python benchmarks/bench_reproduce.py [--data DIR] [--models 14] [--steps 30] [--pairs 40]
+    python benchmarks/bench_reproduce.py --data DATA --runs RESULTS/runs [--json PATH]
 
 Each row times the same work done the old way and the new way in this one
 run, so the ratio holds on a busy machine too:
@@ -23,11 +24,24 @@ run, so the ratio holds on a busy machine too:
 
 --data: a synthetic dataset (made there with ``--models`` models per
 category if the folder is missing or empty); the default is a temporary one.
+
+With ``--runs`` (the runs folder of a finished ``python -m lmnet_lib.reproduce
+--data DATA --out RESULTS``) it times the reproduction's evaluation instead,
+on those trained models, the whole of it twice: before (the exact EMD through
+scipy's ``linear_sum_assignment``, Variant I / II scored on every view of every
+val chair) and after (POT's network simplex, the same optimum; the variants on
+one view in three, ``ReproductionSettings.variant_stride``), and checks that
+Table 1 and 2 are the same numbers and how far the Variant II - Variant I gap
+moves. ``--json`` writes the rows with the machine and the date
+(``python -m lmnet_lib.pretrained docs`` reads ``benchmarks/results/bench_reproduce.json``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
+import json
 import tempfile
 import time
 from pathlib import Path
@@ -35,16 +49,26 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmnet_lib.config import course_config, course_train_config
+from lmnet_lib.config import course_config, course_train_config, reproduction_settings
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
+from lmnet_lib.evaluation import evaluate_diversity, evaluate_table1, load_splits
 from lmnet_lib.geometry import ground_truth_clouds
 from lmnet_lib.metrics import evaluate
 from lmnet_lib.models import ImageEncoder
 from lmnet_lib.synthetic import shapenet as synthetic
 from lmnet_lib.synthetic.render import Renderer
 from lmnet_lib.synthetic.shapes import make_shape
-from lmnet_lib.train import STAGE_TABLE, StageModel, collated_batches, latent_targets, stage_loss, training_dtype
+from lmnet_lib.train import (
+    STAGE_TABLE,
+    StageModel,
+    collated_batches,
+    latent_targets,
+    load_model,
+    stage_loss,
+    training_dtype,
+)
 from lmnet_lib.utils.fileio import save_npy_atomic, write_bytes_atomic, write_text_atomic
+from lmnet_lib.utils.machine import describe
 
 
 def write_model_before(out: Path, job: dict, renderer) -> None:
@@ -154,14 +178,117 @@ def time_evaluate(memory, n_pairs: int) -> tuple:
     return tuple(rates)
 
 
+def time_evaluation(data: Path, runs: Path, workers: int = 2) -> dict:
+    """The reproduction's evaluation of one seed's runs, before and after, side by side."""
+    settings = reproduction_settings()
+    splits = load_splits(data, settings.model_config)
+    load_stage = functools.lru_cache(maxsize=None)(lambda stage: load_model(runs / stage / "best.pt"))
+    alternatives = functools.partial(synthetic.alternatives_of, data)
+    ways = {
+        "before": (dataclasses.replace(settings, variant_stride=1), "linear_sum_assignment"),
+        "after": (settings, "network_simplex"),
+    }
+    measured = {}
+    for way, (way_settings, solver) in ways.items():
+        started = time.perf_counter()
+        table = evaluate_table1(load_stage, splits["val"], way_settings, 0, workers, emd_solver=solver)
+        table1_seconds = time.perf_counter() - started
+        started = time.perf_counter()
+        diversity, _ = evaluate_diversity(
+            load_stage,
+            splits["val"],
+            way_settings,
+            0,
+            workers,
+            alternatives=alternatives,
+            variant_stride=way_settings.variant_stride,
+            emd_solver=solver,
+        )
+        measured[way] = {
+            "table1": table["table1"],
+            "table2": table["table2"],
+            "diversity": diversity,
+            "seconds": {"evaluate Table 1 and 2": table1_seconds, "evaluate diversity": time.perf_counter() - started},
+        }
+    before, after = measured["before"], measured["after"]
+    table1_change = max(
+        abs(before["table1"][row][metric] - after["table1"][row][metric])
+        for row in before["table1"]
+        for metric in ("chamfer", "emd")
+    )
+    gap = {
+        way: {
+            f"{kind} {metric}": measured[way]["diversity"]["variant_difference"][kind][metric]["mean"]
+            for kind in ("sampled", "mu")
+            for metric in ("chamfer", "emd")
+        }
+        for way in ways
+    }
+    return {
+        "rows": [
+            {"part": part, "before_s": before["seconds"][part], "after_s": after["seconds"][part]}
+            for part in before["seconds"]
+        ],
+        "pairs": {
+            way: {
+                "table1": sum(row["items"] for row in measured[way]["table1"].values()),
+                "variants": 4 * measured[way]["diversity"]["variants"]["Variant I"]["items"],
+            }
+            for way in ways
+        },
+        "table1_largest_change": table1_change,
+        "table2_same": before["table2"] == after["table2"],
+        "variant_gap": gap,
+    }
+
+
+def print_evaluation(result: dict) -> None:
+    print(f"{'part':28s} {'before s':>9s} {'after s':>9s} {'speed-up':>9s}")
+    for row in result["rows"]:
+        print(
+            f"{row['part']:28s} {row['before_s']:9.1f} {row['after_s']:9.1f} {row['before_s'] / row['after_s']:8.1f}x"
+        )
+    pairs = result["pairs"]
+    print(
+        f"pairs scored by the tables' protocol: Table 1 {pairs['before']['table1']} -> {pairs['after']['table1']}, "
+        f"Variant I / II {pairs['before']['variants']} -> {pairs['after']['variants']}"
+    )
+    print(
+        f"Table 1: largest change {result['table1_largest_change']:.2e} (x100); "
+        f"Table 2 the same: {result['table2_same']}"
+    )
+    for key, value in result["variant_gap"]["before"].items():
+        print(f"Variant II - Variant I, {key}: {value:+.3f} (every view) -> {result['variant_gap']['after'][key]:+.3f}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", default=None)
     parser.add_argument("--models", type=int, default=14, help="models per category of a generated dataset")
     parser.add_argument("--steps", type=int, default=30, help="batches of 32 timed per row")
     parser.add_argument("--pairs", type=int, default=40, help="pairs scored by evaluate()")
+    parser.add_argument("--runs", default=None, help="a finished reproduction's runs folder: time its evaluation")
+    parser.add_argument("--json", default=None, help="with --runs: also write the rows here, with the machine")
     args = parser.parse_args(argv)
     torch.set_num_threads(2)
+    if args.runs:
+        if not args.data:
+            parser.error("--runs: needs --data, the dataset the runs were trained on")
+        machine = describe()  # the load at the start, before the evaluation loads the machine
+        result = time_evaluation(Path(args.data), Path(args.runs))
+        run_results = Path(args.runs).parent / "results.json"  # the reproduction's own timing of every part
+        if run_results.is_file():
+            meta = json.loads(run_results.read_text(encoding="utf-8"))["meta"]
+            result["reproduction"] = {
+                "machine": machine["machine"],
+                "date": meta.get("date", machine["date"]),
+                "seconds": meta["seconds"],
+            }
+        print_evaluation(result)
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps({**machine, **result}, indent=2) + "\n", encoding="utf-8")
+        return
     config = course_config()
     with tempfile.TemporaryDirectory() as scratch:
         data = Path(args.data) if args.data else Path(scratch) / "data"

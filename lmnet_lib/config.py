@@ -399,7 +399,10 @@ def reference_train_config(stage: str) -> TrainConfig:
 
 
 def course_train_config(stage: str) -> TrainConfig:
-    """Settings that fit the whole course-scale reproduction into ten minutes on 2 cores.
+    """The course schedule: the whole course-scale reproduction in minutes on 2 cores.
+
+    About 10 minutes where the CPU has native bfloat16, longer in float32 (docs/reproduction.md gives the
+    measured time on each kind of CPU).
 
     Sized for the ``small`` synthetic preset (560 training models x 24 views
     = 13,440 images: 420 steps of 32 per epoch of an image stage). A 10x
@@ -444,7 +447,7 @@ def converged_train_config(stage: str) -> TrainConfig:
     The same stages, losses and learning rates as ``course_train_config``,
     run for many more steps on the ``small`` set (the budget: 100 minutes on
     2 cores for all seven runs; the autoencoder alone took 78 minutes on one
-    thread of a busy 2-core machine, see docs/shipped-models.md). The 10-minute schedule leaves every model
+    thread of a busy 2-core machine, see docs/shipped-models.md). The course schedule leaves every model
     under-fitted (the autoencoder's 340 steps reconstruct blobs, and every
     latent-matching stage decodes through it); "converged" here means the
     validation Chamfer improved by less than 2 % over the last 20 % of a
@@ -473,7 +476,7 @@ SCHEDULES = {"course": course_train_config, "converged": converged_train_config}
 
 
 def schedule_train_config(stage: str, schedule: str = "course") -> TrainConfig:
-    """The training settings of ``stage`` in a named schedule: "course" (the 10-minute
+    """The training settings of ``stage`` in a named schedule: "course" (the course
     reproduction, ``course_train_config``) or "converged" (the shipped models,
     ``converged_train_config``)."""
     if schedule not in SCHEDULES:
@@ -492,7 +495,7 @@ class ReproductionSettings:
     """What the course-scale reproduction (``python -m lmnet_lib.reproduce``) trains and evaluates.
 
     preset: the synthetic dataset preset. model_config: the network sizes.
-    schedule: "course" (ten minutes, what ``--seeds`` repeats) or "converged"
+    schedule: "course" (minutes, what ``--seeds`` repeats) or "converged"
       (the shipped models), see ``SCHEDULES``.
     epochs: None (the schedule's) or {"ae": n, "plm": n, "other": n}.
     steps_per_epoch, batch_size, val_max_items: the runs' TrainConfig overrides.

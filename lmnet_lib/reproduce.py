@@ -86,6 +86,7 @@ from lmnet_lib.train import load_model
 from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
 from lmnet_lib.utils.fileio import write_text_atomic
+from lmnet_lib.utils.machine import describe
 
 
 def ensure_dataset(data_root: Path, preset: str, progress: bool, workers: int) -> bool:
@@ -591,10 +592,11 @@ def reproduce(
     seed: the one seed of a default run (results in ``out_dir``). seeds: a
     list of seeds instead; each is run into ``out_dir/seed<s>/`` and the
     aggregated results (means, standard deviations) go to ``out_dir``.
-    schedule: "course" (the 10-minute run) or "converged" (the shipped
-    models' schedule, ``config.converged_train_config``).
+    schedule: "course" (minutes: about 10 with native bfloat16, about 20 in float32) or "converged"
+    (the shipped models' schedule, ``config.converged_train_config``).
     """
     started = time.perf_counter()
+    machine = describe()  # the CPU, the date and the load when the run started: its times depend on them
     data_root, out_dir = Path(data_root), Path(out_dir)
     settings = reproduction_settings(quick, schedule)
     model_cfg: ModelConfig = settings.model_config
@@ -619,7 +621,7 @@ def reproduce(
         results["_examples"], results["_diversity_data"] = None, None
     results["meta"]["seconds"] = dict(seconds, **results["meta"]["seconds"])
     results["meta"].update(
-        generated_data=generated, quick=quick, schedule=schedule, torch_threads=torch.get_num_threads()
+        generated_data=generated, quick=quick, schedule=schedule, torch_threads=torch.get_num_threads(), **machine
     )
     results["meta"]["seconds"]["total"] = time.perf_counter() - started
     write_results(results, out_dir)
@@ -749,7 +751,8 @@ def main(argv=None) -> int:
         "--schedule",
         choices=("course", "converged"),
         default="course",
-        help="course: the 10-minute run (default); converged: the shipped models' schedule (~100 min)",
+        help="course: minutes, about 10 with native bfloat16, about 20 in float32 (default); "
+        "converged: the shipped models' schedule (~100 min)",
     )
     parser.add_argument(
         "--latent-study",

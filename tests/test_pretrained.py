@@ -492,7 +492,7 @@ def test_the_reproduction_summary_keeps_the_seed_means_spreads_and_each_seeds_ve
 
 
 def test_the_shipped_reproduction_summary_is_the_mean_and_spread_of_its_seeds():
-    """reproduction.json (three seeds of the 10-minute schedule) holds together: its means and spreads are those
+    """reproduction.json (three seeds of the course schedule) holds together: its means and spreads are those
     of its per-seed numbers, and its findings are what compute_findings says of the means."""
     import statistics
 

@@ -38,12 +38,38 @@ def test_quick_reproduction_writes_every_table(quick_reproduction):
         assert diversity["variants"][name]["chamfer"] == pytest.approx(
             sum(diversity["variant_scores"][name]["sampled"]["chamfer"]) / diversity["images"]
         )
+    # Variant II - Variant I, paired per image, with its interval over chairs.
+    for kind in ("sampled", "mu"):
+        for metric in ("chamfer", "emd"):
+            entry = diversity["variant_difference"][kind][metric]
+            per_image = [
+                b - a
+                for a, b in zip(
+                    diversity["variant_scores"]["Variant I"][kind][metric],
+                    diversity["variant_scores"]["Variant II"][kind][metric],
+                )
+            ]
+            assert entry["mean"] == pytest.approx(sum(per_image) / len(per_image))
+            assert entry["interval"][0] <= entry["mean"] + 1e-12 and entry["mean"] - 1e-12 <= entry["interval"][1]
+    assert diversity["variant_stride"] == 1
     assert results["meta"]["seeds"] == [0] and results["meta"]["seconds"]["total"] > 0
+    assert "native bfloat16" in results["meta"]["machine"] and results["meta"]["date"]
     markdown = (out / "results.md").read_text()
     assert "## Findings" in markdown and "paper 5.40" in markdown
+    assert "Variant II - Variant I, paired per image" in markdown and "(every view of every chair" in markdown
     for figure in results["figures"]:
         assert (out / figure).stat().st_size > 0
     assert (out / "runs" / "plm-lambda0" / "best.pt").is_file()
+
+
+def test_the_full_reproduction_scores_the_variants_on_one_view_in_three():
+    # Every azimuth bin and every chair, a third of the pairs; the quick run (a few images) scores all.
+    from lmnet_lib.config import ReproductionSettings, course_config, reproduction_settings
+
+    assert reproduction_settings().variant_stride == 3
+    assert reproduction_settings(quick=True).variant_stride == 1
+    with pytest.raises(ValueError, match="^variant_stride"):
+        ReproductionSettings(preset="small", model_config=course_config(), variant_stride=0)
 
 
 def test_aggregate_seeds_reports_means_and_standard_deviations():

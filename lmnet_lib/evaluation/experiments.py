@@ -155,14 +155,21 @@ def table_ground_truth(dataset, indices, gt: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.from_numpy(load_points(path, EVAL_POINTS)) for path in paths])
 
 
-def evaluate_table1(load_stage, val, settings: ReproductionSettings, seed: int = 0, workers: int = 2) -> dict:
+def evaluate_table1(
+    load_stage,
+    val,
+    settings: ReproductionSettings,
+    seed: int = 0,
+    workers: int = 2,
+    emd_solver: str = "network_simplex",
+) -> dict:
     """Table 1, Table 2 and the per-category table of the five Table 1 models.
 
     Args:
         load_stage: stage name -> trained StageModel (a run's best.pt, or a shipped model).
         val: the val split (``InMemoryShapeNet`` or dataset).
         settings: the ``ReproductionSettings`` (the items: ``table1_indices``).
-        seed, workers: as in ``table1_row``.
+        seed, workers, emd_solver: as in ``table1_row``.
 
     Returns:
         {"table1", "table2", "per_category", "indices", "examples", "lm_l1_chairs": (pred, gt) of LM-L1 on the
@@ -179,7 +186,9 @@ def evaluate_table1(load_stage, val, settings: ReproductionSettings, seed: int =
         out = predict_split(load_stage(stage), val, indices)
         gt = table_ground_truth(val, indices, out.gt) if gt is None else gt  # the same items for every stage: read once
         out = out._replace(gt=gt)
-        table1[name] = table1_row(out.pred, out.gt, categories=out.category, seed=seed, workers=workers)
+        table1[name] = table1_row(
+            out.pred, out.gt, categories=out.category, seed=seed, workers=workers, emd_solver=emd_solver
+        )
         per_category[name] = table1[name].pop("per_category")
         if STAGE_TABLE[stage].matches_latents:
             table2[name] = latent_errors(out.z_image, out.z_points)
@@ -200,20 +209,31 @@ def evaluate_table1(load_stage, val, settings: ReproductionSettings, seed: int =
     }
 
 
-def variant_scores(out: SplitPrediction, gt: torch.Tensor, seed: int = 0, workers: int = 2) -> dict:
+def variant_scores(
+    out: SplitPrediction, gt: torch.Tensor, seed: int = 0, workers: int = 2, emd_solver: str = "network_simplex"
+) -> dict:
     """The tables' per-image scores of a probabilistic encoder's predictions, from one sampled z and from z = mu.
 
     Args:
         out: ``predict_split``'s result for a plm model (its ``pred_sampled`` and ``pred``).
         gt: (P, 1024, 3) the ground truth (``table_ground_truth``).
-        seed, workers: as in ``metrics.evaluate``.
+        seed, workers, emd_solver: as in ``metrics.evaluate``.
 
     Returns:
         {"sampled": {"chamfer": [P], "emd": [P]}, "mu": {...}}: x100, by the paper's protocol.
     """
     scores = {}
     for kind, pred in (("sampled", out.pred_sampled), ("mu", out.pred)):
-        result = evaluate(pred, gt, n_points=EVAL_POINTS, align=True, seed=seed, emd_method="exact", workers=workers)
+        result = evaluate(
+            pred,
+            gt,
+            n_points=EVAL_POINTS,
+            align=True,
+            seed=seed,
+            emd_method="exact",
+            workers=workers,
+            emd_solver=emd_solver,
+        )
         scores[kind] = {m: result[m].tolist() for m in TABLE_METRICS}
     return scores
 
@@ -226,6 +246,7 @@ def evaluate_diversity(
     workers: int = 2,
     alternatives=None,
     variant_stride: int = 1,
+    emd_solver: str = "network_simplex",
 ) -> tuple:
     """The diversity experiment of Variant II ("plm") and Variant I ("plm-lambda0") on the chairs of ``val``.
 
@@ -240,6 +261,7 @@ def evaluate_diversity(
         variant_stride: the two variants are scored by the tables' protocol on every ``variant_stride``-th chair
             image (1, the default: every view of every chair, as the released evaluation scores them; a larger
             stride re-measures a few of them, as the notebooks do).
+        emd_solver: the exact EMD's solver, as in ``metrics.evaluate`` (the same numbers either way).
 
     Returns:
         (diversity, data): the dict results.json keeps (sigma and sample spread per azimuth bin, the back /
@@ -273,6 +295,7 @@ def evaluate_diversity(
             eval_gt,
             seed=seed,
             workers=workers,
+            emd_solver=emd_solver,
         )
         for name, out in (("Variant I", variant1), ("Variant II", variant2))
     }

@@ -233,7 +233,14 @@ def part_recall_table(pred: torch.Tensor, gt: torch.Tensor, categories, parts, t
     return table
 
 
-def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int = 0, workers: int = 2) -> dict:
+def table1_row(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    categories=None,
+    seed: int = 0,
+    workers: int = 2,
+    emd_solver: str = "network_simplex",
+) -> dict:
     """One Table 1 entry by the paper's protocol.
 
     Args:
@@ -242,6 +249,7 @@ def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int 
         categories: optional list of P names.
         seed: as in ``metrics.evaluate``.
         workers: as in ``metrics.evaluate``.
+        emd_solver: the exact EMD's solver, as in ``metrics.evaluate`` (the same numbers either way).
 
     Returns:
         {"chamfer", "emd": the mean over categories of the per-category means, as the paper's mean row
@@ -257,7 +265,16 @@ def table1_row(pred: torch.Tensor, gt: torch.Tensor, categories=None, seed: int 
 
     Taught in notebooks/06_diverse_reconstructions.ipynb, section 4.
     """
-    scores = evaluate(pred, gt, n_points=EVAL_POINTS, align=True, seed=seed, emd_method="exact", workers=workers)
+    scores = evaluate(
+        pred,
+        gt,
+        n_points=EVAL_POINTS,
+        align=True,
+        seed=seed,
+        emd_method="exact",
+        workers=workers,
+        emd_solver=emd_solver,
+    )
     if categories is not None and len(categories) != pred.shape[0]:
         raise ValueError(f"categories: expected {pred.shape[0]} names (one per prediction), got {len(categories)}")
     scores.update(thin_part_scores(pred, gt))

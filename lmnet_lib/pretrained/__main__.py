@@ -7,7 +7,7 @@ python -m lmnet_lib.pretrained docs [NAME ...] [--check]
 
 ``reproduction`` writes lmnet_lib/pretrained/reproduction.json, the seed means,
 spreads and per-seed numbers of a finished ``python -m lmnet_lib.reproduce
---data DATA --out SEEDS --seeds 0 1 2`` (the 10-minute schedule), which the
+--data DATA --out SEEDS --seeds 0 1 2`` (the course schedule), which the
 notebooks read for each finding's "reproduction, 3 seeds" row. ``latent-study``
 writes lmnet_lib/pretrained/latent_study.json from a finished ``python -m
 lmnet_lib.reproduce --data DATA --out STUDY --latent-study 128 512`` (Table 2's

@@ -170,7 +170,7 @@ def converged_seeds() -> str:
     return _table(header, rows)
 
 
-# ----------------------------------------------------------------- the 10-minute reproduction (reproduction.json)
+# ----------------------------------------------------------------- the course-schedule reproduction (reproduction.json)
 
 
 def reproduction_seeds() -> str:
@@ -259,11 +259,27 @@ def benchmark_metrics() -> str:
         for row in results["chamfer"]
     ]
     rows += [
-        [f"EMD, {row['pairs']}", f"exact {row['exact_ms']:.0f} ms, auction {row['auction_ms']:.0f} ms", "", ""]
+        [
+            f"EMD, {row['pairs']}",
+            f"exact {row['exact_ms']:.0f} ms"
+            + (
+                f" (scipy's linear_sum_assignment {row['linear_sum_assignment_ms']:.0f} ms)"
+                if "linear_sum_assignment_ms" in row
+                else ""
+            )
+            + f", auction {row['auction_ms']:.0f} ms",
+            "",
+            "",
+        ]
         for row in results["emd"]
     ]
     rows += [
-        [f"evaluate(), {row['workers']} worker(s)", f"{row['pairs_per_s']:.1f} pairs/s", "", ""]
+        [
+            f"evaluate(), {row['workers']} worker(s)" + (f", {row['solver']}" if "solver" in row else ""),
+            f"{row['pairs_per_s']:.1f} pairs/s",
+            "",
+            "",
+        ]
         for row in results["evaluate"]
     ]
     return _table([f"measured on {_measured_on(results)}", "time", "vs cdist", "extra peak memory"], rows)
@@ -274,6 +290,34 @@ def benchmark_train() -> str:
     results = read_benchmark("bench_train")
     rows = [[stage, f"{row['course']:.2f}", f"{row['paper']:.2f}"] for stage, row in results["steps"].items()]
     return _table([f"s per step, batch 32 ({_measured_on(results)})", "course size", "paper size"], rows)
+
+
+def benchmark_reproduce() -> str:
+    """The reproduction's evaluation before and after its speed-ups (``benchmarks/bench_reproduce.py --runs``)."""
+    results = read_benchmark("bench_reproduce")
+    pairs = results["pairs"]
+    rows = [
+        [row["part"], f"{row['before_s']:.0f}", f"{row['after_s']:.0f}", f"{row['before_s'] / row['after_s']:.1f}x"]
+        for row in results["rows"]
+    ]
+    rows.append(
+        [
+            "pairs scored with ICP and exact EMD (Table 1; Variant I / II)",
+            f"{pairs['before']['table1']}; {pairs['before']['variants']}",
+            f"{pairs['after']['table1']}; {pairs['after']['variants']}",
+            "",
+        ]
+    )
+    return _table([f"seconds ({_measured_on(results)})", "before", "after", "speed-up"], rows)
+
+
+def reproduction_time() -> str:
+    """Each part of one whole ``python -m lmnet_lib.reproduce`` run from an empty folder (its ``meta.seconds``,
+    recorded by ``benchmarks/bench_reproduce.py --runs``)."""
+    results = read_benchmark("bench_reproduce")
+    run = results["reproduction"]
+    rows = [[part, f"{seconds:.0f}"] for part, seconds in run["seconds"].items()]
+    return _table([f"seconds, one seed from an empty folder ({run['machine']}, {run['date']})", "s"], rows)
 
 
 TABLES = {
@@ -289,6 +333,8 @@ TABLES = {
     "latent-study": latent_study,
     "benchmark-metrics": benchmark_metrics,
     "benchmark-train": benchmark_train,
+    "benchmark-reproduce": benchmark_reproduce,
+    "reproduction-time": reproduction_time,
 }
 
 
