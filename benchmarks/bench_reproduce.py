@@ -19,6 +19,9 @@ run, so the ratio holds on a busy machine too:
   use (before) vs the z_P table (after);
 - an image-encoder training step (bfloat16 autocast where native, as the
   course trains): NCHW convolutions (before) vs channels-last (after);
+- the float32 image-encoder step with the options a faster step could come
+  from: one thread instead of two, Adam's fused kernel, ``torch.compile``
+  (a ratio below 1x means the option is slower);
 - Table 1 scoring (``metrics.evaluate`` on prediction-like pairs, ICP and exact
   EMD): pairs per second with 1 and 2 worker threads.
 
@@ -164,6 +167,47 @@ def time_channels_last(memory, batches, config) -> tuple:
             optimizer.step()
         results.append((time.perf_counter() - start) / len(batches))
     return tuple(results)
+
+
+def time_encoder_options(memory, batches, config) -> list:
+    """Seconds per image-encoder step (float32, L1 to a fixed target) with the options a faster float32
+    step could come from: 1 thread against 2 (what two stages trained at once, one thread each, would
+    get), Adam's fused kernel against its default, ``torch.compile`` against eager (its compile time
+    apart)."""
+
+    def run(threads=2, fused=False, compiled=False):
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        torch.manual_seed(0)
+        encoder = ImageEncoder(config)
+        forward = torch.compile(encoder) if compiled else encoder
+        optimizer = torch.optim.Adam(encoder.parameters(), lr=1e-4, fused=True if fused else None)
+        images = [memory.batch(indices)["image"] for indices in batches]
+        compile_started = time.perf_counter()
+        for image in images[:2]:  # warm-up (and the compilation)
+            loss = forward(image).abs().mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        warm_up = time.perf_counter() - compile_started
+        start = time.perf_counter()
+        for image in images[2:]:
+            loss = forward(image).abs().mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        torch.set_num_threads(previous)
+        return (time.perf_counter() - start) / len(images[2:]), warm_up
+
+    eager, _ = run()
+    one_thread, _ = run(threads=1)
+    fused, _ = run(fused=True)
+    compiled, compile_seconds = run(compiled=True)
+    return [
+        ("image encoder step, 2 threads -> 1 (s)", eager, one_thread),
+        ("image encoder step, Adam -> fused Adam (s)", eager, fused),
+        (f"image encoder step, eager -> compiled (s; +{compile_seconds:.0f} s to compile)", eager, compiled),
+    ]
 
 
 def time_evaluate(memory, n_pairs: int) -> tuple:
@@ -315,11 +359,13 @@ def main(argv=None):
             before, after = time_steps(stage, subset, stage_batches, config)
             rows.append((f"{stage} step, data in memory (s)", before, after))
         rows.append(("image encoder step, NCHW -> NHWC (s)", *time_channels_last(memory, batches, config)))
+        rows += time_encoder_options(memory, batches, config)
         one, two = time_evaluate(memory, args.pairs)
-    print(f"{'part':36s} {'before':>10s} {'after':>10s} {'speed-up':>9s}")
+    width = max(len(name) for name, _, _ in rows)
+    print(f"{'part':{width}s} {'before':>10s} {'after':>10s} {'speed-up':>9s}")
     for name, before, after in rows:
-        print(f"{name:36s} {before:10.4f} {after:10.4f} {before / after:8.1f}x")
-    print(f"{'evaluate() pairs/s, 1 -> 2 workers':36s} {one:10.1f} {two:10.1f} {two / one:8.1f}x")
+        print(f"{name:{width}s} {before:10.4f} {after:10.4f} {before / after:8.2f}x")
+    print(f"{'evaluate() pairs/s, 1 -> 2 workers':{width}s} {one:10.1f} {two:10.1f} {two / one:8.2f}x")
 
 
 if __name__ == "__main__":

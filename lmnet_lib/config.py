@@ -553,7 +553,7 @@ def reproduction_settings(quick: bool = False, schedule: str = "course") -> Repr
     image; Variant I and II scored by the tables' protocol on every third view
     of every val chair (views 0, 3, ..., 21: every azimuth bin and every chair,
     a third of the pairs; on the first seed's 480 images the Variant II -
-    Variant I gap moved by at most 0.03 x100 against all of them, and no
+    Variant I gap moved by at most 0.013 x100 against all of them, and no
     verdict changed). Quick (``--quick``): a smoke test of the whole pipeline in a minute,
     in float32 on every CPU (as the course's quick mode: a CPU with native
     bfloat16 would otherwise take another arithmetic path than one without).
