@@ -30,7 +30,9 @@ notebook                    modules
                             ``evaluation.experiments`` (Variant I vs II:
                             ``evaluate_diversity``), ``evaluation.findings``
                             (the spread ratio's table),
-                            ``evaluation.statistics`` (intervals over chairs)
+                            ``evaluation.statistics`` (intervals over chairs),
+                            ``evaluation.ambiguity`` (the ambiguity set:
+                            coverage over 60 chairs, the latent mechanism)
 07_pix3d_evaluation         ``pix3d_records`` (pix3d.json), ``pix3d``
                             (preprocessing, frames, Table 4)
 ==========================  =====================================================

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lmnet_lib.config import ModelConfig, TrainConfig, course_config, course_train_config
+from lmnet_lib.evaluation.ambiguity import AMBIGUITY_GENERATION, AMBIGUITY_SEED
 from lmnet_lib.synthetic import pix3d as synthetic_pix3d
 from lmnet_lib.synthetic import shapenet as synthetic_shapenet
 from lmnet_lib.train import STAGE_TABLE, load_model, run_name
@@ -189,6 +190,18 @@ def ensure_heldout(settings: CourseSettings) -> Path:
     """
     with cache_lock(heldout_dir(settings)):
         return synthetic_shapenet.make_dataset(heldout_dir(settings), progress=False, **HELDOUT_GENERATION)
+
+
+def ambiguity_dir(settings: CourseSettings) -> Path:
+    return settings.cache / "data" / f"shapenet-ambiguity-seed{AMBIGUITY_SEED}-v{synthetic_shapenet.FORMAT_VERSION}"
+
+
+def ensure_ambiguity(settings: CourseSettings) -> Path:
+    """The ambiguity set (``evaluation.AMBIGUITY_GENERATION``: chairs of dataset seed ``AMBIGUITY_SEED``, every
+    one in the val split), made in the cache if missing; the same in both modes. ``pretrained.ambiguity_chairs``
+    names the chairs of it that are scored, ``pretrained.read_ambiguity_study`` their published scores."""
+    with cache_lock(ambiguity_dir(settings)):
+        return synthetic_shapenet.make_dataset(ambiguity_dir(settings), progress=False, **AMBIGUITY_GENERATION)
 
 
 def _digest(data) -> str:

@@ -12,10 +12,27 @@ One concept per module, read beside the notebook that teaches it:
   checked (``compute_findings``) and one table each (notebooks 04 and 06)
 - ``evaluation.experiments``  the items scored, and the whole experiments
   (``evaluate_table1``, ``evaluate_diversity``) (notebooks 04 and 06)
+- ``evaluation.ambiguity``    the ambiguity set (chairs whose back view hides
+  the base or the arms): coverage and best-of-K of Variant I and II on it,
+  and the latent mechanism (``ambiguity_study``, ``latent_spread``)
 
 Every name is importable from ``lmnet_lib.evaluation`` itself.
 """
 
+from lmnet_lib.evaluation.ambiguity import (
+    AMBIGUITY_GENERATION,
+    AMBIGUITY_SEED,
+    PER_ATTRIBUTE,
+    ambiguity_study,
+    image_coverage,
+    latent_samples,
+    latent_spread,
+    mechanism_summary,
+    paired_over_chairs,
+    select_ambiguous,
+    study_verdicts,
+    summarize_over_chairs,
+)
 from lmnet_lib.evaluation.experiments import (
     EVAL_POINTS,
     evaluate_diversity,
@@ -126,4 +143,17 @@ __all__ = [
     "table_ground_truth",
     "variant_scores",
     "view_subset",
+    # ambiguity
+    "AMBIGUITY_GENERATION",
+    "AMBIGUITY_SEED",
+    "PER_ATTRIBUTE",
+    "ambiguity_study",
+    "image_coverage",
+    "latent_samples",
+    "latent_spread",
+    "mechanism_summary",
+    "paired_over_chairs",
+    "select_ambiguous",
+    "study_verdicts",
+    "summarize_over_chairs",
 ]

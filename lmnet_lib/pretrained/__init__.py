@@ -41,6 +41,7 @@ import json
 import numbers
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -50,13 +51,18 @@ from lmnet_lib import pix3d, pix3d_records
 from lmnet_lib.config import RUNS, ModelConfig, reproduction_settings
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset
 from lmnet_lib.evaluation import (
+    AMBIGUITY_GENERATION,
+    PER_ATTRIBUTE,
     TABLE1_STAGES,
+    ambiguity_study,
     compute_findings,
     evaluate_diversity,
     evaluate_table1,
     part_recall_table,
     per_category_subset,
     predict_split,
+    select_ambiguous,
+    study_verdicts,
     table_ground_truth,
 )
 from lmnet_lib.metrics import EVAL_POINTS, TABLE_METRICS, evaluate
@@ -65,9 +71,12 @@ from lmnet_lib.synthetic.shapenet import (
     alternatives_of,
     dataset_splits,
     ground_truth_parts,
+    hidden_attribute,
+    plan_models,
     read_attributes,
     resolve_settings,
 )
+from lmnet_lib.synthetic.shapes import sample_attributes
 from lmnet_lib.train import STAGE_TABLE, StageModel, predict, select_device
 from lmnet_lib.utils.cli import DataError
 from lmnet_lib.utils.fileio import sha256_file, write_text_atomic
@@ -323,7 +332,15 @@ def heldout_diversity(
     )
 
 
-VARIANT_KEYS = ("variants", "variants_mu", "variant_positions", "variant_scores")  # the variants' table scores
+# The variants' table scores and what depends on which images they were measured on (the stride).
+VARIANT_KEYS = (
+    "variants",
+    "variants_mu",
+    "variant_positions",
+    "variant_scores",
+    "variant_stride",
+    "variant_difference",
+)
 SIGMA_TOLERANCE = 1e-4  # sigma is about 0.01-0.2: its published bins are checked more closely than the x100 metrics
 
 
@@ -360,7 +377,7 @@ def published_diversity(measured: dict, recorded: dict, tolerance: float = PUBLI
     rest = {key: value for key, value in recorded.items() if key not in sigma and key not in VARIANT_KEYS}
     others = {key: value for key, value in measured.items() if key not in VARIANT_KEYS}
     checked = published(published(others, sigma, SIGMA_TOLERANCE, where="manifest/diversity"), rest, tolerance)
-    return checked | {key: recorded[key] for key in VARIANT_KEYS}
+    return checked | {key: recorded[key] for key in VARIANT_KEYS if key in recorded}
 
 
 PIX3D_STAGES = {"Baseline": "baseline", "LM-L1": "lm-l1"}  # the two course rows of Table 4
@@ -815,3 +832,92 @@ def read_converged_study(folder=HERE) -> dict:
     """Every view of the held-out set, the decoder's ceiling, the lookups and the converged seeds
     (``studies.summarize_study``), as shipped in the package."""
     return _read_shipped_json(folder, CONVERGED_STUDY, "converged study", "converged-study --results STUDY --data DATA")
+
+
+# ---------------------------------------------------------------- the ambiguity set (evaluation.ambiguity)
+
+AMBIGUITY_STUDY = "ambiguity_study.json"
+AMBIGUITY_RULE = (
+    "chairs of dataset seed {seed} in index order, every one in the val split; keep, in that order, the first "
+    "{per_attribute} whose back view hides the base (a floor-length back) and the first {per_attribute} whose back "
+    "view hides the arms (a seat-to-top solid back, arms none or open); {models} chairs are generated, the smallest "
+    "number that holds {per_attribute} of each"
+)
+
+
+def ambiguity_chairs(settings: dict | None = None, per_attribute: int = PER_ATTRIBUTE) -> dict:
+    """The ambiguity set's chairs: {"base": [job of ``synthetic.shapenet.plan_models``], "arms": [...]}.
+
+    settings: the generation settings (default: ``resolve_settings(**evaluation.AMBIGUITY_GENERATION)``).
+    Each planned chair's hidden attribute comes from its attributes (``synthetic.shapes.sample_attributes``
+    with its seed, what the generator builds it from) and ``evaluation.select_ambiguous`` keeps the first
+    ``per_attribute`` of each, in index order: no rendering, no score.
+    """
+    settings = resolve_settings(**AMBIGUITY_GENERATION) if settings is None else settings
+    jobs = [job for job in plan_models(settings) if job["category"] == "chair"]
+    hidden = []
+    for job in jobs:
+        found = hidden_attribute(sample_attributes("chair", job["seed"]))
+        hidden.append(None if found is None else found[0])
+    chosen = select_ambiguous(hidden, per_attribute)
+    return {attribute: [jobs[i] for i in positions] for attribute, positions in chosen.items()}
+
+
+def measure_ambiguity(data_root, load_stage=None, seed: int = 0) -> dict:
+    """Score the shipped Variant II and I on the ambiguity set in ``data_root`` (``evaluation.ambiguity_study``).
+
+    data_root: a folder made with ``evaluation.AMBIGUITY_GENERATION`` (``synthetic.shapenet.make_dataset``);
+    another one is refused. Returns the study with its verdicts (``evaluation.study_verdicts``), the set ("set":
+    the generation settings, the rule, the chairs' ids and indices), ``dataset_record``, the shipped files
+    scored, the code version and the seconds it took.
+    """
+    start = time.perf_counter()
+    data_root = Path(data_root)
+    record = dataset_record(data_root)
+    expected = resolve_settings(**AMBIGUITY_GENERATION)
+    if record["settings"] != expected:
+        raise PretrainedError(
+            f"--data: {data_root} does not hold the ambiguity set (its settings {record['settings']} are not "
+            f"{expected}); pass an empty folder to generate it"
+        )
+    manifest = read_manifest()
+    config = ModelConfig.from_dict(manifest["model_config"])
+    dataset = InMemoryShapeNet.load(
+        ShapeNetDataset(data_root, "val", image_size=config.image_size, n_points=config.n_points)
+    )
+    chosen = ambiguity_chairs(expected)
+    index_of = {model["model_id"]: i for i, model in enumerate(dataset.models)}
+    chairs = {attribute: [index_of[job["model_id"]] for job in jobs] for attribute, jobs in chosen.items()}
+    study = ambiguity_study(
+        load_stage or load, dataset, chairs, functools.partial(alternatives_of, data_root), seed=seed
+    )
+    return {
+        "set": {
+            "generation": AMBIGUITY_GENERATION,
+            "per_attribute": PER_ATTRIBUTE,
+            "rule": AMBIGUITY_RULE.format(
+                seed=expected["seed"], per_attribute=PER_ATTRIBUTE, models=expected["models_per_category"]
+            ),
+            "model_ids": {attribute: [job["model_id"] for job in jobs] for attribute, jobs in chosen.items()},
+            "indices": {attribute: [job["index"] for job in jobs] for attribute, jobs in chosen.items()},
+        },
+        "dataset": record,
+        "shipped_models": {stage: manifest["files"][stage]["sha256"] for stage in ("ae", "plm", "plm-lambda0")},
+        "code_version": code_version(),
+        **study,
+        "verdicts": study_verdicts(study),
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+
+
+def write_ambiguity_study(data_root, out=HERE / AMBIGUITY_STUDY, load_stage=None) -> dict:
+    """``measure_ambiguity`` of ``data_root``, written to ``out`` (default: the package's ambiguity_study.json)."""
+    study = measure_ambiguity(data_root, load_stage)
+    write_text_atomic(Path(out), json.dumps(study, indent=1) + "\n")
+    return study
+
+
+def read_ambiguity_study(folder=HERE) -> dict:
+    """Coverage, best-of-K and the latent mechanism of Variant I and II on the ambiguity set
+    (``measure_ambiguity``), as shipped in the package."""
+    return _read_shipped_json(folder, AMBIGUITY_STUDY, "ambiguity study", "ambiguity-study --data DIR")

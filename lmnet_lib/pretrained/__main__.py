@@ -3,6 +3,7 @@ python -m lmnet_lib.pretrained build --results RESULTS --data DATA
 python -m lmnet_lib.pretrained reproduction --results SEEDS --data DATA
 python -m lmnet_lib.pretrained latent-study --results STUDY --data DATA
 python -m lmnet_lib.pretrained converged-study --results STUDY --data DATA
+python -m lmnet_lib.pretrained ambiguity-study --data DIR [--out FILE]
 python -m lmnet_lib.pretrained docs [NAME ...] [--check]
 
 ``reproduction`` writes lmnet_lib/pretrained/reproduction.json, the seed means,
@@ -11,7 +12,10 @@ spreads and per-seed numbers of a finished ``python -m lmnet_lib.reproduce
 notebooks read for each finding's "reproduction, 3 seeds" row. ``latent-study``
 writes lmnet_lib/pretrained/latent_study.json from a finished ``python -m
 lmnet_lib.reproduce --data DATA --out STUDY --latent-study 128 512`` (Table 2's
-gap and D_P's null space, notebook 04).
+gap and D_P's null space, notebook 04). ``ambiguity-study`` generates the
+ambiguity set (``evaluation.AMBIGUITY_GENERATION``) into DIR unless it is
+there, scores the shipped Variant I and II on it (``pretrained.measure_ambiguity``)
+and writes lmnet_lib/pretrained/ambiguity_study.json (or FILE).
 
 ``train`` runs the converged reproduction (``lmnet_lib.reproduce`` with
 ``--schedule converged``) and then does what ``build`` does.
@@ -33,8 +37,9 @@ import torch
 
 from lmnet_lib.config import reproduction_settings
 from lmnet_lib.course import course_settings, ensure_heldout, ensure_pix3d
-from lmnet_lib.evaluation import evaluate_table1, load_splits
+from lmnet_lib.evaluation import AMBIGUITY_GENERATION, evaluate_table1, load_splits
 from lmnet_lib.pretrained import (
+    AMBIGUITY_STUDY,
     CONVERGED_STUDY,
     HERE,
     LATENT_STUDY,
@@ -48,12 +53,14 @@ from lmnet_lib.pretrained import (
     heldout_numbers,
     load,
     score_items,
+    write_ambiguity_study,
     write_latent_study,
     write_reproduction,
 )
 from lmnet_lib.reproduce import reproduce
 from lmnet_lib.studies import ship_study
-from lmnet_lib.utils.cli import ArgumentParser, UsageError, check_output_folder, report
+from lmnet_lib.synthetic.shapenet import make_dataset
+from lmnet_lib.utils.cli import ArgumentParser, UsageError, check_output_folder, positive_int, report
 
 
 def measure_on(data_root: Path, quick: bool, heldout_root: Path | None = None, pix3d_root: Path | None = None):
@@ -146,6 +153,33 @@ def train_converged(data_root: Path, results_dir: Path, resume: bool, progress: 
     return reproduce(data_root, results_dir, schedule="converged", progress=progress, seed=0)
 
 
+def ambiguity_command(args) -> int:
+    """``ambiguity-study``: make the ambiguity set in --data unless it is complete, score it, write the file."""
+    try:
+        data_root = make_dataset(
+            Path(args.data), workers=args.workers, progress=not args.no_progress, **AMBIGUITY_GENERATION
+        )
+        study = write_ambiguity_study(data_root, Path(args.out))
+    except (ValueError, OSError) as error:
+        return report(error)
+
+    def interval(bounds):
+        return f"[{bounds[0]:.3f}, {bounds[1]:.3f}]"
+
+    lines = [f"wrote {args.out}: {study['all']['chairs']} chairs, {study['images']} images, {study['seconds']} s"]
+    for group in ("base", "arms"):
+        section = study[group]
+        for name in ("Variant II", "Variant I"):
+            coverage = section[name]["coverage"]
+            lines.append(
+                f"  {group} ({section['chairs']} chairs, one answer {section['single_answer']:.3f}) {name}: coverage "
+                f"back {coverage['back']:.3f} {interval(coverage['interval']['back'])}, front "
+                f"{coverage['front']:.3f} {interval(coverage['interval']['front'])}"
+            )
+    print("\n".join(lines))
+    return 0
+
+
 def docs_command(args) -> int:
     """``docs``: print the tables named, or check / rewrite every generated table of the pages."""
     try:
@@ -191,6 +225,15 @@ def main(argv=None) -> int:
     converged_parser.add_argument("--results", required=True, help="the --out folder of lmnet_lib.studies")
     converged_parser.add_argument("--data", required=True, help="the study's --data folder (its version is recorded)")
     converged_parser.add_argument("--out", default=str(HERE), help="where the file goes (default: the package)")
+    ambiguity_parser = sub.add_parser(
+        "ambiguity-study", help="make the ambiguity set, score the shipped Variant I and II on it, write the file"
+    )
+    ambiguity_parser.add_argument("--data", required=True, help="the ambiguity set's folder (made there if missing)")
+    ambiguity_parser.add_argument(
+        "--out", default=str(HERE / AMBIGUITY_STUDY), help="the file to write (default: the package's)"
+    )
+    ambiguity_parser.add_argument("--workers", type=positive_int, default=2, help="rendering processes")
+    ambiguity_parser.add_argument("--no-progress", action="store_true")
     docs_parser = sub.add_parser("docs", help="regenerate the documentation's tables from the shipped results")
     docs_parser.add_argument("names", nargs="*", metavar="NAME", help="print these tables instead (docs.TABLES)")
     docs_parser.add_argument("--check", action="store_true", help="change nothing; exit 1 if a table is stale")
@@ -198,6 +241,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.command == "docs":
         return docs_command(args)
+    if args.command == "ambiguity-study":
+        return ambiguity_command(args)
     if args.command == "converged-study":
         try:
             summary = ship_study(Path(args.results), Path(args.data), Path(args.out))
