@@ -32,7 +32,10 @@ notebook                    modules
                             (the spread ratio's table),
                             ``evaluation.statistics`` (intervals over chairs),
                             ``evaluation.ambiguity`` (the ambiguity set:
-                            coverage over 60 chairs, the latent mechanism)
+                            coverage over 60 chairs, the latent mechanism);
+                            beyond the paper: ``models``
+                            (``MultiHypothesisImageEncoder``), ``losses``
+                            (``min_over_heads_l2``)
 07_pix3d_evaluation         ``pix3d_records`` (pix3d.json), ``pix3d``
                             (preprocessing, frames, Table 4)
 ==========================  =====================================================
@@ -47,9 +50,11 @@ What a student need not read lives in subpackages:
 - ``utils``       file writing, paths, validation, the command lines' errors, downloads
 - ``pretrained``  the course's published models
 
-and three command lines: ``trainer`` (one stage, with checkpoints, exact
+and four command lines: ``trainer`` (one stage, with checkpoints, exact
 resume and several GPUs), ``reproduce`` (the whole course-scale
-reproduction) and ``studies`` (the converged models' studies).
+reproduction), ``studies`` (the converged models' studies) and
+``variant_study`` (Variant I against II over seeds, eta, the multi-hypothesis
+matcher).
 """
 
 __version__ = "0.1.0"

@@ -205,12 +205,16 @@ def model_config(name: str) -> ModelConfig:
     return MODEL_CONFIGS[name]()
 
 
-STAGES = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
-# The seven runs of a reproduction and of the shipped models: every stage once,
-# and plm a second time with lambda = 0 (Variant I, Sec. 4.3), named as its
-# folder (``train.run_name``).
+PAPER_STAGES = ("ae", "baseline", "lm-chamfer", "lm-l2", "lm-l1", "plm")
+# Beyond the paper: the multi-hypothesis latent matcher (``models.MultiHypothesisImageEncoder``), trained by
+# ``lmnet_lib.variant_study`` and shipped, taught in notebook 06; no reproduction trains it.
+STAGES = PAPER_STAGES + ("mhlm",)
+HYPOTHESES = 5  # K, the multi-hypothesis matcher's heads: as many as the diversity experiment's samples
+# The seven runs of a reproduction and of the shipped models: every stage of the
+# paper once, and plm a second time with lambda = 0 (Variant I, Sec. 4.3), named
+# as its folder (``train.run_name``).
 VARIANT_I_RUN = "plm-lambda0"
-RUNS = STAGES + (VARIANT_I_RUN,)
+RUNS = PAPER_STAGES + (VARIANT_I_RUN,)
 
 
 def run_stage(run: str) -> str:
@@ -220,7 +224,8 @@ def run_stage(run: str) -> str:
     return "plm" if run == VARIANT_I_RUN else run
 
 
-LR_SCHEDULES = ("constant", "cosine")
+LR_SCHEDULES = ("constant", "cosine", "cosine-tail")
+COSINE_TAIL = 0.2  # "cosine-tail": the share of the steps, at the end, over which the rate anneals to 0
 PRECISIONS = ("float32", "bfloat16", "auto")
 CHECKPOINT_SELECTIONS = ("best_val_chamfer", "last")
 
@@ -230,8 +235,11 @@ class TrainConfig:
     """Settings of one training stage.
 
     lr, batch_size, epochs, seed: the optimiser (Adam) and the run.
-    lr_schedule: "constant" (the released code) or "cosine": the learning rate
-      falls from lr to 0 along half a cosine over all the steps of the run.
+    lr_schedule: "constant" (the released code), "cosine": the learning rate
+      falls from lr to 0 along half a cosine over all the steps of the run, or
+      "cosine-tail": constant for the first 80 % of the steps, then half a
+      cosine to 0 over the last ``COSINE_TAIL`` (a constant-rate run whose last
+      epoch is annealed, not a random point of the rate's noise).
     lambda_div: lambda, weight of the diversity loss (plm; 0 = Variant I).
     eta, delta, phi_o: the diversity loss (radians); wrap: wrapped azimuth difference.
     sigma_init: plm starts with sigma about this for every image (the logvar
@@ -393,8 +401,8 @@ def reference_train_config(stage: str) -> TrainConfig:
     config = TrainConfig(lr=RELEASED["ae_lr"] if stage == "ae" else RELEASED["lm_lr"])
     if stage == "ae":
         config = config.replace(epochs=RELEASED["ae_epochs"], train_views=(0,), val_views=(0,))
-    if stage == "plm":
-        config = config.replace(categories=("chair",))
+    if stage in ("plm", "mhlm"):
+        config = config.replace(categories=("chair",), lambda_div=0.0 if stage == "mhlm" else config.lambda_div)
     return config
 
 
@@ -425,6 +433,8 @@ def course_train_config(stage: str) -> TrainConfig:
     check_stage(stage)
     if stage == "ae":
         return TrainConfig(lr=5e-4, lr_schedule="cosine", epochs=20, train_views=(0,), val_views=(0,))
+    if stage == "mhlm":  # as plm, without a sigma to shape
+        return course_train_config("plm").replace(lambda_div=0.0)
     if stage == "plm":
         # Chairs only: 1/7 of the data (60 steps per epoch). sigma learns its
         # dependence on the view much more slowly than mu learns the shape:
@@ -467,7 +477,7 @@ def converged_train_config(stage: str) -> TrainConfig:
     config = course_train_config(stage)
     if stage == "ae":
         return config.replace(epochs=400, val_every=10, select_checkpoint="last")
-    if stage == "plm":
+    if stage in ("plm", "mhlm"):
         return config.replace(epochs=45)
     return config.replace(epochs=12)
 

@@ -118,6 +118,29 @@ def latent_l2(z_image: torch.Tensor, z_points: torch.Tensor, reduction: str = "m
     return error.mean() if reduction == "mean" else error.sum(dim=1).mean()
 
 
+def min_over_heads_l2(hypotheses: torch.Tensor, z_points: torch.Tensor) -> torch.Tensor:
+    """The multiple-choice loss: each image's smallest squared error over its K latents, averaged.
+
+    Args:
+        hypotheses: (B, K, k) the K image latents of each image (``models.MultiHypothesisImageEncoder``).
+        z_points: (B, k) the point-cloud latents z_P.
+
+    Returns:
+        0-d tensor: mean over the batch of min_j mean_k (z_j - z_P)^2 (``latent_l2`` of the nearest head; with
+        K = 1 it is ``latent_l2``).
+
+    Beyond the paper (the min-of-N loss of PSGN, Fan et al., CVPR 2017, on latents). Taught in
+    notebooks/06_diverse_reconstructions.ipynb.
+    """
+    if hypotheses.ndim != 3 or z_points.ndim != 2 or hypotheses.shape[::2] != z_points.shape:
+        raise ValueError(
+            f"hypotheses, z_points: expected shapes (B, K, k) and (B, k), got {tuple(hypotheses.shape)} and "
+            f"{tuple(z_points.shape)}"
+        )
+    errors = ((hypotheses - z_points[:, None, :]) ** 2).mean(dim=2)  # (B, K)
+    return errors.min(dim=1).values.mean()
+
+
 def azimuth_difference(azimuth, phi_o: float = RELEASED["phi_o"], wrap: bool = True):
     """``azimuth - phi_o`` in radians, wrapped into (-pi, pi] when ``wrap``.
 

@@ -228,6 +228,38 @@ class ProbabilisticImageEncoder(nn.Module):
         return mu + eps * sigma, mu, sigma
 
 
+class MultiHypothesisImageEncoder(nn.Module):
+    """Beyond the paper: an image encoder with K heads, images -> (B, K, k), K latents per image.
+
+    Args:
+        config: a ``ModelConfig`` (the trunk's layers, ``latent_dim`` k).
+        heads: K (``config.HYPOTHESES``).
+
+    forward(images): images (B, 3, H, W) float tensor in [0, 1]. Returns (B, K, k).
+
+    Multiple-choice learning (Guzman-Rivera et al., NeurIPS 2012; for shapes, the min-of-N loss of PSGN, Fan et
+    al., CVPR 2017): one trunk, K linear heads, trained on the *minimum* over heads of the latent error
+    (``losses.min_over_heads_l2``). Only the head nearest to an image's z_P learns from it, so heads may
+    specialise: where a view cannot tell two shapes apart, the loss is lowest with one head on each, not with all
+    of them on their mean. Nothing forces it; a head that never wins never learns (a collapse the course
+    measures).
+
+    Taught in notebooks/06_diverse_reconstructions.ipynb.
+    """
+
+    def __init__(self, config: ModelConfig, heads: int):
+        super().__init__()
+        if isinstance(heads, bool) or not isinstance(heads, int) or heads < 1:
+            raise ValueError(f"heads: expected a positive int, got {heads!r}")
+        self.heads = heads
+        self.latent_dim = config.latent_dim
+        self.trunk = ImageTrunk(config)
+        self.fc = nn.Linear(self.trunk.out_features, heads * config.latent_dim)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.trunk(images)).view(images.shape[0], self.heads, self.latent_dim)
+
+
 def count_parameters(module: nn.Module) -> int:
     """Number of parameters (weights, biases, BatchNorm scale and shift) of a module.
 

@@ -49,6 +49,7 @@ from lmnet_lib.evaluation import (
     latent_errors,
     load_splits,
     predict_split,
+    t_interval,
     verdict,
 )
 from lmnet_lib.losses import chamfer_loss
@@ -333,17 +334,6 @@ STUDY_QUESTIONS = (
     ("LM-L1 vs retrieval by its own z_I", "shipped LM-L1", "retrieval by LM-L1's z_I"),
     ("LM-Chamfer vs retrieval by LM-L1's z_I", "shipped LM-Chamfer", "retrieval by LM-L1's z_I"),
 )
-
-
-def t_interval(values, level: float = 0.95) -> tuple:
-    """The mean of a few numbers (one per seed) with its Student-t interval (n - 1 degrees of freedom)."""
-    from scipy import stats
-
-    values = np.asarray(values, dtype=np.float64)
-    if values.ndim != 1 or len(values) < 2:
-        raise ValueError(f"values: expected at least 2 numbers (one per seed), got {values.tolist()}")
-    half = stats.t.ppf((1 + level) / 2, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
-    return float(values.mean()), (float(values.mean() - half), float(values.mean() + half))
 
 
 def paired_margin(study: dict, better: str, worse: str, metric: str, subset=None, seed: int = 0) -> dict:

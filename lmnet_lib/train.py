@@ -35,10 +35,16 @@ from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
 from lmnet_lib import losses
-from lmnet_lib.config import VARIANT_I_RUN, ModelConfig, TrainConfig, check_stage
+from lmnet_lib.config import COSINE_TAIL, HYPOTHESES, VARIANT_I_RUN, ModelConfig, TrainConfig, check_stage
 from lmnet_lib.data import stratified_items
 from lmnet_lib.metrics import f_score, table_chamfer
-from lmnet_lib.models import ImageEncoder, PointDecoder, PointEncoder, ProbabilisticImageEncoder
+from lmnet_lib.models import (
+    ImageEncoder,
+    MultiHypothesisImageEncoder,
+    PointDecoder,
+    PointEncoder,
+    ProbabilisticImageEncoder,
+)
 from lmnet_lib.utils.cli import DataError
 from lmnet_lib.utils.validation import check_points
 
@@ -53,8 +59,9 @@ class Stage(NamedTuple):
         trains: the networks it learns (``StageModel`` attribute names: "point_encoder", "decoder",
             "image_encoder").
         frozen: the networks copied from the trained autoencoder and kept fixed.
-        loss: "chamfer" (on the decoded cloud), "latent_l2", "latent_l1" or "latent_l2+diversity".
-        image_encoder: "deterministic", "probabilistic" or None.
+        loss: "chamfer" (on the decoded cloud), "latent_l2", "latent_l1", "latent_l2+diversity" or
+            "latent_l2_min_over_heads" (beyond the paper).
+        image_encoder: "deterministic", "probabilistic", "multi-hypothesis" or None.
 
     Taught in notebooks/04_latent_matching.ipynb, section 2.
     """
@@ -111,6 +118,14 @@ STAGE_TABLE = {
         loss="latent_l2+diversity",
         image_encoder="probabilistic",
     ),
+    # Beyond the paper: K latents per image, trained on the nearest one (models.MultiHypothesisImageEncoder).
+    "mhlm": Stage(
+        "image",
+        trains=("image_encoder",),
+        frozen=AUTOENCODER,
+        loss="latent_l2_min_over_heads",
+        image_encoder="multi-hypothesis",
+    ),
 }
 
 
@@ -141,8 +156,9 @@ class StageOutput(NamedTuple):
         z_image: (B, k) z_I = E_I(image), the image stages' prediction (None for ae).
         z_points: (B, k) z_P = E_P(points): the ae's own latent, and the latent stages' target from the frozen E_P
             (None for the baseline, which has no E_P).
-        mu: (B, k) plm's mean.
-        sigma: (B, k) plm's standard deviation.
+        mu: (B, k) plm's mean; for mhlm the mean of its K latents.
+        sigma: (B, k) plm's standard deviation; for mhlm the standard deviation of its K latents.
+        hypotheses: (B, K, k) mhlm's K latents (None for the other stages).
     """
 
     points: torch.Tensor | None
@@ -150,6 +166,7 @@ class StageOutput(NamedTuple):
     z_points: torch.Tensor | None = None
     mu: torch.Tensor | None = None
     sigma: torch.Tensor | None = None
+    hypotheses: torch.Tensor | None = None
 
 
 class StageModel(nn.Module):
@@ -182,6 +199,8 @@ class StageModel(nn.Module):
             self.image_encoder = ProbabilisticImageEncoder(config)
         elif spec.image_encoder == "deterministic":
             self.image_encoder = ImageEncoder(config)
+        elif spec.image_encoder == "multi-hypothesis":
+            self.image_encoder = MultiHypothesisImageEncoder(config, HYPOTHESES)
         self.frozen_names = list(spec.frozen)
         for name in self.frozen_names:
             for parameter in getattr(self, name).parameters():
@@ -227,8 +246,9 @@ class StageModel(nn.Module):
         Args:
             batch: {"image": (B, 3, H, W)} or, for ae, {"points": (B, N, 3)}; the latent stages also read "points"
                 or "z_points": (B, k) computed before (see ``latent_targets``).
-            generator: where eps comes from (plm).
-            sample: False uses z = mu for plm.
+            generator: where eps comes from (plm), or which head is drawn (mhlm).
+            sample: False uses z = mu for plm (for mhlm: the mean of its K latents); True draws z (mhlm: one head,
+                uniformly, per image).
             decode: run D_P (False: ``points`` is None).
             image_dtype: run the image encoder under autocast in that dtype (bfloat16 while training, see
                 TrainConfig.precision); its outputs come back as float32.
@@ -237,7 +257,7 @@ class StageModel(nn.Module):
             A ``StageOutput``.
         """
         spec = STAGE_TABLE[self.stage]
-        mu = sigma = z_image = z_points = None
+        mu = sigma = z_image = z_points = hypotheses = None
         if spec.input == "points":
             z_points = self.point_encoder(batch["points"])
         else:
@@ -248,6 +268,10 @@ class StageModel(nn.Module):
                 if spec.image_encoder == "probabilistic":
                     z_image, mu, sigma = self.image_encoder(images, generator=generator, sample=sample)
                     mu, sigma = mu.float(), sigma.float()
+                elif spec.image_encoder == "multi-hypothesis":
+                    hypotheses = self.image_encoder(images).float()  # (B, K, k)
+                    mu, sigma = hypotheses.mean(dim=1), hypotheses.std(dim=1, unbiased=False)
+                    z_image = mu if not sample else draw_head(hypotheses, generator)
                 else:
                     z_image = self.image_encoder(images)
             z_image = z_image.float()
@@ -259,7 +283,13 @@ class StageModel(nn.Module):
                     z_points = self.point_encoder(batch["points"])
         decoded = z_points if spec.input == "points" else z_image
         points = self.decoder(decoded) if decode else None
-        return StageOutput(points=points, z_image=z_image, z_points=z_points, mu=mu, sigma=sigma)
+        return StageOutput(points=points, z_image=z_image, z_points=z_points, mu=mu, sigma=sigma, hypotheses=hypotheses)
+
+
+def draw_head(hypotheses: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """One of each image's K latents, uniformly at random: (B, K, k) -> (B, k); from ``generator`` if given."""
+    pick = torch.randint(hypotheses.shape[1], (hypotheses.shape[0],), generator=generator)
+    return hypotheses[torch.arange(hypotheses.shape[0]), pick.to(hypotheses.device)]
 
 
 def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainConfig) -> torch.Tensor:
@@ -276,7 +306,8 @@ def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainCon
 
     "chamfer": Eq. 1 on the decoded cloud; "latent_l2" / "latent_l1": Sec. 3.2, between z_I and z_P;
     "latent_l2+diversity": Eq. 3, the L2 loss + lambda * L_div (Eq. 2), the L2 loss alone when ``lambda_div``
-    is 0 (Variant I).
+    is 0 (Variant I). "latent_l2_min_over_heads" (mhlm, beyond the paper): the L2 loss of each image's nearest
+    head (``losses.min_over_heads_l2``).
 
     Taught in notebooks/04_latent_matching.ipynb, section 2.
     """
@@ -285,6 +316,8 @@ def stage_loss(stage: str, out: StageOutput, batch: dict, train_config: TrainCon
         return losses.chamfer_loss(out.points, batch["points"])
     if loss_name == "latent_l1":
         return losses.latent_l1(out.z_image, out.z_points)
+    if loss_name == "latent_l2_min_over_heads":
+        return losses.min_over_heads_l2(out.hypotheses, out.z_points)
     loss = losses.latent_l2(out.z_image, out.z_points)
     if loss_name == "latent_l2+diversity" and train_config.lambda_div > 0:
         loss = loss + train_config.lambda_div * losses.diversity_loss(
@@ -357,12 +390,24 @@ def predict(model: StageModel, inputs: torch.Tensor, n_samples: int = 1, seed: i
     device = next(model.parameters()).device
     single = inputs.ndim == (2 if key == "points" else 3)
     batch = {key: (inputs.unsqueeze(0) if single else inputs).to(device)}
-    if STAGE_TABLE[model.stage].image_encoder != "probabilistic" or n_samples == 1:
+    if STAGE_TABLE[model.stage].image_encoder not in ("probabilistic", "multi-hypothesis") or n_samples == 1:
         out = model(batch, sample=False).points
     else:
         generator = torch.Generator(device=device).manual_seed(seed)
         out = torch.stack([model(batch, generator=generator).points for _ in range(n_samples)], dim=1)
     return out[0] if single else out
+
+
+@torch.no_grad()
+def predict_hypotheses(model: StageModel, images: torch.Tensor) -> torch.Tensor:
+    """Every head of a trained mhlm decoded: (B, 3, H, W) images -> (B, K, N, 3) clouds, head order kept."""
+    if STAGE_TABLE[model.stage].image_encoder != "multi-hypothesis":
+        raise ValueError(f"model: expected the multi-hypothesis stage 'mhlm', got {model.stage!r}")
+    model.eval()
+    device = next(model.parameters()).device
+    hypotheses = model({"image": images.to(device)}, sample=False, decode=False).hypotheses  # (B, K, k)
+    clouds = model.decoder(hypotheses.flatten(0, 1))
+    return clouds.view(*hypotheses.shape[:2], *clouds.shape[1:])
 
 
 def select_device(device: str = "auto") -> torch.device:
@@ -589,11 +634,19 @@ def learning_rate(train_config: TrainConfig, step: int, total_steps: int) -> flo
         The learning rate, a float.
 
     "constant": lr. "cosine": lr * (1 + cos(pi * step / total_steps)) / 2, from lr at the first step down
-    towards 0 at the last.
+    towards 0 at the last. "cosine-tail": lr until the last ``config.COSINE_TAIL`` of the steps, then the same
+    half cosine over those steps only.
     """
     if train_config.lr_schedule == "constant":
         return train_config.lr
-    return train_config.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total_steps) / max(total_steps, 1)))
+    step = min(step, total_steps)
+    if train_config.lr_schedule == "cosine-tail":
+        tail = max(round(COSINE_TAIL * total_steps), 1)
+        start = total_steps - tail
+        if step < start:
+            return train_config.lr
+        return train_config.lr * 0.5 * (1.0 + math.cos(math.pi * (step - start) / tail))
+    return train_config.lr * 0.5 * (1.0 + math.cos(math.pi * step / max(total_steps, 1)))
 
 
 def training_dtype(train_config: TrainConfig, device: torch.device):

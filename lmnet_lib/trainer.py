@@ -46,6 +46,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lmnet_lib.config import (
+    LR_SCHEDULES,
     STAGES,
     ModelConfig,
     TrainConfig,
@@ -196,7 +197,7 @@ def distributed_env(environ=None) -> tuple:
 def _comparable(train_config: dict) -> dict:
     """The settings a resumed run must share with the interrupted one."""
     free = ("epochs", "stop_after_steps", "checkpoint_every", "num_workers")
-    if train_config.get("lr_schedule") == "cosine":  # the epochs set the whole schedule
+    if train_config.get("lr_schedule") in ("cosine", "cosine-tail"):  # the epochs set the whole schedule
         free = free[1:]
     return {key: value for key, value in train_config.items() if key not in free}
 
@@ -492,7 +493,9 @@ def build_parser() -> ArgumentParser:
     parser.add_argument("--batch-size", type=int)
     parser.add_argument("--lr", type=float)
     parser.add_argument(
-        "--lr-schedule", choices=("constant", "cosine"), help="constant (released code) or cosine decay to 0"
+        "--lr-schedule",
+        choices=LR_SCHEDULES,
+        help="constant (released code), cosine decay to 0, or cosine-tail (constant, the last 20 %% annealed)",
     )
     parser.add_argument("--seed", type=int)
     parser.add_argument("--lambda", dest="lambda_div", type=float, help="diversity loss weight (plm; 0 = Variant I)")

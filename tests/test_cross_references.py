@@ -31,6 +31,7 @@ from pathlib import Path
 
 import pytest
 
+from lmnet_lib.config import PAPER_STAGES
 from lmnet_lib.course import STAGE_NOTEBOOKS
 from lmnet_lib.train import STAGE_TABLE
 
@@ -306,12 +307,15 @@ def test_notebook_00_stage_table_agrees_with_stage_notebooks():
 
 
 def test_each_stage_is_first_trained_in_its_notebook():
-    """A stage's notebook is the first whose code calls ``ensure_stage`` and names the stage."""
+    """A stage's notebook is the first whose code calls ``ensure_stage`` and names the stage; the stage beyond the
+    paper (``config.STAGES`` minus ``config.PAPER_STAGES``) is shipped trained: the first that loads it."""
     first = {}
     for stem, path in NOTEBOOKS.items():
         cells = json.loads(path.read_text())["cells"]
         code = "\n".join("".join(cell["source"]) for cell in cells if cell["cell_type"] == "code")
         for stage in STAGE_TABLE:
-            if "ensure_stage(" in code and f'"{stage}"' in code:
+            if stage in PAPER_STAGES and "ensure_stage(" in code and f'"{stage}"' in code:
+                first.setdefault(stage, stem)
+            elif stage not in PAPER_STAGES and f'pretrained.load("{stage}")' in code:
                 first.setdefault(stage, stem)
     assert first == STAGE_NOTEBOOKS

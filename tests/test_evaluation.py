@@ -1,5 +1,6 @@
 """Scoring the paper's way: Table 1 rows, latent errors, back / front views, predictions, findings."""
 
+import json
 import math
 
 import numpy as np
@@ -208,6 +209,44 @@ def test_alternatives_of_a_synthetic_chair_and_of_real_data(tiny_dataset, tmp_pa
             assert alternative["clouds"].shape == (len(alternative["values"]), 1024, 3)
             assert alternative["values"][alternative["true"]] == record["attributes"][alternative["attribute"]]
     assert alternatives_of(tmp_path, val.models[0], 1024) is None  # no attributes.json: real data
+
+
+def test_alternative_parts_name_the_hidden_part_of_each_alternative(tmp_path):
+    """The alternatives differ in the hidden attribute's part: its points are that part's, and they are not all
+    within 0.02 of another alternative's cloud. One chair of each hidden attribute, written as the generator does."""
+    from lmnet_lib.synthetic.shapenet import HIDDEN_PARTS, alternative_parts
+    from lmnet_lib.synthetic.shapes import CATEGORIES, sample_attributes
+
+    wanted, seed = {}, 0
+    while len(wanted) < 2:
+        attributes = sample_attributes("chair", seed)
+        found = hidden_attribute(attributes)
+        if found is not None and found[0] not in wanted:
+            wanted[found[0]] = seed
+        seed += 1
+    for attribute, seed in wanted.items():
+        model = {"synset": CATEGORIES["chair"], "model_id": f"chair{seed}"}
+        folder = tmp_path / "ShapeNetCore" / model["synset"] / model["model_id"]
+        folder.mkdir(parents=True)
+        attributes = {k: list(v) if isinstance(v, tuple) else v for k, v in sample_attributes("chair", seed).items()}
+        (folder / "attributes.json").write_text(
+            json.dumps({"category": "chair", "seed": seed, "attributes": attributes})
+        )
+        alternative = alternatives_of(tmp_path, model, 1024)
+        parts = alternative_parts(tmp_path, model, 1024)
+        hidden = HIDDEN_PARTS[attribute]
+        assert alternative["attribute"] == attribute and parts.shape == (len(alternative["values"]), 1024)
+        for a, value in enumerate(alternative["values"]):
+            assert set(parts[a]) <= {"seat", "back", "leg", "arm"}
+            assert (hidden in parts[a]) == (value != "none")  # no arms: no arm points
+            mask = torch.as_tensor(parts[a] == hidden)
+            if mask.any():
+                cloud = torch.as_tensor(alternative["clouds"][a])
+                for b in range(len(alternative["values"])):
+                    if b != a:
+                        other = torch.as_tensor(alternative["clouds"][b])
+                        assert torch.cdist(cloud[mask], other).min(dim=1).values.max() > 0.02
+    assert alternative_parts(tmp_path / "real", model, 1024) is None  # no attributes.json: real data
 
 
 def test_alternative_clouds_rebuild_the_datasets_own_ground_truth(tiny_dataset):

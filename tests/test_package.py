@@ -30,7 +30,10 @@ SYNTHETIC_ALLOWED = {
         "lmnet_lib.synthetic.shapenet.read_attributes",
     },
     "05_diversity_loss.ipynb": None,  # one image, several shapes: two chairs built and rendered
-    "06_diverse_reconstructions.ipynb": {"lmnet_lib.synthetic.shapenet.alternatives_of"},  # the hidden attributes
+    "06_diverse_reconstructions.ipynb": {  # the hidden attributes, and the hidden part of each alternative
+        "lmnet_lib.synthetic.shapenet.alternatives_of",
+        "lmnet_lib.synthetic.shapenet.alternative_parts",
+    },
     "07_pix3d_evaluation.ipynb": {
         "lmnet_lib.synthetic.pix3d.shape_seed",  # the synthetic Pix3D's model frame
         "lmnet_lib.synthetic.shapes.make_shape",
@@ -132,7 +135,7 @@ FLOORS = (
     ("lmnet_lib.pix3d",),  # Table 4 on the photos, with the evaluation's intervals
     ("lmnet_lib.trainer",),
     ("lmnet_lib.reproduce", "lmnet_lib.pretrained", "lmnet_lib.pretrained.docs", "lmnet_lib.course*"),
-    ("lmnet_lib.studies",),  # the converged models' studies (a command)
+    ("lmnet_lib.studies", "lmnet_lib.variant_study"),  # the converged models' studies (commands)
     ("lmnet_lib.pretrained.__main__",),  # the command that trains and ships
 )
 PAPER_MODULES = (
@@ -235,7 +238,8 @@ def test_the_paper_modules_do_not_import_the_machinery():
         name
         for name in graph
         if name.count(".") == 1 or name.startswith(tuple(f"lmnet_lib.{package}." for package in PAPER_PACKAGES))
-        if name.split(".")[1] not in ("course", "synthetic", "utils", "pretrained", "reproduce", "studies")
+        if name.split(".")[1]
+        not in ("course", "synthetic", "utils", "pretrained", "reproduce", "studies", "variant_study")
     ]
     assert "lmnet_lib.evaluation.scoring" in paper_modules and "lmnet_lib.course.site" not in paper_modules
     for name in paper_modules:

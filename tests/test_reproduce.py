@@ -117,8 +117,8 @@ def test_the_seven_runs_and_their_settings_come_from_one_list():
     import dataclasses
 
     from lmnet_lib.config import (
+        PAPER_STAGES,
         RUNS,
-        STAGES,
         ReproductionSettings,
         reproduction_settings,
         run_stage,
@@ -127,8 +127,8 @@ def test_the_seven_runs_and_their_settings_come_from_one_list():
         tiny_config,
     )
 
-    assert RUNS == STAGES + ("plm-lambda0",)
-    assert [run_stage(run) for run in RUNS] == list(STAGES) + ["plm"]
+    assert RUNS == PAPER_STAGES + ("plm-lambda0",)  # the stage beyond the paper (mhlm) is no reproduction run
+    assert [run_stage(run) for run in RUNS] == list(PAPER_STAGES) + ["plm"]
     with pytest.raises(ValueError, match="run: expected one of"):
         run_stage("plm-lambda1")
     variant1, variant2 = run_train_config("plm-lambda0", "converged"), run_train_config("plm", "converged")
@@ -166,7 +166,7 @@ def test_the_stage_table_answers_every_question_about_a_stage():
         for question in ("needs_autoencoder", "matches_latents", "trains_batchnorm", "decodes")
     }
     assert answers == {
-        "needs_autoencoder": ["lm-chamfer", "lm-l1", "lm-l2", "plm"],
+        "needs_autoencoder": ["lm-chamfer", "lm-l1", "lm-l2", "mhlm", "plm"],
         "matches_latents": ["lm-chamfer", "lm-l1", "lm-l2"],
         "trains_batchnorm": ["ae", "baseline"],
         "decodes": ["ae", "baseline", "lm-chamfer"],

@@ -98,15 +98,19 @@ def test_the_stage_table_says_what_each_stage_trains_and_freezes(stage):
     assert (out.z_points is not None) == (spec.input == "points" or spec.needs_autoencoder)
     for z in (out.z_image, out.z_points):
         assert z is None or z.shape == (4, MODEL.latent_dim)
-    assert (out.sigma is not None) == (out.mu is not None) == (spec.image_encoder == "probabilistic")
+    has_sigma = spec.image_encoder in ("probabilistic", "multi-hypothesis")
+    assert (out.sigma is not None) == (out.mu is not None) == has_sigma
+    assert (out.hypotheses is not None) == (spec.image_encoder == "multi-hypothesis")
     assert model(batch, decode=False).points is None
     assert torch.isfinite(stage_loss(stage, out, batch, course_train_config(stage)))
 
 
-@pytest.mark.parametrize("stage", ["ae", "lm-l1", "plm"])
+@pytest.mark.parametrize("stage", ["ae", "lm-l1", "plm", "mhlm"])
 def test_fit_gives_the_same_weights_and_history_as_train_stage(stage, tiny_dataset, ae_runs, tmp_path):
     """train.fit (the loop a student reads) and trainer.train_stage (checkpoints, resume) are one loop."""
-    config = quick_config(stage, epochs=2, steps_per_epoch=3, categories=("chair",) if stage == "plm" else None)
+    config = quick_config(
+        stage, epochs=2, steps_per_epoch=3, categories=("chair",) if stage in ("plm", "mhlm") else None
+    )
     ae = ae_runs / "ae" / "best.pt"
     history = train_stage(stage, tiny_dataset, tmp_path, MODEL, config, device="cpu", progress=False, ae_checkpoint=ae)
     sets = [

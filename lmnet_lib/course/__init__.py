@@ -43,7 +43,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lmnet_lib.config import ModelConfig, TrainConfig, course_config, course_train_config
-from lmnet_lib.evaluation.ambiguity import AMBIGUITY_GENERATION, AMBIGUITY_SEED
+from lmnet_lib.evaluation.ambiguity import AMBIGUITY_GENERATION
 from lmnet_lib.synthetic import pix3d as synthetic_pix3d
 from lmnet_lib.synthetic import shapenet as synthetic_shapenet
 from lmnet_lib.train import STAGE_TABLE, load_model, run_name
@@ -87,6 +87,7 @@ STAGE_NOTEBOOKS = {
     "lm-l2": "04_latent_matching",
     "lm-l1": "04_latent_matching",
     "plm": "05_diversity_loss",
+    "mhlm": "06_diverse_reconstructions",  # beyond the paper: loaded shipped, never trained in a notebook
 }
 
 
@@ -192,16 +193,26 @@ def ensure_heldout(settings: CourseSettings) -> Path:
         return synthetic_shapenet.make_dataset(heldout_dir(settings), progress=False, **HELDOUT_GENERATION)
 
 
-def ambiguity_dir(settings: CourseSettings) -> Path:
-    return settings.cache / "data" / f"shapenet-ambiguity-seed{AMBIGUITY_SEED}-v{synthetic_shapenet.FORMAT_VERSION}"
+def ambiguity_dir(settings: CourseSettings, generation: dict = AMBIGUITY_GENERATION) -> Path:
+    name = f"shapenet-ambiguity-seed{generation['seed']}"
+    if generation != AMBIGUITY_GENERATION:  # the set's first models only (pretrained.ambiguity_prefix)
+        name += f"-first{generation['models_per_category']}"
+    return settings.cache / "data" / f"{name}-v{synthetic_shapenet.FORMAT_VERSION}"
 
 
-def ensure_ambiguity(settings: CourseSettings) -> Path:
+def ensure_ambiguity(settings: CourseSettings, generation: dict = AMBIGUITY_GENERATION) -> Path:
     """The ambiguity set (``evaluation.AMBIGUITY_GENERATION``: chairs of dataset seed ``AMBIGUITY_SEED``, every
     one in the val split), made in the cache if missing; the same in both modes. ``pretrained.ambiguity_chairs``
-    names the chairs of it that are scored, ``pretrained.read_ambiguity_study`` their published scores."""
-    with cache_lock(ambiguity_dir(settings)):
-        return synthetic_shapenet.make_dataset(ambiguity_dir(settings), progress=False, **AMBIGUITY_GENERATION)
+    names the chairs of it that are scored, ``pretrained.read_ambiguity_study`` their published scores.
+    generation: the set's first models only, ``pretrained.ambiguity_prefix(n)``: enough for a live check of its
+    first n chairs per attribute, made in seconds instead of minutes."""
+    if {key: value for key, value in generation.items() if key != "models_per_category"} != {
+        key: value for key, value in AMBIGUITY_GENERATION.items() if key != "models_per_category"
+    }:
+        raise ValueError(f"generation: expected the ambiguity set's settings or its first models, got {generation}")
+    folder = ambiguity_dir(settings, generation)
+    with cache_lock(folder):
+        return synthetic_shapenet.make_dataset(folder, progress=False, **generation)
 
 
 def _digest(data) -> str:

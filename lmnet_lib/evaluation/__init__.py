@@ -87,10 +87,12 @@ from lmnet_lib.evaluation.statistics import (
     bootstrap_interval,
     cluster_bootstrap_interval,
     intervals_verdict,
+    t_interval,
     verdict,
 )
 
 __all__ = [
+    "t_interval",
     # scoring
     "FRONT_BACK_HALF_WIDTH",
     "FSCORE_TAUS",

@@ -28,6 +28,9 @@ on it (``ambiguity_study``) and writes ``lmnet_lib/pretrained/ambiguity_study.js
 
 from __future__ import annotations
 
+import hashlib
+from types import SimpleNamespace
+
 import numpy as np
 import torch
 
@@ -36,7 +39,6 @@ from lmnet_lib.evaluation.scoring import (
     back_front_masks,
     back_front_means,
     coverage_scores,
-    predict_split,
 )
 from lmnet_lib.evaluation.statistics import bootstrap_interval, cluster_bootstrap_interval, verdict
 from lmnet_lib.paper import RELEASED
@@ -99,7 +101,8 @@ def image_coverage(samples: torch.Tensor, alternatives: torch.Tensor, true_index
 
     Returns:
         {"coverage": (P,) float64, "best_of_k": (P,) float64 (Chamfer x100 to the true shape),
-        "nearest": (P, K) int64, the alternative each sample is nearest to}.
+        "nearest": (P, K) int64, the alternative each sample is nearest to, "best": (P,) int64, the sample nearest
+        to the true shape}.
 
     Raises:
         ValueError: wrong shapes, or ``true_index`` out of range.
@@ -118,6 +121,7 @@ def image_coverage(samples: torch.Tensor, alternatives: torch.Tensor, true_index
         "coverage": np.array([s["coverage"] for s in scores], dtype=np.float64),
         "best_of_k": np.array([s["best_of_k"] for s in scores], dtype=np.float64),
         "nearest": np.array([s["nearest"] for s in scores], dtype=np.int64),
+        "best": np.array([s["best"] for s in scores], dtype=np.int64),
     }
 
 
@@ -199,28 +203,41 @@ def paired_over_chairs(a, b, chairs, seed: int = 0) -> dict:
 
 @torch.no_grad()
 def latent_samples(model, dataset, indices, n_samples: int = SAMPLES, seed: int = 0, batch_size: int = 32) -> dict:
-    """mu, sigma and the K sampled latents z of plm for ``dataset[indices]``.
+    """mu, sigma and the K sampled latents z of plm for ``dataset[indices]``, the image encoder run once per image.
 
     Args:
-        model: a trained plm ``StageModel`` (Variant I or II).
+        model: a trained plm ``StageModel`` (Variant I or II), or mhlm (z: its K heads; mu, sigma: their mean and
+            standard deviation).
         dataset, indices, n_samples, seed, batch_size: as in ``predict_split``.
 
     Returns:
-        {"mu": (P, k), "sigma": (P, k), "z": (P, K, k)}. eps is drawn in the order ``predict_split`` draws it
-        (one draw for ``pred_sampled``, then the K), so D_P(z[:, j]) is ``predict_split(...).samples[:, j]``.
+        {"mu": (P, k), "sigma": (P, k), "z": (P, K, k), "gt": (P, N, 3), "azimuth": (P,)}. eps is drawn in the
+        order ``predict_split`` draws it (one draw for ``pred_sampled``, then the K), so D_P(z[:, j]) is
+        ``predict_split(...).samples[:, j]``.
     """
     n_samples = check_positive_int(n_samples, "n_samples")
     model.eval()
     generator = torch.Generator().manual_seed(seed)
-    parts = {"mu": [], "sigma": [], "z": []}
+    parts = {"mu": [], "sigma": [], "z": [], "gt": [], "azimuth": []}
     chunks = [list(indices[start : start + batch_size]) for start in range(0, len(indices), batch_size)]
     for batch in collated_batches(dataset, chunks):
-        images = {"image": batch["image"]}
-        draws = [model(images, generator=generator, decode=False) for _ in range(1 + n_samples)]
-        parts["mu"].append(draws[0].mu)
-        parts["sigma"].append(draws[0].sigma)
-        parts["z"].append(torch.stack([draw.z_image for draw in draws[1:]], dim=1))
+        out = model({"image": batch["image"]}, sample=False, decode=False)
+        if out.hypotheses is not None:  # mhlm: its K heads are its samples (predict_split's order)
+            z = out.hypotheses
+        else:  # z = mu + eps * sigma, eps as ProbabilisticImageEncoder draws it; the first draw is pred_sampled's
+            eps = [torch.randn(out.mu.shape, generator=generator, dtype=out.mu.dtype) for _ in range(1 + n_samples)]
+            z = torch.stack([out.mu + e.to(out.mu.device) * out.sigma for e in eps[1:]], dim=1)
+        for key, value in (("mu", out.mu), ("sigma", out.sigma), ("z", z)):
+            parts[key].append(value)
+        parts["gt"].append(batch["points"])
+        parts["azimuth"].append(batch["azimuth"])
     return {name: torch.cat(values) for name, values in parts.items()}
+
+
+def chair_seed(seed: int, model_id: str) -> int:
+    """The seed of one chair's samples: from the study's seed and the chair's id, so that scoring a few chairs
+    gives each the samples it has in the whole study."""
+    return int(hashlib.sha256(f"{seed}:{model_id}".encode()).hexdigest()[:8], 16)
 
 
 def latent_spread(z, mu, sigma, z_true, z_other) -> dict:
@@ -311,6 +328,7 @@ def mechanism_summary(rows: dict, chairs, seed: int = 0) -> dict:
 
 
 VARIANTS = {"Variant II": "plm", "Variant I": "plm-lambda0"}
+PAIRS = (("Variant II", "Variant I"),)  # the paired differences a study reports, a - b
 
 
 def _rounded(values, digits: int = 6) -> list:
@@ -337,34 +355,71 @@ def _chair_scores(models: dict, outputs: dict, latents: dict, mine: slice, back:
     return scores, rows
 
 
-def _group_section(per_image: dict, sigma: dict, azimuth, labels, mask, n_values: list, phi_o: float, seed: int):
-    """Coverage, best-of-K and sigma of the images in ``mask`` per variant, and Variant II - Variant I."""
+def _group_section(
+    per_image: dict, sigma: dict, azimuth, labels, mask, n_values: list, phi_o: float, seed: int, pairs=PAIRS
+):
+    """Coverage, best-of-K and sigma of the images in ``mask`` per variant, and the paired differences: "difference"
+    of the first pair (Variant II - Variant I), "differences" {"a - b"} of every pair."""
     back, front = back_front_masks(azimuth, phi_o)
     section = {"chairs": len(n_values), "single_answer": float(np.mean([1 / a for a in n_values]))}
-    for name in VARIANTS:
+    for name in per_image:
         section[name] = {
             metric: summarize_over_chairs(per_image[name][metric][mask], azimuth[mask], labels[mask], phi_o, seed)
             for metric in ("coverage", "best_of_k")
         }
         section[name]["sigma"] = back_front_means(sigma[name][mask], azimuth[mask], phi_o)
-    section["difference"] = {
-        metric: {
-            side: paired_over_chairs(
-                per_image["Variant II"][metric][mask & where],
-                per_image["Variant I"][metric][mask & where],
-                labels[mask & where],
-                seed,
-            )
-            for side, where in (("back", back), ("front", front), ("all", np.ones_like(back)))
+    section["differences"] = {
+        f"{a} - {b}": {
+            metric: {
+                side: paired_over_chairs(
+                    per_image[a][metric][mask & where], per_image[b][metric][mask & where], labels[mask & where], seed
+                )
+                for side, where in (("back", back), ("front", front), ("all", np.ones_like(back)))
+            }
+            for metric in ("coverage", "best_of_k")
         }
-        for metric in ("coverage", "best_of_k")
+        for a, b in pairs
     }
+    section["difference"] = section["differences"][f"{pairs[0][0]} - {pairs[0][1]}"]
     return section
+
+
+def slot_summary(nearest: np.ndarray, best: np.ndarray, true: np.ndarray) -> dict:
+    """Which of the K sample slots carry an answer (the collapse check of a multi-hypothesis model).
+
+    Args:
+        nearest: (P, K) the alternative each sample is nearest to. best: (P,) the sample nearest to the true
+            shape. true: (P,) the true alternative of each image.
+
+    Returns:
+        {"wins": [K] the share of images whose best sample is slot j, "on_other": [K] the share of images whose
+        slot j is nearest to another alternative than the true one, "slots_winning", "slots_on_other": how many
+        slots ever do so}. For plm the slots are exchangeable draws (shares about 1/K each); for mhlm slot j is
+        head j: a head that never wins and never lands on another answer is dead.
+    """
+    nearest, best, true = np.asarray(nearest), np.asarray(best), np.asarray(true)
+    k = nearest.shape[1]
+    wins = np.bincount(best, minlength=k) / max(len(best), 1)
+    on_other = (nearest != true[:, None]).mean(axis=0) if len(best) else np.zeros(k)
+    return {
+        "wins": _rounded(wins),
+        "on_other": _rounded(on_other),
+        "slots_winning": int((wins > 0).sum()),
+        "slots_on_other": int((on_other > 0).sum()),
+    }
 
 
 @torch.no_grad()
 def ambiguity_study(
-    load_stage, dataset, chairs: dict, alternatives, n_samples: int = SAMPLES, seed: int = 0, phi_o=RELEASED["phi_o"]
+    load_stage,
+    dataset,
+    chairs: dict,
+    alternatives,
+    n_samples: int = SAMPLES,
+    seed: int = 0,
+    phi_o=RELEASED["phi_o"],
+    variants: dict = VARIANTS,
+    pairs=PAIRS,
 ) -> dict:
     """Coverage, best-of-K and the latent mechanism of Variant II and Variant I on the ambiguity set.
 
@@ -375,7 +430,11 @@ def ambiguity_study(
             attribute (``select_ambiguous``); every view of each is scored.
         alternatives: (model record of ``dataset.models``, n_points) -> {"attribute", "values", "true", "clouds":
             (A, n_points, 3)} (``synthetic.shapenet.alternatives_of`` with the data root bound).
-        n_samples: K. seed: the samples' and the bootstrap's seed. phi_o: radians, the most occluded view.
+        n_samples: K. seed: the bootstrap's seed, and with each chair's id the seed of its samples (``chair_seed``).
+            phi_o: radians, the most occluded view.
+        variants: {name in the result: what ``load_stage`` loads} (default: the shipped Variant II and I; a
+            multi-hypothesis model's samples are its K heads). pairs: the paired differences (a, b) to report, of
+            names in ``variants``; "difference" is the first.
 
     Returns:
         {"samples", "seed", "phi_o_deg", "images", "back_views", "front_views", per attribute and "all":
@@ -401,30 +460,46 @@ def ambiguity_study(
             f"chairs: expected model indices of the dataset under {HIDDEN_ATTRIBUTES}, got {sorted(chairs)}"
         )
     indices = [index for _, model in order for index in items_of[model]]
-    models = {name: load_stage(stage) for name, stage in VARIANTS.items()}
-    outputs = {
-        name: predict_split(net, dataset, indices, n_samples=n_samples, seed=seed) for name, net in models.items()
-    }
-    latents = {name: latent_samples(net, dataset, indices, n_samples, seed) for name, net in models.items()}
-    azimuth = outputs["Variant II"].azimuth.numpy().astype(np.float64)
+    unknown = [name for pair in pairs for name in pair if name not in variants]
+    if unknown or not pairs:
+        raise ValueError(f"pairs: expected at least one pair of names in variants {list(variants)}, got {pairs}")
+    models = {name: load_stage(stage) for name, stage in variants.items()}
+    first = next(iter(variants))
+    outputs, latents = {}, {}
+    for name, net in models.items():
+        parts = [  # each chair's samples from its own seed: the same with or without the other chairs
+            latent_samples(
+                net, dataset, items_of[model], n_samples, chair_seed(seed, dataset.models[model]["model_id"])
+            )
+            for _, model in order
+        ]
+        latents[name] = {key: torch.cat([part[key] for part in parts]) for key in ("mu", "sigma", "z")}
+        z = latents[name]["z"]
+        samples = torch.cat([net.decoder(chunk.flatten(0, 1)) for chunk in z.split(32)])
+        outputs[name] = SimpleNamespace(
+            samples=samples.view(*z.shape[:2], *samples.shape[1:]),
+            **{key: torch.cat([part[key] for part in parts]) for key in ("gt", "azimuth")},
+        )
+    azimuth = outputs[first].azimuth.numpy().astype(np.float64)
     back, front = back_front_masks(azimuth, phi_o)
 
-    per_image = {name: {"coverage": [], "best_of_k": []} for name in VARIANTS}
+    per_image = {name: {"coverage": [], "best_of_k": []} for name in variants}
+    slots = {name: {"nearest": [], "best": [], "true": []} for name in variants}
     rows = {
-        (attribute, name): {key: [] for key in MECHANISM_KEYS} for attribute in HIDDEN_ATTRIBUTES for name in VARIANTS
+        (attribute, name): {key: [] for key in MECHANISM_KEYS} for attribute in HIDDEN_ATTRIBUTES for name in variants
     }
     row_chairs = {attribute: [] for attribute in HIDDEN_ATTRIBUTES}
     attribute_of, chair_of, per_chair, start = [], [], [], 0
     for attribute, model in order:
         record, n_views = dataset.models[model], len(items_of[model])
         mine, start = slice(start, start + n_views), start + n_views
-        alt = alternatives(record, outputs["Variant II"].samples.shape[2])
+        alt = alternatives(record, outputs[first].samples.shape[2])
         if alt is None or alt["attribute"] != attribute:
             raise ValueError(
                 f"chairs: model {record['model_id']} is listed with a hidden {attribute}, but its alternatives say "
                 f"{None if alt is None else alt['attribute']}"
             )
-        gap = float((torch.as_tensor(alt["clouds"][alt["true"]]) - outputs["Variant II"].gt[mine][0]).abs().max())
+        gap = float((torch.as_tensor(alt["clouds"][alt["true"]]) - outputs[first].gt[mine][0]).abs().max())
         if gap > 1e-5:
             raise ValueError(f"alternatives: the true alternative of {record['model_id']} is not its ground truth")
         scores, chair_rows = _chair_scores(models, outputs, latents, mine, back[mine], alt)
@@ -435,8 +510,11 @@ def ambiguity_study(
             "true": int(alt["true"]),
             "views": [dataset.items[i][1] for i in items_of[model]],
         }
-        for name in VARIANTS:
+        for name in variants:
             per_image[name]["coverage"].append(scores[name]["coverage"])
+            slots[name]["nearest"].append(scores[name]["nearest"][back[mine]])
+            slots[name]["best"].append(scores[name]["best"][back[mine]])
+            slots[name]["true"].append(np.full(int(back[mine].sum()), alt["true"]))
             per_image[name]["best_of_k"].append(scores[name]["best_of_k"])
             nearest = scores[name]["nearest"][back[mine]].reshape(-1)
             entry[name] = {
@@ -446,13 +524,13 @@ def ambiguity_study(
             }
             for key in MECHANISM_KEYS:
                 rows[(attribute, name)][key] += chair_rows[name][key]
-        row_chairs[attribute] += [record["model_id"]] * len(chair_rows["Variant II"]["along"])
+        row_chairs[attribute] += [record["model_id"]] * len(chair_rows[first]["along"])
         attribute_of += [attribute] * n_views
         chair_of += [record["model_id"]] * n_views
         per_chair.append(entry)
 
     per_image = {name: {key: np.concatenate(v) for key, v in scores.items()} for name, scores in per_image.items()}
-    sigma = {name: latents[name]["sigma"].mean(dim=1).numpy().astype(np.float64) for name in VARIANTS}
+    sigma = {name: latents[name]["sigma"].mean(dim=1).numpy().astype(np.float64) for name in variants}
     attribute_of, labels = np.array(attribute_of), np.array(chair_of, dtype=object)
     result = {
         "samples": n_samples,
@@ -461,16 +539,22 @@ def ambiguity_study(
         "images": len(indices),
         "back_views": int(back.sum()),
         "front_views": int(front.sum()),
+        "variants": list(variants),
+        "pairs": [list(pair) for pair in pairs],
     }
     for group in (*HIDDEN_ATTRIBUTES, "all"):
         mask = np.ones(len(indices), dtype=bool) if group == "all" else attribute_of == group
         if mask.any():
             n_values = [len(entry["values"]) for entry in per_chair if group in ("all", entry["attribute"])]
-            result[group] = _group_section(per_image, sigma, azimuth, labels, mask, n_values, phi_o, seed)
+            result[group] = _group_section(per_image, sigma, azimuth, labels, mask, n_values, phi_o, seed, pairs)
     result["mechanism"] = {
-        attribute: {name: mechanism_summary(rows[(attribute, name)], row_chairs[attribute], seed) for name in VARIANTS}
+        attribute: {name: mechanism_summary(rows[(attribute, name)], row_chairs[attribute], seed) for name in variants}
         for attribute in HIDDEN_ATTRIBUTES
         if row_chairs[attribute]
+    }
+    result["slots"] = {
+        name: slot_summary(*(np.concatenate(slots[name][key]) for key in ("nearest", "best", "true")))
+        for name in variants
     }
     result["per_chair"] = per_chair
     return result
@@ -493,7 +577,7 @@ def study_verdicts(study: dict) -> dict:
         if group not in study:
             continue
         section, out = study[group], {}
-        for name in VARIANTS:
+        for name in study.get("variants", VARIANTS):
             coverage, best = section[name]["coverage"], section[name]["best_of_k"]
             low, high = coverage["interval"]["back"]
             margin = coverage["back"] - section["single_answer"]
@@ -512,5 +596,14 @@ def study_verdicts(study: dict) -> dict:
         out["variant_ii_above_i"] = difference["coverage"]["back"]["a_above_b"]
         best = difference["best_of_k"]["back"]
         out["variant_ii_best_of_k_below_i"] = verdict(-best["mean"], [-x for x in best["interval"][::-1]])
+        out["pairs"] = {
+            label: {
+                "coverage_back_above": pair["coverage"]["back"]["a_above_b"],
+                "best_of_k_back_below": verdict(
+                    -pair["best_of_k"]["back"]["mean"], [-x for x in pair["best_of_k"]["back"]["interval"][::-1]]
+                ),
+            }
+            for label, pair in section.get("differences", {}).items()
+        }
         verdicts[group] = out
     return verdicts

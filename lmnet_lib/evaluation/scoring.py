@@ -33,7 +33,7 @@ from lmnet_lib.evaluation.statistics import CONFIDENCE, cluster_bootstrap_interv
 from lmnet_lib.losses import azimuth_difference
 from lmnet_lib.metrics import EVAL_POINTS, TABLE_METRICS, evaluate, f_score, part_recall, table_chamfer
 from lmnet_lib.paper import RELEASED
-from lmnet_lib.train import StageModel, collated_batches
+from lmnet_lib.train import StageModel, collated_batches, draw_head, predict_hypotheses
 from lmnet_lib.utils.validation import check_positive_int
 
 # The rows of Table 1 and the stage that makes each.
@@ -78,7 +78,8 @@ def predict_split(
         model: a trained ``StageModel`` (put in eval mode).
         dataset: the dataset of the items.
         indices: the item indices.
-        n_samples: plm only, the K further draws kept as ``samples``.
+        n_samples: plm only, the K further draws kept as ``samples``; for mhlm its K heads, in order (n_samples
+            must then be its K).
         seed: eps comes from a generator seeded with ``seed``: same seed, same samples.
         batch_size: items per forward pass.
 
@@ -101,7 +102,17 @@ def predict_split(
             parts["z_image"].append(out.z_image)
         if out.z_points is not None:
             parts["z_points"].append(out.z_points)
-        if out.sigma is not None:
+        if out.hypotheses is not None:  # mhlm: one head drawn, and the K heads themselves as the samples
+            parts["sigma_mean"].append(out.sigma.mean(dim=1))
+            parts["pred_sampled"].append(model.decoder(draw_head(out.hypotheses, generator)))
+            if n_samples:
+                if n_samples != out.hypotheses.shape[1]:
+                    raise ValueError(
+                        f"n_samples: the multi-hypothesis model has {out.hypotheses.shape[1]} heads, its samples "
+                        f"are its heads; got n_samples={n_samples}"
+                    )
+                parts["samples"].append(predict_hypotheses(model, batch["image"]))
+        elif out.sigma is not None:
             parts["sigma_mean"].append(out.sigma.mean(dim=1))
             images = {"image": batch["image"]}
             draws = [model(images, generator=generator).points for _ in range(1 + n_samples)]
@@ -417,7 +428,7 @@ def coverage_scores(samples: torch.Tensor, alternatives: torch.Tensor, true_inde
     Returns:
         {"coverage": the share of the A alternatives that some sample is nearest to (1/A: one answer; 1: all
         covered), "best_of_k": min over samples of Chamfer x100 to the true shape, "nearest": [K] alternative
-        indices}.
+        indices, "best": the sample that gives best_of_k}.
 
     Each sample is assigned to the alternative nearest to it by the table's Chamfer.
     """
@@ -429,6 +440,7 @@ def coverage_scores(samples: torch.Tensor, alternatives: torch.Tensor, true_inde
         "coverage": len(set(nearest.tolist())) / a,
         "best_of_k": float(distance[:, true_index].min()),
         "nearest": nearest.tolist(),
+        "best": int(distance[:, true_index].argmin()),
     }
 
 

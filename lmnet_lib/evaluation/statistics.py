@@ -118,3 +118,14 @@ def cluster_bootstrap_interval(
     tail = (1 - level) / 2 * 100
     low, high = np.percentile(means, [tail, 100 - tail])
     return float(low), float(high)
+
+
+def t_interval(values, level: float = 0.95) -> tuple:
+    """The mean of a few numbers (one per seed) with its Student-t interval (n - 1 degrees of freedom)."""
+    from scipy import stats
+
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1 or len(values) < 2:
+        raise ValueError(f"values: expected at least 2 numbers (one per seed), got {values.tolist()}")
+    half = stats.t.ppf((1 + level) / 2, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
+    return float(values.mean()), (float(values.mean() - half), float(values.mean() + half))

@@ -863,33 +863,82 @@ def ambiguity_chairs(settings: dict | None = None, per_attribute: int = PER_ATTR
     return {attribute: [jobs[i] for i in positions] for attribute, positions in chosen.items()}
 
 
-def measure_ambiguity(data_root, load_stage=None, seed: int = 0) -> dict:
+MULTI_HYPOTHESIS = "mhlm"  # beyond the paper: shipped from lmnet_lib.variant_study's run, not from a reproduction
+MULTI_HYPOTHESIS_NAME = "multi-hypothesis"
+SHIPPED_VARIANTS = {"Variant II": "plm", "Variant I": "plm-lambda0", MULTI_HYPOTHESIS_NAME: MULTI_HYPOTHESIS}
+SHIPPED_PAIRS = (
+    ("Variant II", "Variant I"),
+    (MULTI_HYPOTHESIS_NAME, "Variant II"),
+    (MULTI_HYPOTHESIS_NAME, "Variant I"),
+)
+
+
+def ambiguity_prefix(chairs_per_attribute: int) -> dict:
+    """The generation settings of the ambiguity set's first models, up to the last of the first
+    ``chairs_per_attribute`` chairs of each attribute: a model's id and shape depend on the set's seed and its index
+    only, so this smaller set holds those chairs exactly as the whole set does (the notebook's live check renders
+    a few chairs, not 152)."""
+    if isinstance(chairs_per_attribute, bool) or not isinstance(chairs_per_attribute, int):
+        raise ValueError(f"chairs_per_attribute: expected an int, got {chairs_per_attribute!r}")
+    if not 1 <= chairs_per_attribute <= PER_ATTRIBUTE:
+        raise ValueError(f"chairs_per_attribute: expected 1 to {PER_ATTRIBUTE}, got {chairs_per_attribute!r}")
+    chosen = ambiguity_chairs()
+    last = max(job["index"] for jobs in chosen.values() for job in jobs[:chairs_per_attribute])
+    return dict(AMBIGUITY_GENERATION, models_per_category=last + 1)
+
+
+def measure_ambiguity(
+    data_root, load_stage=None, seed: int = 0, variants=None, pairs=None, chairs_per_attribute: int | None = None
+) -> dict:
     """Score the shipped Variant II and I on the ambiguity set in ``data_root`` (``evaluation.ambiguity_study``).
 
     data_root: a folder made with ``evaluation.AMBIGUITY_GENERATION`` (``synthetic.shapenet.make_dataset``);
     another one is refused. Returns the study with its verdicts (``evaluation.study_verdicts``), the set ("set":
     the generation settings, the rule, the chairs' ids and indices), ``dataset_record``, the shipped files
-    scored, the code version and the seconds it took.
+    scored, the code version and the seconds it took. variants, pairs: as in ``evaluation.ambiguity_study``
+    (default: the shipped Variant II and I, and the multi-hypothesis model where it is shipped).
+    chairs_per_attribute: score only the first n chairs of each attribute (the notebook's live check; default all).
     """
     start = time.perf_counter()
     data_root = Path(data_root)
     record = dataset_record(data_root)
     expected = resolve_settings(**AMBIGUITY_GENERATION)
-    if record["settings"] != expected:
+    found = record["settings"]
+    prefix = (  # the set's first models (``ambiguity_prefix``), enough of them for the chairs asked for
+        chairs_per_attribute is not None
+        and found is not None
+        and found == dict(expected, models_per_category=found.get("models_per_category"))
+        and found["models_per_category"] >= ambiguity_prefix(chairs_per_attribute)["models_per_category"]
+    )
+    if found != expected and not prefix:
         raise PretrainedError(
-            f"--data: {data_root} does not hold the ambiguity set (its settings {record['settings']} are not "
+            f"--data: {data_root} does not hold the ambiguity set (its settings {found} are not "
             f"{expected}); pass an empty folder to generate it"
         )
     manifest = read_manifest()
     config = ModelConfig.from_dict(manifest["model_config"])
-    dataset = InMemoryShapeNet.load(
-        ShapeNetDataset(data_root, "val", image_size=config.image_size, n_points=config.n_points)
-    )
+    dataset = ShapeNetDataset(data_root, "val", image_size=config.image_size, n_points=config.n_points)
     chosen = ambiguity_chairs(expected)
+    if chairs_per_attribute is not None:
+        ambiguity_prefix(chairs_per_attribute)  # checks the number
+        chosen = {attribute: jobs[:chairs_per_attribute] for attribute, jobs in chosen.items()}
+    else:
+        dataset = InMemoryShapeNet.load(dataset)  # every view of every chair: decoded once
     index_of = {model["model_id"]: i for i, model in enumerate(dataset.models)}
     chairs = {attribute: [index_of[job["model_id"]] for job in jobs] for attribute, jobs in chosen.items()}
+    if variants is None:
+        variants, pairs = dict(SHIPPED_VARIANTS), list(SHIPPED_PAIRS)
+        if MULTI_HYPOTHESIS not in manifest["files"]:
+            variants.pop(MULTI_HYPOTHESIS_NAME)
+            pairs = pairs[:1]
     study = ambiguity_study(
-        load_stage or load, dataset, chairs, functools.partial(alternatives_of, data_root), seed=seed
+        load_stage or load,
+        dataset,
+        chairs,
+        functools.partial(alternatives_of, data_root),
+        seed=seed,
+        variants=variants,
+        pairs=pairs or [tuple(list(variants)[:2])],
     )
     return {
         "set": {
@@ -902,7 +951,11 @@ def measure_ambiguity(data_root, load_stage=None, seed: int = 0) -> dict:
             "indices": {attribute: [job["index"] for job in jobs] for attribute, jobs in chosen.items()},
         },
         "dataset": record,
-        "shipped_models": {stage: manifest["files"][stage]["sha256"] for stage in ("ae", "plm", "plm-lambda0")},
+        "shipped_models": {
+            stage: manifest["files"][stage]["sha256"]
+            for stage in ("ae", "plm", "plm-lambda0", MULTI_HYPOTHESIS)
+            if stage in manifest["files"]
+        },
         "code_version": code_version(),
         **study,
         "verdicts": study_verdicts(study),
@@ -910,11 +963,100 @@ def measure_ambiguity(data_root, load_stage=None, seed: int = 0) -> dict:
     }
 
 
+AMBIGUITY_TOLERANCE = 0.02  # how far a re-measured best-of-K (x100) may be from the published one
+AMBIGUITY_AGREEMENT = 0.95  # the share of re-measured images whose coverage must equal the published one
+
+
+def published_ambiguity(measured: dict, published: dict) -> dict:
+    """Check that the chairs ``measured`` re-scored (``measure_ambiguity`` with ``chairs_per_attribute``) have the
+    published per-view scores, and return the published study.
+
+    Best-of-K must agree within ``AMBIGUITY_TOLERANCE`` on every view; coverage, a count of nearest alternatives
+    that a sample near the boundary between two can flip on another CPU, must be equal on at least
+    ``AMBIGUITY_AGREEMENT`` of the images. AssertionError names the chair, the variant and the view otherwise.
+    """
+    shipped = {entry["model_id"]: entry for entry in published["per_chair"]}
+    same = total = 0
+    for entry in measured["per_chair"]:
+        chair = entry["model_id"]
+        assert chair in shipped, f"ambiguity study: chair {chair} was not published"
+        for name in measured["variants"]:
+            assert name in shipped[chair], f"ambiguity study: {name} was not published for chair {chair}"
+            ours, theirs = entry[name], shipped[chair][name]
+            for view, a, b in zip(entry["views"], ours["best_of_k"], theirs["best_of_k"]):
+                assert abs(a - b) <= AMBIGUITY_TOLERANCE, (
+                    f"ambiguity study: chair {chair}, {name}, view {view}: best-of-K {a:.4f} measured, "
+                    f"{b:.4f} published (tolerance {AMBIGUITY_TOLERANCE})"
+                )
+            same += sum(a == b for a, b in zip(ours["coverage"], theirs["coverage"]))
+            total += len(ours["coverage"])
+    assert total and same >= AMBIGUITY_AGREEMENT * total, (
+        f"ambiguity study: the coverage of {total - same} of {total} re-measured images differs from the published"
+    )
+    return published
+
+
 def write_ambiguity_study(data_root, out=HERE / AMBIGUITY_STUDY, load_stage=None) -> dict:
     """``measure_ambiguity`` of ``data_root``, written to ``out`` (default: the package's ambiguity_study.json)."""
     study = measure_ambiguity(data_root, load_stage)
     write_text_atomic(Path(out), json.dumps(study, indent=1) + "\n")
     return study
+
+
+def ship_multi_hypothesis(run_dir, data_root, out_dir=HERE, dtype=STORAGE_DTYPE) -> dict:
+    """Add the multi-hypothesis matcher of a finished ``lmnet_lib.variant_study`` run to the shipped models.
+
+    run_dir: ``OUT/mhlm-seed0/runs/mhlm`` (its best.pt and history.json). It must decode through the shipped
+    autoencoder (``out_dir/ae.pt``, checked weight by weight) and have the shipped model config. Writes
+    ``mhlm.pt`` (the image encoder, ``dtype``) and its manifest entry, its train config, and
+    manifest["beyond_the_paper"]["mhlm"]: its curve, the dataset record and the code version. ``build`` writes
+    a manifest without it (a new autoencoder would make it stale): ship it again after a build.
+    """
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    source, history_file = run_dir / "best.pt", run_dir / "history.json"
+    for path in (source, history_file):
+        if not path.is_file():
+            raise PretrainedError(
+                f"--run: {path} not found; train it with python -m lmnet_lib.variant_study train --mhlm first"
+            )
+    full = torch.load(source, map_location="cpu", weights_only=True)
+    if full.get("stage") != MULTI_HYPOTHESIS:
+        raise PretrainedError(f"--run: {source} is a {full.get('stage')!r} run, expected {MULTI_HYPOTHESIS!r}")
+    manifest = read_manifest(out_dir)
+    if full["model_config"] != manifest["model_config"]:
+        raise PretrainedError(f"--run: {source} was made for another model config than the shipped models'")
+    _check_shared_autoencoder(full, out_dir / manifest["files"]["ae"]["file"], source)
+    state = compact_state(full, dtype)
+    target = out_dir / f"{MULTI_HYPOTHESIS}.pt"
+    with open(target, "wb") as handle:
+        torch.save(state, handle)
+    history = json.loads(history_file.read_text(encoding="utf-8"))
+    curve = training_curve(history)
+    manifest["files"][MULTI_HYPOTHESIS] = {
+        "file": target.name,
+        "sha256": sha256_file(target),
+        "size": target.stat().st_size,
+    }
+    manifest["storage_dtype"][MULTI_HYPOTHESIS] = str(dtype).replace("torch.", "")
+    manifest["train_configs"][MULTI_HYPOTHESIS] = state["train_config"]
+    manifest.setdefault("beyond_the_paper", {})[MULTI_HYPOTHESIS] = {
+        "curve": curve,
+        "convergence": convergence(curve),
+        "dataset": dataset_record(data_root),
+        "code_version": code_version(),
+        "source": "python -m lmnet_lib.variant_study train --mhlm",
+    }
+    write_text_atomic(out_dir / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return manifest
+
+
+VARIANT_STUDY = "variant_study.json"
+
+
+def read_variant_study(folder=HERE) -> dict:
+    """Variant I against II over three converged seeds, the eta curve and the multi-hypothesis run
+    (``lmnet_lib.variant_study.write_variant_study``), as shipped in the package."""
+    return _read_shipped_json(folder, VARIANT_STUDY, "variant study", "variant-study --results OUT --data DATA")
 
 
 def read_ambiguity_study(folder=HERE) -> dict:

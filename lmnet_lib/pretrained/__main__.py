@@ -4,6 +4,8 @@ python -m lmnet_lib.pretrained reproduction --results SEEDS --data DATA
 python -m lmnet_lib.pretrained latent-study --results STUDY --data DATA
 python -m lmnet_lib.pretrained converged-study --results STUDY --data DATA
 python -m lmnet_lib.pretrained ambiguity-study --data DIR [--out FILE]
+python -m lmnet_lib.pretrained multi-hypothesis --run RUN --data DATA
+python -m lmnet_lib.pretrained variant-study --results OUT --data DATA
 python -m lmnet_lib.pretrained docs [NAME ...] [--check]
 
 ``reproduction`` writes lmnet_lib/pretrained/reproduction.json, the seed means,
@@ -15,7 +17,12 @@ lmnet_lib.reproduce --data DATA --out STUDY --latent-study 128 512`` (Table 2's
 gap and D_P's null space, notebook 04). ``ambiguity-study`` generates the
 ambiguity set (``evaluation.AMBIGUITY_GENERATION``) into DIR unless it is
 there, scores the shipped Variant I and II on it (``pretrained.measure_ambiguity``)
-and writes lmnet_lib/pretrained/ambiguity_study.json (or FILE).
+and writes lmnet_lib/pretrained/ambiguity_study.json (or FILE). ``multi-hypothesis``
+adds the multi-hypothesis matcher of a finished ``python -m lmnet_lib.variant_study
+train --mhlm`` (RUN = OUT/mhlm-seed0/runs/mhlm) to the shipped models
+(``pretrained.ship_multi_hypothesis``; run ``ambiguity-study`` after it);
+``variant-study`` writes lmnet_lib/pretrained/variant_study.json from a finished
+``python -m lmnet_lib.variant_study evaluate --out OUT``.
 
 ``train`` runs the converged reproduction (``lmnet_lib.reproduce`` with
 ``--schedule converged``) and then does what ``build`` does.
@@ -43,9 +50,11 @@ from lmnet_lib.pretrained import (
     CONVERGED_STUDY,
     HERE,
     LATENT_STUDY,
+    MULTI_HYPOTHESIS,
     PIX3D_PER_CATEGORY,
     REPRODUCTION,
     TOLERANCE,
+    VARIANT_STUDY,
     PretrainedError,
     build,
     check_items,
@@ -53,6 +62,7 @@ from lmnet_lib.pretrained import (
     heldout_numbers,
     load,
     score_items,
+    ship_multi_hypothesis,
     write_ambiguity_study,
     write_latent_study,
     write_reproduction,
@@ -234,6 +244,13 @@ def main(argv=None) -> int:
     )
     ambiguity_parser.add_argument("--workers", type=positive_int, default=2, help="rendering processes")
     ambiguity_parser.add_argument("--no-progress", action="store_true")
+    mh_parser = sub.add_parser("multi-hypothesis", help="add a finished multi-hypothesis run to the shipped models")
+    mh_parser.add_argument("--run", required=True, help="OUT/mhlm-seed0/runs/mhlm of lmnet_lib.variant_study")
+    mh_parser.add_argument("--data", required=True, help="its training set (its version is recorded)")
+    variant_parser = sub.add_parser("variant-study", help="write variant_study.json from lmnet_lib.variant_study")
+    variant_parser.add_argument("--results", required=True, help="the --out folder of lmnet_lib.variant_study")
+    variant_parser.add_argument("--data", required=True, help="the study's --data folder (its version is recorded)")
+    variant_parser.add_argument("--out", default=str(HERE), help="where the file goes (default: the package)")
     docs_parser = sub.add_parser("docs", help="regenerate the documentation's tables from the shipped results")
     docs_parser.add_argument("names", nargs="*", metavar="NAME", help="print these tables instead (docs.TABLES)")
     docs_parser.add_argument("--check", action="store_true", help="change nothing; exit 1 if a table is stale")
@@ -243,6 +260,23 @@ def main(argv=None) -> int:
         return docs_command(args)
     if args.command == "ambiguity-study":
         return ambiguity_command(args)
+    if args.command == "multi-hypothesis":
+        try:
+            manifest = ship_multi_hypothesis(Path(args.run), Path(args.data))
+        except (ValueError, OSError) as error:
+            return report(error)
+        entry = manifest["files"][MULTI_HYPOTHESIS]
+        print(f"wrote {HERE / entry['file']} ({entry['size'] / 2**20:.1f} MiB) and its manifest entry")
+        return 0
+    if args.command == "variant-study":
+        from lmnet_lib.variant_study import write_variant_study
+
+        try:
+            summary = write_variant_study(Path(args.results), Path(args.data), Path(args.out))
+        except (ValueError, OSError) as error:
+            return report(error)
+        print(f"wrote {Path(args.out) / VARIANT_STUDY}: {len(summary['runs'])} runs, seeds {summary['seeds']['seeds']}")
+        return 0
     if args.command == "converged-study":
         try:
             summary = ship_study(Path(args.results), Path(args.data), Path(args.out))

@@ -589,6 +589,29 @@ def alternative_clouds(record: dict, attribute: str, values: list, n_points: int
     return np.stack(clouds)
 
 
+HIDDEN_PARTS = {"base": "leg", "arms": "arm"}  # the part (``shapes.face_parts``) a hidden attribute changes
+
+
+def alternative_parts(data_root, model: dict, n_points: int):
+    """For each alternative of ``alternatives_of``, the part every point of its cloud was sampled on.
+
+    Returns (A, n_points) part names in the order of the alternatives' "values" ("leg", "seat", ...; the
+    alternatives differ in ``HIDDEN_PARTS[attribute]``), or None where ``alternatives_of`` is None. Used to draw
+    the hidden part in its own colour.
+    """
+    record = read_attributes(data_root, model["synset"], model["model_id"])
+    found = None if record is None or record.get("category") != "chair" else hidden_attribute(record["attributes"])
+    if found is None:
+        return None
+    attribute, values = found
+    return np.stack(
+        [
+            ground_truth_parts(dict(record, attributes=dict(record["attributes"], **{attribute: value})), n_points)
+            for value in values
+        ]
+    )
+
+
 def alternatives_of(data_root, model: dict, n_points: int):
     """The hidden-attribute alternatives of one model of a dataset, or None.
 
