@@ -33,6 +33,7 @@ SYNTHETIC_ALLOWED = {
     "06_diverse_reconstructions.ipynb": {  # the hidden attributes, and the hidden part of each alternative
         "lmnet_lib.synthetic.shapenet.alternatives_of",
         "lmnet_lib.synthetic.shapenet.alternative_parts",
+        "lmnet_lib.synthetic.shapenet.HIDDEN_PARTS",
     },
     "07_pix3d_evaluation.ipynb": {
         "lmnet_lib.synthetic.pix3d.shape_seed",  # the synthetic Pix3D's model frame

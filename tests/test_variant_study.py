@@ -181,3 +181,48 @@ def test_ship_multi_hypothesis_adds_a_loadable_float16_file(quick_reproduction, 
     images = torch.rand(2, 3, MODEL.image_size, MODEL.image_size)
     gap = (predict_hypotheses(shipped, images) - predict_hypotheses(original, images)).abs().max()
     assert gap < 0.01  # float16 storage of the image encoder only
+
+
+# ---------------------------------------------------------------- the shipped results
+
+
+def test_the_shipped_variant_study_follows_its_own_rules():
+    """variant_study.json: measured on the shipped models' training set, each over-seed row the t-interval of its
+    per-seed means and the seed rule of its per-seed verdicts, the eta curve from Variant I up."""
+    from lmnet_lib.evaluation import t_interval
+
+    study = pretrained.read_variant_study()
+    assert study["dataset"]["settings"] == pretrained.read_manifest()["dataset"]["settings"]
+    seeds = study["seeds"]
+    assert seeds["seeds"] == [0, 1, 2]
+    for key, row in seeds.items():
+        if key == "seeds":
+            continue
+        per_seed = [row["per_seed"][str(s)] for s in seeds["seeds"]]
+        mean, interval = t_interval([entry["mean"] for entry in per_seed])
+        assert row["mean"] == pytest.approx(mean) and row["t_interval"] == pytest.approx(list(interval))
+        assert row["verdict"] == seed_rule(per_seed)
+        for entry in per_seed:
+            low, high = entry["interval"]
+            assert low <= entry["mean"] <= high
+    etas = [row["eta"] for row in study["eta"]]
+    assert etas == [0.0, 0.2, *ETAS] and study["eta"][0]["lambda_div"] == 0
+    assert {f"seed{s} Variant {v}" for s in (0, 1, 2) for v in ("I", "II")} <= set(study["runs"])
+    assert "multi-hypothesis" in study["runs"] and study["meta"]["lr_schedule"] == "cosine-tail"
+
+
+def test_the_shipped_multi_hypothesis_model_is_scored_in_the_ambiguity_study():
+    manifest = pretrained.read_manifest()
+    assert "mhlm" in manifest["files"] and "mhlm" not in RUNS
+    record = manifest["beyond_the_paper"]["mhlm"]
+    assert record["dataset"]["settings"] == manifest["dataset"]["settings"]
+    assert record["curve"]["steps"][-1] == 2700  # the plm variants' steps
+    config = manifest["train_configs"]["mhlm"]
+    assert config["categories"] == ["chair"] and config["lambda_div"] == 0 and config["epochs"] == 45
+    study = pretrained.read_ambiguity_study()
+    assert study["variants"] == ["Variant II", "Variant I", "multi-hypothesis"]
+    assert study["shipped_models"]["mhlm"] == manifest["files"]["mhlm"]["sha256"]
+    slots = study["slots"]["multi-hypothesis"]
+    assert len(slots["wins"]) == HYPOTHESES and sum(slots["wins"]) == pytest.approx(1.0, abs=1e-5)
+    size = sum(path.stat().st_size for path in pretrained.HERE.iterdir() if path.is_file())
+    assert size <= 30 * 2**20  # everything shipped in lmnet_lib/pretrained/ stays within 30 MiB

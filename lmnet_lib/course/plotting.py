@@ -37,7 +37,8 @@ DEFAULT_VIEWS = ((25.0, 30.0), (25.0, 150.0))  # (elevation, azimuth) in degrees
 def _draw_cloud(ax, points: np.ndarray, elevation: float, azimuth: float, size: float, color) -> None:
     """Scatter one cloud on a 3-D axis, Y up, seen from (elevation, azimuth)."""
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    ax.scatter(x, -z, y, s=size, c=color if color is not None else y, cmap="viridis", depthshade=False, linewidths=0)
+    shade = {"c": y, "cmap": "viridis"} if color is None else {"c": color}  # height, or the colours given
+    ax.scatter(x, -z, y, s=size, depthshade=False, linewidths=0, **shade)
     # The course camera at azimuth phi sits at (cos phi, sin phi) in our (x, z),
     # that is (cos phi, -sin phi) in the plot's (x, y): matplotlib's azim = -phi.
     ax.view_init(elev=elevation, azim=-azimuth)

@@ -179,7 +179,7 @@ def ambiguity_command(args) -> int:
     lines = [f"wrote {args.out}: {study['all']['chairs']} chairs, {study['images']} images, {study['seconds']} s"]
     for group in ("base", "arms"):
         section = study[group]
-        for name in ("Variant II", "Variant I"):
+        for name in study["variants"]:
             coverage = section[name]["coverage"]
             lines.append(
                 f"  {group} ({section['chairs']} chairs, one answer {section['single_answer']:.3f}) {name}: coverage "

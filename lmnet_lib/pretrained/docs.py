@@ -23,7 +23,15 @@ import re
 from pathlib import Path
 
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
-from lmnet_lib.pretrained import HERE, read_converged_study, read_latent_study, read_manifest, read_reproduction
+from lmnet_lib.pretrained import (
+    HERE,
+    read_ambiguity_study,
+    read_converged_study,
+    read_latent_study,
+    read_manifest,
+    read_reproduction,
+    read_variant_study,
+)
 from lmnet_lib.utils.cli import DataError
 
 ROOT = HERE.parents[1]  # the checkout: docs/ and benchmarks/ beside the package
@@ -167,6 +175,74 @@ def converged_seeds() -> str:
             )
             rows.append([f"{name}, {metric}", seeds, mean, row["verdict"]])
     header = ["comparison", "per seed (worse - better, 95 % over shapes)", "mean over seeds (95 % t)", "verdict"]
+    return _table(header, rows)
+
+
+# ----------------------------------------------------------------- diversity (ambiguity_study.json, variant_study.json)
+
+
+def _bounds(values) -> str:
+    return f"[{values[0]:.2f}, {values[1]:.2f}]"
+
+
+def ambiguity_coverage() -> str:
+    """Coverage and best-of-K of the shipped Variant I, II and the multi-hypothesis matcher on the ambiguity set."""
+    study = read_ambiguity_study()
+    rows = []
+    for attribute in ("base", "arms"):
+        entry = study[attribute]
+        for name in study["variants"]:
+            c, b = entry[name]["coverage"], entry[name]["best_of_k"]
+            rows.append(
+                [
+                    f"hidden {attribute} ({entry['chairs']} chairs, one answer {entry['single_answer']:.2f})",
+                    name,
+                    f"{c['back']:.2f} {_bounds(c['interval']['back'])}",
+                    f"{c['front']:.2f} {_bounds(c['interval']['front'])}",
+                    f"{b['back']:.2f} / {b['front']:.2f}",
+                ]
+            )
+    header = [
+        "chairs",
+        "model",
+        "coverage, back (95 % over chairs)",
+        "coverage, front",
+        "best-of-K Chamfer back / front",
+    ]
+    return _table(header, rows)
+
+
+def variant_seeds() -> str:
+    """Variant II - Variant I per converged seed and over the seeds (``variant_study.json``)."""
+    study = read_variant_study()
+    rows = []
+    for key, row in study["seeds"].items():
+        if key == "seeds":
+            continue
+        seeds = "; ".join(
+            f"seed {seed}: {entry['mean']:+.3f} [{entry['interval'][0]:+.3f}, {entry['interval'][1]:+.3f}]"
+            for seed, entry in row["per_seed"].items()
+        )
+        low, high = row["t_interval"]
+        rows.append([key, seeds, f"{row['mean']:+.3f} [{low:+.3f}, {high:+.3f}]", row["verdict"]])
+    header = ["Variant II - Variant I", "per seed (95 % over chairs)", "mean over seeds (95 % t)", "verdict"]
+    return _table(header, rows)
+
+
+def variant_eta() -> str:
+    """The price of diversity: held-out Chamfer and ambiguity-set coverage against eta (``variant_study.json``)."""
+    rows = [
+        [
+            f"{row['eta']:.1f}",
+            row["run"],
+            f"{row['chamfer_mu']['mean']:.2f} {_bounds(row['chamfer_mu']['interval'])}",
+            f"{row['chamfer_sampled']['mean']:.2f} {_bounds(row['chamfer_sampled']['interval'])}",
+            f"{row['coverage_back']['mean']:.2f} {_bounds(row['coverage_back']['interval'])}",
+            f"{row['sigma_back']:.3f} / {row['sigma_front']:.3f}",
+        ]
+        for row in read_variant_study()["eta"]
+    ]
+    header = ["eta", "run", "Chamfer, z = mu", "Chamfer, sampled z", "coverage, back views", "sigma back / front"]
     return _table(header, rows)
 
 
@@ -328,6 +404,9 @@ TABLES = {
     "converged-table1": converged_table1,
     "converged-comparisons": converged_comparisons,
     "converged-seeds": converged_seeds,
+    "ambiguity-coverage": ambiguity_coverage,
+    "variant-seeds": variant_seeds,
+    "variant-eta": variant_eta,
     "reproduction-seeds": reproduction_seeds,
     "reproduction-findings": reproduction_findings,
     "latent-study": latent_study,
