@@ -77,6 +77,7 @@ QUICK_CHANGES = {
     "lm-l2": {"epochs": 2, "precision": "float32"},
     "lm-l1": {"epochs": 2, "precision": "float32"},
     "plm": {"epochs": 12, "precision": "float32"},
+    "mhlm": {"epochs": 12, "precision": "float32"},  # as plm (beyond the paper; the notebooks load the shipped one)
 }
 
 # The notebook that teaches (and first trains) each stage of ``lmnet_lib.train.STAGE_TABLE``; 00's stage table agrees.
