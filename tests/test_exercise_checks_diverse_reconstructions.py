@@ -351,3 +351,85 @@ def test_ratio_cases_agree_with_the_hand_values_and_the_library():
     back, front = evaluation.back_front_masks(azimuth, phi_o, half_width)
     assert back.tolist() == [True, True, True, False, False, False]
     assert front.tolist() == [False, False, False, True, True, False]
+
+
+# ---------------------------------------------------------------- exercise 2: the coverage score (notebook 06 today)
+
+
+def my_coverage(samples, alternatives, true_index):
+    """The notebook's solution."""
+    a = alternatives.shape[0]
+    distance = torch.stack([metrics.table_chamfer(sample.expand_as(alternatives), alternatives) for sample in samples])
+    nearest = distance.argmin(dim=1).tolist()
+    return {"nearest": nearest, "coverage": len(set(nearest)) / a, "best_of_k": float(distance[:, true_index].min())}
+
+
+def make_coverage(mistake):
+    """my_coverage with one of the usual mistakes."""
+
+    def coverage(samples, alternatives, true_index):
+        k, a = samples.shape[0], alternatives.shape[0]
+        if mistake == "no box":
+            distance = torch.stack(
+                [
+                    metrics.chamfer_distance(
+                        sample.expand_as(alternatives), alternatives, squared=False, reduction="mean"
+                    )
+                    for sample in samples
+                ]
+            )
+        else:
+            distance = torch.stack(
+                [metrics.table_chamfer(sample.expand_as(alternatives), alternatives) for sample in samples]
+            )
+        nearest = (distance.argmax(dim=1) if mistake == "farthest" else distance.argmin(dim=1)).tolist()
+        coverage = len(set(nearest)) / a
+        if mistake == "per sample":
+            coverage = len(set(nearest)) / k
+        elif mistake == "count":
+            coverage = float(len(set(nearest)))
+        elif mistake == "per alternative":
+            coverage = len(set(distance.argmin(dim=0).tolist())) / a
+        best = float(distance[:, true_index].min())
+        if mistake == "best over all":
+            best = float(distance.min())
+        elif mistake == "best mean":
+            best = float(distance[:, true_index].mean())
+        return {"nearest": nearest, "coverage": coverage, "best_of_k": best}
+
+    return coverage
+
+
+def test_the_coverage_solution_passes(capsys):
+    assert diverse_reconstructions.check_coverage(my_coverage) is None
+    assert capsys.readouterr().out.splitlines() == ["Exercise 2 (coverage): all checks passed"]
+
+
+@pytest.mark.parametrize(
+    "mistake, message",
+    [
+        ("per sample", "you divided by the number of samples K"),
+        ("count", "return the share"),
+        ("farthest", "farthest alternative"),
+        ("no box", "without the tables' unit box"),
+        ("per alternative", "for each alternative, its nearest sample"),
+        ("best over all", "not to any alternative"),
+        ("best mean", "not their mean"),
+    ],
+)
+def test_the_usual_coverage_mistakes_are_named(mistake, message):
+    with pytest.raises(ExerciseError, match=message):
+        diverse_reconstructions.check_coverage(make_coverage(mistake))
+
+
+def test_the_coverage_check_refuses_the_library_and_bad_shapes():
+    with pytest.raises(ExerciseError, match="the library's version may not be called here"):
+        diverse_reconstructions.check_coverage(evaluation.coverage_scores)
+    samples = torch.rand(3, 8, 3, generator=torch.Generator().manual_seed(0))
+    assert evaluation.coverage_scores(samples, samples[:2], 0)["coverage"] > 0  # restored afterwards
+    with pytest.raises(ExerciseError, match='expected a dict with "nearest"'):
+        diverse_reconstructions.check_coverage(lambda s, a, t: [0] * len(s))
+    with pytest.raises(ExerciseError, match='expected "nearest" to be 4 alternative indices'):
+        diverse_reconstructions.check_coverage(lambda s, a, t: {"nearest": [0], "coverage": 1.0, "best_of_k": 0.0})
+    with pytest.raises(NotImplementedError):
+        diverse_reconstructions.check_coverage(lambda *args: (_ for _ in ()).throw(NotImplementedError()))

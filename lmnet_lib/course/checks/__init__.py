@@ -185,11 +185,11 @@ EXERCISES = (
     Exercise(
         "06_diverse_reconstructions.ipynb",
         2,
-        "back and front views",
-        "the back / front ratio of a per-image number with the wrapped azimuth difference",
-        10,
-        2,
-        "diverse_reconstructions.check_back_front_ratio",
+        "the coverage score",
+        "each sample's nearest alternative by the tables' Chamfer, the share of alternatives covered, best-of-K",
+        15,
+        3,
+        "diverse_reconstructions.check_coverage",
     ),
     Exercise(
         "07_pix3d_evaluation.ipynb",

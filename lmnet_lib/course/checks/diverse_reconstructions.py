@@ -6,7 +6,13 @@
   nearest-neighbour distances, mean per direction, the two directions
   summed, no ICP), one number per image, as
   ``lmnet_lib.evaluation.mean_pairwise_chamfer`` computes it;
-- ``check_back_front_ratio``  the mean of a per-image number over the back
+- ``check_coverage``  the coverage of the hidden alternatives by K samples:
+  each sample's nearest alternative by the tables' Chamfer, the share of
+  the alternatives some sample is nearest to, and best-of-K (the smallest
+  Chamfer of a sample to the true alternative), as
+  ``lmnet_lib.evaluation.coverage_scores`` computes them;
+- ``check_back_front_ratio``  (no longer an exercise of the notebook; kept for
+  graders of older copies) the mean of a per-image number over the back
   views (the *wrapped* azimuth difference to phi_o, the most occluded view,
   within half_width, edges included) divided by its mean over the front
   views (within half_width of phi_o + pi), None when there are no back or no
@@ -467,3 +473,210 @@ def check_back_front_ratio(ratio_fn) -> None:
             )
         check_close(got, expected, exercise, on_input, rel=1e-9, abs_=1e-12, hint=note + hint)
     passed(exercise)  # prints "Exercise 2 (back / front ratio): all checks passed"
+
+
+# ---------------------------------------------------------------- exercise 3: the coverage of the alternatives
+
+COVERAGE_FUNCTIONS = (
+    evaluation.coverage_scores,
+    evaluation.image_coverage,
+    evaluation.hidden_attribute_coverage,
+)
+
+
+def _line(n: int, axis: int, length: float = 1.0) -> torch.Tensor:
+    points = torch.zeros(n, 3, dtype=torch.float64)
+    points[:, axis] = torch.linspace(0.0, length, n, dtype=torch.float64)
+    return points
+
+
+def _coverage_golden() -> tuple:
+    """A case worked out by hand: three alternatives, four samples; (samples, alternatives, true_index).
+
+    The alternatives are 16-point clouds: a segment along x, a segment along y, and an L (half along x, half along
+    y). The samples: the x segment drawn five times as large and moved far away (nearest to alternative 0 in each
+    cloud's own unit box; without the box, nearest to the y segment); the y segment, slightly bent; the y segment
+    again; and the x segment again, moved. Nearest: [0, 1, 1, 0]; coverage 2 / 3 (the L is
+    never nearest); the true alternative is the L (index 2), so best-of-K is the smallest Chamfer to the L.
+    """
+    n = 16
+    x_line, y_line = _line(n, 0), _line(n, 1)
+    ell = torch.cat([_line(n // 2, 0, 0.5), _line(n // 2, 1, 0.5)])
+    alternatives = torch.stack([x_line, y_line, ell]).float()
+    bend = torch.zeros(n, 3, dtype=torch.float64)
+    bend[:, 0] = 0.03 * torch.sin(torch.linspace(0.0, math.pi, n, dtype=torch.float64))
+    samples = torch.stack([5.0 * x_line + torch.tensor([3.0, 7.0, -2.0]), y_line + bend, y_line, x_line + 0.2])
+    return samples.float(), alternatives, 2
+
+
+COVERAGE_GOLDEN_INPUT = (
+    "K = 4 samples and A = 3 alternatives of 16 points (the alternatives: a segment along x, one along y, an L; "
+    "the samples: the x segment five times as large and moved, the y segment bent a little, the y segment, the x "
+    "segment moved), true_index = 2"
+)
+COVERAGE_GOLDEN_NOTE = (
+    " (by hand: in each cloud's own unit box the samples are nearest to alternatives [0, 1, 1, 0]; two of the "
+    "three alternatives are some sample's nearest, so the coverage is 2 / 3)"
+)
+COVERAGE_MISTAKES = {
+    "per sample": "you divided by the number of samples K; the coverage is a share of the A alternatives",
+    "count": "you returned how many alternatives are covered; return the share (divide by A)",
+    "farthest": "you took each sample's farthest alternative (argmax); take the nearest (argmin of the Chamfer)",
+    "no box": "you compared the clouds without the tables' unit box; use lmnet_lib.metrics.table_chamfer, which "
+    "normalises each cloud on its own",
+    "per alternative": "you took, for each alternative, its nearest sample; the coverage asks, for each sample, "
+    "which alternative it is nearest to",
+    "best over all": "best-of-K is the smallest Chamfer to the TRUE alternative, not to any alternative",
+    "best mean": "best-of-K is the smallest Chamfer of a sample to the true alternative, not their mean",
+    "best of nearest": "best-of-K looks at every sample, not only those nearest to the true alternative",
+}
+
+
+def _coverage_variants(samples: torch.Tensor, alternatives: torch.Tensor, true_index: int) -> dict:
+    """The right answer ("right") and the usual wrong ones: {name: {"nearest", "coverage", "best_of_k"}}."""
+    k, a = samples.shape[0], alternatives.shape[0]
+    table = metrics.table_chamfer(samples.repeat_interleave(a, dim=0), alternatives.repeat(k, 1, 1)).view(k, a)
+    raw = (
+        metrics.chamfer_distance(
+            samples.repeat_interleave(a, dim=0), alternatives.repeat(k, 1, 1), squared=False, reduction="mean"
+        )
+        .view(k, a)
+        .double()
+    )
+    table = table.double()
+    nearest = table.argmin(dim=1).tolist()
+    right = {"nearest": nearest, "coverage": len(set(nearest)) / a, "best_of_k": float(table[:, true_index].min())}
+    by_alternative = table.argmin(dim=0).tolist()
+    covered_true = [j for j in range(k) if nearest[j] == true_index]
+    variants = {
+        "right": right,
+        "per sample": dict(right, coverage=len(set(nearest)) / k),
+        "count": dict(right, coverage=float(len(set(nearest)))),
+        "farthest": dict(right, nearest=table.argmax(dim=1).tolist(), coverage=len(set(table.argmax(1).tolist())) / a),
+        "no box": dict(right, nearest=raw.argmin(dim=1).tolist(), coverage=len(set(raw.argmin(1).tolist())) / a),
+        "per alternative": dict(right, coverage=len(set(by_alternative)) / a),
+        "best over all": dict(right, best_of_k=float(table.min())),
+        "best mean": dict(right, best_of_k=float(table[:, true_index].mean())),
+        "best of nearest": dict(
+            right, best_of_k=float(table[covered_true, true_index].min()) if covered_true else float("inf")
+        ),
+    }
+    return variants
+
+
+def _same_answer(got: dict, other: dict) -> bool:
+    return (
+        list(got["nearest"]) == list(other["nearest"])
+        and math.isclose(got["coverage"], other["coverage"], rel_tol=1e-6, abs_tol=1e-9)
+        and math.isclose(got["best_of_k"], other["best_of_k"], rel_tol=1e-4, abs_tol=1e-4)
+    )
+
+
+NEAREST_MISTAKES = ("farthest", "no box")  # recognised by "nearest" alone: their distances may be on another scale
+
+
+def _coverage_hint(got: dict, samples, alternatives, true_index) -> str:
+    variants = _coverage_variants(samples, alternatives, true_index)
+    right = variants.pop("right")
+    hints = []
+    for name, value in variants.items():
+        if name in NEAREST_MISTAKES:
+            matches = value["nearest"] != right["nearest"] and list(got["nearest"]) == value["nearest"]
+        else:
+            matches = not _same_answer(value, right) and _same_answer(got, value)
+        if matches:
+            hints.append(COVERAGE_MISTAKES[name])
+    return _joined(hints)
+
+
+def _coverage_answer(got, k: int, a: int, exercise: str, on_input: str) -> dict:
+    """The student's answer: a dict with "nearest" (K ints in range), "coverage" and "best_of_k" (numbers)."""
+    check_true(
+        isinstance(got, dict) and {"nearest", "coverage", "best_of_k"} <= set(got),
+        exercise,
+        f'on {on_input}, expected a dict with "nearest", "coverage" and "best_of_k", got '
+        f"{sorted(got) if isinstance(got, dict) else type(got).__name__}",
+    )
+    nearest = got["nearest"]
+    nearest = nearest.tolist() if hasattr(nearest, "tolist") else list(nearest)
+    check_true(
+        len(nearest) == k and all(isinstance(j, (int, np.integer)) and 0 <= j < a for j in nearest),
+        exercise,
+        f'on {on_input}, expected "nearest" to be {k} alternative indices (ints from 0 to {a - 1}), one per sample, '
+        f"got {nearest}",
+    )
+    answer = {"nearest": [int(j) for j in nearest]}
+    for key in ("coverage", "best_of_k"):
+        try:
+            answer[key] = float(got[key])
+        except (TypeError, ValueError):
+            raise ExerciseError(
+                f'{exercise}: on {on_input}, expected "{key}" to be a number, got {type(got[key]).__name__}'
+            ) from None
+    return answer
+
+
+def _coverage_cases() -> list:
+    """(on_input, samples (K, N, 3), alternatives (A, N, 3), true_index): noisy copies of random alternatives."""
+    generator = torch.Generator().manual_seed(0)
+    cases = []
+    for k, a, true_index in ((5, 3, 1), (5, 2, 0), (3, 3, 2)):
+        n = 48
+        alternatives = torch.randn(a, n, 3, generator=generator) * torch.tensor([1.0, 0.5, 0.25])
+        picks = torch.randint(a, (k,), generator=generator)
+        samples = alternatives[picks] + 0.3 * torch.randn(k, n, 3, generator=generator)
+        samples = samples * (0.5 + torch.rand(k, 1, 1, generator=generator)) + torch.randn(k, 1, 3, generator=generator)
+        cases.append(
+            (
+                f"K = {k} noisy samples (each at its own scale and offset) of A = {a} random alternatives of {n} "
+                f"points, true_index = {true_index}",
+                samples.float(),
+                alternatives.float(),
+                true_index,
+            )
+        )
+    return cases
+
+
+@single_threaded
+def check_coverage(coverage_fn) -> None:
+    """Exercise 2: ``coverage_fn(samples, alternatives, true_index) -> {"nearest", "coverage", "best_of_k"}``.
+
+    samples: (K, N, 3), the K answers for one image; alternatives: (A, N, 3), the same chair with each value of its
+    hidden attribute; true_index: the chair's own value. "nearest": for each sample, the alternative it is nearest
+    to by the tables' Chamfer (``lmnet_lib.metrics.table_chamfer``: each cloud in its own unit box); "coverage":
+    the share of the A alternatives that some sample is nearest to; "best_of_k": the smallest Chamfer x100 of a
+    sample to the true alternative. Checked on a case worked out by hand (``_coverage_golden``), then compared with
+    ``lmnet_lib.evaluation.coverage_scores`` on three random cases. The library's ``coverage_scores``,
+    ``image_coverage`` and ``hidden_attribute_coverage`` are unavailable while yours runs; ``table_chamfer`` is
+    yours to use.
+    """
+    exercise = "Exercise 2 (coverage)"
+    samples, alternatives, true_index = _coverage_golden()
+    cases = [(COVERAGE_GOLDEN_INPUT, samples, alternatives, true_index, COVERAGE_GOLDEN_NOTE)]
+    cases += [(*case, "") for case in _coverage_cases()]
+    for on_input, samples, alternatives, true_index, note in cases:
+        got = call_student(
+            lambda: coverage_fn(samples.clone(), alternatives.clone(), true_index),
+            exercise,
+            on_input,
+            blocked=COVERAGE_FUNCTIONS,
+        )
+        got = _coverage_answer(got, samples.shape[0], alternatives.shape[0], exercise, on_input)
+        expected = evaluation.coverage_scores(samples, alternatives, true_index)
+        hint = note + _coverage_hint(got, samples, alternatives, true_index)
+        if got["nearest"] != expected["nearest"]:
+            raise ExerciseError(
+                f'{exercise}: on {on_input}, expected "nearest" = {expected["nearest"]}, got {got["nearest"]}{hint}'
+            )
+        check_close(got["coverage"], expected["coverage"], exercise, f'{on_input} ("coverage")', hint=hint)
+        check_close(
+            got["best_of_k"],
+            expected["best_of_k"],
+            exercise,
+            f'{on_input} ("best_of_k")',
+            rel=1e-4,
+            abs_=1e-4,
+            hint=hint,
+        )
+    passed(exercise)  # prints "Exercise 2 (coverage): all checks passed"
