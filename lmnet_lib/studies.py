@@ -463,11 +463,9 @@ def ship_study(out_dir, data_root, target=PRETRAINED) -> dict:
     path = Path(out_dir) / STUDY
     if not path.is_file():
         raise ValueError(f"--out: {path} not found; run python -m lmnet_lib.studies evaluate first")
-    summary = summarize_study(json.loads(path.read_text(encoding="utf-8")))
-    summary["dataset"] = pretrained.dataset_record(Path(data_root))
-    summary["code_version"] = pretrained.code_version()
-    write_text_atomic(Path(target) / pretrained.CONVERGED_STUDY, json.dumps(summary, indent=1) + "\n")
-    return summary
+    return pretrained.write_summary(
+        summarize_study(json.loads(path.read_text(encoding="utf-8"))), data_root, target, pretrained.CONVERGED_STUDY
+    )
 
 
 def main(argv=None) -> int:

@@ -323,11 +323,9 @@ def write_variant_study(study_dir, data_root, out=PRETRAINED) -> dict:
     path = Path(study_dir) / STUDY
     if not path.is_file():
         raise ValueError(f"--results: {path} not found; run python -m lmnet_lib.variant_study evaluate first")
-    summary = summarize(json.loads(path.read_text(encoding="utf-8")))
-    summary["dataset"] = pretrained.dataset_record(Path(data_root))
-    summary["code_version"] = pretrained.code_version()
-    write_text_atomic(Path(out) / pretrained.VARIANT_STUDY, json.dumps(summary, indent=1) + "\n")
-    return summary
+    return pretrained.write_summary(
+        summarize(json.loads(path.read_text(encoding="utf-8"))), data_root, out, pretrained.VARIANT_STUDY
+    )
 
 
 def main(argv=None) -> int:

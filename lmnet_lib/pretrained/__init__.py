@@ -1053,6 +1053,14 @@ def ship_multi_hypothesis(run_dir, data_root, out_dir=HERE, dtype=STORAGE_DTYPE)
 VARIANT_STUDY = "variant_study.json"
 
 
+def write_summary(summary: dict, data_root, out, name: str) -> dict:
+    """Write a study's summary as the shipped file ``out/name``, with the record of the data it was measured on
+    (``dataset_record``) and the code version; returns it (``studies.ship_study``, ``variant_study``)."""
+    summary = dict(summary, dataset=dataset_record(Path(data_root)), code_version=code_version())
+    write_text_atomic(Path(out) / name, json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
 def read_variant_study(folder=HERE) -> dict:
     """Variant I against II over three converged seeds, the eta curve and the multi-hypothesis run
     (``lmnet_lib.variant_study.write_variant_study``), as shipped in the package."""
