@@ -406,8 +406,13 @@ def predict_hypotheses(model: StageModel, images: torch.Tensor) -> torch.Tensor:
     model.eval()
     device = next(model.parameters()).device
     hypotheses = model({"image": images.to(device)}, sample=False, decode=False).hypotheses  # (B, K, k)
-    clouds = model.decoder(hypotheses.flatten(0, 1))
-    return clouds.view(*hypotheses.shape[:2], *clouds.shape[1:])
+    return decode_latents(model, hypotheses)
+
+
+def decode_latents(model: StageModel, z: torch.Tensor) -> torch.Tensor:
+    """D_P of K latents per item: (B, K, k) -> (B, K, N, 3) clouds (mhlm's heads, plm's samples)."""
+    clouds = model.decoder(z.flatten(0, 1))
+    return clouds.view(*z.shape[:2], *clouds.shape[1:])
 
 
 def select_device(device: str = "auto") -> torch.device:

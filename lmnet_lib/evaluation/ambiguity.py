@@ -42,7 +42,7 @@ from lmnet_lib.evaluation.scoring import (
 )
 from lmnet_lib.evaluation.statistics import bootstrap_interval, cluster_bootstrap_interval, verdict
 from lmnet_lib.paper import RELEASED
-from lmnet_lib.train import collated_batches
+from lmnet_lib.train import collated_batches, decode_latents
 from lmnet_lib.utils.validation import check_positive_int
 
 AMBIGUITY_SEED = 2  # the dataset seed of the set: 0 trains the shipped models and the course, 1 is the held-out set
@@ -474,10 +474,8 @@ def ambiguity_study(
             for _, model in order
         ]
         latents[name] = {key: torch.cat([part[key] for part in parts]) for key in ("mu", "sigma", "z")}
-        z = latents[name]["z"]
-        samples = torch.cat([net.decoder(chunk.flatten(0, 1)) for chunk in z.split(32)])
         outputs[name] = SimpleNamespace(
-            samples=samples.view(*z.shape[:2], *samples.shape[1:]),
+            samples=torch.cat([decode_latents(net, chunk) for chunk in latents[name]["z"].split(32)]),
             **{key: torch.cat([part[key] for part in parts]) for key in ("gt", "azimuth")},
         )
     azimuth = outputs[first].azimuth.numpy().astype(np.float64)

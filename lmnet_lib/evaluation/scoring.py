@@ -33,7 +33,7 @@ from lmnet_lib.evaluation.statistics import CONFIDENCE, cluster_bootstrap_interv
 from lmnet_lib.losses import azimuth_difference
 from lmnet_lib.metrics import EVAL_POINTS, TABLE_METRICS, evaluate, f_score, part_recall, table_chamfer
 from lmnet_lib.paper import RELEASED
-from lmnet_lib.train import StageModel, collated_batches, draw_head, predict_hypotheses
+from lmnet_lib.train import StageModel, collated_batches, decode_latents, draw_head
 from lmnet_lib.utils.validation import check_positive_int
 
 # The rows of Table 1 and the stage that makes each.
@@ -111,7 +111,7 @@ def predict_split(
                         f"n_samples: the multi-hypothesis model has {out.hypotheses.shape[1]} heads, its samples "
                         f"are its heads; got n_samples={n_samples}"
                     )
-                parts["samples"].append(predict_hypotheses(model, batch["image"]))
+                parts["samples"].append(decode_latents(model, out.hypotheses))  # the heads already computed
         elif out.sigma is not None:
             parts["sigma_mean"].append(out.sigma.mean(dim=1))
             images = {"image": batch["image"]}
