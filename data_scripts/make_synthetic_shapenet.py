@@ -30,7 +30,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--preset",
         default="tiny",
         choices=sorted(PRESETS),
-        help="tiny: 10 models per category, small: 100 (default: tiny)",
+        help="tiny: 10 models per category, small: 100, varied: 200 from a richer shape space (default: tiny)",
     )
     parser.add_argument("--categories", default=None, help="comma-separated names or synsets (default: all)")
     parser.add_argument("--models-per-category", type=positive_int, default=None, help="overrides the preset")

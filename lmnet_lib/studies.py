@@ -1,7 +1,7 @@
 """Studies of the converged models: do their Table 1 verdicts survive another seed and a longer baseline?
 
     python -m lmnet_lib.studies train --data DATA --out OUT [--seed 1] [--runs baseline lm-chamfer lm-l1]
-        [--baseline-epochs N] [--latent-dim 512]
+        [--baseline-epochs N] [--latent-dim 512] [--varied]
 
 The shipped models (``lmnet_lib.pretrained``) are one converged seed, seed 0. A verdict over seeds needs a second
 one: ``train`` trains the Table 1 image stages again with the converged schedule
@@ -10,11 +10,20 @@ autoencoder (``lmnet_lib/pretrained/ae.pt``, float32), so that seed 0 and seed s
 ``--baseline-epochs`` trains the baseline for that many epochs instead of the schedule's 12 (the shipped baseline's
 validation Chamfer still fell over its last 20 %: does a longer one change "LM-L1 beats the baseline"?).
 ``--latent-dim K`` trains the whole chain at latent size K instead (its own autoencoder first, converged, then the
-image stages through it): does the paper's 512-d latent give the paper's order at convergence?
+image stages through it): does the paper's 512-d latent give the paper's order at convergence? ``--varied`` trains
+the chain (its own autoencoder first) on the ``varied`` preset's richer shapes (DATA is then that dataset), with the
+epochs scaled so that every stage takes the same steps as on the shipped models' set: does LM-L1's standing improve
+when held-out shapes have no near twins among the training shapes?
 
 Runs go to ``OUT/seed<s>/runs/<run>/`` (the trainer's layout); a re-run reuses finished runs and resumes an
 interrupted one exactly. DATA is the shipped models' dataset (the ``small`` preset, dataset seed 0), generated there
 when the folder is missing or empty.
+
+    python -m lmnet_lib.studies regimes --data DATA [--varied-data VARIED] --out OUT [--heldout HELDOUT]
+
+scores the chains of the other regimes (``--latent-dim 512``, ``--varied``) beside the shipped ones, paired on
+every third view of the held-out shapes, and how near a twin each training set has, into ``OUT/regimes.json``
+(shipped as ``regime_study.json`` by ``python -m lmnet_lib.pretrained regime-study``).
 
     python -m lmnet_lib.studies evaluate --data DATA --out OUT [--heldout HELDOUT]
 
@@ -55,7 +64,7 @@ from lmnet_lib.evaluation import (
 from lmnet_lib.losses import chamfer_loss
 from lmnet_lib.metrics import TABLE_METRICS, evaluate, table_chamfer
 from lmnet_lib.pretrained import HERE as PRETRAINED
-from lmnet_lib.synthetic.shapenet import make_dataset
+from lmnet_lib.synthetic.shapenet import dataset_splits, make_dataset, resolve_settings
 from lmnet_lib.train import STAGE_TABLE, load_model
 from lmnet_lib.trainer import train_stage
 from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
@@ -64,15 +73,43 @@ from lmnet_lib.utils.fileio import write_text_atomic
 SEED_RUNS = ("lm-l1", "lm-chamfer", "baseline")  # the converged verdicts' three image stages
 
 
-def seed_runs_dir(out_dir, seed: int, baseline_epochs: int | None = None, latent_dim: int | None = None) -> Path:
+def seed_runs_dir(
+    out_dir, seed: int, baseline_epochs: int | None = None, latent_dim: int | None = None, varied: bool = False
+) -> Path:
     """Where ``train_converged_seed`` writes: ``OUT/seed<s>/runs``, ``OUT/baseline<N>-seed<s>/runs`` for a longer
-    baseline, ``OUT/latent<K>-seed<s>/runs`` for another latent size."""
+    baseline, ``OUT/latent<K>-seed<s>/runs`` for another latent size, ``OUT/varied-seed<s>/runs`` for the varied
+    shapes."""
     name = f"seed{seed}"
     if baseline_epochs is not None:
         name = f"baseline{baseline_epochs}-{name}"
     if latent_dim is not None:
         name = f"latent{latent_dim}-{name}"
+    if varied:
+        name = f"varied-{name}"
     return Path(out_dir) / name / "runs"
+
+
+def train_models(preset: str) -> int:
+    """How many training models a synthetic preset's dataset (dataset seed 0) has."""
+    return sum(len(ids) for ids in dataset_splits(resolve_settings(preset))["train"].values())
+
+
+def steps_matched_epochs(epochs: int, preset: str, reference: str = "small") -> int:
+    """The epochs on ``preset`` that take as many steps as ``epochs`` on ``reference`` (the shipped models' set):
+    the varied set has twice the training models, so half the epochs."""
+    return max(1, round(epochs * train_models(reference) / train_models(preset)))
+
+
+def check_varied_dataset(data_root) -> None:
+    """A ValueError naming --data unless DATA is a dataset of the varied shape space."""
+    manifest = Path(data_root) / "manifest.json"
+    settings = json.loads(manifest.read_text(encoding="utf-8")).get("settings", {}) if manifest.is_file() else {}
+    if settings.get("variety") != "varied":
+        raise ValueError(
+            f"--data: {data_root} is not a dataset of the varied shape space (its manifest's settings have "
+            f"variety {settings.get('variety', 'standard')!r}); make one with python "
+            "data_scripts/make_synthetic_shapenet.py --preset varied, or give an empty folder"
+        )
 
 
 def train_converged_seed(
@@ -82,6 +119,7 @@ def train_converged_seed(
     runs=SEED_RUNS,
     baseline_epochs: int | None = None,
     latent_dim: int | None = None,
+    varied: bool = False,
     ae_checkpoint=None,
     device: str = "auto",
     progress: bool = False,
@@ -97,8 +135,10 @@ def train_converged_seed(
         baseline_epochs: None (the schedule's) or the baseline's epochs (only "baseline" is then allowed in runs).
         latent_dim: None (the shipped models' k) or another latent size: the run folder's own autoencoder is
             trained first (converged schedule) and the latent stages decode through it.
+        varied: data_root is (or is made as) the ``varied`` preset: the folder's own autoencoder is trained first,
+            and every stage's epochs are scaled to the shipped set's steps (``steps_matched_epochs``).
         ae_checkpoint: the autoencoder the latent stages decode through (default: the shipped ``ae.pt``, or the
-            folder's own with ``latent_dim``).
+            folder's own with ``latent_dim`` or ``varied``).
 
     Returns:
         {run: its history} (also in each run's history.json), with "seconds" per run.
@@ -107,12 +147,15 @@ def train_converged_seed(
     if baseline_epochs is not None and set(runs) != {"baseline"}:
         raise ValueError(f"runs: --baseline-epochs trains only the baseline, got {list(runs)}")
     data_root = Path(data_root)
+    preset = "varied" if varied else settings.preset
     if not (data_root.is_dir() and any(data_root.iterdir())):
-        make_dataset(data_root, preset=settings.preset, workers=workers, progress=progress)
+        make_dataset(data_root, preset=preset, workers=workers, progress=progress)
+    if varied:
+        check_varied_dataset(data_root)
     model_config = settings.model_config if latent_dim is None else with_latent_dim(settings.model_config, latent_dim)
     splits = load_splits(data_root, model_config)  # the images and clouds do not depend on k
-    folder = seed_runs_dir(out_dir, seed, baseline_epochs, latent_dim)
-    if latent_dim is not None:
+    folder = seed_runs_dir(out_dir, seed, baseline_epochs, latent_dim, varied)
+    if latent_dim is not None or varied:
         runs = ("ae", *[run for run in runs if run != "ae"])
         ae = folder / "ae" / "best.pt"
     else:
@@ -123,6 +166,8 @@ def train_converged_seed(
         config = settings.run_train_config(run, seed)
         if baseline_epochs is not None:
             config = config.replace(epochs=baseline_epochs)
+        if varied:
+            config = config.replace(epochs=steps_matched_epochs(config.epochs, preset))
         started = time.perf_counter()
         histories[run] = train_stage(
             run_stage(run),
@@ -320,6 +365,162 @@ def evaluate_study(data_root, heldout_root, out_dir, workers: int = 2, ceiling_s
     return study
 
 
+# ---------------------------------------------------------------- the other regimes: k = 512, varied shapes
+
+REGIMES = "regimes.json"
+# The regimes the course compares, as (label, the study folder of the chain, the training set it learned from);
+# "shipped" is the shipped models' chain (k = 128, the small set).
+REGIME_CHAINS = (
+    ("k = 128, small set (shipped)", "shipped", "small"),
+    ("k = 512, small set", "latent512-seed0", "small"),
+    ("k = 128, varied set", "varied-seed0", "varied"),
+)
+
+
+def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 2) -> dict:
+    """Score the chains trained in another regime beside the shipped ones and write ``OUT/regimes.json``.
+
+    The chains are ``REGIME_CHAINS``' folders of OUT (``--latent-dim 512``, ``--varied``) that have finished; each
+    one's autoencoder on the 70 held-out shapes, its LM-Chamfer and LM-L1 on every third view (``RUN_VIEWS``, 560
+    images), and the shipped models' on the same images, so that every comparison is paired. For each training set
+    the shape nearest to each held-out shape (by the tables' Chamfer) is scored too: how near a twin the set has.
+
+    Args:
+        training_sets: {"small": the shipped models' dataset, "varied": the varied preset's} (those available).
+        heldout_root: the held-out set (``course.ensure_heldout``). out_dir: the study folder.
+
+    Returns:
+        The dict written, as ``evaluate_study``'s ("image_rows", "shape_rows", "items", "shapes", "meta") with
+        "nearest_training_chamfer": {set: [70]}. A re-run scores only the rows it does not have yet.
+    """
+    started = time.perf_counter()
+    heldout = pretrained.heldout_split(heldout_root)
+    run_items = [i for i, (_, view) in enumerate(heldout.items) if view in RUN_VIEWS]
+    first_views = [int((heldout.item_model == m).nonzero()[0]) for m in range(len(heldout.models))]
+    shapes = heldout.points
+    gt = shapes[heldout.item_model]
+    path = Path(out_dir) / REGIMES
+    study = {
+        "items": {
+            "model": heldout.item_model.tolist(),
+            "category": [heldout.categories[m] for m in heldout.item_model.tolist()],
+            "azimuth_deg": np.round(np.degrees(heldout.azimuth.numpy()), 3).tolist(),
+        },
+        "shapes": {"category": list(heldout.categories)},
+        "image_rows": {},
+        "shape_rows": {},
+        "nearest_training_chamfer": {},
+        "meta": {"seconds": {}},
+    }
+    if path.is_file():
+        done = json.loads(path.read_text(encoding="utf-8"))
+        if done["items"] == study["items"]:
+            study = done
+
+    def save(label, begin):
+        study["meta"]["seconds"][label] = time.perf_counter() - begin
+        write_text_atomic(path, json.dumps(study) + "\n")  # an interrupted study keeps its rows
+
+    rows = {f"shipped {name}": name for name in ("AE", "LM-Chamfer", "LM-L1")}
+    folders = [folder for _, folder, _ in REGIME_CHAINS if folder != "shipped"]
+    rows.update({name: run for name, run in trained_runs(out_dir).items() if name.split()[0] in folders})
+    for name, source in rows.items():
+        if name in study["image_rows"] or name in study["shape_rows"]:
+            continue
+        begin = time.perf_counter()
+        model = load_model(source) if isinstance(source, Path) else pretrained.load(TABLE1_STAGES[source])
+        if model.stage == "ae":
+            study["shape_rows"][name] = score(predict_split(model, heldout, first_views).pred, shapes, workers)
+        else:
+            study["image_rows"][name] = {
+                **score(predict_split(model, heldout, run_items).pred, gt[run_items], workers),
+                "items": run_items,
+            }
+        save(name, begin)
+    for set_name, root in training_sets.items():
+        name = f"nearest training shape ({set_name} set)"
+        if name in study["shape_rows"]:
+            continue
+        begin = time.perf_counter()
+        train = load_splits(root, pretrained.load("ae").config)["train"]
+        index, nearest = nearest_shapes(shapes, train.points)
+        study["nearest_training_chamfer"][set_name] = np.round(nearest.numpy(), 4).tolist()
+        study["shape_rows"][name] = score(train.points[index], shapes, workers)
+        save(name, begin)
+    study["meta"]["seconds"]["total"] = time.perf_counter() - started
+    write_text_atomic(path, json.dumps(study) + "\n")
+    return study
+
+
+def summarize_regimes(study: dict) -> dict:
+    """What the course ships from ``evaluate_regimes``' dict.
+
+    Returns:
+        {"rows": {row: {"chamfer", "emd", "images"}}, "regimes": {label: {"folder", "training_set",
+        "LM-L1 vs LM-Chamfer": {metric: ``paired_margin``} (> 0 where LM-L1 is better: the paper's order),
+        "over_ae": {"LM-Chamfer", "LM-L1": the stage's mean Chamfer over its own autoencoder's},
+        and, but for the shipped chain, "change": {metric: the per-image margin minus the shipped chain's on the same
+        images, its mean and 95 % interval over shapes} (> 0: LM-L1's standing improved)}} of the chains the study
+        has, "nearest": {set: {"chamfer", "emd"}: the mean distance of a held-out shape to its nearest training
+        shape}, "views": the views of each shape scored}.
+    """
+    rows = {}
+    for kind in ("shape_rows", "image_rows"):
+        for name, row in study[kind].items():
+            rows[name] = {m: float(np.mean(row[m])) for m in TABLE_METRICS} | {"images": len(row["chamfer"])}
+    images, shapes = study["image_rows"], study["shape_rows"]
+
+    def per_image_margin(folder, metric):
+        better, worse = images[f"{folder} LM-L1"], images[f"{folder} LM-Chamfer"]
+        assert better["items"] == worse["items"] == images["shipped LM-L1"]["items"]
+        return np.array(worse[metric]) - np.array(better[metric])
+
+    regimes = {}
+    models = [study["items"]["model"][i] for i in images["shipped LM-L1"]["items"]]
+    for label, folder, training_set in REGIME_CHAINS:
+        names = [f"{folder} {stage}" for stage in ("AE", "LM-Chamfer", "LM-L1")]
+        if not (names[0] in shapes and all(name in images for name in names[1:])):
+            continue  # not trained (or not scored) yet
+        entry = {
+            "folder": folder,
+            "training_set": training_set,
+            "LM-L1 vs LM-Chamfer": {
+                m: paired_margin(study, f"{folder} LM-L1", f"{folder} LM-Chamfer", m) for m in TABLE_METRICS
+            },
+            "over_ae": {
+                stage: rows[f"{folder} {stage}"]["chamfer"] / rows[f"{folder} AE"]["chamfer"]
+                for stage in ("LM-Chamfer", "LM-L1")
+            },
+        }
+        if folder != "shipped":
+            entry["change"] = {}
+            for m in TABLE_METRICS:
+                change = per_image_margin(folder, m) - per_image_margin("shipped", m)
+                interval = cluster_bootstrap_interval(change, models)
+                entry["change"][m] = {
+                    "margin": float(change.mean()),
+                    "interval": interval,
+                    "verdict": verdict(change.mean(), interval),
+                }
+        regimes[label] = entry
+    nearest = {
+        set_name: {m: rows[f"nearest training shape ({set_name} set)"][m] for m in TABLE_METRICS}
+        for set_name in study["nearest_training_chamfer"]
+    }
+    return {"rows": rows, "regimes": regimes, "nearest": nearest, "views": list(RUN_VIEWS)}
+
+
+def ship_regimes(out_dir, data_root, target=PRETRAINED) -> dict:
+    """Write ``lmnet_lib/pretrained/regime_study.json`` (``python -m lmnet_lib.pretrained regime-study``):
+    ``summarize_regimes`` of ``OUT/regimes.json`` with the data record and code version."""
+    path = Path(out_dir) / REGIMES
+    if not path.is_file():
+        raise ValueError(f"--results: {path} not found; run python -m lmnet_lib.studies regimes first")
+    return pretrained.write_summary(
+        summarize_regimes(json.loads(path.read_text(encoding="utf-8"))), data_root, target, pretrained.REGIME_STUDY
+    )
+
+
 # ---------------------------------------------------------------- what the study says
 
 BIN_DEGREES = 30
@@ -478,6 +679,7 @@ def main(argv=None) -> int:
     train.add_argument("--runs", nargs="+", choices=SEED_RUNS, default=list(SEED_RUNS))
     train.add_argument("--baseline-epochs", type=positive_int, default=None)
     train.add_argument("--latent-dim", type=positive_int, default=None, help="train the chain at this latent size")
+    train.add_argument("--varied", action="store_true", help="train the chain on the varied preset's shapes (DATA)")
     train.add_argument("--device", default="auto")
     train.add_argument("--no-progress", action="store_true")
     scoring = sub.add_parser("evaluate", help="score every run, the shipped models and the lookups on every view")
@@ -485,9 +687,17 @@ def main(argv=None) -> int:
     scoring.add_argument("--out", required=True, help="the study folder: its runs are scored, study.json written")
     scoring.add_argument("--heldout", default=None, help="the held-out set (default: made in the course cache)")
     scoring.add_argument("--workers", type=positive_int, default=2)
+    regimes = sub.add_parser("regimes", help="score the k = 512 and varied-shape chains beside the shipped ones")
+    regimes.add_argument("--data", required=True, help="the shipped models' dataset (its training shapes)")
+    regimes.add_argument("--varied-data", default=None, help="the varied preset's dataset, if its chain was trained")
+    regimes.add_argument("--out", required=True, help="the study folder: its chains are scored, regimes.json written")
+    regimes.add_argument("--heldout", default=None, help="the held-out set (default: made in the course cache)")
+    regimes.add_argument("--workers", type=positive_int, default=2)
     args = parser.parse_args(argv)
     if args.command == "evaluate":
         return evaluate_command(args)
+    if args.command == "regimes":
+        return regimes_command(args)
     try:
         check_output_folder(args.out, "--out")
         histories = train_converged_seed(
@@ -497,6 +707,7 @@ def main(argv=None) -> int:
             runs=args.runs,
             baseline_epochs=args.baseline_epochs,
             latent_dim=args.latent_dim,
+            varied=args.varied,
             device=args.device,
             progress=not args.no_progress,
         )
@@ -518,6 +729,29 @@ def evaluate_command(args) -> int:
         return report(error)
     for name, row in {**study["shape_rows"], **study["image_rows"]}.items():
         print(f"{name:40s} Chamfer {np.mean(row['chamfer']):6.2f}  EMD {np.mean(row['emd']):6.2f}")
+    return EXIT_OK
+
+
+def regimes_command(args) -> int:
+    """``regimes``: the held-out set, every regime's chain, regimes.json."""
+    from lmnet_lib.course import course_settings, ensure_heldout
+
+    training_sets = {"small": Path(args.data)}
+    if args.varied_data:
+        training_sets["varied"] = Path(args.varied_data)
+    try:
+        for option, root in (("--data", args.data), ("--varied-data", args.varied_data)):
+            if root and not (Path(root) / "manifest.json").is_file():
+                raise ValueError(f"{option}: {root} has no manifest.json; expected a synthetic dataset folder")
+        if args.varied_data:
+            check_varied_dataset(args.varied_data)
+        heldout = Path(args.heldout) if args.heldout else ensure_heldout(course_settings("quick"))
+        study = evaluate_regimes(training_sets, heldout, args.out, workers=args.workers)
+    except (ValueError, OSError) as error:
+        return report(error)
+    for label, entry in summarize_regimes(study)["regimes"].items():
+        margin = entry["LM-L1 vs LM-Chamfer"]["chamfer"]
+        print(f"{label:30s} LM-Chamfer - LM-L1 (Chamfer) {margin['margin']:+.3f} {margin['verdict']}")
     return EXIT_OK
 
 

@@ -274,3 +274,89 @@ def test_every_part_colour_stands_out_from_the_background():
     # The colours of format version 1 that this rule removed fail it.
     for dark in ((30, 30, 30), (90, 60, 40), (80, 80, 90)):
         assert shapes.contrast_ratio(dark, BACKGROUND) < shapes.MIN_CONTRAST
+
+
+# ---------------------------------------------------------------- the varied shape space
+
+# sha256 over the mesh bytes (vertices, faces, face colours) and attributes of the first six models of every
+# category of dataset seed 0, recorded before the varied space was added: the standard shapes never change.
+STANDARD_SHAPES_SHA256 = "ca49108e450808e8027f414268ba31655538c9585c00062a2f1bad057361e44b"
+
+
+def _shapes_digest(variety="standard", per_category=6) -> str:
+    import hashlib
+    import json
+
+    from lmnet_lib.synthetic.shapenet import model_seed
+
+    digest = hashlib.sha256()
+    for category, synset in shapes.CATEGORIES.items():
+        for index in range(per_category):
+            shape = shapes.make_shape(category, model_seed(0, synset, index), variety)
+            mesh = shape.mesh
+            digest.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+            digest.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+            digest.update(np.asarray(mesh.visual.face_colors, dtype=np.uint8).tobytes())
+            digest.update(json.dumps(shape.attributes, sort_keys=True).encode())
+    return digest.hexdigest()
+
+
+def test_the_standard_shapes_are_byte_identical_to_before_the_varied_space():
+    assert _shapes_digest() == STANDARD_SHAPES_SHA256
+
+
+def test_the_varied_space_is_wider_has_more_styles_and_warps():
+    for category in shapes.CATEGORIES:
+        standard, varied = shapes.attribute_names(category), shapes.attribute_names(category, "varied")
+        assert "warps" not in standard and varied["warps"] == shapes.WARPS
+        for name, (low, high) in standard["sizes"].items():
+            v_low, v_high = varied["sizes"][name]
+            assert v_low < low and v_high > high and v_high - v_low == pytest.approx(1.5 * (high - low), rel=0.34)
+            assert v_low > 0 or low < 0, f"{category}.{name}: a length stays positive"
+        for name, options in standard["styles"].items():
+            extra = shapes.VARIED_STYLES.get(category, {}).get(name, ())
+            assert varied["styles"][name] == options + extra, "the standard options keep their order"
+    assert sum(len(extra) for styles in shapes.VARIED_STYLES.values() for extra in styles.values()) == 4
+
+
+@pytest.mark.parametrize("category", ["chair", "sofa", "table", "lamp"])
+def test_every_new_style_builds_a_valid_normalised_mesh(category):
+    (name, (style,)), = shapes.VARIED_STYLES[category].items()
+    attributes = shapes.sample_attributes(category, 3, "varied")
+    attributes[name] = style
+    mesh = shapes.build_mesh(category, attributes)
+    lo, hi = mesh.bounds
+    assert np.linalg.norm(hi - lo) == pytest.approx(1.0) and np.allclose((lo + hi) / 2, 0, atol=1e-9)
+    other = shapes.build_mesh(category, dict(attributes, **{name: shapes.attribute_names(category)["styles"][name][0]}))
+    same = other.vertices.shape == mesh.vertices.shape and np.allclose(other.vertices, mesh.vertices)
+    assert not same, "the new style changes the geometry"
+
+
+def test_varied_shapes_are_seeded_warped_and_not_the_standard_ones():
+    a = shapes.make_shape("chair", 11, "varied")
+    b = shapes.make_shape("chair", 11, "varied")
+    assert a.attributes == b.attributes and np.array_equal(a.mesh.vertices, b.mesh.vertices)
+    assert set(shapes.WARPS) <= set(a.attributes)
+    for name, (low, high) in shapes.WARPS.items():
+        assert low <= a.attributes[name] <= high
+    standard = shapes.make_shape("chair", 11)
+    # Its own random stream: the sizes are not the standard shape's of the same seed, rescaled.
+    (low, high), (v_low, v_high) = shapes.attribute_names("chair")["sizes"]["seat_width"], shapes.attribute_names(
+        "chair", "varied"
+    )["sizes"]["seat_width"]
+    u, v = (standard.attributes["seat_width"] - low) / (high - low), (a.attributes["seat_width"] - v_low) / (v_high - v_low)
+    assert abs(u - v) > 1e-6
+    # The warp moves the mesh: with it zeroed the same attributes give another shape.
+    flat = dict(a.attributes, **{name: 0.0 for name in shapes.WARPS})
+    assert not np.allclose(shapes.build_mesh("chair", flat).vertices, a.mesh.vertices)
+
+
+def test_warps_are_all_or_nothing_and_named_in_errors():
+    attributes = shapes.sample_attributes("table", 2, "varied")
+    partial = {k: v for k, v in attributes.items() if k != "twist"}
+    with pytest.raises(ValueError, match=r"missing \['twist'\]"):
+        shapes.build_mesh("table", partial)
+    with pytest.raises(ValueError, match=r"attributes\['lean'\] of 'table': expected a finite number"):
+        shapes.build_mesh("table", dict(attributes, lean=float("nan")))
+    with pytest.raises(ValueError, match="variety: expected one of"):
+        shapes.sample_attributes("table", 2, "wild")

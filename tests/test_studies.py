@@ -131,3 +131,93 @@ def test_the_shipped_converged_study_rests_on_every_view_and_its_verdicts_follow
             assert row["verdict"] == (same.pop() if len(same) == 1 else "within the noise")
     assert study["seeds"]["LM-L1 vs LM-Chamfer"]["chamfer"]["seeds"] >= 2, "the central comparison over seeds"
     assert study["views"] == {"shipped": 24, "runs": list(studies.RUN_VIEWS)}
+
+
+# ---------------------------------------------------------------- the other regimes: k = 512, varied shapes
+
+
+def test_the_varied_chain_takes_the_shipped_sets_steps_and_needs_a_varied_dataset(tiny_dataset):
+    assert studies.train_models("small") == 560 and studies.train_models("varied") == 1120
+    assert studies.steps_matched_epochs(400, "varied") == 200 and studies.steps_matched_epochs(12, "varied") == 6
+    assert studies.steps_matched_epochs(1, "varied") == 1
+    assert studies.seed_runs_dir("OUT", 0, varied=True).as_posix() == "OUT/varied-seed0/runs"
+    with pytest.raises(ValueError, match=r"--data: .* is not a dataset of the varied shape space .*'standard'"):
+        studies.check_varied_dataset(tiny_dataset)
+
+
+def synthetic_regimes(margin_512=0.5, margin_varied=0.2) -> dict:
+    """A regime study of 4 shapes x 6 views: LM-Chamfer - LM-L1 is -0.1 (shipped), margin_512, margin_varied."""
+    study = synthetic_study()
+    items = study["image_rows"]["shipped LM-L1"]["items"]
+    base = np.array(study["image_rows"]["shipped LM-L1"]["chamfer"])
+
+    def row(values):
+        return {"chamfer": [float(v) for v in values], "emd": [float(2 * v) for v in values], "items": items}
+
+    image_rows = {"shipped LM-L1": row(base), "shipped LM-Chamfer": row(base - 0.1)}
+    shape_rows = {"shipped AE": {"chamfer": [4.0] * 4, "emd": [8.0] * 4}}
+    for folder, margin in (("latent512-seed0", margin_512), ("varied-seed0", margin_varied)):
+        image_rows[f"{folder} LM-L1"] = row(base + 1)
+        image_rows[f"{folder} LM-Chamfer"] = row(base + 1 + margin)
+        shape_rows[f"{folder} AE"] = {"chamfer": [5.0] * 4, "emd": [9.0] * 4}
+    for name, value in (("small", 3.0), ("varied", 6.0)):
+        shape_rows[f"nearest training shape ({name} set)"] = {"chamfer": [value] * 4, "emd": [2 * value] * 4}
+    return dict(
+        study,
+        image_rows=image_rows,
+        shape_rows=shape_rows,
+        nearest_training_chamfer={"small": [3.0] * 4, "varied": [6.0] * 4},
+    )
+
+
+def test_the_regime_summary_pairs_each_chain_and_its_change_against_the_shipped_one():
+    summary = studies.summarize_regimes(synthetic_regimes())
+    assert list(summary["regimes"]) == [label for label, _, _ in studies.REGIME_CHAINS]
+    shipped, k512, varied = summary["regimes"].values()
+    assert shipped["LM-L1 vs LM-Chamfer"]["chamfer"]["margin"] == pytest.approx(-0.1)
+    assert shipped["LM-L1 vs LM-Chamfer"]["chamfer"]["verdict"] == "fails" and "change" not in shipped
+    assert k512["LM-L1 vs LM-Chamfer"]["chamfer"]["verdict"] == "holds"
+    assert k512["change"]["chamfer"]["margin"] == pytest.approx(0.6) and k512["change"]["chamfer"]["verdict"] == "holds"
+    assert varied["change"]["emd"]["margin"] == pytest.approx(0.6), "EMD margins are twice the Chamfer ones here"
+    base = np.mean(synthetic_regimes()["image_rows"]["shipped LM-L1"]["chamfer"])
+    assert k512["over_ae"]["LM-L1"] == pytest.approx((base + 1) / 5.0)
+    assert summary["nearest"] == {"small": {"chamfer": 3.0, "emd": 6.0}, "varied": {"chamfer": 6.0, "emd": 12.0}}
+    # A chain not trained yet is left out, not guessed.
+    partial = synthetic_regimes()
+    del partial["image_rows"]["varied-seed0 LM-L1"]
+    assert list(studies.summarize_regimes(partial)["regimes"]) == [label for label, _, _ in studies.REGIME_CHAINS[:2]]
+
+
+def test_evaluate_regimes_scores_a_trained_chain_beside_the_shipped_one(tiny_dataset, tmp_path):
+    from lmnet_lib.config import ModelConfig, course_train_config
+    from lmnet_lib.trainer import train_stage
+
+    # A real chain at the shipped models' sizes, trained for two steps a stage: the layout --varied writes.
+    runs = tmp_path / "varied-seed0" / "runs"
+    model = ModelConfig.from_dict(pretrained.read_manifest()["model_config"])
+    for stage in ("ae", "lm-chamfer", "lm-l1"):
+        config = course_train_config(stage).replace(epochs=1, steps_per_epoch=2, val_max_items=4)
+        ae = runs / "ae" / "best.pt" if stage != "ae" else None
+        train_stage(stage, tiny_dataset, runs, model, config, device="cpu", progress=False, ae_checkpoint=ae)
+    study = studies.evaluate_regimes({"small": tiny_dataset}, tiny_dataset, tmp_path, workers=1)
+    heldout = pretrained.heldout_split(tiny_dataset)
+    scored = [i for i, (_, view) in enumerate(heldout.items) if view in studies.RUN_VIEWS]
+    for name in ("shipped LM-L1", "shipped LM-Chamfer", "varied-seed0 LM-L1", "varied-seed0 LM-Chamfer"):
+        assert study["image_rows"][name]["items"] == scored and len(study["image_rows"][name]["chamfer"]) == len(scored)
+    shapes = len(heldout.models)
+    for name in ("shipped AE", "varied-seed0 AE", "nearest training shape (small set)"):
+        assert len(study["shape_rows"][name]["emd"]) == shapes
+    assert len(study["nearest_training_chamfer"]["small"]) == shapes
+    assert (tmp_path / studies.REGIMES).is_file()
+    summary = studies.summarize_regimes(study)
+    assert set(summary["regimes"]) == {"k = 128, small set (shipped)", "k = 128, varied set"}
+    # A re-run finds every row done and scores nothing again.
+    again = studies.evaluate_regimes({"small": tiny_dataset}, tiny_dataset, tmp_path, workers=1)
+    timings = {label: value for label, value in study["meta"]["seconds"].items() if label != "total"}
+    assert again["image_rows"] == study["image_rows"]
+    assert {label: value for label, value in again["meta"]["seconds"].items() if label != "total"} == timings
+
+
+def test_the_regimes_command_names_a_folder_that_is_not_a_dataset(tmp_path, capsys):
+    assert studies.main(["regimes", "--data", str(tmp_path), "--out", str(tmp_path)]) != 0
+    assert f"--data: {tmp_path} has no manifest.json" in capsys.readouterr().err

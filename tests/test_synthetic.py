@@ -218,6 +218,21 @@ def test_a_held_out_set_puts_every_model_in_val(tmp_path):
             small(tmp_path / "bad", val_fraction=bad)
 
 
+def test_the_varied_preset_draws_from_the_varied_space_and_says_so(tmp_path):
+    out = small(tmp_path / "varied", preset="varied")
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["preset"] == "varied" and manifest["settings"]["variety"] == "varied"
+    for synset, ids in load_split(out, "train").items():
+        for entry in ids:
+            record = json.loads((out / "ShapeNetCore" / synset / entry / "attributes.json").read_text())
+            expected = make_shape("chair", record["seed"], "varied").attributes
+            assert record["attributes"]["twist"] == pytest.approx(expected["twist"]), "the varied space's warps"
+    # The standard presets record no variety: folders made before the varied preset still match.
+    assert "variety" not in json.loads((small(tmp_path / "standard") / "manifest.json").read_text())["settings"]
+    with pytest.raises(ValueError, match=r"made with variety='varied', but variety=None was asked for"):
+        small(tmp_path / "varied")  # the same folder asked for with the standard space is refused
+
+
 def test_a_foreign_folder_is_refused(tmp_path):
     (tmp_path / "real" / "ShapeNetRendering").mkdir(parents=True)
     with pytest.raises(ValueError, match="ShapeNetRendering but no manifest.json"):

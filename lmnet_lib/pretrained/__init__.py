@@ -826,6 +826,7 @@ def read_latent_study(folder=HERE) -> dict:
 # ---------------------------------------------------------------- the converged models' study (lmnet_lib.studies)
 
 CONVERGED_STUDY = "converged_study.json"
+REGIME_STUDY = "regime_study.json"
 
 
 def read_converged_study(folder=HERE) -> dict:
@@ -1059,6 +1060,12 @@ def write_summary(summary: dict, data_root, out, name: str) -> dict:
     summary = dict(summary, dataset=dataset_record(Path(data_root)), code_version=code_version())
     write_text_atomic(Path(out) / name, json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def read_regime_study(folder=HERE) -> dict:
+    """LM-L1 against LM-Chamfer at k = 512 and on the varied shapes, beside the shipped chain
+    (``studies.summarize_regimes``), as shipped in the package."""
+    return _read_shipped_json(folder, REGIME_STUDY, "regime study", "regime-study --results OUT --data DATA")
 
 
 def read_variant_study(folder=HERE) -> dict:

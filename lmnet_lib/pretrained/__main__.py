@@ -3,6 +3,7 @@ python -m lmnet_lib.pretrained build --results RESULTS --data DATA
 python -m lmnet_lib.pretrained reproduction --results SEEDS --data DATA
 python -m lmnet_lib.pretrained latent-study --results STUDY --data DATA
 python -m lmnet_lib.pretrained converged-study --results STUDY --data DATA
+python -m lmnet_lib.pretrained regime-study --results OUT --data DATA
 python -m lmnet_lib.pretrained ambiguity-study --data DIR [--out FILE]
 python -m lmnet_lib.pretrained multi-hypothesis --run RUN --data DATA
 python -m lmnet_lib.pretrained variant-study --results OUT --data DATA
@@ -21,6 +22,8 @@ and writes lmnet_lib/pretrained/ambiguity_study.json (or FILE). ``multi-hypothes
 adds the multi-hypothesis matcher of a finished ``python -m lmnet_lib.variant_study
 train --mhlm`` (RUN = OUT/mhlm-seed0/runs/mhlm) to the shipped models
 (``pretrained.ship_multi_hypothesis``; run ``ambiguity-study`` after it);
+``regime-study`` writes lmnet_lib/pretrained/regime_study.json from a finished ``python -m
+lmnet_lib.studies regimes --out OUT`` (LM-L1 against LM-Chamfer at k = 512 and on the varied shapes);
 ``variant-study`` writes lmnet_lib/pretrained/variant_study.json from a finished
 ``python -m lmnet_lib.variant_study evaluate --out OUT``.
 
@@ -49,6 +52,7 @@ from lmnet_lib.pretrained import (
     AMBIGUITY_STUDY,
     CONVERGED_STUDY,
     HERE,
+    REGIME_STUDY,
     LATENT_STUDY,
     MULTI_HYPOTHESIS,
     PIX3D_PER_CATEGORY,
@@ -68,7 +72,7 @@ from lmnet_lib.pretrained import (
     write_reproduction,
 )
 from lmnet_lib.reproduce import reproduce
-from lmnet_lib.studies import ship_study
+from lmnet_lib.studies import ship_regimes, ship_study
 from lmnet_lib.synthetic.shapenet import make_dataset
 from lmnet_lib.utils.cli import ArgumentParser, UsageError, check_output_folder, positive_int, report
 
@@ -235,6 +239,12 @@ def main(argv=None) -> int:
     converged_parser.add_argument("--results", required=True, help="the --out folder of lmnet_lib.studies")
     converged_parser.add_argument("--data", required=True, help="the study's --data folder (its version is recorded)")
     converged_parser.add_argument("--out", default=str(HERE), help="where the file goes (default: the package)")
+    regime_parser = sub.add_parser(
+        "regime-study", help="write regime_study.json from a finished python -m lmnet_lib.studies regimes"
+    )
+    regime_parser.add_argument("--results", required=True, help="the --out folder of lmnet_lib.studies regimes")
+    regime_parser.add_argument("--data", required=True, help="the shipped models' dataset (its version is recorded)")
+    regime_parser.add_argument("--out", default=str(HERE), help="where the file goes (default: the package)")
     ambiguity_parser = sub.add_parser(
         "ambiguity-study", help="make the ambiguity set, score the shipped Variant I and II on it, write the file"
     )
@@ -276,6 +286,13 @@ def main(argv=None) -> int:
         except (ValueError, OSError) as error:
             return report(error)
         print(f"wrote {Path(args.out) / VARIANT_STUDY}: {len(summary['runs'])} runs, seeds {summary['seeds']['seeds']}")
+        return 0
+    if args.command == "regime-study":
+        try:
+            summary = ship_regimes(Path(args.results), Path(args.data), Path(args.out))
+        except (ValueError, OSError) as error:
+            return report(error)
+        print(f"wrote {Path(args.out) / REGIME_STUDY}: regimes {list(summary['regimes'])}")
         return 0
     if args.command == "converged-study":
         try:

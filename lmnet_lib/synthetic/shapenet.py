@@ -77,6 +77,8 @@ VAL_FRACTION = 0.2
 PRESETS = {
     "tiny": {"models_per_category": 10},  # 70 models: under a minute on 2 cores, for trying things out
     "small": {"models_per_category": 100},  # 700 models: a few minutes, enough to train the course models
+    # 1400 models from the richer shape space (synthetic.shapes.VARIETIES): the data-variety study
+    "varied": {"models_per_category": 200, "variety": "varied"},
 }
 
 # What a synthetic dataset folder consists of (what force=True deletes).
@@ -107,7 +109,8 @@ def resolve_settings(
 ) -> dict:
     """The full generation settings (what the manifest records and compares).
 
-    preset: "tiny" or "small" (the default number of models per category).
+    preset: "tiny", "small" or "varied" (the default number of models per category; "varied" also draws
+        from the richer shape space, recorded as "variety" in the settings).
     categories: None (all of ``lmnet_lib.synthetic.shapes.CATEGORIES``), or a list or
         comma-separated string of names or synsets.
     val_fraction: the share of each category's models in the val split; 1.0
@@ -149,6 +152,8 @@ def resolve_settings(
         "point_cloud_sizes": list(POINT_CLOUD_SIZES),
         "n_dense": N_DENSE,
         **({} if val_fraction == VAL_FRACTION else {"val_fraction": float(val_fraction)}),
+        # Recorded only for the varied space, so folders of the standard one made before it still match.
+        **({"variety": PRESETS[preset]["variety"]} if "variety" in PRESETS[preset] else {}),
     }
 
 
@@ -166,6 +171,7 @@ def plan_models(settings: dict) -> list:
                     "seed": model_seed(settings["seed"], synset, index),
                     "views": settings["views"],
                     "format_version": settings["format_version"],
+                    **({"variety": settings["variety"]} if "variety" in settings else {}),
                 }
             )
     return jobs
@@ -285,7 +291,7 @@ def write_model(out: Path, job: dict, renderer) -> dict:
     paths = model_paths(job["synset"], job["model_id"], job["views"])
     marker = out / paths["marker"]
     marker.unlink(missing_ok=True)  # the model is incomplete until the marker is back
-    shape = make_shape(job["category"], job["seed"])
+    shape = make_shape(job["category"], job["seed"], job.get("variety", "standard"))
     rows = view_metadata(job)
     # Not fsynced one by one (durable=False): the marker, written last, holds
     # their hashes and a re-run checks every file against it.
@@ -429,8 +435,8 @@ def make_dataset(
 ) -> Path:
     """Generate (or complete) a synthetic ShapeNet folder at ``out``; return its path.
 
-    preset: "tiny" (10 models per category) or "small" (100);
-        ``models_per_category`` overrides it.
+    preset: "tiny" (10 models per category), "small" (100) or "varied" (200, the richer shape space);
+        ``models_per_category`` overrides the count.
     categories: None for all of ``lmnet_lib.synthetic.shapes.CATEGORIES``, or names/synsets.
     views: renderings per model (24 as 3D-R2N2).
     seed: the global seed; every model's seed is derived from it (see ``model_seed``).

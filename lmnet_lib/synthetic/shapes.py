@@ -14,6 +14,14 @@ convex hulls), with
 function of the attributes, so a lesson can change one attribute and rebuild;
 ``make_shape(category, seed)`` does both and returns a ``Shape``.
 
+Two shape spaces (``VARIETIES``): ``"standard"``, the course's (every dataset
+before the ``varied`` preset; its shapes never change), and ``"varied"``, a
+richer one for the study of whether the data's variety decides which latent
+loss wins: each size range 1.5 times as wide (``VARIED_WIDENING``), one more
+part style in four categories (``VARIED_STYLES``), and a continuous warp of the
+whole shape (``WARPS``: a stretch along each axis, a taper, a lean and a twist
+with height), so that shapes rarely have near twins.
+
 Canonical frame (like ShapeNet's): Y is up, the bounding box is centred at the
 origin and scaled so that its diagonal is 1 (the ShapeNetCore normalisation, so
 every side is shorter than 1). Every object faces +X: a chair's or sofa's seat
@@ -83,6 +91,27 @@ PALETTE = (
     (225, 120, 35),  # orange
 )
 MIN_CONTRAST = 4.5
+
+VARIETIES = ("standard", "varied")
+# The varied space: every size range widened by a quarter of its width on each side (1.5 times as wide; a length
+# keeps at least half its standard minimum), ...
+VARIED_WIDENING = 0.25
+# ... one more style in four categories (appended: the standard options keep their meaning) ...
+VARIED_STYLES = {
+    "chair": {"base": ("splayed",)},  # four legs leaning outwards
+    "sofa": {"legs": ("tall_legs",)},
+    "table": {"base": ("splayed",)},
+    "lamp": {"shade": ("dome",)},
+}
+# ... and a warp of the whole shape before it is normalised, uniform over these ranges (``warp_mesh``).
+WARPS = {
+    "stretch_x": (-0.25, 0.25),  # log of the scale along x (0.78 to 1.28 times)
+    "stretch_y": (-0.25, 0.25),
+    "stretch_z": (-0.25, 0.25),
+    "taper": (-0.3, 0.3),  # x and z scale by 1 + taper * (height - 1/2), height in [0, 1] over the shape
+    "lean": (-0.15, 0.15),  # x shifts by lean * height * the shape's height (a shear towards the front or back)
+    "twist": (-0.4, 0.4),  # radians about the vertical axis, times the height
+}
 
 
 def relative_luminance(rgb) -> float:
@@ -200,6 +229,11 @@ def _chair(a: dict) -> list:
             end = (reach * np.cos(angle), foot, reach * np.sin(angle))
             parts.append((_rod((0, foot, 0), end, 0.6 * leg, sections=8), leg_c))
             parts.append((_rod((end[0], 0.0, end[2]), (end[0], foot, end[2]), 0.8 * leg, sections=8), leg_c))
+    elif a["base"] == "splayed":  # varied space only: round legs from under the seat out to the floor
+        for x in (-d / 2 + 1.5 * leg, d / 2 - 1.5 * leg):
+            for z in (-w / 2 + 1.5 * leg, w / 2 - 1.5 * leg):
+                foot = (x + np.sign(x) * 0.12 * h, 0.0, z + np.sign(z) * 0.12 * h)
+                parts.append((_rod(foot, (x, h - t, z), leg / 2, sections=8), leg_c))
     elif a["base"] == "sled":
         for z in (-w / 2 + leg / 2, w / 2 - leg / 2):
             parts.append((_box((-d / 2, 0, z - leg / 2), (d / 2, leg, z + leg / 2)), leg_c))
@@ -252,8 +286,8 @@ def _sofa(a: dict) -> list:
     frame_c, cushion_c, leg_c = a["frame_color"], a["cushion_color"], a["leg_color"]
     parts = []
     floor = 0.0
-    if a["legs"] == "short_legs":
-        floor = 0.08
+    if a["legs"] in ("short_legs", "tall_legs"):  # tall_legs: the varied space only
+        floor = 0.08 if a["legs"] == "short_legs" else 0.2
         for x in (-d / 2 + 0.04, d / 2 - 0.04):
             for z in (-w / 2 + 0.04, w / 2 - 0.04):
                 parts.append((_rod((x, 0, z), (x, floor, z), 0.025, sections=8), leg_c))
@@ -307,6 +341,11 @@ def _table(a: dict) -> list:
     elif a["base"] == "pedestal":
         parts.append((_rod((0, 0.03, 0), (0, h - t, 0), 1.5 * leg), leg_c))
         parts.append((_rod((0, 0, 0), (0, 0.03, 0), 0.3 * min(length, depth)), leg_c))
+    elif a["base"] == "splayed":  # varied space only: round legs leaning outwards
+        for x in (-lx, lx):
+            for z in (-lz, lz):
+                foot = (x + np.sign(x) * 0.1 * h, 0.0, z + np.sign(z) * 0.1 * h)
+                parts.append((_rod(foot, (x, h - t, z), leg / 2, sections=8), leg_c))
     elif a["base"] == "trestle":
         for z in (-lz, lz):
             parts.append((_box((-lx, 0, z - leg / 2), (lx, leg, z + leg / 2)), leg_c))
@@ -411,8 +450,13 @@ def _lamp(a: dict) -> list:
         parts.append((_rod((0, base_h, 0), knee, stem_r), stem_c))
         parts.append((_rod(knee, tip, stem_r), stem_c))
         shade_centre = np.array(tip)
-    lower, upper = {"cone": (1.0, 0.45), "cylinder": (1.0, 1.0), "flared": (0.6, 1.0)}[a["shade"]]
-    rings = [_ring_y(shade_centre, lower * shade_r, 20), _ring_y(shade_centre + (0, shade_h, 0), upper * shade_r, 20)]
+    if a["shade"] == "dome":  # varied space only: a half ellipsoid, open side down
+        angles = np.linspace(0, np.pi / 2, 5)[:-1]
+        rings = [_ring_y(shade_centre + (0, shade_h * np.sin(t), 0), shade_r * np.cos(t), 20) for t in angles]
+        rings.append([shade_centre + (0, shade_h, 0)])
+    else:
+        lower, upper = {"cone": (1.0, 0.45), "cylinder": (1.0, 1.0), "flared": (0.6, 1.0)}[a["shade"]]
+        rings = [_ring_y(shade_centre, lower * shade_r, 20), _ring_y(shade_centre + (0, shade_h, 0), upper * shade_r, 20)]
     parts.append((_hull(np.concatenate(rings)), shade_c))
     return parts
 
@@ -590,28 +634,66 @@ def _spec(category) -> _Spec:
     return _SPECS[category]
 
 
-def attribute_names(category: str) -> dict:
-    """The attributes of a category: {"styles": {name: options}, "sizes": {name: (low, high)}, "colors": [names]}."""
+def _check_variety(variety: str) -> str:
+    if variety not in VARIETIES:
+        raise ValueError(f"variety: expected one of {list(VARIETIES)}, got {variety!r}")
+    return variety
+
+
+def _styles(category: str, variety: str) -> dict:
+    """{style: its options} of a category in a shape space (the varied one appends ``VARIED_STYLES``)."""
+    styles = dict(_spec(category).styles)
+    if _check_variety(variety) == "varied":
+        for name, extra in VARIED_STYLES.get(category, {}).items():
+            styles[name] = styles[name] + extra
+    return styles
+
+
+def _sizes(category: str, variety: str) -> dict:
+    """{size: (low, high)} of a category in a shape space (the varied one widens each by ``VARIED_WIDENING``)."""
+    sizes = dict(_spec(category).sizes)
+    if _check_variety(variety) == "varied":
+        for name, (low, high) in sizes.items():
+            margin = VARIED_WIDENING * (high - low)
+            sizes[name] = (low - margin if low < 0 else max(low - margin, low / 2), high + margin)
+    return sizes
+
+
+def attribute_names(category: str, variety: str = "standard") -> dict:
+    """The attributes of a category: {"styles": {name: options}, "sizes": {name: (low, high)}, "colors": [names]},
+    and for the varied space "warps": {name: (low, high)} (``WARPS``)."""
     spec = _spec(category)
-    return {"styles": dict(spec.styles), "sizes": dict(spec.sizes), "colors": [f"{p}_color" for p in spec.colors]}
+    names = {
+        "styles": _styles(category, variety),
+        "sizes": _sizes(category, variety),
+        "colors": [f"{p}_color" for p in spec.colors],
+    }
+    if variety == "varied":
+        names["warps"] = dict(WARPS)
+    return names
 
 
-def sample_attributes(category: str, seed: int) -> dict:
+def sample_attributes(category: str, seed: int, variety: str = "standard") -> dict:
     """Draw the styles, sizes and part colours of one model with default_rng(seed).
 
     Styles are uniform over their options, sizes uniform over their range,
     colours uniform over PALETTE. Returns a plain dict (JSON-friendly values:
-    str, float, tuple of 3 ints).
+    str, float, tuple of 3 ints). variety: "standard" (the course's shapes,
+    unchanged since the first dataset) or "varied" (wider sizes, more styles,
+    and the ``WARPS`` drawn last).
     """
-    spec = _spec(category)
-    rng = np.random.default_rng(seed)
+    names = attribute_names(category, variety)
+    # The varied space draws from its own stream: its sizes are not the standard shape's of the same seed, rescaled.
+    rng = np.random.default_rng(seed if variety == "standard" else [seed, VARIETIES.index(variety)])
     attributes = {}
-    for name, options in spec.styles.items():
+    for name, options in names["styles"].items():
         attributes[name] = options[int(rng.integers(len(options)))]
-    for name, (low, high) in spec.sizes.items():
+    for name, (low, high) in names["sizes"].items():
         attributes[name] = float(rng.uniform(low, high))
-    for part in spec.colors:
-        attributes[f"{part}_color"] = PALETTE[int(rng.integers(len(PALETTE)))]
+    for name in names["colors"]:
+        attributes[name] = PALETTE[int(rng.integers(len(PALETTE)))]
+    for name, (low, high) in names.get("warps", {}).items():
+        attributes[name] = float(rng.uniform(low, high))
     return attributes
 
 
@@ -620,12 +702,15 @@ def _check_attributes(category: str, spec: _Spec, attributes) -> dict:
         raise ValueError(f"attributes: expected a dict, got {type(attributes).__name__}")
     colors = [f"{p}_color" for p in spec.colors]
     expected = list(spec.styles) + list(spec.sizes) + colors
+    warps = [k for k in WARPS if k in attributes]
+    if warps:  # the varied space: all of its warps or none
+        expected += list(WARPS)
     missing = [k for k in expected if k not in attributes]
     unknown = [k for k in attributes if k not in expected]
     if missing or unknown:
         raise ValueError(f"attributes of {category!r}: missing {missing}, unknown {unknown}; expected keys {expected}")
     checked = {}
-    for name, options in spec.styles.items():
+    for name, options in _styles(category, "varied").items():
         if attributes[name] not in options:
             raise ValueError(
                 f"attributes[{name!r}] of {category!r}: unknown style {attributes[name]!r}; "
@@ -651,7 +736,30 @@ def _check_attributes(category: str, spec: _Spec, attributes) -> dict:
         if len(rgb) != 3 or any(c < 0 or c > 255 for c in rgb) or any(int(c) != c for c in value):
             raise ValueError(f"attributes[{name!r}] of {category!r}: expected 3 integers in [0, 255], got {value!r}")
         checked[name] = rgb
+    for name in WARPS if warps else ():
+        value = attributes[name]
+        ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        if not ok or not np.isfinite(value):
+            raise ValueError(f"attributes[{name!r}] of {category!r}: expected a finite number, got {value!r}")
+        checked[name] = float(value)
     return checked
+
+
+def warp_mesh(mesh: trimesh.Trimesh, warps: dict) -> trimesh.Trimesh:
+    """The varied space's warp of a whole shape (in place; returned): stretch each axis by exp(stretch_*), then,
+    with h in [0, 1] the height over the shape, scale x and z by 1 + taper (h - 1/2), shift x by lean h H (H: the
+    shape's height) and turn x, z about the vertical by twist h radians. A smooth map, so parts stay closed."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64) * np.exp(
+        [warps["stretch_x"], warps["stretch_y"], warps["stretch_z"]]
+    )
+    low, high = vertices[:, 1].min(), vertices[:, 1].max()
+    h = (vertices[:, 1] - low) / max(high - low, 1e-12)
+    x, z = vertices[:, 0] * (1 + warps["taper"] * (h - 0.5)), vertices[:, 2] * (1 + warps["taper"] * (h - 0.5))
+    x = x + warps["lean"] * h * (high - low)
+    angle = warps["twist"] * h
+    vertices[:, 0], vertices[:, 2] = x * np.cos(angle) - z * np.sin(angle), x * np.sin(angle) + z * np.cos(angle)
+    mesh.vertices = vertices
+    return mesh
 
 
 def _assemble(parts: list) -> trimesh.Trimesh:
@@ -687,8 +795,11 @@ def build_mesh(category: str, attributes: dict) -> trimesh.Trimesh:
     centred, diagonal 1) with per-face colours in ``mesh.visual.face_colors``.
     """
     spec = _spec(category)
-    parts = spec.build(_check_attributes(category, spec, attributes))
-    return normalize_diagonal(_assemble(parts))
+    checked = _check_attributes(category, spec, attributes)
+    mesh = _assemble(spec.build(checked))
+    if "twist" in checked:  # the varied space
+        mesh = warp_mesh(mesh, checked)
+    return normalize_diagonal(mesh)
 
 
 def face_parts(category: str, attributes: dict) -> tuple:
@@ -706,9 +817,9 @@ def face_parts(category: str, attributes: dict) -> tuple:
     return build_mesh(category, attributes), names
 
 
-def make_shape(category: str, seed: int) -> Shape:
-    """Sample attributes with ``seed`` and build the mesh: one procedural model."""
-    attributes = sample_attributes(category, seed)
+def make_shape(category: str, seed: int, variety: str = "standard") -> Shape:
+    """Sample attributes with ``seed`` (in the ``variety`` shape space) and build the mesh: one procedural model."""
+    attributes = sample_attributes(category, seed, variety)
     return Shape(
         category=category,
         synset=CATEGORIES[category],
