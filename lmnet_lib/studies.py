@@ -53,15 +53,16 @@ import torch
 from lmnet_lib import pretrained
 from lmnet_lib.config import reproduction_settings, run_stage, with_latent_dim
 from lmnet_lib.evaluation import (
+    CEILING_STEPS,
     TABLE1_STAGES,
     cluster_bootstrap_interval,
+    decoder_ceiling,
     latent_errors,
     load_splits,
     predict_split,
     t_interval,
     verdict,
 )
-from lmnet_lib.losses import chamfer_loss
 from lmnet_lib.metrics import TABLE_METRICS, evaluate, table_chamfer
 from lmnet_lib.pretrained import HERE as PRETRAINED
 from lmnet_lib.synthetic.shapenet import dataset_splits, make_dataset, resolve_settings
@@ -189,7 +190,6 @@ def train_converged_seed(
 
 STUDY = "study.json"
 RUN_NAMES = {stage: name for name, stage in TABLE1_STAGES.items()}  # "lm-l1" -> "LM-L1"
-CEILING_STEPS = 500
 # The study's own runs (other seeds, the longer baseline, k = 512) are scored on every third view of each held-out
 # shape (8 of 24, 560 images: the time of the exact EMD), the shipped models and the retrieval on all 24 (1680).
 RUN_VIEWS = tuple(range(0, 24, 3))
@@ -200,31 +200,6 @@ def score(pred: torch.Tensor, gt: torch.Tensor, workers: int = 2) -> dict:
     1e-4 (the numbers a study file keeps)."""
     scores = evaluate(pred, gt, workers=workers)
     return {metric: np.round(scores[metric], 4).tolist() for metric in TABLE_METRICS}
-
-
-def decoder_ceiling(decoder, clouds: torch.Tensor, z_start: torch.Tensor, steps: int = CEILING_STEPS, lr=1e-2):
-    """The latent D_P decodes closest to each cloud: z* = argmin_z CD(D_P(z), X), by Adam from z_start.
-
-    Args:
-        decoder: a trained D_P, kept frozen. clouds: (M, N, 3) the targets X. z_start: (M, k) where Adam starts
-            (z_P = E_P(X)). steps, lr: Adam's.
-
-    Returns:
-        (M, k) z*. The loss is the training Chamfer (``losses.chamfer_loss``) and z is unconstrained: LM-Chamfer's
-        loss aims at this point, LM-L1's and LM-L2's at z_P. Each cloud's z only moves its own term of the batch's
-        mean, so the M problems are solved at once and stay independent.
-    """
-    decoder.eval()
-    for parameter in decoder.parameters():
-        parameter.requires_grad_(False)
-    z = z_start.detach().clone().requires_grad_(True)
-    optimizer = torch.optim.Adam([z], lr=lr)
-    for _ in range(steps):
-        optimizer.zero_grad(set_to_none=True)
-        loss = chamfer_loss(decoder(z), clouds) * len(z)  # the sum: each z sees its own cloud's gradient at full size
-        loss.backward()
-        optimizer.step()
-    return z.detach()
 
 
 def nearest_shapes(queries: torch.Tensor, pool: torch.Tensor) -> tuple:

@@ -19,7 +19,9 @@ NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "04_latent_matchi
 
 @pytest.fixture(scope="module")
 def solutions():
-    return solution_namespace(NOTEBOOK, "04_latent_matching_ex1_solution", "04_latent_matching_ex2_solution")
+    return solution_namespace(
+        NOTEBOOK, "04_latent_matching_ex1_solution", "04_latent_matching_ex2_solution", "04_latent_matching_ex3_solution"
+    )
 
 
 def test_the_notebooks_solutions_pass(solutions, capsys):
@@ -197,6 +199,62 @@ def test_not_implemented_passes_through():
     def stub(*args, **kwargs):
         raise NotImplementedError
 
-    for check in (latent_matching.check_freeze, latent_matching.check_latent_matching_step):
+    for check in (
+        latent_matching.check_freeze,
+        latent_matching.check_latent_matching_step,
+        latent_matching.check_optimise_latent,
+    ):
         with pytest.raises(NotImplementedError):
             check(stub)
+
+
+# ---------------------------------------------------------------- exercise 3: the decoder's ceiling
+
+
+def ceiling_variant(eval_mode=True, copy_start=True, zero_grad=True, params="z", loss="training", detach=True):
+    """The exercise's loop with one usual mistake switched on."""
+    from lmnet_lib.metrics import table_chamfer
+
+    def optimise_latent(decoder, cloud, z_start, steps, lr):
+        if eval_mode:
+            decoder.eval()
+        z = (z_start.detach().clone() if copy_start else z_start).requires_grad_(True)
+        optimizer = torch.optim.Adam([z] if params == "z" else [z, *decoder.parameters()], lr=lr)
+        for _ in range(steps):
+            if zero_grad:
+                optimizer.zero_grad()
+            pred = decoder(z)
+            value = losses.chamfer_loss(pred, cloud) if loss == "training" else table_chamfer(pred, cloud).mean()
+            value.backward()
+            optimizer.step()
+        return z.detach() if detach else z
+
+    return optimise_latent
+
+
+def test_the_ceiling_solution_passes_and_the_usual_mistakes_are_named(solutions, capsys):
+    latent_matching.check_optimise_latent(solutions["optimise_latent"])
+    assert capsys.readouterr().out.strip() == "Exercise 3 (the decoder's ceiling): all checks passed"
+    latent_matching.check_optimise_latent(ceiling_variant())
+    mistakes = {
+        "decoder.eval()": ceiling_variant(eval_mode=False),
+        "z_start changed: optimise a copy": ceiling_variant(copy_start=False),
+        "without optimizer.zero_grad()": ceiling_variant(zero_grad=False),
+        "weights .* changed: give Adam only z": ceiling_variant(params="all"),
+        "the tables' Chamfer": ceiling_variant(loss="table"),
+        "carries its graph": ceiling_variant(detach=False),
+        "z never moved": lambda decoder, cloud, z_start, steps, lr: z_start.clone(),
+    }
+    for message, wrong in mistakes.items():
+        with pytest.raises(ExerciseError, match=message):
+            latent_matching.check_optimise_latent(wrong)
+
+
+def test_the_ceiling_check_blocks_the_librarys_version():
+    from lmnet_lib.evaluation import decoder_ceiling
+
+    def sneaky(decoder, cloud, z_start, steps, lr):
+        return decoder_ceiling(decoder.eval(), cloud, z_start, steps, lr)
+
+    with pytest.raises(ExerciseError, match="the library's version may not be called here"):
+        latent_matching.check_optimise_latent(sneaky)

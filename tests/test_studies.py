@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from lmnet_lib import pretrained, studies
+from lmnet_lib.evaluation import decoder_ceiling
 from lmnet_lib.losses import chamfer_loss
 
 
@@ -26,7 +27,7 @@ def test_the_decoders_ceiling_is_at_or_below_the_autoencoders_reconstruction(tin
     clouds = heldout.points[:3]
     with torch.no_grad():
         z_points = ae.point_encoder(clouds)
-    z_star = studies.decoder_ceiling(ae.decoder, clouds, z_points, steps=30)
+    z_star = decoder_ceiling(ae.decoder, clouds, z_points, steps=30)
     assert z_star.shape == z_points.shape and not torch.equal(z_star, z_points)
     with torch.no_grad():
         for i in range(3):

@@ -4,7 +4,7 @@ One concept per module, read beside the notebook that teaches it:
 
 - ``evaluation.scoring``      each number of the tables: a model's predictions
   (``predict_split``), one Table 1 entry (``table1_row``), the latent errors
-  of Table 2, thin parts, sigma and spread by azimuth, back / front views,
+  of Table 2, the decoder's ceiling (``decoder_ceiling``), thin parts, sigma and spread by azimuth, back / front views,
   coverage (notebooks 03, 04 and 06)
 - ``evaluation.statistics``   bootstrap intervals and the verdict they give
   (notebooks 04 and 06)
@@ -58,6 +58,7 @@ from lmnet_lib.evaluation.findings import (
     spread_ratio_table,
 )
 from lmnet_lib.evaluation.scoring import (
+    CEILING_STEPS,
     FRONT_BACK_HALF_WIDTH,
     FSCORE_TAUS,
     LEG_CATEGORIES,
@@ -71,6 +72,7 @@ from lmnet_lib.evaluation.scoring import (
     back_front_ratio,
     back_front_ratio_interval,
     coverage_scores,
+    decoder_ceiling,
     hidden_attribute_coverage,
     icp_direction_effect,
     latent_errors,

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from lmnet_lib.evaluation.statistics import CONFIDENCE, cluster_bootstrap_interval
-from lmnet_lib.losses import azimuth_difference
+from lmnet_lib.losses import azimuth_difference, chamfer_loss
 from lmnet_lib.metrics import EVAL_POINTS, TABLE_METRICS, evaluate, f_score, part_recall, table_chamfer
 from lmnet_lib.paper import RELEASED
 from lmnet_lib.train import StageModel, collated_batches, decode_latents, draw_head
@@ -321,6 +321,36 @@ def latent_errors(z_image: torch.Tensor, z_points: torch.Tensor) -> dict:
     """
     diff = z_image - z_points
     return {"l1": float(diff.abs().mean() * 100), "l2": float((diff**2).mean() * 100)}
+
+
+CEILING_STEPS = 500  # Adam steps of the decoder's ceiling (the converged study's)
+
+
+def decoder_ceiling(
+    decoder, clouds: torch.Tensor, z_start: torch.Tensor, steps: int = CEILING_STEPS, lr: float = 1e-2
+) -> torch.Tensor:
+    """The latent D_P decodes closest to each cloud: z* = argmin_z CD(D_P(z), X), by Adam from z_start.
+
+    Args:
+        decoder: a trained D_P, kept frozen. clouds: (M, N, 3) the targets X. z_start: (M, k) where Adam starts
+            (z_P = E_P(X)). steps, lr: Adam's.
+
+    Returns:
+        (M, k) z*. The loss is the training Chamfer (``losses.chamfer_loss``) and z is unconstrained: LM-Chamfer's
+        loss aims at this point, LM-L1's and LM-L2's at z_P. Each cloud's z only moves its own term of the batch's
+        mean, so the M problems are solved at once and stay independent.
+    """
+    decoder.eval()
+    for parameter in decoder.parameters():
+        parameter.requires_grad_(False)
+    z = z_start.detach().clone().requires_grad_(True)
+    optimizer = torch.optim.Adam([z], lr=lr)
+    for _ in range(steps):
+        optimizer.zero_grad(set_to_none=True)
+        loss = chamfer_loss(decoder(z), clouds) * len(z)  # the sum: each z sees its own cloud's gradient at full size
+        loss.backward()
+        optimizer.step()
+    return z.detach()
 
 
 def null_space_errors(z_image: torch.Tensor, z_points: torch.Tensor, first_layer: torch.Tensor) -> dict:

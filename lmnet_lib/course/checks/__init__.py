@@ -137,6 +137,15 @@ EXERCISES = (
         "latent_matching.check_latent_matching_step",
     ),
     Exercise(
+        "04_latent_matching.ipynb",
+        3,
+        "the decoder's ceiling for one cloud",
+        "Adam on z alone through the frozen D_P, on the training Chamfer, from z_P: the best code D_P has",
+        15,
+        3,
+        "latent_matching.check_optimise_latent",
+    ),
+    Exercise(
         "05_diversity_loss.ipynb",
         1,
         "the probabilistic image encoder",

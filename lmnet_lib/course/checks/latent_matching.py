@@ -8,7 +8,11 @@
   overfit-one-batch check: the losses of the first steps must equal those of
   the reference step, the loss must fall below a stated value within a
   stated number of steps, and E_P's weights and BatchNorm statistics must
-  not move.
+  not move;
+- ``check_optimise_latent``  the decoder's ceiling for one cloud: Adam on z
+  alone, from z_start, on the training Chamfer through the frozen D_P, to the
+  same z as the reference within a stated tolerance, with D_P, its
+  statistics and z_start untouched.
 
 Each check calls the student's function on small fixed inputs and raises
 ``ExerciseError`` saying what was expected, on which input and what came
@@ -26,6 +30,7 @@ from torch import nn
 
 from lmnet_lib import losses, train
 from lmnet_lib.config import tiny_config
+from lmnet_lib.evaluation import decoder_ceiling
 from lmnet_lib.course.checks.common import (
     ExerciseError,
     call_student,
@@ -35,7 +40,8 @@ from lmnet_lib.course.checks.common import (
     passed,
     single_threaded,
 )
-from lmnet_lib.models import ImageEncoder, PointEncoder
+from lmnet_lib.metrics import table_chamfer
+from lmnet_lib.models import ImageEncoder, PointDecoder, PointEncoder
 
 STAGE_FUNCTIONS = (losses.latent_l1, losses.latent_l2, train.stage_loss, train.StageModel)
 
@@ -303,5 +309,142 @@ def check_latent_matching_step(step) -> None:
         exercise,
         f"overfitting one batch ({on_input}): expected the loss to fall below {OVERFIT_BELOW} within "
         f"{OVERFIT_STEPS} steps (from {got[0]:.3f}; the reference gets to about 0.02), your lowest was {best:.4f}",
+    )
+    passed(exercise)
+
+
+# ---------------------------------------------------------------- exercise 3
+
+CEILING_CHECK_STEPS = 60
+CEILING_CHECK_LR = 1e-2
+CEILING_TOLERANCE = 1e-4  # |z - z_reference| on every coordinate after CEILING_CHECK_STEPS (one thread, one CPU)
+
+
+def _ceiling_setup():
+    """A tiny 'trained' D_P (eval-mode statistics from a seeded generator) handed over in training mode, a cloud it
+    can nearly reach (its decoding of a hidden z, plus noise) and a start away from it: (decoder, cloud, z_start)."""
+    generator = torch.Generator().manual_seed(4)
+    torch.manual_seed(4)
+    decoder = PointDecoder(tiny_config())
+    with torch.no_grad():
+        for bn in (m for m in decoder.modules() if isinstance(m, nn.BatchNorm1d)):
+            bn.running_mean.normal_(0.0, 0.2, generator=generator)
+            bn.running_var.uniform_(0.5, 1.5, generator=generator)
+        decoder.eval()
+        hidden = torch.randn(1, decoder.latent_dim, generator=generator)
+        cloud = decoder(hidden) + 0.01 * torch.randn(1, decoder.n_points, 3, generator=generator)
+    decoder.train()  # as model.train() leaves it: the student's function must put it in inference mode
+    z_start = torch.randn(1, decoder.latent_dim, generator=generator)
+    return decoder, cloud, z_start
+
+
+def _adam_on_z(decoder, cloud, z_start, steps, lr, loss_fn, zero_grad=True):
+    """The reference loop with one knob per usual mistake (the loss, a forgotten zero_grad)."""
+    decoder = copy.deepcopy(decoder).eval()
+    for parameter in decoder.parameters():
+        parameter.requires_grad_(False)
+    z = z_start.detach().clone().requires_grad_(True)
+    optimizer = torch.optim.Adam([z], lr=lr)
+    for step in range(steps):
+        if zero_grad or step == 0:
+            optimizer.zero_grad(set_to_none=True)
+        loss_fn(decoder(z), cloud).backward()
+        optimizer.step()
+    return z.detach()
+
+
+@single_threaded
+def check_optimise_latent(optimise_latent) -> None:
+    """Exercise 3: ``optimise_latent(decoder, cloud, z_start, steps, lr) -> z`` (1, k).
+
+    The decoder's ceiling for one cloud: z* = argmin_z CD(D_P(z), X) by Adam (lr) from z_start, ``steps`` steps, on
+    the training Chamfer (``losses.chamfer_loss``), with D_P frozen and in inference mode. On a tiny D_P
+    (tiny_config(), 32-d latent, 1024 points) handed over in training mode, a cloud it decodes nearly exactly from a
+    hidden code, and a random start, the check verifies: the answer is a (1, 32) tensor without a graph; it equals
+    the reference's z after 60 steps within 1e-4; D_P's weights and BatchNorm statistics and z_start are unchanged;
+    and the Chamfer of the answer's decoding is below the start's.
+    """
+    exercise = "Exercise 3 (the decoder's ceiling)"
+    decoder, cloud, z_start = _ceiling_setup()
+    start_copy = z_start.clone()
+    before = {name: value.clone() for name, value in decoder.state_dict().items()}
+    on_input = (
+        f"a tiny D_P (32-d latent, 1024 points) handed over in training mode, one cloud, a random z_start, "
+        f"steps={CEILING_CHECK_STEPS}, lr={CEILING_CHECK_LR}"
+    )
+    try:
+        got = call_student(
+            lambda: optimise_latent(decoder, cloud, z_start, CEILING_CHECK_STEPS, CEILING_CHECK_LR),
+            exercise,
+            on_input,
+            blocked=(decoder_ceiling,),
+        )
+    except ExerciseError as error:
+        if "more than 1 value per channel" in str(error):
+            raise ExerciseError(
+                f"{error}: D_P's BatchNorm is in training mode, which needs a batch of several codes; put the frozen "
+                "decoder in inference mode (decoder.eval()) before the loop"
+            ) from None
+        raise
+    check_true(
+        isinstance(got, torch.Tensor) and tuple(got.shape) == (1, decoder.latent_dim),
+        exercise,
+        f"on {on_input}, expected a (1, {decoder.latent_dim}) tensor, got "
+        + (f"shape {tuple(got.shape)}" if isinstance(got, torch.Tensor) else type(got).__name__),
+    )
+    check_true(
+        not got.requires_grad,
+        exercise,
+        f"on {on_input}, your z still carries its graph (requires_grad=True): return z.detach()",
+    )
+    check_true(
+        torch.equal(z_start, start_copy),
+        exercise,
+        f"on {on_input}, z_start changed: optimise a copy (z_start.detach().clone().requires_grad_(True)), "
+        "not the caller's tensor",
+    )
+    state = decoder.state_dict()
+    moved = [name for name in before if not torch.equal(before[name], state[name])]
+    statistics = [name for name in moved if "running" in name or "num_batches" in name]
+    check_true(
+        not statistics,
+        exercise,
+        f"on {on_input}, D_P's BatchNorm statistics {statistics[:3]} changed: the decoder ran in training mode; "
+        "call decoder.eval() first (it is frozen: its statistics are the autoencoder's)",
+    )
+    check_true(
+        not moved,
+        exercise,
+        f"on {on_input}, D_P's weights {moved[:3]} changed: give Adam only z ([z]), not the decoder's parameters; "
+        "the ceiling is the best code of the decoder as it is",
+    )
+    expected = _adam_on_z(decoder, cloud, z_start, CEILING_CHECK_STEPS, CEILING_CHECK_LR, losses.chamfer_loss)
+    gap = float((got - expected).abs().max())
+    if gap > CEILING_TOLERANCE:
+        mistakes = {
+            "the loop without optimizer.zero_grad() (the gradients of all earlier steps add up)": _adam_on_z(
+                decoder, cloud, z_start, CEILING_CHECK_STEPS, CEILING_CHECK_LR, losses.chamfer_loss, zero_grad=False
+            ),
+            "the loop on the tables' Chamfer (metrics.table_chamfer: square roots, x100) instead of the training "
+            "loss losses.chamfer_loss": _adam_on_z(
+                decoder, cloud, z_start, CEILING_CHECK_STEPS, CEILING_CHECK_LR, lambda a, b: table_chamfer(a, b).mean()
+            ),
+            "z_start: z never moved (was optimizer.step() called, with z among its parameters?)": z_start,
+        }
+        hint = next(
+            (f": your z matches {text}" for text, z in mistakes.items() if (got - z).abs().max() <= 1e-4),
+            "",
+        )
+        raise ExerciseError(
+            f"{exercise}: on {on_input}, expected the reference's z after {CEILING_CHECK_STEPS} Adam steps within "
+            f"{CEILING_TOLERANCE} on every coordinate, got one {gap:.2e} away{hint}"
+        )
+    with torch.no_grad():
+        decoder.eval()
+        start_loss, end_loss = (float(losses.chamfer_loss(decoder(z), cloud)) for z in (z_start, got))
+    check_true(
+        end_loss < start_loss,
+        exercise,
+        f"on {on_input}, the Chamfer of D_P(z) went from {start_loss:.5f} to {end_loss:.5f}: it should fall",
     )
     passed(exercise)
