@@ -382,9 +382,10 @@ def test_an_ordering_holds_fails_or_is_within_the_noise_by_its_interval_or_sprea
         reproduction=three_seeds,
         paper=PAPER_TABLE1,
     )
-    by_source = {row["source"]: row for row in rows}
-    assert list(by_source) == ["yours (quick)", "shipped, held-out", "reproduction, 3 seeds", "paper"]
-    assert by_source["yours (quick)"]["verdict"] == "holds"
+    by_source = {row["source"].split(" (")[0]: row for row in rows}
+    assert list(by_source) == ["yours", "shipped, held-out", "reproduction, 3 seeds", "paper"]
+    assert "converged; one view per shape" in rows[1]["source"] and "course schedule" in rows[2]["source"]
+    assert by_source["yours"]["verdict"] == "holds"
     shipped = by_source["shipped, held-out"]
     assert shipped["chamfer"]["margin"] == pytest.approx(1.0) and shipped["chamfer"]["verdict"] == "holds"
     assert shipped["emd"]["verdict"] == "within the noise" and shipped["verdict"] == "within the noise"
@@ -395,7 +396,8 @@ def test_an_ordering_holds_fails_or_is_within_the_noise_by_its_interval_or_sprea
     assert by_source["paper"]["verdict"] == "holds"
     text = format_ordering_table("LM-L1 beats the end-to-end baseline", rows)
     assert text.splitlines()[0].startswith("**Latent matching (LM-L1) beats the end-to-end baseline in both metrics")
-    assert "| shipped, held-out | +1.00 [" in text and "| paper |" in text
+    assert "| shipped, held-out (converged; one view per shape, 70 images) | +1.00 [" in text
+    assert "| paper (ShapeNet, 13 categories) |" in text
     with pytest.raises(ValueError, match="finding: expected the key of a Table 1 ordering"):
         format_ordering_table("LM-L1 beats the baseline", rows)
 
@@ -430,13 +432,18 @@ def test_each_finding_is_defined_once_for_compute_findings_and_the_tables():
     )
     entry = {"margin": 1.0, "interval": None, "sd": None, "verdict": "holds"}
     rows = [
-        {"source": "paper", "verdict": "holds"} | {f"{n} {e}": entry for n in ("LM-L1", "LM-L2") for e in ("l1", "l2")}
+        {
+            "source": "paper",
+            "verdict": "holds",
+            "ratios": {f"{n} {e}": 3.0 for n in ("LM-L1", "LM-L2") for e in ("l1", "l2")},
+        }
+        | {f"{n} {e}": entry for n in ("LM-L1", "LM-L2") for e in ("l1", "l2")}
     ]
     assert format_latent_table(rows).splitlines()[0].startswith(f"**{FINDINGS['latent errors'].text} (margin =")
 
 
 def test_the_latent_finding_table_compares_lm_chamfer_with_twice_each_variant():
-    from lmnet_lib.evaluation import format_finding_table, latent_table
+    from lmnet_lib.evaluation import format_finding_table, format_latent_table, latent_table
 
     rng = np.random.default_rng(1)
     items = {
@@ -450,7 +457,7 @@ def test_the_latent_finding_table_compares_lm_chamfer_with_twice_each_variant():
         "LM-L2": {"l1": 27.0, "l1_sd": 0.5, "l2": 16.0, "l2_sd": 0.2},
     }
     rows = latent_table(shipped_items=items, reproduction=reproduction, paper=PAPER_TABLE2, quick_steps=12)
-    by_source = {row["source"]: row for row in rows}
+    by_source = {row["source"].split(" (")[0]: row for row in rows}
     shipped = by_source["shipped, held-out"]
     assert shipped["LM-L1 l1"]["verdict"] == "holds" and shipped["LM-L2 l2"]["verdict"] == "within the noise"
     assert shipped["verdict"] == "within the noise"
@@ -458,6 +465,12 @@ def test_the_latent_finding_table_compares_lm_chamfer_with_twice_each_variant():
     assert by_source["reproduction, 3 seeds"]["LM-L1 l1"]["sd"] == 9.0 and by_source["paper"]["verdict"] == "holds"
     text = format_finding_table("Table 2", rows, {"LM-L1 l1": "L1, LM-L1", "LM-L2 l2": "L2, LM-L2"})
     assert text.splitlines()[2] == "| source | L1, LM-L1 | L2, LM-L2 | verdict |"
+    # The measured ratio is printed beside the paper's (Table 2's 10.9x for LM-L1 in L1).
+    assert by_source["paper"]["ratios"]["LM-L1 l1"] == pytest.approx(
+        PAPER_TABLE2["LM-Chamfer"]["l1"] / PAPER_TABLE2["LM-L1"]["l1"]
+    )
+    assert by_source["reproduction, 3 seeds"]["ratios"]["LM-L1 l1"] == pytest.approx(80.0 / 24.0)
+    assert "| 10.9x, 41.1x, 10.5x, 43.0x |" in format_latent_table(rows).splitlines()[-1]
 
 
 def test_the_back_front_ratio_interval_and_its_finding_table():
@@ -473,7 +486,8 @@ def test_the_back_front_ratio_interval_and_its_finding_table():
     with pytest.raises(ValueError, match="expected back and front views"):
         back_front_ratio_interval(spread[:30], azimuth[:30])
     rows = spread_ratio_table(quick=1.5, shipped=(ratio, (low, high)), reproduction=(3.7, 0.4), quick_steps=90)
-    assert [row["source"] for row in rows] == ["yours (quick, 90 steps)", "shipped, held-out", "reproduction, 3 seeds"]
+    assert [row["source"].split(" (")[0] for row in rows] == ["yours", "shipped, held-out", "reproduction, 3 seeds"]
+    assert rows[0]["source"] == "yours (quick, 90 steps)"
     assert [row["verdict"] for row in rows] == ["fails", "holds", "holds"]
     assert rows[1]["ratio"]["interval"] == pytest.approx((low - 3.0, high - 3.0))
 
@@ -554,3 +568,21 @@ def test_intervals_verdict():
     assert intervals_verdict((0.3, 0.35), (0.4, 0.55)) == "fails"
     assert intervals_verdict((0.5, 0.7), (0.4, 0.55)) == "within the noise"
     assert intervals_verdict(None, (0.4, 0.55)) is None
+
+
+def test_an_ordering_table_adds_the_every_view_row_after_the_one_view_one():
+    from lmnet_lib.evaluation import ordering_table
+
+    items = {
+        "categories": ["chair", "chair", "lamp", "lamp"],
+        "scores": {
+            stage: {"chamfer": [v, v + 0.1, v, v + 0.1], "emd": [2 * v] * 4}
+            for stage, v in (("lm-l1", 5.0), ("lm-chamfer", 5.5))
+        },
+    }
+    every_view = {m: {"margin": -0.11, "interval": [-0.15, -0.08], "verdict": "fails"} for m in ("chamfer", "emd")}
+    rows = ordering_table("LM-L1", "LM-Chamfer", shipped_items=items, every_view=every_view)
+    assert [row["source"].split(" (")[0] for row in rows] == ["shipped, held-out", "every view, shipped"]
+    assert "1680 images, 95 % over shapes" in rows[1]["source"]
+    assert rows[1]["chamfer"] == {"margin": -0.11, "interval": [-0.15, -0.08], "verdict": "fails", "sd": None}
+    assert rows[1]["verdict"] == "fails" and rows[0]["verdict"] == "holds"

@@ -20,7 +20,10 @@ NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "04_latent_matchi
 @pytest.fixture(scope="module")
 def solutions():
     return solution_namespace(
-        NOTEBOOK, "04_latent_matching_ex1_solution", "04_latent_matching_ex2_solution", "04_latent_matching_ex3_solution"
+        NOTEBOOK,
+        "04_latent_matching_ex1_solution",
+        "04_latent_matching_ex2_solution",
+        "04_latent_matching_ex3_solution",
     )
 
 

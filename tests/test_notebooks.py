@@ -131,3 +131,77 @@ def test_predict_then_run_questions_hide_their_answer_and_are_revealed_after_the
         released = exercises.release_notebook(nb).cells[index].source
         assert exercises.PREDICTION_STUB in released and exercises.BEGIN_SOLUTION not in released
         assert "prediction = None" in released and "NotImplementedError" not in released
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_each_notebook_states_its_time_in_its_first_cell(path):
+    """The first cell ends with ``pacing.time_statement``: reading (words / 200 a minute) + the exercises' stated
+    minutes + the quick-mode run time on 2 cores, recomputed here from the notebook as it is now."""
+    from lmnet_lib.course import pacing
+
+    first = read(path).cells[0]
+    assert first.cell_type == "markdown"
+    assert first.source.rstrip().endswith(pacing.time_statement(path)), (
+        f"{path.name}: the first cell should end with {pacing.time_statement(path)!r}"
+    )
+
+
+def test_notebook_minutes_add_reading_exercises_and_running(tmp_path):
+    import json
+
+    from lmnet_lib.course import pacing
+
+    path = tmp_path / "04_latent_matching.ipynb"
+    cells = [
+        {"cell_type": "markdown", "metadata": {}, "source": ["word " * 401]},
+        {"cell_type": "code", "metadata": {}, "source": ["x = 1 " * 999], "outputs": [], "execution_count": None},
+    ]
+    path.write_text(json.dumps({"cells": cells, "metadata": {}, "nbformat": 4, "nbformat_minor": 5}))
+    minutes = pacing.notebook_minutes(path)
+    assert minutes["reading"] == 3, "401 words at 200 a minute, rounded up; code is not read"
+    assert minutes["exercises"] == 50 and minutes["running"] == -(-pacing.RUN_SECONDS[path.name] // 60)
+    assert minutes["total"] % 5 == 0 and minutes["total"] >= 3 + 50 + minutes["running"]
+    with pytest.raises(ValueError, match="has no run time in lmnet_lib.course.pacing.RUN_SECONDS"):
+        pacing.notebook_minutes(tmp_path / "09_new.ipynb")
+
+
+# The reconstructions that carry a claim, drawn large enough to see legs and stems: (notebook, cell id, panels in
+# each of its PNGs). Each panel must be at least 300 px wide in the stored PNG.
+READABLE_FIGURES = (
+    ("02_autoencoder.ipynb", "67beb142", 4),
+    ("02_autoencoder.ipynb", "0fc84792", 5),
+    ("04_latent_matching.ipynb", "2f064cc2", 5),
+    ("06_diverse_reconstructions.ipynb", "figure4-02", None),  # its own layout: checked panel by panel below
+)
+SHOW_3D_NOTEBOOKS = ("02_autoencoder.ipynb", "04_latent_matching.ipynb", "06_diverse_reconstructions.ipynb")
+
+
+def _png_sizes(cell) -> list:
+    import base64
+    import struct
+
+    sizes = []
+    for output in cell.get("outputs", []):
+        data = output.get("data", {}).get("image/png")
+        if data:
+            header = base64.b64decode(data[:64])
+            sizes.append(struct.unpack(">II", header[16:24]))  # the IHDR chunk: width, height
+    return sizes
+
+
+@pytest.mark.parametrize("name, cell_id, panels", READABLE_FIGURES)
+def test_reconstructions_that_carry_a_claim_are_at_least_300_px_a_panel(name, cell_id, panels):
+    cell = next(c for c in read(ROOT / "notebooks" / name).cells if c.get("id") == cell_id)
+    sizes = _png_sizes(cell)
+    assert sizes, f"{name} {cell_id}: no stored PNG"
+    for width, height in sizes:
+        if panels is None:
+            assert height >= 300, f"{name} {cell_id}: a {width}x{height} figure"
+        else:
+            assert width / panels >= 300 and height >= 200, f"{name} {cell_id}: {width}x{height} for {panels} panels"
+
+
+@pytest.mark.parametrize("name", SHOW_3D_NOTEBOOKS)
+def test_the_rotatable_view_is_used(name):
+    code = "\n".join(c.source for c in read(ROOT / "notebooks" / name).cells if c.cell_type == "code")
+    assert "show_3d(" in code, f"{name}: no show_3d view (static under nbval, rotatable in JupyterLab)"

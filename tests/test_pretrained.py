@@ -534,6 +534,7 @@ def test_the_shipped_reproduction_and_latent_study_were_measured_on_the_current_
         ("reproduction.json", pretrained.read_reproduction()),
         ("latent_study.json", pretrained.read_latent_study()),
         ("converged_study.json", pretrained.read_converged_study()),
+        ("regime_study.json", pretrained.read_regime_study()),
     ):
         settings = (record.get("dataset") or {}).get("settings")
         assert settings == synthetic.resolve_settings("small", seed=0), (

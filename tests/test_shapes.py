@@ -321,7 +321,7 @@ def test_the_varied_space_is_wider_has_more_styles_and_warps():
 
 @pytest.mark.parametrize("category", ["chair", "sofa", "table", "lamp"])
 def test_every_new_style_builds_a_valid_normalised_mesh(category):
-    (name, (style,)), = shapes.VARIED_STYLES[category].items()
+    ((name, (style,)),) = shapes.VARIED_STYLES[category].items()
     attributes = shapes.sample_attributes(category, 3, "varied")
     attributes[name] = style
     mesh = shapes.build_mesh(category, attributes)
@@ -341,10 +341,14 @@ def test_varied_shapes_are_seeded_warped_and_not_the_standard_ones():
         assert low <= a.attributes[name] <= high
     standard = shapes.make_shape("chair", 11)
     # Its own random stream: the sizes are not the standard shape's of the same seed, rescaled.
-    (low, high), (v_low, v_high) = shapes.attribute_names("chair")["sizes"]["seat_width"], shapes.attribute_names(
-        "chair", "varied"
-    )["sizes"]["seat_width"]
-    u, v = (standard.attributes["seat_width"] - low) / (high - low), (a.attributes["seat_width"] - v_low) / (v_high - v_low)
+    (low, high), (v_low, v_high) = (
+        shapes.attribute_names("chair")["sizes"]["seat_width"],
+        shapes.attribute_names("chair", "varied")["sizes"]["seat_width"],
+    )
+    u, v = (
+        (standard.attributes["seat_width"] - low) / (high - low),
+        (a.attributes["seat_width"] - v_low) / (v_high - v_low),
+    )
     assert abs(u - v) > 1e-6
     # The warp moves the mesh: with it zeroed the same attributes give another shape.
     flat = dict(a.attributes, **{name: 0.0 for name in shapes.WARPS})

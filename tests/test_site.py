@@ -545,3 +545,49 @@ def test_figures_and_equations_render_in_a_browser(site_html, browser, tmp_path,
     assert state["errors"] == 0, f"{page}: MathJax reported {state['errors']} errors"
     raw = sorted(set(RAW_MATH.findall(state["prose"])))
     assert not raw, f"{page}: math left as source in the text: {raw[:10]}"
+
+
+def test_the_cells_between_a_prediction_and_its_verdict_are_tagged_and_predictions_are_ranges():
+    """A question's measurement may not show on the site before the student has predicted: every code cell from a
+    prediction cell to the one that prints ``prediction_verdict`` is tagged ``reveal``; and the instructor's
+    numeric predictions are ranges (low, high), not the measured value to two digits (00's is a set of networks)."""
+    import ast
+
+    for path in NOTEBOOKS:
+        cells = nbformat.read(path, as_version=4).cells
+        for index, cell in enumerate(cells):
+            if not exercises.is_prediction_cell(cell):
+                continue
+            verdict = next(
+                i
+                for i in range(index + 1, len(cells))
+                if "prediction_verdict" in cells[i].source or REVEALED in "".join(_output_texts(cells[i])).lower()
+            )
+            between = [i for i in range(index + 1, verdict + 1) if cells[i].cell_type == "code"]
+            untagged = [i for i in between if exercises.REVEAL_TAG not in cells[i].metadata.get("tags", [])]
+            assert not untagged, f"{path.name}: cells {untagged} measure the answer of cell {index} but are not tagged"
+            answer = "\n".join(_regions(cell.source, exercises.BEGIN_SOLUTION, exercises.END_SOLUTION))
+            value = ast.literal_eval(answer.split("prediction =", 1)[1].strip())
+            ranges = list(value.values()) if isinstance(value, dict) else [value]
+            if isinstance(value, set):
+                continue  # a choice of networks, not a number
+            for entry in ranges:
+                assert isinstance(entry, tuple) and len(entry) == 2 and entry[0] < entry[1], (path.name, value)
+
+
+def test_prediction_verdict_says_where_the_measurement_fell():
+    from lmnet_lib.course.exercises import prediction_verdict
+
+    assert prediction_verdict(None, 2.5) == "no prediction written"
+    assert (
+        prediction_verdict((1.5, 5.0), 2.5, "{:g}x") == "you predicted 1.5x to 5x: the measurement is inside your range"
+    )
+    assert prediction_verdict((3, 4), 2.5).endswith("below your range")
+    assert (
+        prediction_verdict([0.06, 0.1], 0.2, "{:.0%}") == "you predicted 6% to 10%: the measurement is above your range"
+    )
+    assert "a single value: write the range (low, high)" in prediction_verdict(2.5, 2.5)
+    with pytest.raises(ValueError, match=r"prediction: expected a range \(low, high\) with low <= high"):
+        prediction_verdict((5, 1), 2.5)
+    with pytest.raises(ValueError, match="prediction: expected a range"):
+        prediction_verdict("two", 2.5)

@@ -222,3 +222,28 @@ def test_evaluate_regimes_scores_a_trained_chain_beside_the_shipped_one(tiny_dat
 def test_the_regimes_command_names_a_folder_that_is_not_a_dataset(tmp_path, capsys):
     assert studies.main(["regimes", "--data", str(tmp_path), "--out", str(tmp_path)]) != 0
     assert f"--data: {tmp_path} has no manifest.json" in capsys.readouterr().err
+
+
+def test_the_shipped_regime_study_pairs_its_chains_with_the_shipped_one_and_follows_its_intervals():
+    study = pretrained.read_regime_study()
+    assert study["views"] == list(studies.RUN_VIEWS)
+    labels = [label for label, _, _ in studies.REGIME_CHAINS]
+    assert list(study["regimes"]) == [label for label in labels if label in study["regimes"]], "in the table's order"
+    assert labels[0] in study["regimes"], "the shipped chain, scored on the same images as the others"
+    for entry in study["regimes"].values():
+        for section in ("LM-L1 vs LM-Chamfer", "change"):
+            for metric in ("chamfer", "emd"):
+                if section not in entry:
+                    continue
+                value = entry[section][metric]
+                low, high = value["interval"]
+                assert low <= value["margin"] <= high
+                assert value["verdict"] == ("holds" if low > 0 else "fails" if high < 0 else "within the noise")
+        assert all(ratio > 1 for ratio in entry["over_ae"].values()), "no image stage beats its own autoencoder here"
+    assert "small" in study["nearest"] and (study["rows"]["shipped AE"]["images"] == 70)
+    # The near-twin measure: the shipped set's nearest training shape is what the converged study found too.
+    converged = pretrained.read_converged_study()
+    assert study["nearest"]["small"]["chamfer"] == pytest.approx(
+        converged["table1"]["nearest training shape (oracle)"]["chamfer"], abs=0.02
+    )
+    assert "regime_study.json" in (pretrained.HERE.parent.parent / "pyproject.toml").read_text()

@@ -96,11 +96,42 @@ TOTAL = "(total)"
 TIMEOUT_ENAME = "CellTimeoutError"
 PREDICTION_TAG = "prediction"
 PREDICTION_STUB = "prediction = None  # YOUR PREDICTION HERE: write it before you run the next cell"
-# A code cell whose stored output gives an answer away on the course site: the reveal after a prediction cell (it
-# prints the instructor's prediction, "you predicted ..."), or the library's code printed after an exercise's check
-# to compare with yours. The site keeps its code and drops its outputs.
+# A numeric prediction is a range (low, high) the student commits to before running; the reveal says where the
+# measurement fell (``prediction_verdict``).
+# A code cell whose stored output gives an answer away on the course site: the cells after a prediction cell that
+# measure the answer and the reveal (it prints the instructor's prediction, "you predicted ..."), or the library's
+# code printed after an exercise's check to compare with yours. The site keeps its code and drops its outputs.
 REVEAL_TAG = "reveal"
 PROBE_SECONDS = 10
+
+
+def prediction_verdict(prediction, measured: float, fmt="{:g}") -> str:
+    """What a reveal cell prints of a "predict, then run" answer.
+
+    Args:
+        prediction: None (not written yet), or the range (low, high) the student bet the measurement falls in.
+        measured: the measured value. fmt: a format string or a callable for the numbers ("{:.0%}", ...).
+
+    Returns:
+        "no prediction written", or "you predicted L to H: the measurement is inside / below / above your range";
+        a single number is answered with a request for a range (a point guess says nothing about how sure one was).
+
+    Raises:
+        ValueError: a range whose low end is above its high end.
+    """
+    if prediction is None:
+        return "no prediction written"
+    show = fmt.format if isinstance(fmt, str) else fmt
+    if isinstance(prediction, (int, float)):
+        return f"you predicted {show(prediction)}, a single value: write the range (low, high) you would bet on"
+    try:
+        low, high = prediction
+    except (TypeError, ValueError):
+        raise ValueError(f"prediction: expected a range (low, high) of two numbers, got {prediction!r}") from None
+    if not low <= high:
+        raise ValueError(f"prediction: expected a range (low, high) with low <= high, got {prediction!r}")
+    where = "inside" if low <= measured <= high else "below" if measured < low else "above"
+    return f"you predicted {show(low)} to {show(high)}: the measurement is {where} your range"
 
 
 def nbgrader_meta(cell) -> dict:

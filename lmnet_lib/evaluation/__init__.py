@@ -96,6 +96,7 @@ from lmnet_lib.evaluation.statistics import (
 __all__ = [
     "t_interval",
     # scoring
+    "CEILING_STEPS",
     "FRONT_BACK_HALF_WIDTH",
     "FSCORE_TAUS",
     "LEG_CATEGORIES",
@@ -109,6 +110,7 @@ __all__ = [
     "back_front_ratio",
     "back_front_ratio_interval",
     "coverage_scores",
+    "decoder_ceiling",
     "hidden_attribute_coverage",
     "icp_direction_effect",
     "latent_errors",

@@ -270,6 +270,14 @@ def compute_findings(results: dict) -> list:
     return findings
 
 
+# The sources' labels: each names its protocol and its schedule (the course schedule's seeds are a regime of their
+# own, under-trained, never the noise of a converged verdict).
+SHIPPED_LABEL = "shipped, held-out (converged; one view per shape, 70 images)"
+EVERY_VIEW_LABEL = "every view, shipped (converged; 24 views x 70 shapes = 1680 images, 95 % over shapes)"
+REPRODUCTION_LABEL = "reproduction, 3 seeds (the course schedule, 10 minutes: a regime of its own)"
+PAPER_LABEL = "paper (ShapeNet, 13 categories)"
+
+
 def _quick_label(quick_steps: int | None) -> str:
     return "yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)"
 
@@ -278,9 +286,9 @@ def _finding_sources(quick, shipped_items, reproduction, paper, quick_steps) -> 
     """(label, table, per-item scores) of each source given, in the order of a finding's table."""
     sources = [
         (_quick_label(quick_steps), quick, None),
-        ("shipped, held-out", None, shipped_items),
-        ("reproduction, 3 seeds", reproduction, None),
-        ("paper", paper, None),
+        (SHIPPED_LABEL, None, shipped_items),
+        (REPRODUCTION_LABEL, reproduction, None),
+        (PAPER_LABEL, paper, None),
     ]
     return [source for source in sources if source[1] is not None or source[2] is not None]
 
@@ -299,6 +307,7 @@ def ordering_table(
     paper: dict | None = None,
     seed: int = 0,
     quick_steps: int | None = None,
+    every_view: dict | None = None,
 ) -> list:
     """The rows of one Table 1 ordering ("``better`` has the lower Chamfer and EMD"), one per source.
 
@@ -310,6 +319,9 @@ def ordering_table(
         reproduction: the three-seed Table 1 ({name: {"chamfer", "chamfer_sd", "emd", "emd_sd"}}).
         paper: the paper's Table 1.
         quick_steps: the steps of your quick run, for its row's label "yours (quick, N steps)".
+        every_view: the shipped models' margins on every view of the held-out shapes ({metric: {"margin",
+            "interval", "verdict"}}, the converged study's ``comparisons`` entry, 95 % over shapes): a row after the
+            one-view one, which stays as the quick check.
 
     Returns:
         [{"source", "chamfer", "emd", "verdict"}]: per metric {"margin" (worse - better, positive where the
@@ -345,6 +357,12 @@ def ordering_table(
             row[metric] = entry
         row["verdict"] = _row_verdict([row[metric]["verdict"] for metric in TABLE_METRICS])
         rows.append(row)
+        if every_view is not None and items is not None:
+            row = {"source": EVERY_VIEW_LABEL}
+            for metric in TABLE_METRICS:
+                row[metric] = {key: every_view[metric][key] for key in ("margin", "interval", "verdict")} | {"sd": None}
+            row["verdict"] = _row_verdict([row[metric]["verdict"] for metric in TABLE_METRICS])
+            rows.append(row)
     return rows
 
 
@@ -384,17 +402,25 @@ def latent_table(
         factor, seed, quick_steps: the finding's factor, the bootstrap's seed, your quick run's steps.
 
     Returns:
-        [{"source", "LM-L1 l1", "LM-L1 l2", "LM-L2 l1", "LM-L2 l2", "verdict"}]: each entry as in
-        ``ordering_table`` for the margin LM-Chamfer's error - ``factor`` x the variant's (> 0 where it holds).
+        [{"source", "LM-L1 l1", "LM-L1 l2", "LM-L2 l1", "LM-L2 l2", "verdict", "ratios"}]: each entry as in
+        ``ordering_table`` for the margin LM-Chamfer's error - ``factor`` x the variant's (> 0 where it holds);
+        "ratios" {"LM-L1 l1", ...: LM-Chamfer's mean error / the variant's}, the number the paper's Table 2 gives
+        (10.9x in L1 for LM-L1), printed beside the verdict.
 
     The rows compared and the factor are those of ``FINDINGS["latent errors"]``.
     """
     reference, *variants = FINDINGS["latent errors"].compares
     rows = []
     for source, table, items in _finding_sources(quick, shipped_items, reproduction, paper, quick_steps):
-        row = {"source": source}
+        row = {"source": source, "ratios": {}}
         for name in variants:
             for error in ("l1", "l2"):
+                means = (
+                    (np.mean(items[reference][error]), np.mean(items[name][error]))
+                    if items is not None
+                    else (table[reference][error], table[name][error])
+                )
+                row["ratios"][f"{name} {error}"] = float(means[0] / max(means[1], 1e-12))
                 if items is not None:
                     per_image = np.asarray(items[reference][error]) - factor * np.asarray(items[name][error])
                     entry = {
@@ -417,9 +443,10 @@ def latent_table(
     return rows
 
 
-def format_finding_table(finding: str, rows: list, columns: dict) -> str:
+def format_finding_table(finding: str, rows: list, columns: dict, extra: dict | None = None) -> str:
     """A markdown table of a finding's rows (``ordering_table``, ``latent_table``, ...) under the title ``finding``:
-    ``columns`` {row key: column title}."""
+    ``columns`` {row key: column title}; ``extra`` {column title: row -> text}, columns after the verdict."""
+    extra = extra or {}
 
     def cell(entry):
         text = f"{entry['margin']:+.2f}"
@@ -432,11 +459,16 @@ def format_finding_table(finding: str, rows: list, columns: dict) -> str:
     lines = [
         f"**{finding}**",
         "",
-        "| source | " + " | ".join(columns.values()) + " | verdict |",
-        "|---" * (len(columns) + 2) + "|",
+        "| source | " + " | ".join(columns.values()) + " | verdict |" + "".join(f" {t} |" for t in extra),
+        "|---" * (len(columns) + 2 + len(extra)) + "|",
     ]
     for row in rows:
-        lines.append(f"| {row['source']} | " + " | ".join(cell(row[key]) for key in columns) + f" | {row['verdict']} |")
+        lines.append(
+            f"| {row['source']} | "
+            + " | ".join(cell(row[key]) for key in columns)
+            + f" | {row['verdict']} |"
+            + "".join(f" {text(row)} |" for text in extra.values())
+        )
     return "\n".join(lines)
 
 
@@ -444,10 +476,16 @@ def format_latent_table(rows: list) -> str:
     """``format_finding_table`` of ``latent_table``'s rows (made with the finding's own factor), under its text."""
     finding = FINDINGS["latent errors"]
     reference, *variants = finding.compares
+    keys = [f"{name} {error}" for name in variants for error in ("l1", "l2")]
     return format_finding_table(
         f"{finding.text} (margin = {reference}'s - {finding.threshold:g} x the variant's, x100)",
         rows,
-        {f"{name} {error}": f"{error.upper()}, {name}" for name in variants for error in ("l1", "l2")},
+        {key: f"{key.split()[1].upper()}, {key.split()[0]}" for key in keys},
+        {
+            f"{reference}'s error / the variant's ("
+            + ", ".join(f"{k.split()[1].upper()} {k.split()[0]}" for k in keys)
+            + ")": lambda row: ", ".join(f"{row['ratios'][key]:.1f}x" for key in keys)
+        },
     )
 
 
@@ -476,10 +514,11 @@ def spread_ratio_table(
         rows.append((label, quick - threshold, None, None))
     if shipped is not None:
         ratio, (low, high) = shipped
-        rows.append(("shipped, held-out", ratio - threshold, (low - threshold, high - threshold), None))
+        label = "shipped, held-out (converged; the held-out chairs)"
+        rows.append((label, ratio - threshold, (low - threshold, high - threshold), None))
     if reproduction is not None:
         mean, sd = reproduction
-        rows.append(("reproduction, 3 seeds", mean - threshold, None, sd))
+        rows.append((REPRODUCTION_LABEL, mean - threshold, None, sd))
     table = []
     for source, margin, interval, sd in rows:
         entry = {"margin": margin, "interval": interval, "sd": sd, "verdict": verdict(margin, interval, sd)}

@@ -29,6 +29,7 @@ from lmnet_lib.pretrained import (
     read_converged_study,
     read_latent_study,
     read_manifest,
+    read_regime_study,
     read_reproduction,
     read_variant_study,
 )
@@ -176,6 +177,45 @@ def converged_seeds() -> str:
             rows.append([f"{name}, {metric}", seeds, mean, row["verdict"]])
     header = ["comparison", "per seed (worse - better, 95 % over shapes)", "mean over seeds (95 % t)", "verdict"]
     return _table(header, rows)
+
+
+def regime_study() -> str:
+    """LM-Chamfer - LM-L1 in each regime the study has (k = 512, the varied shapes) beside the shipped chain, and how
+    near a twin each training set has for the held-out shapes (``regime_study.json``)."""
+    study = read_regime_study()
+    rows = []
+    for label, entry in study["regimes"].items():
+        change = entry.get("change")
+        rows.append(
+            [
+                label,
+                _verdict_cell(entry["LM-L1 vs LM-Chamfer"]["chamfer"]),
+                _verdict_cell(entry["LM-L1 vs LM-Chamfer"]["emd"]),
+                f"{entry['over_ae']['LM-Chamfer']:.2f} / {entry['over_ae']['LM-L1']:.2f}",
+                "" if change is None else _verdict_cell(change["chamfer"]),
+            ]
+        )
+    nearest = [
+        [f"the {name} set", f"{entry['chamfer']:.2f}", f"{entry['emd']:.2f}"]
+        for name, entry in study["nearest"].items()
+    ]
+    shipped = study["rows"]
+    nearest.append(
+        [
+            "(the shipped AE's reconstruction)",
+            f"{shipped['shipped AE']['chamfer']:.2f}",
+            f"{shipped['shipped AE']['emd']:.2f}",
+        ]
+    )
+    header = [
+        f"regime (every third view, {len(study['views'])} of 24)",
+        "Chamfer: LM-Chamfer - LM-L1 (x100, 95 % over shapes)",
+        "EMD: LM-Chamfer - LM-L1",
+        "Chamfer over its own AE (LM-Chamfer / LM-L1)",
+        "change of the Chamfer margin from the shipped chain",
+    ]
+    twins = ["held-out shape to its nearest training shape (by Chamfer)", "Chamfer x100", "EMD x100"]
+    return _table(header, rows) + "\n\n" + _table(twins, nearest)
 
 
 # ----------------------------------------------------------------- diversity (ambiguity_study.json, variant_study.json)
@@ -404,6 +444,7 @@ TABLES = {
     "converged-table1": converged_table1,
     "converged-comparisons": converged_comparisons,
     "converged-seeds": converged_seeds,
+    "regime-study": regime_study,
     "ambiguity-coverage": ambiguity_coverage,
     "variant-seeds": variant_seeds,
     "variant-eta": variant_eta,

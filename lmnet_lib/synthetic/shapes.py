@@ -456,7 +456,10 @@ def _lamp(a: dict) -> list:
         rings.append([shade_centre + (0, shade_h, 0)])
     else:
         lower, upper = {"cone": (1.0, 0.45), "cylinder": (1.0, 1.0), "flared": (0.6, 1.0)}[a["shade"]]
-        rings = [_ring_y(shade_centre, lower * shade_r, 20), _ring_y(shade_centre + (0, shade_h, 0), upper * shade_r, 20)]
+        rings = [
+            _ring_y(shade_centre, lower * shade_r, 20),
+            _ring_y(shade_centre + (0, shade_h, 0), upper * shade_r, 20),
+        ]
     parts.append((_hull(np.concatenate(rings)), shade_c))
     return parts
 

@@ -30,7 +30,6 @@ from torch import nn
 
 from lmnet_lib import losses, train
 from lmnet_lib.config import tiny_config
-from lmnet_lib.evaluation import decoder_ceiling
 from lmnet_lib.course.checks.common import (
     ExerciseError,
     call_student,
@@ -40,6 +39,7 @@ from lmnet_lib.course.checks.common import (
     passed,
     single_threaded,
 )
+from lmnet_lib.evaluation import decoder_ceiling
 from lmnet_lib.metrics import table_chamfer
 from lmnet_lib.models import ImageEncoder, PointDecoder, PointEncoder
 
