@@ -227,6 +227,19 @@ def category_medoids(pool: torch.Tensor, categories: list) -> dict:
     return medoids
 
 
+def heldout_items(heldout) -> dict:
+    """What a study file records of the held-out set it scored: {"items": {"model", "category", "azimuth_deg"} per
+    image, "shapes": {"category"} per shape}; a re-run reuses a file's rows only when these are the same."""
+    return {
+        "items": {
+            "model": heldout.item_model.tolist(),
+            "category": [heldout.categories[m] for m in heldout.item_model.tolist()],
+            "azimuth_deg": np.round(np.degrees(heldout.azimuth.numpy()), 3).tolist(),
+        },
+        "shapes": {"category": list(heldout.categories)},
+    }
+
+
 def trained_runs(out_dir) -> dict:
     """{"<folder> <row>": best.pt} of every finished run in ``OUT/*/runs/`` (e.g. "seed1 LM-L1")."""
     runs = {}
@@ -255,12 +268,7 @@ def evaluate_study(data_root, heldout_root, out_dir, workers: int = 2, ceiling_s
     shapes = heldout.points  # (70, 1024, 3): the held-out ground truth, one per shape
     gt = shapes[heldout.item_model]  # (1680, 1024, 3)
     study = {
-        "items": {
-            "model": heldout.item_model.tolist(),
-            "category": [heldout.categories[m] for m in heldout.item_model.tolist()],
-            "azimuth_deg": np.round(np.degrees(heldout.azimuth.numpy()), 3).tolist(),
-        },
-        "shapes": {"category": list(heldout.categories)},
+        **heldout_items(heldout),
         "image_rows": {},
         "shape_rows": {},
         "latent": {},
@@ -376,12 +384,7 @@ def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 
     gt = shapes[heldout.item_model]
     path = Path(out_dir) / REGIMES
     study = {
-        "items": {
-            "model": heldout.item_model.tolist(),
-            "category": [heldout.categories[m] for m in heldout.item_model.tolist()],
-            "azimuth_deg": np.round(np.degrees(heldout.azimuth.numpy()), 3).tolist(),
-        },
-        "shapes": {"category": list(heldout.categories)},
+        **heldout_items(heldout),
         "image_rows": {},
         "shape_rows": {},
         "nearest_training_chamfer": {},
@@ -488,11 +491,13 @@ def summarize_regimes(study: dict) -> dict:
 def ship_regimes(out_dir, data_root, target=PRETRAINED) -> dict:
     """Write ``lmnet_lib/pretrained/regime_study.json`` (``python -m lmnet_lib.pretrained regime-study``):
     ``summarize_regimes`` of ``OUT/regimes.json`` with the data record and code version."""
-    path = Path(out_dir) / REGIMES
-    if not path.is_file():
-        raise ValueError(f"--results: {path} not found; run python -m lmnet_lib.studies regimes first")
-    return pretrained.write_summary(
-        summarize_regimes(json.loads(path.read_text(encoding="utf-8"))), data_root, target, pretrained.REGIME_STUDY
+    return pretrained.ship_summary(
+        Path(out_dir) / REGIMES,
+        summarize_regimes,
+        data_root,
+        target,
+        pretrained.REGIME_STUDY,
+        "python -m lmnet_lib.studies regimes",
     )
 
 
@@ -636,11 +641,13 @@ def ship_study(out_dir, data_root, target=PRETRAINED) -> dict:
     """Write ``lmnet_lib/pretrained/converged_study.json`` (``python -m lmnet_lib.pretrained converged-study``):
     ``summarize_study`` of ``OUT/study.json`` with the data record and code version, as
     ``pretrained.write_latent_study`` does; read back by ``pretrained.read_converged_study``."""
-    path = Path(out_dir) / STUDY
-    if not path.is_file():
-        raise ValueError(f"--out: {path} not found; run python -m lmnet_lib.studies evaluate first")
-    return pretrained.write_summary(
-        summarize_study(json.loads(path.read_text(encoding="utf-8"))), data_root, target, pretrained.CONVERGED_STUDY
+    return pretrained.ship_summary(
+        Path(out_dir) / STUDY,
+        summarize_study,
+        data_root,
+        target,
+        pretrained.CONVERGED_STUDY,
+        "python -m lmnet_lib.studies evaluate",
     )
 
 

@@ -320,11 +320,13 @@ def write_variant_study(study_dir, data_root, out=PRETRAINED) -> dict:
     """Write ``lmnet_lib/pretrained/variant_study.json`` (``python -m lmnet_lib.pretrained variant-study``):
     ``summarize`` of ``OUT/variant_study.json`` with the training set's record and the code version, as
     ``studies.ship_study`` does; read back by ``pretrained.read_variant_study``."""
-    path = Path(study_dir) / STUDY
-    if not path.is_file():
-        raise ValueError(f"--results: {path} not found; run python -m lmnet_lib.variant_study evaluate first")
-    return pretrained.write_summary(
-        summarize(json.loads(path.read_text(encoding="utf-8"))), data_root, out, pretrained.VARIANT_STUDY
+    return pretrained.ship_summary(
+        Path(study_dir) / STUDY,
+        summarize,
+        data_root,
+        out,
+        pretrained.VARIANT_STUDY,
+        "python -m lmnet_lib.variant_study evaluate",
     )
 
 

@@ -1062,6 +1062,19 @@ def write_summary(summary: dict, data_root, out, name: str) -> dict:
     return summary
 
 
+def ship_summary(results, summarize, data_root, out, name: str, command: str) -> dict:
+    """``write_summary`` of ``summarize(the finished study file results)`` (``studies.ship_study``,
+    ``studies.ship_regimes``, ``variant_study.write_variant_study``).
+
+    Raises:
+        ValueError: naming --results and the ``command`` that writes the file, when it is not there.
+    """
+    results = Path(results)
+    if not results.is_file():
+        raise ValueError(f"--results: {results} not found; run {command} first")
+    return write_summary(summarize(json.loads(results.read_text(encoding="utf-8"))), data_root, out, name)
+
+
 def read_regime_study(folder=HERE) -> dict:
     """LM-L1 against LM-Chamfer at k = 512 and on the varied shapes, beside the shipped chain
     (``studies.summarize_regimes``), as shipped in the package."""
