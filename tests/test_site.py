@@ -591,3 +591,46 @@ def test_prediction_verdict_says_where_the_measurement_fell():
         prediction_verdict((5, 1), 2.5)
     with pytest.raises(ValueError, match="prediction: expected a range"):
         prediction_verdict("two", 2.5)
+
+
+def _figure_cells(path):
+    return [
+        cell
+        for cell in nbformat.read(path, as_version=4).cells
+        if cell.cell_type == "code" and any("image/png" in output.get("data", {}) for output in cell.get("outputs", []))
+    ]
+
+
+def test_every_figure_has_alt_text_that_says_what_it_shows():
+    """Each code cell with a stored figure carries myst-nb's image option ``alt`` (cell metadata ``mystnb.image.alt``,
+    which the site puts on every image of the cell): a sentence, not a placeholder."""
+    for path in NOTEBOOKS:
+        for cell in _figure_cells(path):
+            alt = cell.metadata.get("mystnb", {}).get("image", {}).get("alt", "")
+            assert 8 <= len(alt.split()) <= 60, f"{path.name} cell {cell.get('id')}: alt text {alt!r}"
+            assert "\n" not in alt and '"' not in alt
+
+
+class _Images(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.alts = []
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "img":
+            self.alts.append(dict(attrs).get("alt") or "")
+
+
+def test_the_site_figures_have_their_alt_text(site_html):
+    """On the built pages every figure of a notebook's outputs has the alt text of its cell."""
+    for path in NOTEBOOKS:
+        wanted = [cell.metadata["mystnb"]["image"]["alt"] for cell in _figure_cells(path) if not _is_reveal(cell)]
+        parser = _Images()
+        parser.feed((site_html / "notebooks" / f"{path.stem}.html").read_text(encoding="utf-8"))
+        found = set(parser.alts)
+        missing = [alt for alt in wanted if alt not in found]
+        assert not missing, f"{path.name}: figures without their alt text on the site: {missing[:3]}"
+
+
+def _is_reveal(cell) -> bool:
+    return exercises.REVEAL_TAG in cell.metadata.get("tags", [])
