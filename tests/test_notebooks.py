@@ -171,7 +171,10 @@ READABLE_FIGURES = (
     ("02_autoencoder.ipynb", "67beb142", 4),
     ("02_autoencoder.ipynb", "0fc84792", 5),
     ("04_latent_matching.ipynb", "2f064cc2", 5),
-    ("06_diverse_reconstructions.ipynb", "figure4-02", None),  # its own layout: checked panel by panel below
+    ("05_diversity_loss.ipynb", "ae83fede", 2),
+    ("06_diverse_reconstructions.ipynb", "figure4-02", None),  # its own layout: checked by height below
+    ("07_pix3d_evaluation.ipynb", "b9de6707", 4),
+    ("07_pix3d_evaluation.ipynb", "93e120dd", None),  # the inputs, then a row of clouds per record
 )
 SHOW_3D_NOTEBOOKS = ("02_autoencoder.ipynb", "04_latent_matching.ipynb", "06_diverse_reconstructions.ipynb")
 
