@@ -430,6 +430,15 @@ def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 
     return study
 
 
+def row_means(study: dict) -> dict:
+    """{row: {"chamfer", "emd": its mean, "images": how many it scored}} of a study file's shape and image rows."""
+    return {
+        name: {m: float(np.mean(row[m])) for m in TABLE_METRICS} | {"images": len(row["chamfer"])}
+        for kind in ("shape_rows", "image_rows")
+        for name, row in study[kind].items()
+    }
+
+
 def summarize_regimes(study: dict) -> dict:
     """What the course ships from ``evaluate_regimes``' dict.
 
@@ -442,10 +451,7 @@ def summarize_regimes(study: dict) -> dict:
         has, "nearest": {set: {"chamfer", "emd"}: the mean distance of a held-out shape to its nearest training
         shape}, "views": the views of each shape scored}.
     """
-    rows = {}
-    for kind in ("shape_rows", "image_rows"):
-        for name, row in study[kind].items():
-            rows[name] = {m: float(np.mean(row[m])) for m in TABLE_METRICS} | {"images": len(row["chamfer"])}
+    rows = row_means(study)
     images, shapes = study["image_rows"], study["shape_rows"]
 
     def per_image_margin(folder, metric):
@@ -552,10 +558,7 @@ def summarize_study(study: dict) -> dict:
         ``paired_margin``}} of those whose rows the study has, "ceiling": the AE row against D_P(z*) and z*'s distance
         from z_P, "nearest_training_chamfer": its mean against the AE's, "latent": Table 2 on every view}.
     """
-    table1 = {}
-    for kind in ("shape_rows", "image_rows"):
-        for name, row in study[kind].items():
-            table1[name] = {m: float(np.mean(row[m])) for m in TABLE_METRICS} | {"images": len(row["chamfer"])}
+    table1 = row_means(study)
     shipped = {name: f"shipped {name}" for name in TABLE1_STAGES}
 
     def renamed(better, worse, **kwargs):
