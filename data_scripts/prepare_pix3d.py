@@ -11,13 +11,18 @@ lmnet_lib.utils.download.safe_extract (no absolute paths, no "..", no links out 
 DIR), once: a marker in DIR/.extracted remembers it. Then the layout is
 checked (lmnet_lib.pix3d_records.check_layout): pix3d.json parses, every record is
 well-formed, every referenced img, mask and model exists. Counts are printed;
-every problem names its record.
+every problem names its record. When the layout is complete, a few records
+are checked (``lmnet_lib.frames.check_pix3d_frames``): the model projected with
+the record's camera lands on the mask, and after the frame change to ShapeNet
+(``PIX3D_TO_SHAPENET``) up is +Y and the camera faces the front (azimuth 0);
+``--skip-frame-check`` leaves that out.
 
 Exit status: 0 when the layout is complete, 1 when the check found problems
 (pix3d.json missing, not UTF-8, not a list, empty, malformed records, missing
-files), 2 for a usage or input error (a bad option, an --out that is a file or
-not writable, a download that failed or was cut short, a checksum mismatch, an
-unsafe, damaged or oversized archive), each reported in one line.
+files) or the frame check failed, 2 for a usage or input error (a bad option,
+an --out that is a file or not writable, a download that failed or was cut
+short, a checksum mismatch, an unsafe, damaged or oversized archive), each
+reported in one line.
 """
 
 from __future__ import annotations
@@ -25,12 +30,15 @@ from __future__ import annotations
 import argparse
 import sys
 
+from lmnet_lib.frames import FrameError, check_pix3d_frames, format_frame_report
 from lmnet_lib.pix3d_records import PAPER_CATEGORIES, check_layout, find_root
 from lmnet_lib.utils.cli import (
     EXIT_DATA,
     EXIT_OK,
     ArgumentParser,
+    DataError,
     check_output_folder,
+    one_line,
     print_problems,
     report,
     sha256_hex,
@@ -45,6 +53,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--source", default=None, help="URL or local path of pix3d.zip (omit to only check --out)")
     parser.add_argument("--out", required=True, help="folder to extract into")
     parser.add_argument("--sha256", default=None, type=sha256_hex, help="expected SHA-256 of the archive")
+    parser.add_argument(
+        "--skip-frame-check",
+        action="store_true",
+        help="do not check the cameras and the frame change to ShapeNet (lmnet_lib.frames)",
+    )
     add_archive_options(parser)
     return parser.parse_args(argv)
 
@@ -81,6 +94,17 @@ def main(argv=None) -> int:
         print_problems(problems, MAX_PROBLEMS_SHOWN)
         return EXIT_DATA
     print(f"layout OK: {root}")
+    if args.skip_frame_check:
+        print("frame check skipped (--skip-frame-check)")
+        return EXIT_OK
+    try:
+        print(format_frame_report(check_pix3d_frames(root)))
+    except FrameError as error:
+        if error.report is not None:
+            print(format_frame_report(error.report))
+        return report(error)
+    except (ValueError, OSError) as error:  # a file only the check reads (an image, a mask) is damaged
+        return report(DataError(one_line(error)))
     return EXIT_OK
 
 

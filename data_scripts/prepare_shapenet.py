@@ -17,13 +17,18 @@ Checksums are verified when given. Archives are extracted safely
 (``lmnet_lib.utils.download.safe_extract``) into DIR, each only once (a marker in
 DIR/.extracted remembers it). Finally the layout is checked
 (``lmnet_lib.data.check_layout``): counts are printed, every problem names its
-file. With no sources given only the check runs.
+file. With no sources given only the check runs. When the layout is complete,
+a few val models' point clouds are projected into their renderings
+(``lmnet_lib.frames.check_shapenet_frames``): clouds in another frame than the
+renderings (turned about the up axis, lying on a side) stop here, with the
+model and view named, instead of giving a wrong table after training.
+``--skip-frame-check`` leaves that out.
 
 Exit status: 0 when the layout is complete, 1 when the check found problems
-(an empty or missing split included), 2 for a usage or input error (a bad
-option, an --out that is a file or not writable, a download that failed or was
-cut short, a checksum mismatch, an unsafe, damaged or oversized archive), each
-reported in one line.
+(an empty or missing split included) or the frame check failed, 2 for a usage
+or input error (a bad option, an --out that is a file or not writable, a
+download that failed or was cut short, a checksum mismatch, an unsafe, damaged
+or oversized archive), each reported in one line.
 """
 
 from __future__ import annotations
@@ -32,11 +37,14 @@ import argparse
 import sys
 
 from lmnet_lib.data import check_layout
+from lmnet_lib.frames import FrameError, check_shapenet_frames, format_frame_report
 from lmnet_lib.utils.cli import (
     EXIT_DATA,
     EXIT_OK,
     ArgumentParser,
+    DataError,
     check_output_folder,
+    one_line,
     positive_int,
     print_problems,
     report,
@@ -65,6 +73,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="expected SHA-256 of each --splits source, in the same order",
     )
     parser.add_argument("--n-views", type=positive_int, default=24, help="renderings per model to expect (default: 24)")
+    parser.add_argument(
+        "--skip-frame-check",
+        action="store_true",
+        help="do not check that the point clouds are in the renderings' frame (lmnet_lib.frames)",
+    )
     add_archive_options(parser)
     args = parser.parse_args(argv)
     if args.sha256_splits and len(args.sha256_splits) != len(args.splits):
@@ -110,6 +123,17 @@ def main(argv=None) -> int:
         print_problems(problems, MAX_PROBLEMS_SHOWN)
         return EXIT_DATA
     print(f"layout OK: {out}")
+    if args.skip_frame_check:
+        print("frame check skipped (--skip-frame-check)")
+        return EXIT_OK
+    try:
+        print(format_frame_report(check_shapenet_frames(out)))
+    except FrameError as error:
+        if error.report is not None:
+            print(format_frame_report(error.report))
+        return report(error)
+    except (ValueError, OSError) as error:  # a file only the check reads (an image, a mask) is damaged
+        return report(DataError(one_line(error)))
     return EXIT_OK
 
 

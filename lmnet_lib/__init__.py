@@ -41,7 +41,9 @@ notebook                    modules
 ==========================  =====================================================
 
 ``config`` holds every setting (network sizes, training schedules, the
-reproduction's sizes), passed in, never read from globals.
+reproduction's sizes), passed in, never read from globals. ``frames`` checks
+that a dataset's clouds sit in the frame of its images (run when a dataset
+is prepared and before a reproduction).
 
 What a student need not read lives in subpackages:
 
@@ -50,9 +52,11 @@ What a student need not read lives in subpackages:
 - ``utils``       file writing, paths, validation, the command lines' errors, downloads
 - ``pretrained``  the course's published models
 
-and four command lines: ``trainer`` (one stage, with checkpoints, exact
-resume and several GPUs), ``reproduce`` (the whole course-scale
-reproduction), ``studies`` (the converged models' studies) and
+and five command lines: ``trainer`` (one stage, with checkpoints, exact
+resume and several GPUs), ``reproduce`` (the whole experiment, at course or
+paper size), ``evaluate`` (every table for a folder of trained runs,
+resumable; its report, ``results.md`` and the figures, is
+``evaluation.report``), ``studies`` (the converged models' studies) and
 ``variant_study`` (Variant I against II over seeds, eta, the multi-hypothesis
 matcher).
 """

@@ -227,7 +227,15 @@ def run_stage(run: str) -> str:
 LR_SCHEDULES = ("constant", "cosine", "cosine-tail")
 COSINE_TAIL = 0.2  # "cosine-tail": the share of the steps, at the end, over which the rate anneals to 0
 PRECISIONS = ("float32", "bfloat16", "auto")
-CHECKPOINT_SELECTIONS = ("best_val_chamfer", "last")
+# Which epoch best.pt keeps: the best validation Chamfer (plm: of z = mu), the best on one sampled
+# z = mu + eps sigma (what the released train_plm.py selects on; for the deterministic stages the same as the
+# first), or the last epoch.
+CHECKPOINT_SELECTIONS = ("best_val_chamfer", "best_val_chamfer_sampled", "last")
+# The validation subset of the paper-size schedule: the real val split has about 210,000 images (8,762 models x
+# 24 views), which the released code scores after every epoch; a stratified subset (``data.stratified_items``:
+# every category, spread over its models and views) costs a few seconds instead. A cost choice, the same for
+# every stage; ``val_max_items=None`` (``--val-max-items all``) validates on the whole split as released.
+PAPER_VAL_MAX_ITEMS = 2600
 
 
 @dataclass(frozen=True)
@@ -262,7 +270,9 @@ class TrainConfig:
       bf16, a CPU with AMX or AVX512-BF16), float32 elsewhere, where
       emulated bf16 would be slower. Evaluation always runs in float32.
     select_checkpoint: which epoch best.pt keeps: "best_val_chamfer" (the
-      released code) or "last".
+      released code's choice for every stage but plm; plm scored on z = mu),
+      "best_val_chamfer_sampled" (plm scored on one sampled z, eps drawn
+      from ``seed``: the released ``train_plm.py``) or "last".
     background: RGB the transparent renderings are composited onto: black,
       ``lmnet_lib.data.BACKGROUND``, the background of every test set too.
     """
@@ -403,7 +413,15 @@ def reference_train_config(stage: str) -> TrainConfig:
         config = config.replace(epochs=RELEASED["ae_epochs"], train_views=(0,), val_views=(0,))
     if stage in ("plm", "mhlm"):
         config = config.replace(categories=("chair",), lambda_div=0.0 if stage == "mhlm" else config.lambda_div)
+    if stage == "plm":  # the released train_plm.py validates (and keeps its best) on a sampled z
+        config = config.replace(select_checkpoint="best_val_chamfer_sampled")
     return config
+
+
+def paper_train_config(stage: str) -> TrainConfig:
+    """The paper-size schedule: the released code's settings (``reference_train_config``), validated on a
+    stratified subset of ``PAPER_VAL_MAX_ITEMS`` images instead of the whole val split after every epoch."""
+    return reference_train_config(stage).replace(val_max_items=PAPER_VAL_MAX_ITEMS)
 
 
 def course_train_config(stage: str) -> TrainConfig:
@@ -482,13 +500,14 @@ def converged_train_config(stage: str) -> TrainConfig:
     return config.replace(epochs=12)
 
 
-SCHEDULES = {"course": course_train_config, "converged": converged_train_config}
+# The schedules of a reproduction: the course's minutes, the shipped models' convergence, the released code's.
+SCHEDULES = {"course": course_train_config, "converged": converged_train_config, "paper": paper_train_config}
 
 
 def schedule_train_config(stage: str, schedule: str = "course") -> TrainConfig:
     """The training settings of ``stage`` in a named schedule: "course" (the course
-    reproduction, ``course_train_config``) or "converged" (the shipped models,
-    ``converged_train_config``)."""
+    reproduction, ``course_train_config``), "converged" (the shipped models,
+    ``converged_train_config``) or "paper" (the released code's, ``paper_train_config``)."""
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule: expected one of {sorted(SCHEDULES)}, got {schedule!r}")
     return SCHEDULES[schedule](stage)
@@ -504,13 +523,19 @@ def run_train_config(run: str, schedule: str = "course") -> TrainConfig:
 class ReproductionSettings:
     """What the course-scale reproduction (``python -m lmnet_lib.reproduce``) trains and evaluates.
 
-    preset: the synthetic dataset preset. model_config: the network sizes.
-    schedule: "course" (minutes, what ``--seeds`` repeats) or "converged"
-      (the shipped models), see ``SCHEDULES``.
+    preset: the synthetic dataset preset (used only to generate a missing dataset).
+    model_config: the network sizes.
+    schedule: "course" (minutes, what ``--seeds`` repeats), "converged"
+      (the shipped models) or "paper" (the released code's), see ``SCHEDULES``.
     epochs: None (the schedule's) or {"ae": n, "plm": n, "other": n}.
     steps_per_epoch, batch_size, val_max_items: the runs' TrainConfig overrides.
-    eval_views ("rotate": one view per model, rotating over the views),
-      eval_max_models, eval_max_items: the items of Table 1 (None: all).
+    max_steps: None, or a cap on the steps of every stage (``cap_steps``): the
+      whole path run quickly, to check it before the real run.
+    plm_selection: None (the schedule's), or the ``select_checkpoint`` of both plm runs.
+    num_workers: the runs' DataLoader workers (0: load in the training process).
+    eval_views ("rotate": one view per model, rotating over the views; "all":
+      every view, the released evaluation's protocol), eval_max_models,
+      eval_max_items: the items of Table 1 (None: all).
     diversity_views, diversity_max_models: the chair views of the diversity
       experiment (None: all). samples: K, sampled reconstructions per image.
     variant_stride: Variant I and II are scored by the tables' protocol (ICP,
@@ -526,6 +551,9 @@ class ReproductionSettings:
     steps_per_epoch: int | None = None
     batch_size: int = 32
     val_max_items: int | None = 256
+    max_steps: int | None = None
+    plm_selection: str | None = None
+    num_workers: int = 0
     eval_views: str = "rotate"
     eval_max_models: int | None = None
     eval_max_items: int | None = None
@@ -539,25 +567,72 @@ class ReproductionSettings:
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule: expected one of {sorted(SCHEDULES)}, got {self.schedule!r}")
         check_positive_int(self.variant_stride, "variant_stride")
+        if self.max_steps is not None:
+            check_positive_int(self.max_steps, "max_steps")
+        check_positive_int(self.num_workers, "num_workers", minimum=0)
+        if self.plm_selection is not None and self.plm_selection not in CHECKPOINT_SELECTIONS:
+            raise ValueError(
+                f"plm_selection: expected None or one of {CHECKPOINT_SELECTIONS}, got {self.plm_selection!r}"
+            )
+        if self.eval_views not in EVAL_VIEWS:
+            raise ValueError(f"eval_views: expected one of {EVAL_VIEWS}, got {self.eval_views!r}")
 
-    def run_train_config(self, run: str, seed: int = 0) -> TrainConfig:
+    def run_train_config(self, run: str, seed: int = 0, train_items: int | None = None) -> TrainConfig:
         """The TrainConfig of one of the seven ``RUNS``: its schedule's (``run_train_config``) with
-        these overrides, seeded with the released seed + ``seed``."""
+        these overrides, seeded with the released seed + ``seed``; with ``max_steps``, capped for a training
+        set of ``train_items`` items (``cap_steps``)."""
         config = run_train_config(run, self.schedule).replace(
             batch_size=self.batch_size,
             val_max_items=self.val_max_items,
             steps_per_epoch=self.steps_per_epoch,
             seed=RELEASED["seed"] + seed,
+            num_workers=self.num_workers,
         )
         if self.epochs is not None:
             config = config.replace(epochs=self.epochs.get(run_stage(run), self.epochs["other"]))
         if self.precision is not None:
             config = config.replace(precision=self.precision)
+        if self.plm_selection is not None and run_stage(run) == "plm":
+            config = config.replace(
+                select_checkpoint=self.plm_selection, val_every=1 if self.plm_selection != "last" else config.val_every
+            )
+        if self.max_steps is not None:
+            if train_items is None:
+                raise ValueError("train_items: expected the training set's size to cap the steps, got None")
+            config = cap_steps(config, self.max_steps, train_items)
         return config
 
 
-def reproduction_settings(quick: bool = False, schedule: str = "course") -> ReproductionSettings:
-    """The reproduction's settings: full or quick.
+EVAL_VIEWS = ("rotate", "all")
+
+
+def steps_per_epoch_of(config: TrainConfig, train_items: int) -> int:
+    """The optimisation steps of one epoch over ``train_items`` items (the last batch may be short)."""
+    check_positive_int(train_items, "train_items")
+    batches = math.ceil(train_items / config.batch_size)
+    return batches if config.steps_per_epoch is None else min(batches, config.steps_per_epoch)
+
+
+def cap_steps(config: TrainConfig, max_steps: int, train_items: int) -> TrainConfig:
+    """``config`` shortened to at most ``max_steps`` steps in all (``--max-steps``), for a quick check of a path.
+
+    Whole epochs where one fits (``max_steps // steps per epoch`` of them), else one epoch of ``max_steps``
+    batches; the learning-rate schedule then spans the shortened run. A run that is already shorter is
+    unchanged.
+    """
+    check_positive_int(max_steps, "max_steps")
+    per_epoch = steps_per_epoch_of(config, train_items)
+    if config.epochs * per_epoch <= max_steps:
+        return config
+    if max_steps < per_epoch:
+        return config.replace(epochs=1, steps_per_epoch=max_steps)
+    return config.replace(epochs=max_steps // per_epoch)
+
+
+def reproduction_settings(
+    quick: bool = False, schedule: str = "course", config: str = "course", **changes
+) -> ReproductionSettings:
+    """The reproduction's settings: full or quick, at course or paper size.
 
     Full: the small preset, the course model, every val model, 5 samples per
     image; Variant I and II scored by the tables' protocol on every third view
@@ -567,9 +642,17 @@ def reproduction_settings(quick: bool = False, schedule: str = "course") -> Repr
     verdict changed). Quick (``--quick``): a smoke test of the whole pipeline in a minute,
     in float32 on every CPU (as the course's quick mode: a CPU with native
     bfloat16 would otherwise take another arithmetic path than one without).
-    schedule: "course" or "converged" (see ``ReproductionSettings``).
+    schedule: "course", "converged" or "paper" (see ``ReproductionSettings``).
+    config: the model sizes, "course" or "paper" (``paper_config``; quick runs ``tiny_config``). At paper
+    size every view of every val model is scored (the released protocol), the variants too, and the runs
+    validate on ``PAPER_VAL_MAX_ITEMS`` images.
+    changes: any other ``ReproductionSettings`` field (``max_steps``, ``eval_views``, ...).
     """
+    if config not in ("course", "paper"):
+        raise ValueError(f"config: expected 'course' or 'paper', got {config!r}")
     if quick:
+        if config != "course":
+            raise ValueError("config: --quick runs the tiny test config; leave --config out (or use --max-steps)")
         return ReproductionSettings(
             preset="tiny",
             model_config=tiny_config(),
@@ -584,5 +667,19 @@ def reproduction_settings(quick: bool = False, schedule: str = "course") -> Repr
             diversity_max_models=2,
             samples=3,
             precision="float32",
+            **changes,
         )
-    return ReproductionSettings(preset="small", model_config=course_config(), schedule=schedule, variant_stride=3)
+    if config == "paper":
+        return ReproductionSettings(
+            **{
+                "preset": "small",
+                "model_config": paper_config(),
+                "schedule": schedule,
+                "val_max_items": PAPER_VAL_MAX_ITEMS,
+                "eval_views": "all",
+                **changes,
+            }
+        )
+    return ReproductionSettings(
+        **{"preset": "small", "model_config": course_config(), "schedule": schedule, "variant_stride": 3, **changes}
+    )

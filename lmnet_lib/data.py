@@ -51,7 +51,7 @@ from torch.utils.data import Dataset
 
 from lmnet_lib.utils.cli import DataError, DataFileNotFound
 from lmnet_lib.utils.fileio import read_json
-from lmnet_lib.utils.validation import check_positive_int
+from lmnet_lib.utils.validation import check_finite, check_positive_int
 
 # The colour transparent pixels become (R, G, B, 0..255): black, see above.
 BACKGROUND = (0, 0, 0)
@@ -78,6 +78,30 @@ CROP = (4, 5)  # the reference crops img[4:-5, 4:-5]: 137 -> 128
 CROPPED_SIZE = RENDERING_SIZE - sum(CROP)
 POINT_CLOUD_SIZES = (2048, 1024)
 METADATA_COLUMNS = ("azimuth", "elevation", "in_plane_rotation", "distance_ratio", "fov")
+
+# 3D-R2N2: camera distance = distance ratio x this constant.
+DISTANCE_SCALE = 1.75
+# The fifth column of every 3D-R2N2 rendering_metadata.txt says 25 ...
+R2N2_METADATA_FOV = 25.0
+# ... but the images were rendered by Blender with a 35 mm lens on a 32 mm
+# sensor (the projection that later work recovered to project points onto the
+# images: f = 35 * 137 / 32 pixels), a vertical view angle of 2 atan(16 / 35).
+# With 25 degrees, a ShapeNet-sized model would not fit in the image.
+VIEW_ANGLE = float(np.degrees(2 * np.arctan(16.0 / 35.0)))  # 49.13 degrees
+
+
+def camera_position(azimuth: float, elevation: float, distance_ratio: float) -> np.ndarray:
+    """Camera centre C (3,) float64 for a 3D-R2N2 view (angles in degrees).
+
+    C = (distance_ratio * 1.75) * (cos(el) cos(az), sin(el), cos(el) sin(az)).
+    """
+    az = np.radians(check_finite(azimuth, "azimuth"))
+    el = np.radians(check_finite(elevation, "elevation"))
+    ratio = check_finite(distance_ratio, "distance_ratio")
+    if ratio <= 0:
+        raise ValueError(f"distance_ratio: expected a positive number, got {ratio}")
+    d = ratio * DISTANCE_SCALE
+    return d * np.array([np.cos(el) * np.cos(az), np.sin(el), np.cos(el) * np.sin(az)])
 
 
 # --------------------------------------------------------------------------- #
@@ -478,6 +502,7 @@ class ShapeNetDataset(Dataset):
                 raise ValueError(f"views: expected None or a list of distinct view indices >= 0, got {views!r}")
             views = sorted(int(v) for v in views)
         self.views = views
+        self.categories = None if categories is None else list(categories)
 
         split_models = load_split(self.root, split)
         names = category_names(self.root)
@@ -551,6 +576,28 @@ class ShapeNetDataset(Dataset):
             "model_id": record["model_id"],
             "view": view,
         }
+
+    def select(self, categories=None, views=None) -> "ShapeNetDataset":
+        """The items of some categories and / or views, as ``InMemoryShapeNet.select`` (read from disk as this one).
+
+        Args:
+            categories: None (this dataset's), or category names.
+            views: None (this dataset's), or view indices.
+
+        Returns:
+            A ``ShapeNetDataset`` (this one when both are None).
+        """
+        if categories is None and views is None:
+            return self
+        return ShapeNetDataset(
+            self.root,
+            self.split,
+            categories=self.categories if categories is None else categories,
+            image_size=self.image_size,
+            n_points=self.n_points,
+            background=self.background,
+            views=self.views if views is None else views,
+        )
 
     def __repr__(self) -> str:
         return (

@@ -749,6 +749,7 @@ def evaluate(
     emd_method: str = "exact",
     workers: int = 2,
     emd_solver: str = "network_simplex",
+    first_index: int = 0,
 ) -> dict:
     """The paper's evaluation protocol for P (prediction, ground truth) pairs.
 
@@ -762,6 +763,8 @@ def evaluate(
         workers: threads evaluating pairs at once (the k-d tree queries and
             linear_sum_assignment release the GIL); 1 runs in this thread.
         emd_solver: the exact EMD's solver (``exact_assignment``); the same numbers either way.
+        first_index: pair i draws from (seed, first_index + i): a long evaluation scored in chunks (pairs
+            s..s+n with ``first_index=s``) gets the same numbers as in one call.
 
     Returns:
         {"chamfer": (P,) float64, "emd": (P,) float64} numpy arrays, both x100.
@@ -783,6 +786,7 @@ def evaluate(
     n_points = check_positive_int(n_points, "n_points")
     seed = check_positive_int(seed, "seed", minimum=0)
     workers = check_positive_int(workers, "workers")
+    first_index = check_positive_int(first_index, "first_index", minimum=0)
     if not isinstance(align, bool):
         raise ValueError(f"align: expected True or False, got {align!r}")
     if emd_method not in EMD_METHODS:
@@ -794,7 +798,7 @@ def evaluate(
         raise ValueError(f"pred and gt: expected the same number of clouds, got {len(preds)} and {len(gts)}")
 
     def one(i):
-        return _evaluate_pair(preds[i], gts[i], n_points, align, seed, i, emd_method, emd_solver)
+        return _evaluate_pair(preds[i], gts[i], n_points, align, seed, first_index + i, emd_method, emd_solver)
 
     if workers == 1:
         results = [one(i) for i in range(len(preds))]

@@ -47,30 +47,34 @@ the report at the end of results.md for the measured time of each part.
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 import json
-import math
 import statistics
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from lmnet_lib.config import (
+    CHECKPOINT_SELECTIONS,
     RUNS,
     ModelConfig,
     ReproductionSettings,
+    TrainConfig,
     reproduction_settings,
     run_stage,
+    steps_per_epoch_of,
     with_latent_dim,
 )
+from lmnet_lib.evaluate import (
+    dataset_preset,
+    estimate_evaluation,
+    evaluate_runs,
+    format_evaluation_estimate,
+    read_splits,
+)
 from lmnet_lib.evaluation import (
-    compute_findings,
-    evaluate_diversity,
-    evaluate_table1,
-    icp_direction_effect,
     load_splits,
     null_space_errors,
     predict_split,
@@ -78,13 +82,22 @@ from lmnet_lib.evaluation import (
     table1_row,
     table_ground_truth,
 )
-from lmnet_lib.losses import target_sigma
+from lmnet_lib.evaluation.report import write_results
+from lmnet_lib.frames import check_pix3d_frames, check_shapenet_frames, format_frame_report
 from lmnet_lib.metrics import TABLE_METRICS
-from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2, PAPER_VARIANTS
-from lmnet_lib.synthetic.shapenet import alternatives_of, make_dataset
-from lmnet_lib.train import load_model
-from lmnet_lib.trainer import train_stage
-from lmnet_lib.utils.cli import EXIT_OK, ArgumentParser, check_output_folder, non_negative_int, positive_int, report
+from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
+from lmnet_lib.synthetic.shapenet import make_dataset
+from lmnet_lib.train import load_model, select_device
+from lmnet_lib.trainer import checkpoint_bytes, default_num_workers, seconds_per_step, train_stage
+from lmnet_lib.utils.cli import (
+    EXIT_OK,
+    ArgumentParser,
+    check_input_folder,
+    check_output_folder,
+    non_negative_int,
+    positive_int,
+    report,
+)
 from lmnet_lib.utils.fileio import write_text_atomic
 from lmnet_lib.utils.machine import describe
 
@@ -98,323 +111,76 @@ def ensure_dataset(data_root: Path, preset: str, progress: bool, workers: int) -
     return True
 
 
-def _dataset_preset(data_root: Path, default: str) -> str:
-    """The preset recorded in a synthetic dataset's manifest.json ("real/unknown" without one)."""
-    manifest = data_root / "manifest.json"
-    if not manifest.is_file():
-        return "real/unknown"
-    try:
-        return str(json.loads(manifest.read_text(encoding="utf-8")).get("preset", default))
-    except ValueError:
-        return default
+def train_runs(
+    data_root: Path, runs: Path, splits: dict, settings: ReproductionSettings, seed: int, device: str, progress: bool
+) -> dict:
+    """Train the seven ``RUNS`` in order into ``runs`` (resume=True: a finished run is reused, an interrupted one
+    continued exactly); {run: seconds}."""
+    seconds = {}
+    for run in RUNS:
+        started = time.perf_counter()
+        config = run_config(settings, run, seed, splits)
+        train_stage(
+            run_stage(run),
+            data_root,
+            runs,
+            settings.model_config,
+            config,
+            device=device,
+            progress=progress,
+            resume=True,
+            datasets=splits,
+        )
+        seconds[f"train {run}"] = time.perf_counter() - started
+    return seconds
 
 
-# ---------------------------------------------------------------- markdown and figures
+def stage_train_set(splits: dict, config: TrainConfig):
+    """The training items a run of ``config`` sees (its categories and views of the train split)."""
+    return splits["train"].select(None if config.categories is None else list(config.categories), config.train_views)
 
 
-def spread_note(held, exceeds) -> str:
-    """What results.md says of a finding's margin against the seed spread ("" with one seed).
+def run_config(settings: ReproductionSettings, run: str, seed: int, splits: dict) -> TrainConfig:
+    """The TrainConfig of ``run``, capped by ``settings.max_steps`` for its real training set."""
+    if settings.max_steps is None:
+        return settings.run_train_config(run, seed)
+    uncapped = dataclasses.replace(settings, max_steps=None).run_train_config(run, seed)
+    return settings.run_train_config(run, seed, train_items=len(stage_train_set(splits, uncapped)))
 
-    For a finding that did not hold the margin is how far it missed, so
-    "larger than the spread" means it failed clearly, not that it held.
+
+def estimate_training(settings: ReproductionSettings, splits: dict, seed: int, device: str) -> dict:
+    """The steps of every run, their time from a few steps timed on this device, and the disk the runs take.
+
+    Returns:
+        {"runs": {run: {"steps", "seconds_per_step", "hours"}}, "hours", "disk_bytes", "device"}: an estimate
+        (``trainer.seconds_per_step``: the autoencoder's step for ae, the baseline's, which trains every image
+        network, for the image stages; validation and data loading are not in it).
     """
-    if exceeds is None:
-        return ""
-    if held is False:
-        return (
-            " It failed by more than the seed spread."
-            if exceeds
-            else " It failed by less than the seed spread (within the noise)."
-        )
-    return (
-        " The margin is larger than the seed spread."
-        if exceeds
-        else " The margin is NOT larger than the seed spread (within the noise)."
+    timed = {}
+    rows, total, disk = {}, 0.0, 0
+    for run in RUNS:
+        config = run_config(settings, run, seed, splits)
+        train_set = stage_train_set(splits, config)
+        steps = config.epochs * steps_per_epoch_of(config, len(train_set))
+        kind = "ae" if run == "ae" else "baseline"
+        if kind not in timed:
+            timed[kind] = seconds_per_step(kind, settings.model_config, config, train_set, select_device(device))
+        hours = steps * timed[kind] / 3600
+        rows[run] = {"steps": steps, "seconds_per_step": timed[kind], "hours": hours}
+        total += hours
+        disk += checkpoint_bytes(run_stage(run), settings.model_config)
+    return {"runs": rows, "hours": total, "disk_bytes": disk, "device": str(select_device(device))}
+
+
+def format_training_estimate(estimate: dict) -> str:
+    """The estimate as a few lines (labelled as one)."""
+    lines = [f"training (an estimate, from steps timed on {estimate['device']}):"]
+    for run, row in estimate["runs"].items():
+        lines.append(f"  {run:12s} {row['steps']:>8d} steps x {row['seconds_per_step']:.3f} s = {row['hours']:.2f} h")
+    lines.append(
+        f"  all runs: about {estimate['hours']:.2f} h; checkpoints about {estimate['disk_bytes'] / 2**30:.2f} GiB"
     )
-
-
-def _fmt(value, digits=2, sd=None):
-    if value is None:
-        return "-"
-    return f"{value:.{digits}f}" if sd is None else f"{value:.{digits}f} ± {sd:.{digits}f}"
-
-
-def _stride_words(stride: int) -> str:
-    return "every view" if stride == 1 else f"one view in {stride}"
-
-
-def results_markdown(results: dict) -> str:
-    lines = ["# 3D-LMNet reproduction at course scale", ""]
-    meta = results["meta"]
-    seeds = meta.get("seeds", [0])
-    lines += [
-        f"Data: `{meta['data_name']}` ({meta['preset']} preset), model config `{meta['model_config']}`, "
-        f"{meta['eval_items']} val images per stage for Table 1, seed(s) {', '.join(map(str, seeds))}"
-        + (" (mean ± standard deviation over seeds)" if len(seeds) > 1 else "")
-        + ".",
-        "",
-    ]
-    lines += ["## Findings", ""]
-    for item in results["findings"]:
-        mark = {True: "held", False: "did NOT hold", None: "not measurable"}[item["held"]]
-        spread = spread_note(item["held"], item.get("margin_exceeds_spread"))
-        lines.append(f"- **{mark}**: {item['finding']} ({item['detail']}).{spread}")
-    table1 = results["table1"]
-    lines += [
-        "",
-        "## Table 1: reconstruction on val (x100)",
-        "",
-        "Mean over categories of the per-category means (the paper's mean row); the mean over images in brackets.",
-        "",
-        "| Metric | " + " | ".join(table1) + " |",
-        "|---" * (len(table1) + 1) + "|",
-    ]
-    for metric in TABLE_METRICS:
-        cells = [
-            f"{_fmt(table1[n][metric], 2, table1[n].get(metric + '_sd'))} ({_fmt(table1[n][metric + '_items'])}; "
-            f"paper {PAPER_TABLE1[n][metric]:.2f})"
-            for n in table1
-        ]
-        lines.append(f"| {metric} | {' | '.join(cells)} |")
-    table2 = results["table2"]
-    lines += [
-        "",
-        '## Table 2: latent matching errors against z_P (x100, the paper\'s "scaled by 0.01")',
-        "",
-        "| Error | " + " | ".join(table2) + " |",
-        "|---" * (len(table2) + 1) + "|",
-    ]
-    for error in ("l2", "l1"):
-        cells = [
-            f"{_fmt(table2[n][error], 3, table2[n].get(error + '_sd'))} (paper {PAPER_TABLE2[n][error]})"
-            for n in table2
-        ]
-        lines.append(f"| {error.upper()} | {' | '.join(cells)} |")
-    lines += ["", "Errors are means over the batch and the latent dimensions (the released code's reduction).", ""]
-    lines += ["## Per category (x100, Chamfer / EMD)", ""]
-    categories = sorted({c for stage in results["per_category"].values() for c in stage})
-    lines += [
-        "| Category | " + " | ".join(results["per_category"]) + " |",
-        "|---" * (len(results["per_category"]) + 1) + "|",
-    ]
-    for category in categories:
-        cells = []
-        for stage in results["per_category"].values():
-            entry = stage.get(category)
-            cells.append("-" if entry is None else f"{entry['chamfer']:.2f} / {entry['emd']:.2f}")
-        lines.append(f"| {category} | " + " | ".join(cells) + " |")
-    diversity = results.get("diversity")
-    if diversity:
-        centres = diversity["sigma_by_azimuth"]["centre_deg"]
-        lines += [
-            "",
-            "## Diversity (plm on chairs)",
-            "",
-            f"phi_o {diversity['phi_o_deg']:.0f} deg, {int(diversity['samples'])} samples per image, "
-            f"{int(diversity['images'])} val images.",
-            "",
-            "| Azimuth bin (deg) | " + " | ".join(f"{c:.0f}" for c in centres) + " |",
-            "|---" * (len(centres) + 1) + "|",
-            "| mean sigma (Variant II) | "
-            + " | ".join(_fmt(v, 4) for v in diversity["sigma_by_azimuth"]["mean"])
-            + " |",
-            "| target sigma | " + " | ".join(_fmt(v, 4) for v in diversity["target_sigma_by_bin"]) + " |",
-            "| spread x100 (Variant II) | "
-            + " | ".join(_fmt(v, 3) for v in diversity["spread_by_azimuth"]["mean"])
-            + " |",
-            "| spread x100 (Variant I) | "
-            + " | ".join(_fmt(v, 3) for v in diversity["spread_by_azimuth_variant1"]["mean"])
-            + " |",
-        ]
-        coverage = diversity.get("coverage")
-        if coverage:
-            for name in ("Variant II", "Variant I"):
-                lines.append(
-                    f"| coverage ({name}) | "
-                    + " | ".join(_fmt(v) for v in coverage[name]["coverage_by_azimuth"]["mean"])
-                    + " |"
-                )
-            for name in ("Variant II", "Variant I"):
-                lines.append(
-                    f"| best-of-K CD x100 ({name}) | "
-                    + " | ".join(_fmt(v) for v in coverage[name]["best_of_k_by_azimuth"]["mean"])
-                    + " |"
-                )
-        lines += [
-            "",
-            "Back / front spread ratio: "
-            f"{_fmt(diversity['back_front_spread_ratio'], 2, diversity.get('back_front_spread_ratio_sd'))} "
-            f"(back: within 30 deg of phi_o, front: within 30 deg of the opposite view; Variant I: "
-            f"{_fmt(diversity['back_front_spread_ratio_variant1'])}).",
-            "",
-        ]
-        if coverage:
-            lines += [
-                f"Hidden-attribute coverage: {int(coverage['images'])} images of {int(coverage['models'])} val chairs "
-                f"whose {' or '.join(coverage['attributes'])} is hidden from behind; "
-                "the share of the alternatives (the same chair "
-                f"with each value of the hidden attribute) that some of the K samples is nearest to. One answer gives "
-                f"{coverage['single_answer']:.2f}.",
-                "",
-                "| | coverage back | coverage front | best-of-K CD back | best-of-K CD front |",
-                "|---|---|---|---|---|",
-            ]
-            for name in ("Variant I", "Variant II"):
-                c, b = coverage[name]["coverage"], coverage[name]["best_of_k"]
-                lines.append(
-                    f"| {name} | {_fmt(c['back'])} | {_fmt(c['front'])} | {_fmt(b['back'])} | {_fmt(b['front'])} |"
-                )
-            lines.append("")
-        lines += [
-            "| Chairs | Chamfer (one sampled z) | EMD (one sampled z) | Chamfer (z = mu) | EMD (z = mu) |",
-            "|---|---|---|---|---|",
-        ]
-        for name, values in diversity["variants"].items():
-            paper, mu = PAPER_VARIANTS[name], diversity["variants_mu"][name]
-            lines.append(
-                f"| {name} | {_fmt(values['chamfer'], 2, values.get('chamfer_sd'))} (paper {paper['chamfer']:.2f}) | "
-                f"{_fmt(values['emd'], 2, values.get('emd_sd'))} (paper {paper['emd']:.2f}) | "
-                f"{_fmt(mu['chamfer'])} | {_fmt(mu['emd'])} |"
-            )
-        lines += [
-            "",
-            f"Both variants are scored on {diversity['variants']['Variant I']['items']} of the "
-            f"{int(diversity['images'])} chair images ({_stride_words(diversity.get('variant_stride', 1))} of every "
-            "chair, in every azimuth bin). "
-            "The released evaluation scores the probabilistic encoder on one sampled z = mu + eps sigma; "
-            "the paper's Variant I / II numbers most likely come from that.",
-            "",
-        ]
-        difference = diversity.get("variant_difference")
-        if difference:
-            lines += [
-                "Variant II - Variant I, paired per image, with its 95 % interval over chairs (x100):",
-                "",
-                "| | Chamfer | EMD |",
-                "|---|---|---|",
-            ]
-            for kind, label in (("sampled", "one sampled z"), ("mu", "z = mu")):
-                cells = [
-                    f"{_fmt(difference[kind][m]['mean'])} [{_fmt(difference[kind][m]['interval'][0])}, "
-                    f"{_fmt(difference[kind][m]['interval'][1])}]"
-                    for m in TABLE_METRICS
-                ]
-                lines.append(f"| {label} | {' | '.join(cells)} |")
-            lines.append("")
-    icp = results.get("icp_direction")
-    if icp:
-        lines += [
-            "## ICP direction",
-            "",
-            f"On {icp['pairs']} LM-L1 chair predictions, aligning the ground truth onto the prediction instead of the "
-            f"prediction onto the ground truth changes Chamfer by up to {icp['chamfer_max']:.2f} "
-            f"(mean {icp['chamfer_mean']:.2f}) "
-            f"and EMD by up to {icp['emd_max']:.2f} (mean {icp['emd_mean']:.2f}), x100.",
-            "",
-        ]
-    lines += [
-        "## Training",
-        "",
-        "| Stage | epochs | steps | best epoch | best val Chamfer x100 | seconds |",
-        "|---|---|---|---|---|---|",
-    ]
-    for name, history in results["training"].items():
-        lines.append(
-            f"| {name} | {len(history['epochs'])} | {history['steps']} | {history['best_epoch']} | "
-            f"{_fmt(history['best_val_chamfer'])} | {history['seconds']:.0f} |"
-        )
-    lines += ["", "## Time", "", "| Part | seconds |", "|---|---|"]
-    for key, value in meta.get("seconds", {}).items():
-        lines.append(f"| {key} | {value:.0f} |")
-    lines += ["", "Figures: " + ", ".join(f"`{name}`" for name in results["figures"]), ""]
     return "\n".join(lines)
-
-
-def write_figures(results: dict, diversity_data: dict, out_dir: Path) -> list:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = []
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, history in results["training"].items():
-        scored = [(e, v) for e, v in zip(history["epochs"], history["val_chamfer"]) if v is not None]  # plm: every 5th
-        ax.plot([e for e, _ in scored], [v for _, v in scored], marker="o", label=name)
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("val Chamfer x100 (no ICP)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out_dir / "training_curves.png", dpi=100)
-    plt.close(fig)
-    names.append("training_curves.png")
-
-    if diversity_data:
-        azimuth = np.degrees(diversity_data["azimuth"])
-        grid = np.linspace(0, 2 * math.pi, 361)
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-        axes[0].scatter(azimuth, diversity_data["sigma"], s=8, label="Variant II: mean sigma per image")
-        axes[0].plot(
-            np.degrees(grid),
-            target_sigma(torch.from_numpy(grid), phi_o=math.radians(results["diversity"]["phi_o_deg"])).numpy(),
-            color="k",
-            label="target eta exp(-dphi^2/delta^2)",
-        )
-        axes[0].set_xlabel("azimuth (deg)")
-        axes[0].set_ylabel("sigma")
-        axes[0].legend(fontsize=8)
-        axes[1].scatter(azimuth, diversity_data["spread"], s=8, label="Variant II")
-        axes[1].scatter(azimuth, diversity_data["spread_variant1"], s=8, label="Variant I", marker="x")
-        axes[1].set_xlabel("azimuth (deg)")
-        axes[1].set_ylabel("mean pairwise Chamfer of samples x100")
-        axes[1].legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out_dir / "diversity_vs_azimuth.png", dpi=100)
-        plt.close(fig)
-        names.append("diversity_vs_azimuth.png")
-
-    coverage = results.get("diversity", {}).get("coverage")
-    if coverage:
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-        for name, marker in (("Variant II", "o"), ("Variant I", "x")):
-            for ax, key in zip(axes, ("coverage_by_azimuth", "best_of_k_by_azimuth")):
-                bins = coverage[name][key]
-                kept = [(c, m) for c, m in zip(bins["centre_deg"], bins["mean"]) if m is not None]
-                ax.plot([c for c, _ in kept], [m for _, m in kept], marker=marker, label=name)
-        axes[0].axhline(coverage["single_answer"], color="k", linestyle=":", label="one answer")
-        axes[0].set_ylabel("coverage of the hidden alternatives")
-        axes[1].set_ylabel("best-of-K Chamfer x100 to the true shape")
-        for ax in axes:
-            ax.set_xlabel("azimuth bin (deg)")
-            ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out_dir / "hidden_attribute_coverage.png", dpi=100)
-        plt.close(fig)
-        names.append("hidden_attribute_coverage.png")
-
-    examples = results.get("_examples")
-    if examples:
-        columns = ["input", "ground truth"] + list(examples["pred"])
-        rows = len(examples["images"])
-        fig = plt.figure(figsize=(2.2 * len(columns), 2.2 * rows))
-        for r in range(rows):
-            for c, title in enumerate(columns):
-                if c == 0:
-                    ax = fig.add_subplot(rows, len(columns), r * len(columns) + 1)
-                    ax.imshow(examples["images"][r].permute(1, 2, 0).numpy())
-                    ax.axis("off")
-                else:
-                    cloud = examples["gt"][r] if c == 1 else examples["pred"][title][r]
-                    ax = fig.add_subplot(rows, len(columns), r * len(columns) + c + 1, projection="3d")
-                    ax.scatter(cloud[:, 2], cloud[:, 0], cloud[:, 1], s=0.5)  # ShapeNet is Y-up
-                    ax.set_axis_off()
-                if r == 0:
-                    ax.set_title(title, fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out_dir / "reconstructions.png", dpi=100)
-        plt.close(fig)
-        names.append("reconstructions.png")
-    return names
 
 
 def run_seed(
@@ -426,89 +192,14 @@ def run_seed(
     device: str,
     progress: bool,
     workers: int,
+    pix3d=None,
 ) -> dict:
-    """Train every stage with one seed into ``out_dir/runs`` and evaluate; the results dict (not written)."""
-    model_cfg: ModelConfig = settings.model_config
-    runs = out_dir / "runs"
-    seconds = {}
-
-    # 1. Train (resume=True: a finished stage is reused, an interrupted one continued).
-    training = {}
-    for run in RUNS:
-        config = settings.run_train_config(run, seed)
-        started = time.perf_counter()
-        training[run] = train_stage(
-            run_stage(run),
-            data_root,
-            runs,
-            model_cfg,
-            config,
-            device=device,
-            progress=progress,
-            resume=True,
-            datasets=splits,
-        )
-        seconds[f"train {run}"] = time.perf_counter() - started
-
-    # 2. Table 1, Table 2, per category.
-    started = time.perf_counter()
-    val_all = splits["val"]
-    table = evaluate_table1(lambda stage: load_model(runs / stage / "best.pt"), val_all, settings, seed, workers)
-    table1, table2, per_category, examples = table["table1"], table["table2"], table["per_category"], table["examples"]
-    eval_indices, lm_l1_chairs = table["indices"], table["lm_l1_chairs"]
-    seconds["evaluate Table 1 and 2"] = time.perf_counter() - started
-
-    # 3. Diversity on chairs: sigma and spread against azimuth, Variant I vs II, coverage.
-    started = time.perf_counter()
-    diversity, diversity_data = evaluate_diversity(
-        lambda stage: load_model(runs / stage / "best.pt"),
-        val_all,
-        settings,
-        seed,
-        workers,
-        alternatives=functools.partial(alternatives_of, data_root),
-        variant_stride=settings.variant_stride,
-    )
-    seconds["evaluate diversity and coverage"] = time.perf_counter() - started
-    started = time.perf_counter()
-    icp = icp_direction_effect(*lm_l1_chairs, seed=seed) if lm_l1_chairs and len(lm_l1_chairs[0]) else None
-    seconds["evaluate ICP direction"] = time.perf_counter() - started
-
-    results = {
-        "table1": table1,
-        "paper_table1": PAPER_TABLE1,
-        "table2": table2,
-        "paper_table2": PAPER_TABLE2,
-        "per_category": per_category,
-        "diversity": diversity,
-        "icp_direction": icp,
-        "training": {
-            name: {
-                key: history.get(key)
-                for key in (
-                    "epochs",
-                    "train_loss",
-                    "val_chamfer",
-                    "val_fscore",
-                    "best_epoch",
-                    "best_val_chamfer",
-                    "steps",
-                    "seconds",
-                )
-            }
-            for name, history in training.items()
-        },
-        "meta": {
-            "data_name": data_root.name,
-            "preset": _dataset_preset(data_root, settings.preset),
-            "model_config": model_cfg.name,
-            "eval_items": len(eval_indices),
-            "seeds": [seed],
-            "seconds": seconds,
-        },
-    }
-    results["_examples"] = examples
-    results["_diversity_data"] = diversity_data
+    """Train every stage with one seed into ``out_dir/runs`` and evaluate (``evaluate.evaluate_runs``, kept chunk
+    by chunk in ``out_dir/evaluation``); the results dict (not written)."""
+    seconds = train_runs(data_root, out_dir / "runs", splits, settings, seed, device, progress)
+    results = evaluate_runs(out_dir / "runs", data_root, out_dir, settings, seed, workers, pix3d, splits=splits)
+    results["meta"]["seconds"] = dict(seconds, **results["meta"]["seconds"])
+    results["meta"]["schedule"] = settings.schedule
     return results
 
 
@@ -564,18 +255,6 @@ def aggregate_seeds(per_seed: list) -> dict:
     return results
 
 
-def write_results(results: dict, out_dir: Path) -> None:
-    """results.json, results.md and the figures into ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    examples, diversity_data = results.pop("_examples", None), results.pop("_diversity_data", None)
-    results["findings"] = compute_findings(results)
-    results["_examples"] = examples
-    results["figures"] = write_figures(results, diversity_data, out_dir)
-    results.pop("_examples")
-    write_text_atomic(out_dir / "results.json", json.dumps(results, indent=2) + "\n")
-    write_text_atomic(out_dir / "results.md", results_markdown(results))
-
-
 def reproduce(
     data_root,
     out_dir,
@@ -586,31 +265,51 @@ def reproduce(
     seed: int = 0,
     seeds=None,
     schedule: str = "course",
+    config: str = "course",
+    pix3d=None,
+    frame_check: bool = True,
+    **changes,
 ) -> dict:
     """Train every stage, evaluate, write results.json / results.md / figures; return the results.
 
     seed: the one seed of a default run (results in ``out_dir``). seeds: a
     list of seeds instead; each is run into ``out_dir/seed<s>/`` and the
     aggregated results (means, standard deviations) go to ``out_dir``.
-    schedule: "course" (minutes: about 10 with native bfloat16, about 20 in float32) or "converged"
-    (the shipped models' schedule, ``config.converged_train_config``).
+    schedule: "course" (minutes: about 10 with native bfloat16, about 20 in float32), "converged"
+    (the shipped models' schedule, ``config.converged_train_config``) or "paper" (the released code's).
+    config: the model sizes, "course" or "paper". pix3d: a Pix3D folder for Table 4.
+    frame_check: check the dataset's frames first (``frames.check_shapenet_frames``, and Pix3D's
+    ``frames.check_pix3d_frames``); a ``frames.FrameError`` stops the run before anything is trained.
+    changes: other ``ReproductionSettings`` fields (``max_steps``, ``eval_views``, ``plm_selection``,
+    ``num_workers``).
     """
     started = time.perf_counter()
     machine = describe()  # the CPU, the date and the load when the run started: its times depend on them
     data_root, out_dir = Path(data_root), Path(out_dir)
-    settings = reproduction_settings(quick, schedule)
+    settings = reproduction_settings(quick, schedule, config, **changes)
     model_cfg: ModelConfig = settings.model_config
     generated = ensure_dataset(data_root, settings.preset, progress, workers)
     seconds = {"data (generate)" if generated else "data (found)": time.perf_counter() - started}
+    if frame_check:  # a dataset whose clouds are turned against its images stops here, before any training
+        frame_started = time.perf_counter()
+        reports = [check_shapenet_frames(data_root)] + ([check_pix3d_frames(pix3d)] if pix3d is not None else [])
+        seconds["check frames"] = time.perf_counter() - frame_started
+        if progress:
+            for frames in reports:
+                print(format_frame_report(frames), file=sys.stderr)
     decode_started = time.perf_counter()
-    splits = load_splits(data_root, model_cfg)
+    splits = read_splits(data_root, model_cfg)
     seconds["decode images into memory"] = time.perf_counter() - decode_started
+    if progress:
+        print(format_training_estimate(estimate_training(settings, splits, seed, device)), file=sys.stderr)
+        estimate = estimate_evaluation(splits["val"], settings, seed, workers)
+        print(format_evaluation_estimate(estimate, workers), file=sys.stderr)
 
     seed_list = [seed] if seeds is None else list(seeds)
     per_seed = []
     for s in seed_list:
         folder = out_dir if seeds is None else out_dir / f"seed{s}"
-        results = run_seed(data_root, folder, splits, settings, s, device, progress, workers)
+        results = run_seed(data_root, folder, splits, settings, s, device, progress, workers, pix3d)
         if seeds is not None:  # each seed's own report, then the aggregate
             own = dict(results)
             own["meta"] = dict(results["meta"], seconds=dict(seconds, **results["meta"]["seconds"]))
@@ -621,7 +320,12 @@ def reproduce(
         results["_examples"], results["_diversity_data"] = None, None
     results["meta"]["seconds"] = dict(seconds, **results["meta"]["seconds"])
     results["meta"].update(
-        generated_data=generated, quick=quick, schedule=schedule, torch_threads=torch.get_num_threads(), **machine
+        generated_data=generated,
+        quick=quick,
+        schedule=schedule,
+        max_steps=settings.max_steps,
+        torch_threads=torch.get_num_threads(),
+        **machine,
     )
     results["meta"]["seconds"]["total"] = time.perf_counter() - started
     write_results(results, out_dir)
@@ -713,7 +417,7 @@ def latent_dim_study(
         "paper_table2": PAPER_TABLE2,
         "meta": {
             "data_name": data_root.name,
-            "preset": _dataset_preset(data_root, settings.preset),
+            "preset": dataset_preset(data_root, settings.preset),
             "schedule": settings.schedule,
             "eval_items": len(indices),
             "seed": seed,
@@ -748,11 +452,54 @@ def main(argv=None) -> int:
         help="run every seed (e.g. 0 1 2) into OUT/seed<s>/ and report mean and standard deviation",
     )
     parser.add_argument(
-        "--schedule",
-        choices=("course", "converged"),
+        "--config",
+        choices=("course", "paper"),
         default="course",
-        help="course: minutes, about 10 with native bfloat16, about 20 in float32 (default); "
-        "converged: the shipped models' schedule (~100 min)",
+        help="model sizes: course (1024 points, 64x64 images, 128-d latent; default) or paper (2048 points, "
+        "128x128, 512-d, the released image encoder)",
+    )
+    parser.add_argument(
+        "--schedule",
+        choices=("course", "converged", "paper"),
+        default=None,
+        help="course: minutes, about 10 with native bfloat16, about 20 in float32 (default at --config course); "
+        "converged: the shipped models' schedule (~100 min at course size); paper: the released code's "
+        "(AE 500 epochs, image stages 50 at lr 5e-5; default at --config paper)",
+    )
+    parser.add_argument(
+        "--max-steps",
+        type=positive_int,
+        default=None,
+        help="cap every stage at this many steps: the whole path run quickly, to check it first",
+    )
+    parser.add_argument(
+        "--batch-size", type=positive_int, default=None, help="every run's batch (default 32, the released code's)"
+    )
+    parser.add_argument(
+        "--views",
+        choices=("all", "rotate"),
+        default=None,
+        help="Table 1's val images: all (every view, the released protocol; default at --config paper) or "
+        "rotate (one view per model; default at --config course)",
+    )
+    parser.add_argument("--pix3d", default=None, help="a Pix3D folder: Table 4 too")
+    parser.add_argument(
+        "--skip-frame-check",
+        action="store_true",
+        help="do not check the datasets' frames first (for data in another camera convention; see docs/real-data.md)",
+    )
+    parser.add_argument(
+        "--num-workers",
+        type=non_negative_int,
+        default=None,
+        help="DataLoader workers of the runs (default: 0, at --config paper one per core but one, at most 8)",
+    )
+    parser.add_argument(
+        "--plm-select",
+        choices=CHECKPOINT_SELECTIONS,
+        default=None,
+        help="which epoch the two plm runs keep (default: the schedule's; paper: best_val_chamfer_sampled, "
+        "the released code's)",
     )
     parser.add_argument(
         "--latent-study",
@@ -770,6 +517,22 @@ def main(argv=None) -> int:
         if not (data.is_dir() and any(data.iterdir())):  # the dataset will be generated there
             check_output_folder(data, "--data")
         check_output_folder(args.out, "--out")
+        if args.pix3d is not None:
+            check_input_folder(args.pix3d, "--pix3d")
+        schedule = args.schedule or ("paper" if args.config == "paper" else "course")
+        changes = {
+            key: value
+            for key, value in (
+                ("max_steps", args.max_steps),
+                ("batch_size", args.batch_size),
+                ("eval_views", args.views),
+                ("plm_selection", args.plm_select),
+                ("num_workers", default_num_workers() if args.num_workers is None and args.config == "paper" else None),
+            )
+            if value is not None
+        }
+        if args.num_workers is not None:
+            changes["num_workers"] = args.num_workers
         if args.latent_study is not None:
             study = latent_dim_study(
                 args.data,
@@ -793,7 +556,11 @@ def main(argv=None) -> int:
             workers=args.workers,
             seed=args.seed,
             seeds=args.seeds,
-            schedule=args.schedule,
+            schedule=schedule,
+            config=args.config,
+            pix3d=args.pix3d,
+            frame_check=not args.skip_frame_check,
+            **changes,
         )
     except (ValueError, OSError, FloatingPointError) as error:  # one line; 1 for data problems, 2 for usage errors
         return report(error)

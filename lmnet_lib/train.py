@@ -763,16 +763,27 @@ VAL_FSCORE_TAU = 0.02  # the F-score threshold of the training curves (a share o
 
 
 @torch.no_grad()
-def validation_scores(model: StageModel, dataset, device, batch_size: int = 32, max_items: int | None = None) -> tuple:
+def validation_scores(
+    model: StageModel,
+    dataset,
+    device,
+    batch_size: int = 32,
+    max_items: int | None = None,
+    sampled: bool = False,
+    seed: int = 0,
+) -> tuple:
     """Mean validation Chamfer x100 and mean F-score at tau = 0.02, on bounding-box-normalised clouds.
 
     Args:
-        model: the StageModel (put in eval mode; plm uses z = mu).
+        model: the StageModel (put in eval mode).
         dataset: the validation set.
         device: the model's device.
         batch_size: items per forward pass.
         max_items: a subset spread over every category and model of the split (``data.stratified_items``), not
             the first items, which would all be of one category; None = the whole split (the released code).
+        sampled: plm decodes one sampled z = mu + eps sigma per image (what the released ``train_plm.py``
+            validates on), eps drawn from ``seed`` so that every epoch is scored on the same noise; False:
+            z = mu. The deterministic stages give the same score either way.
 
     Returns:
         (chamfer, fscore), two floats.
@@ -789,10 +800,11 @@ def validation_scores(model: StageModel, dataset, device, batch_size: int = 32, 
     if not chosen:
         raise ValueError(f"validate: the validation set has no items ({dataset!r})")
     index_batches = [chosen[i : i + batch_size] for i in range(0, len(chosen), batch_size)]
+    generator = torch.Generator(device=device).manual_seed(seed) if sampled else None
     chamfer, fscore, count = 0.0, 0.0, 0
     for batch in collated_batches(dataset, index_batches):
         batch = to_device(batch, device)
-        points = model(batch, sample=False).points
+        points = model(batch, generator=generator, sample=sampled).points
         chamfer += float(table_chamfer(points, batch["points"]).sum())
         fscore += float(f_score(points, batch["points"], tau=VAL_FSCORE_TAU)["f"].sum())
         count += points.shape[0]
@@ -1007,7 +1019,15 @@ def fit(
                 break
             validated = val_set is not None and is_validated(train_config, epoch + 1)
             score, fscore = (
-                validation_scores(model, val_set, device, train_config.batch_size, train_config.val_max_items)
+                validation_scores(
+                    model,
+                    val_set,
+                    device,
+                    train_config.batch_size,
+                    train_config.val_max_items,
+                    sampled=train_config.select_checkpoint == "best_val_chamfer_sampled",
+                    seed=train_config.seed,
+                )
                 if validated
                 else (None, None)
             )

@@ -33,6 +33,7 @@ good enough, and SyncBatchNorm would add a collective per BN layer.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import random
@@ -46,6 +47,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lmnet_lib.config import (
+    CHECKPOINT_SELECTIONS,
     LR_SCHEDULES,
     STAGES,
     ModelConfig,
@@ -53,10 +55,24 @@ from lmnet_lib.config import (
     check_stage,
     course_train_config,
     model_config,
-    reference_train_config,
+    paper_train_config,
 )
 from lmnet_lib.data import InMemoryShapeNet, ShapeNetDataset, category_names, load_split, resolve_categories, split_path
-from lmnet_lib.train import STAGE_TABLE, Hooks, Loop, fit, load_checkpoint, run_name, select_device
+from lmnet_lib.train import (
+    STAGE_TABLE,
+    Hooks,
+    Loop,
+    StageModel,
+    build_stage_model,
+    collated_batches,
+    fit,
+    load_checkpoint,
+    run_name,
+    select_device,
+    to_device,
+    train_step,
+    training_dtype,
+)
 from lmnet_lib.utils.cli import (
     EXIT_DATA,
     EXIT_OK,
@@ -469,6 +485,60 @@ def train_stage(
             torch.distributed.destroy_process_group()
 
 
+# ---------------------------------------------------------------- cost before it starts
+
+
+def default_num_workers(cpus: int | None = None) -> int:
+    """DataLoader workers for a run read from disk (the real renderings): one per core but one, at most 8.
+
+    With 0 the training process decodes every PNG itself: on the real set's 700,000 training images, roughly
+    45 minutes an epoch. The course's own ``TrainConfig`` default stays 0 (its sets are held in memory).
+    """
+    cpus = (os.cpu_count() or 1) if cpus is None else cpus
+    return max(0, min(8, cpus - 1))
+
+
+def seconds_per_step(stage: str, model_cfg: ModelConfig, train_cfg: TrainConfig, dataset, device, steps: int = 3):
+    """The measured seconds of one training step of ``stage`` on this device (after one step to warm up).
+
+    Args:
+        stage: "ae" or an image stage that needs no autoencoder ("baseline"; the latent-matching stages train a
+            subset of its networks, so their steps cost at most as much).
+        model_cfg, train_cfg: the run's sizes and settings (its batch size and precision).
+        dataset: training items of the stage (the first batch is reused for every timed step).
+        device: where the run will train.
+        steps: timed steps.
+
+    Returns:
+        Seconds a step, a float (an estimate: a real epoch adds the loading, here done once).
+    """
+    device = select_device(device) if isinstance(device, str) else device
+    model = build_stage_model(stage, model_cfg, train_cfg).to(device).train()
+    optimizer = torch.optim.Adam(model.trainable_parameters(), lr=train_cfg.lr)
+    generator = torch.Generator(device=device).manual_seed(train_cfg.seed)
+    size = min(train_cfg.batch_size, len(dataset))
+    batch = to_device(next(collated_batches(dataset, [list(range(size))])), device)
+    dtype = training_dtype(train_cfg, device)
+    timings = []
+    for step in range(steps + 1):
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        started = time.perf_counter()
+        train_step(model, batch, optimizer, train_cfg, generator, train_cfg.lr, step, dtype)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        timings.append(time.perf_counter() - started)
+    return float(np.median(timings[1:]))
+
+
+def checkpoint_bytes(stage: str, model_cfg: ModelConfig) -> int:
+    """The disk one run takes: last.pt (float32 weights and Adam's two moments of the trained ones) and best.pt."""
+    model = StageModel(stage, model_cfg)
+    weights = sum(t.numel() for t in model.state_dict().values())
+    trained = sum(p.numel() for p in model.trainable_parameters())
+    return 4 * (2 * weights + 2 * trained)
+
+
 # ---------------------------------------------------------------- command line
 
 
@@ -503,13 +573,44 @@ def build_parser() -> ArgumentParser:
     parser.add_argument("--steps-per-epoch", type=int)
     parser.add_argument("--train-views", help="'all' or comma-separated view indices (default: ae 0, others all)")
     parser.add_argument("--checkpoint-every", type=int)
-    parser.add_argument("--val-max-items", type=int)
-    parser.add_argument("--num-workers", type=int)
+    parser.add_argument(
+        "--val-max-items",
+        type=_items_or_all,
+        default=_NOT_GIVEN,
+        help="validate on this many images spread over the val split, or 'all' (default: the settings')",
+    )
+    parser.add_argument(
+        "--num-workers",
+        type=int,
+        help="DataLoader workers (default: 0; at --config paper one per core but one, at most 8)",
+    )
+    parser.add_argument(
+        "--select-checkpoint",
+        choices=CHECKPOINT_SELECTIONS,
+        help="which epoch best.pt keeps: best_val_chamfer (plm: on z = mu), best_val_chamfer_sampled (plm: on "
+        "one sampled z, the released code; the default of plm at --settings paper) or last",
+    )
     parser.add_argument("--ae-checkpoint", default=None)
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--no-progress", action="store_true")
     return parser
+
+
+_NOT_GIVEN = object()  # --val-max-items left out: the settings' cap (None would mean the whole split)
+
+
+def _items_or_all(text: str):
+    """An argparse type: a positive number of items, or "all" (None: the whole split)."""
+    if text == "all":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of images or 'all', got {text!r}")
+    return value
 
 
 def config_from_args(args) -> tuple:
@@ -527,7 +628,11 @@ def config_from_args(args) -> tuple:
     """
     model_cfg = model_config(args.config)
     settings = args.settings or ("paper" if args.config == "paper" else "course")
-    train_cfg = reference_train_config(args.stage) if settings == "paper" else course_train_config(args.stage)
+    train_cfg = paper_train_config(args.stage) if settings == "paper" else course_train_config(args.stage)
+    if args.config == "paper" and args.num_workers is None:  # the real renderings are read from disk
+        train_cfg = train_cfg.replace(num_workers=default_num_workers())
+    if args.val_max_items is not _NOT_GIVEN:
+        train_cfg = train_cfg.replace(val_max_items=args.val_max_items)
     changes = {
         key: getattr(args, key)
         for key in (
@@ -539,8 +644,8 @@ def config_from_args(args) -> tuple:
             "lambda_div",
             "steps_per_epoch",
             "checkpoint_every",
-            "val_max_items",
             "num_workers",
+            "select_checkpoint",
         )
         if getattr(args, key) is not None
     }

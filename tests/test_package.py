@@ -134,7 +134,9 @@ FLOORS = (
     ("lmnet_lib.train",),
     ("lmnet_lib.evaluation*",),  # scoring, statistics, findings, experiments: they may import each other
     ("lmnet_lib.pix3d",),  # Table 4 on the photos, with the evaluation's intervals
+    ("lmnet_lib.frames",),  # the datasets' frames against their images, checked before a run
     ("lmnet_lib.trainer",),
+    ("lmnet_lib.evaluate",),  # the evaluation command for a folder of runs (the reproduction's too)
     ("lmnet_lib.reproduce", "lmnet_lib.pretrained", "lmnet_lib.pretrained.docs", "lmnet_lib.course*"),
     ("lmnet_lib.studies", "lmnet_lib.variant_study"),  # the converged models' studies (commands)
     ("lmnet_lib.pretrained.__main__",),  # the command that trains and ships
@@ -240,7 +242,7 @@ def test_the_paper_modules_do_not_import_the_machinery():
         for name in graph
         if name.count(".") == 1 or name.startswith(tuple(f"lmnet_lib.{package}." for package in PAPER_PACKAGES))
         if name.split(".")[1]
-        not in ("course", "synthetic", "utils", "pretrained", "reproduce", "studies", "variant_study")
+        not in ("course", "synthetic", "utils", "pretrained", "reproduce", "evaluate", "studies", "variant_study")
     ]
     assert "lmnet_lib.evaluation.scoring" in paper_modules and "lmnet_lib.course.site" not in paper_modules
     for name in paper_modules:

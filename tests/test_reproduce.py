@@ -6,8 +6,9 @@ import pytest
 from test_evaluation import fake_results
 
 from lmnet_lib.evaluation import compute_findings
+from lmnet_lib.evaluation.report import spread_note
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
-from lmnet_lib.reproduce import aggregate_seeds, spread_note
+from lmnet_lib.reproduce import aggregate_seeds
 
 
 @pytest.mark.slow

@@ -118,16 +118,17 @@ def load_splits(data_root: Path, model_cfg: ModelConfig) -> dict:
 
 
 def table1_indices(val, settings: ReproductionSettings) -> list:
-    """The val items of Table 1: one view per model (rotating over the views), every model.
+    """The val items of Table 1: one view per model (rotating over the views) or every view, every model.
 
     Args:
         val: the val split.
-        settings: its ``eval_views``, ``eval_max_models`` and ``eval_max_items``.
+        settings: its ``eval_views`` ("rotate" or "all"), ``eval_max_models`` and ``eval_max_items``.
 
     Returns:
         A list of item indices.
     """
-    indices = per_category_subset(val, settings.eval_views, settings.eval_max_models)
+    views = None if settings.eval_views == "all" else settings.eval_views
+    indices = per_category_subset(val, views, settings.eval_max_models)
     return indices[: settings.eval_max_items]
 
 

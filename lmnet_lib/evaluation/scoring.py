@@ -276,6 +276,23 @@ def table1_row(
 
     Taught in notebooks/06_diverse_reconstructions.ipynb, section 4.
     """
+    if categories is not None and len(categories) != pred.shape[0]:
+        raise ValueError(f"categories: expected {pred.shape[0]} names (one per prediction), got {len(categories)}")
+    return row_from_scores(pair_scores(pred, gt, seed=seed, workers=workers, emd_solver=emd_solver), categories)
+
+
+def pair_scores(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    seed: int = 0,
+    workers: int = 2,
+    emd_solver: str = "network_simplex",
+    first_index: int = 0,
+) -> dict:
+    """Each pair's Table 1 scores: {"chamfer", "emd" (x100, ``metrics.evaluate``), and ``OURS``}: (P,) arrays.
+
+    first_index: as in ``metrics.evaluate`` (a chunk of a longer evaluation scores as it would in one call).
+    """
     scores = evaluate(
         pred,
         gt,
@@ -285,11 +302,16 @@ def table1_row(
         emd_method="exact",
         workers=workers,
         emd_solver=emd_solver,
+        first_index=first_index,
     )
-    if categories is not None and len(categories) != pred.shape[0]:
-        raise ValueError(f"categories: expected {pred.shape[0]} names (one per prediction), got {len(categories)}")
     scores.update(thin_part_scores(pred, gt))
-    names = np.asarray(["all"] * pred.shape[0] if categories is None else categories)
+    return scores
+
+
+def row_from_scores(scores: dict, categories=None) -> dict:
+    """One Table 1 entry (as ``table1_row`` returns it) from the pairs' ``pair_scores`` and their categories."""
+    count = len(scores["chamfer"])
+    names = np.asarray(["all"] * count if categories is None else list(categories))
     per_category = {
         c: {m: float(scores[m][names == c].mean()) for m in TABLE_METRICS} | {"items": int((names == c).sum())}
         for c in sorted(set(names.tolist()))
@@ -297,8 +319,8 @@ def table1_row(
     for c, entry in per_category.items():
         entry.update({key: float(np.nanmean(scores[key][names == c])) for key in OURS})
     row = {m: float(np.mean([v[m] for v in per_category.values()])) for m in TABLE_METRICS}
-    row.update({f"{m}_items": float(scores[m].mean()) for m in TABLE_METRICS})
-    row["items"] = int(pred.shape[0])
+    row.update({f"{m}_items": float(np.mean(scores[m])) for m in TABLE_METRICS})
+    row["items"] = count
     row.update({key: float(np.mean([v[key] for v in per_category.values()])) for key in OURS})
     if categories is not None:
         row["per_category"] = per_category

@@ -57,7 +57,9 @@ import numpy as np
 import pyvista as pv
 import trimesh
 
-from lmnet_lib.utils.validation import check_points, check_positive_int
+# The 3D-R2N2 camera (distance, view angle, centre) is a fact of the real data, in ``data``; rendered with here.
+from lmnet_lib.data import DISTANCE_SCALE, R2N2_METADATA_FOV, VIEW_ANGLE, camera_position  # noqa: F401
+from lmnet_lib.utils.validation import check_finite, check_points, check_positive_int
 
 
 def use_headless_vtk() -> None:
@@ -74,50 +76,16 @@ def use_headless_vtk() -> None:
 
 use_headless_vtk()
 
-# 3D-R2N2: camera distance = distance ratio x this constant.
-DISTANCE_SCALE = 1.75
-# The fifth column of every 3D-R2N2 rendering_metadata.txt says 25 ...
-R2N2_METADATA_FOV = 25.0
-# ... but the images were rendered by Blender with a 35 mm lens on a 32 mm
-# sensor (the projection that later work recovered to project points onto the
-# images: f = 35 * 137 / 32 pixels), a vertical view angle of 2 atan(16 / 35).
-# With 25 degrees, a ShapeNet-sized model would not fit in the image.
-VIEW_ANGLE = float(np.degrees(2 * np.arctan(16.0 / 35.0)))  # 49.13 degrees
-
 # 3D-R2N2's sampling ranges for the view metadata.
 ELEVATION_RANGE = (25.0, 30.0)
 DISTANCE_RATIO_RANGE = (0.65, 0.95)
 
 
-def _check_finite(value, name: str) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a real number, got {value!r}") from None
-    if not np.isfinite(value):
-        raise ValueError(f"{name}: expected a finite number, got {value}")
-    return value
-
-
 def _check_fov(fov) -> float:
-    fov = _check_finite(fov, "fov")
+    fov = check_finite(fov, "fov")
     if not 0.0 < fov < 180.0:
         raise ValueError(f"fov: expected a vertical view angle in (0, 180) degrees, got {fov}")
     return fov
-
-
-def camera_position(azimuth: float, elevation: float, distance_ratio: float) -> np.ndarray:
-    """Camera centre C (3,) float64 for a 3D-R2N2 view (angles in degrees).
-
-    C = (distance_ratio * 1.75) * (cos(el) cos(az), sin(el), cos(el) sin(az)).
-    """
-    az = np.radians(_check_finite(azimuth, "azimuth"))
-    el = np.radians(_check_finite(elevation, "elevation"))
-    ratio = _check_finite(distance_ratio, "distance_ratio")
-    if ratio <= 0:
-        raise ValueError(f"distance_ratio: expected a positive number, got {ratio}")
-    d = ratio * DISTANCE_SCALE
-    return d * np.array([np.cos(el) * np.cos(az), np.sin(el), np.cos(el) * np.sin(az)])
 
 
 def sample_view_metadata(n_views: int = 24, seed: int = 0) -> np.ndarray:
@@ -307,7 +275,7 @@ class Renderer:
         position, fov = camera_position(azimuth, elevation, distance_ratio), _check_fov(fov)
         check_points(points, "points", batched=False)
         points = np.asarray(points, dtype=np.float64)
-        point_size = _check_finite(point_size, "point_size")
+        point_size = check_finite(point_size, "point_size")
         if point_size <= 0:
             raise ValueError(f"point_size: expected a positive number, got {point_size}")
         cloud = pv.PolyData(points)

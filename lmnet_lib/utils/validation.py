@@ -69,6 +69,17 @@ def check_positive_int(value, name: str, *, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_finite(value, name: str) -> float:
+    """``value`` as a float; ValueError naming ``name`` unless it is a finite real number."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a real number, got {value!r}") from None
+    if not np.isfinite(value):
+        raise ValueError(f"{name}: expected a finite number, got {value}")
+    return value
+
+
 def check_seed(value, name: str = "seed") -> int:
     """Check that ``value`` is a random seed (an integer >= 0) and return it as int."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
