@@ -442,9 +442,8 @@ def main(argv=None) -> int:
             config="paper" if model_cfg.name.startswith("paper") else "course", eval_views=args.views
         )
         splits = read_splits(data, model_cfg, ("val",))
-        if not args.no_progress:
-            estimate = estimate_evaluation(splits["val"], settings, args.seed, args.workers)
-            print(format_evaluation_estimate(estimate, args.workers), file=sys.stderr)
+        estimate = estimate_evaluation(splits["val"], settings, args.seed, args.workers)  # the cost, before it starts
+        print(format_evaluation_estimate(estimate, args.workers), file=sys.stderr)
         started = time.perf_counter()
         results = evaluate_runs(runs, data, out, settings, args.seed, args.workers, args.pix3d, args.chunk, splits)
         results["meta"].update(describe())

@@ -61,3 +61,7 @@ RELEASED = {
     "phi_o": math.pi,
     "seed": 1024,  # python, numpy and TF are seeded with 1024
 }
+
+# The real data's sizes (Sec. 4, Dataset: the 3D-R2N2 renderings and split of 13 ShapeNet categories, 24 views a
+# model): models per split, and ShapeNetCore's chairs (6,778), of which the 80 % train split holds about 5,422.
+REAL_DATA = {"train_models": 35022, "val_models": 8762, "views": 24, "train_chairs_about": 5422}

@@ -294,16 +294,17 @@ def reproduce(
         frame_started = time.perf_counter()
         reports = [check_shapenet_frames(data_root)] + ([check_pix3d_frames(pix3d)] if pix3d is not None else [])
         seconds["check frames"] = time.perf_counter() - frame_started
-        if progress:
-            for frames in reports:
-                print(format_frame_report(frames), file=sys.stderr)
+        for frames in reports:  # printed even without progress bars: what was checked, and how well it fit
+            print(format_frame_report(frames), file=sys.stderr)
     decode_started = time.perf_counter()
     splits = read_splits(data_root, model_cfg)
     seconds["decode images into memory"] = time.perf_counter() - decode_started
-    if progress:
-        print(format_training_estimate(estimate_training(settings, splits, seed, device)), file=sys.stderr)
-        estimate = estimate_evaluation(splits["val"], settings, seed, workers)
-        print(format_evaluation_estimate(estimate, workers), file=sys.stderr)
+    # The cost before it starts (also without progress bars): steps, a measured step time, hours, disk.
+    print(format_training_estimate(estimate_training(settings, splits, seed, device)), file=sys.stderr)
+    print(
+        format_evaluation_estimate(estimate_evaluation(splits["val"], settings, seed, workers), workers),
+        file=sys.stderr,
+    )
 
     seed_list = [seed] if seeds is None else list(seeds)
     per_seed = []

@@ -203,3 +203,21 @@ def test_a_run_cached_before_runs_were_keyed_is_left_aside(quick_cache, training
     trainings.clear()
     fresh = course.ensure_stage("plm", settings, epochs=1, seed=22)
     assert trainings == ["plm"] and fresh["best_val_chamfer"] != -1.0
+
+
+def test_the_three_modes_are_what_their_names_promise(tmp_path):
+    """quick: the tiny set and short runs; full: the course's 10-minute schedule; converged: the shipped models'.
+    Only the name chooses a mode, and each keeps runs of its own."""
+    from lmnet_lib.config import STAGES, converged_train_config, course_train_config
+
+    assert course.MODES == ("quick", "full", "converged")
+    quick, full, converged = (course.course_settings(mode, cache=tmp_path) for mode in course.MODES)
+    assert (quick.preset, full.preset, converged.preset) == ("tiny", "small", "small")
+    for stage in STAGES:
+        assert full.train_config(stage) == course_train_config(stage)
+        assert converged.train_config(stage) == converged_train_config(stage)
+    assert converged.train_config("ae").epochs == 400 and full.train_config("ae").epochs == 20
+    assert len({course.runs_dir(s) for s in (quick, full, converged)}) == 3
+    assert course.describe(converged).startswith("mode=converged, dataset preset=small")
+    with pytest.raises(ValueError, match="^mode: expected one of"):
+        course.course_settings("gpu", cache=tmp_path)

@@ -18,13 +18,18 @@ Every notebook runs top to bottom on its own. It asks for what it needs
 makes it now. Both paths print nothing and return the same objects, so a
 notebook shows the same outputs either way.
 
-Two modes, chosen in each notebook's first cell and passed in from there:
+Three modes, chosen in each notebook's first cell from ``LMNET_COURSE_MODE``
+(never from the hardware) and passed in from there (``MODES``; their times
+in docs/modes.md):
 
 - ``quick`` (default): the ``tiny`` synthetic set and short training, so all
   notebooks together run in minutes on a 2-core laptop (and in CI);
-- ``full``: the ``small`` set and the course training schedule of
-  ``lmnet_lib.config.course_train_config`` (tens of minutes on a laptop,
-  minutes on a GPU). Set ``LMNET_COURSE_MODE=full`` before starting JupyterLab.
+- ``full``: the ``small`` set and the course's 10-minute schedule of
+  ``lmnet_lib.config.course_train_config`` (models that train in minutes and
+  stay under-fitted: its autoencoder gets 340 steps);
+- ``converged``: the ``small`` set and the shipped models' schedule
+  (``lmnet_lib.config.converged_train_config``: every stage until its curve
+  is flat; hours on 2 cores). Only ``LMNET_COURSE_MODE=converged`` chooses it.
 
 Runs are cached under a folder named after a hash of every setting that
 shapes them (``run_key``: the full TrainConfig with any override, the model
@@ -42,7 +47,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from lmnet_lib.config import ModelConfig, TrainConfig, course_config, course_train_config
+from lmnet_lib.config import ModelConfig, TrainConfig, converged_train_config, course_config, course_train_config
 from lmnet_lib.evaluation.ambiguity import AMBIGUITY_GENERATION
 from lmnet_lib.synthetic import pix3d as synthetic_pix3d
 from lmnet_lib.synthetic import shapenet as synthetic_shapenet
@@ -56,7 +61,7 @@ try:
 except ImportError:  # Windows: no POSIX locks; one notebook at a time there
     fcntl = None
 
-MODES = ("quick", "full")
+MODES = ("quick", "full", "converged")
 
 # Quick mode: the tiny set has 56 training models (7 categories x 8). The AE
 # sees one view per model, so batches of 16 give 3 steps an epoch; an image
@@ -96,7 +101,7 @@ STAGE_NOTEBOOKS = {
 class CourseSettings:
     """Everything that decides what the notebooks generate and train.
 
-    mode: "quick" or "full". cache: the cache folder. preset: the synthetic
+    mode: "quick", "full" or "converged". cache: the cache folder. preset: the synthetic
     dataset preset. model: the network sizes. seed: the dataset seed.
     """
 
@@ -108,14 +113,14 @@ class CourseSettings:
 
     def train_config(self, stage: str, **changes) -> TrainConfig:
         """The training settings of ``stage`` in this mode (``changes`` override)."""
-        config = course_train_config(stage)
+        config = converged_train_config(stage) if self.mode == "converged" else course_train_config(stage)
         if self.mode == "quick":
             config = config.replace(**QUICK_CHANGES[stage])
         return config.replace(**changes)
 
 
 def course_settings(mode: str = "quick", cache=None) -> CourseSettings:
-    """The settings for ``mode`` ("quick" or "full"); cache defaults to ``cache_dir()``."""
+    """The settings for ``mode`` ("quick", "full" or "converged"); cache defaults to ``cache_dir()``."""
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
     return CourseSettings(
@@ -318,7 +323,7 @@ def ensure_pix3d(settings: CourseSettings, per_category: int | None = None) -> P
     larger one.
     """
     if per_category is None:
-        per_category = {"quick": 8, "full": 24}[settings.mode]
+        per_category = {"quick": 8, "full": 24, "converged": 24}[settings.mode]
         name = settings.mode
     else:
         name = per_category

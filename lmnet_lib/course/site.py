@@ -85,7 +85,7 @@ PAGES = (
     "reference",
 )
 FRONT_LINKS = (
-    "[Set-up](setup.md) · [Quick and full mode](modes.md) · [The trained models](shipped-models.md) · "
+    "[Set-up](setup.md) · [The three modes](modes.md) · [The trained models](shipped-models.md) · "
     "[For instructors](instructors.md) · [API reference](api.md)"
 )
 JUPYTER_BOOK = "import sys; from jupyter_book.cli.main import main; sys.exit(main())"

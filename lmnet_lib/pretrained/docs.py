@@ -22,7 +22,8 @@ import json
 import re
 from pathlib import Path
 
-from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
+from lmnet_lib.config import paper_train_config, steps_per_epoch_of
+from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2, REAL_DATA
 from lmnet_lib.pretrained import (
     HERE,
     read_ambiguity_study,
@@ -436,6 +437,32 @@ def reproduction_time() -> str:
     return _table([f"seconds, one seed from an empty folder ({run['machine']}, {run['date']})", "s"], rows)
 
 
+def paper_cost() -> str:
+    """The paper-size schedule's steps on the real data (``config.paper_train_config``, ``paper.REAL_DATA``) and
+    their hours on this machine's CPU at the step times of ``benchmarks/bench_train.py`` (an estimate)."""
+    results = read_benchmark("bench_train")
+    rows = []
+    for run, stage, items in (
+        ("ae", "ae", REAL_DATA["train_models"]),  # one view per model
+        ("baseline", "baseline", REAL_DATA["train_models"] * REAL_DATA["views"]),
+        ("lm-chamfer, lm-l2, lm-l1 (each)", "lm-l1", REAL_DATA["train_models"] * REAL_DATA["views"]),
+        ("plm, plm-lambda0 (each; chairs)", "plm", REAL_DATA["train_chairs_about"] * REAL_DATA["views"]),
+    ):
+        config = paper_train_config(stage)
+        steps = config.epochs * steps_per_epoch_of(config, items)
+        seconds = results["steps"][stage]["paper"]
+        rows.append(
+            [
+                run,
+                f"{config.epochs} x {steps // config.epochs:,}",
+                f"{steps:,}",
+                f"{seconds:.2f}",
+                f"{steps * seconds / 86400:.0f}",
+            ]
+        )
+    return _table(["run", "epochs x steps", "steps", f"s a step ({_measured_on(results)})", "days on that CPU"], rows)
+
+
 TABLES = {
     "shipped-training": shipped_training,
     "shipped-heldout": shipped_heldout,
@@ -453,6 +480,7 @@ TABLES = {
     "latent-study": latent_study,
     "benchmark-metrics": benchmark_metrics,
     "benchmark-train": benchmark_train,
+    "paper-cost": paper_cost,
     "benchmark-reproduce": benchmark_reproduce,
     "reproduction-time": reproduction_time,
 }
