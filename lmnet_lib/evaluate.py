@@ -17,8 +17,9 @@ reproduction does (``evaluation.report.write_results``).
   ``OUT/evaluation/<stage>/`` at once, with the sha256 of the checkpoint it scored, so an interrupted run
   continues at the first missing chunk, and a chunk of another checkpoint or seed is refused, never mixed in.
   Pair i draws its random subsample from (seed, i) wherever its chunk starts (``metrics.evaluate``'s
-  ``first_index``): chunked scores equal scores in one call. The diversity experiment and Table 4 are kept
-  whole once they finish (``diversity.json``, ``table4.json``).
+  ``first_index``), and a chunk a multiple of the prediction batch (32) predicts in the same batches: chunked
+  scores equal scores in one call (other chunk sizes move predictions in their last bits). The diversity
+  experiment and Table 4 are kept whole once they finish (``diversity.json``, ``table4.json``).
 - Cost: ``estimate_evaluation`` times a few pairs on this machine and prints the pairs and the hours, before it
   starts. The pairs run on ``--workers`` threads (the k-d trees and the assignment release the GIL).
 - ``--pix3d PIX3D``: Table 4 (``pix3d.evaluate_pix3d``: the Baseline and LM-L1, "3D-LMNet", on the Pix3D chairs,
@@ -49,6 +50,7 @@ from lmnet_lib.evaluation import (
 )
 from lmnet_lib.evaluation.report import write_results
 from lmnet_lib.evaluation.scoring import pair_scores, row_from_scores
+from lmnet_lib.evaluation.statistics import cluster_bootstrap_interval
 from lmnet_lib.metrics import TABLE_METRICS
 from lmnet_lib.paper import PAPER_TABLE1, PAPER_TABLE2
 from lmnet_lib.pix3d import evaluate_pix3d, predict_fn_from_checkpoint
@@ -59,6 +61,7 @@ from lmnet_lib.trainer import in_memory
 from lmnet_lib.utils.cli import (
     EXIT_OK,
     ArgumentParser,
+    DataFileNotFound,
     check_input_folder,
     check_output_folder,
     non_negative_int,
@@ -80,12 +83,12 @@ def check_runs(runs) -> Path:
     """The runs folder, with a ``best.pt`` for every one of the seven ``RUNS``.
 
     Raises:
-        FileNotFoundError: the folder or some runs are missing (named, with the command that trains them).
+        DataFileNotFound: the folder or some runs are missing (named, with the command that trains them).
     """
     runs = Path(runs)
     missing = [run for run in RUNS if not (runs / run / "best.pt").is_file()]
     if missing:
-        raise FileNotFoundError(
+        raise DataFileNotFound(
             f"RUNS: {runs} has no best.pt for {', '.join(missing)}; expected all seven runs ({', '.join(RUNS)}), "
             "as python -m lmnet_lib.reproduce writes them into OUT/runs"
         )
@@ -213,6 +216,12 @@ def evaluate_table1_resumable(
         scored = score_stage(model, val, indices, folder / stage, file_digest(checkpoint), seed, workers, chunk)
         table1[name] = row_from_scores(scored["scores"], scored["categories"])
         per_category[name] = table1[name].pop("per_category")
+        # What a subset of the models (--max-models) leaves: the mean over images' 95 % interval over models (the
+        # views of one model are not independent).
+        models = [val.items[i][0] for i in indices]
+        for metric in TABLE_METRICS:
+            low, high = cluster_bootstrap_interval(scored["scores"][metric], models, seed=seed)
+            table1[name][f"{metric}_items_interval"] = [float(low), float(high)]
         if STAGE_TABLE[stage].matches_latents:
             table2[name] = {"l1": float(np.mean(scored["l1"])), "l2": float(np.mean(scored["l2"]))}
         first = predict_split(model, val, indices[:2])  # the report's example rows: two images, predicted again
@@ -425,6 +434,13 @@ def main(argv=None) -> int:
         default="all",
         help="all: every view of every val model (the released protocol, default); rotate: one view per model",
     )
+    parser.add_argument(
+        "--max-models",
+        type=positive_int,
+        default=None,
+        help="score only the first N val models of each category (a cheaper Table 1: results.md gives each row's "
+        "95 %% interval over models, what the cap leaves)",
+    )
     parser.add_argument("--pix3d", default=None, help="a Pix3D folder: Table 4 too")
     parser.add_argument("--workers", type=positive_int, default=2, help="threads scoring pairs (default 2)")
     parser.add_argument("--seed", type=non_negative_int, default=0)
@@ -439,7 +455,9 @@ def main(argv=None) -> int:
         out = Path(check_output_folder(args.out, "--out"))
         model_cfg = runs_model_config(runs)
         settings = reproduction_settings(
-            config="paper" if model_cfg.name.startswith("paper") else "course", eval_views=args.views
+            config="paper" if model_cfg.name.startswith("paper") else "course",
+            eval_views=args.views,
+            eval_max_models=args.max_models,
         )
         splits = read_splits(data, model_cfg, ("val",))
         estimate = estimate_evaluation(splits["val"], settings, args.seed, args.workers)  # the cost, before it starts

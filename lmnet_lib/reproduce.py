@@ -234,6 +234,9 @@ def aggregate_seeds(per_seed: list) -> dict:
     for name, row in results["table2"].items():
         for error in ("l1", "l2"):
             row[f"{error}_sd"] = _sd([r["table2"][name][error] for r in per_seed])
+    for row in results["table1"].values():  # one seed's interval over models: the seeds' spread instead
+        for metric in TABLE_METRICS:
+            row.pop(f"{metric}_items_interval", None)
     diversity = results["diversity"]
     # One seed's per-image scores and its intervals over chairs: no mean over seeds (the seeds' spread instead).
     for key in ("variant_positions", "variant_scores", "variant_difference"):

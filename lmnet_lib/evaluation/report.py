@@ -54,6 +54,11 @@ def _stride_words(stride: int) -> str:
     return "every view" if stride == 1 else f"one view in {stride}"
 
 
+def _interval_text(interval) -> str:
+    """ " [low, high]" of a 95 % interval, or "" without one."""
+    return "" if not interval else f" [{interval[0]:.2f}, {interval[1]:.2f}]"
+
+
 def results_markdown(results: dict) -> str:
     meta = results["meta"]
     lines = [f"# 3D-LMNet reproduction: {meta['model_config']} model, {meta.get('schedule', 'course')} schedule", ""]
@@ -77,14 +82,16 @@ def results_markdown(results: dict) -> str:
         "",
         "## Table 1: reconstruction on val (x100)",
         "",
-        "Mean over categories of the per-category means (the paper's mean row); the mean over images in brackets.",
+        "Mean over categories of the per-category means (the paper's mean row); the mean over images in brackets, "
+        "with its 95 % interval over models where measured.",
         "",
         "| Metric | " + " | ".join(table1) + " |",
         "|---" * (len(table1) + 1) + "|",
     ]
     for metric in TABLE_METRICS:
         cells = [
-            f"{_fmt(table1[n][metric], 2, table1[n].get(metric + '_sd'))} ({_fmt(table1[n][metric + '_items'])}; "
+            f"{_fmt(table1[n][metric], 2, table1[n].get(metric + '_sd'))} ({_fmt(table1[n][metric + '_items'])}"
+            f"{_interval_text(table1[n].get(metric + '_items_interval'))}; "
             f"paper {PAPER_TABLE1[n][metric]:.2f})"
             for n in table1
         ]
