@@ -249,8 +249,13 @@ def trained_runs(out_dir) -> dict:
     return runs
 
 
-def evaluate_study(data_root, heldout_root, out_dir, workers: int = 2, ceiling_steps: int = CEILING_STEPS) -> dict:
+def evaluate_study(
+    data_root, heldout_root, out_dir, workers: int = 2, ceiling_steps: int = CEILING_STEPS, shipped_only: bool = False
+) -> dict:
     """Score every row on every held-out view and write ``OUT/study.json``; the study dict.
+
+    shipped_only: only the five shipped Table 1 models (``studies every-view``: their paired comparisons), not the
+    study folder's runs and not the lookups (the ceiling, the training shapes as answers); ``data_root`` unused.
 
     Returns:
         {"items": {"model", "category", "azimuth_deg"} per image (P = 1680), "shapes": {"category"} per shape
@@ -302,7 +307,8 @@ def evaluate_study(data_root, heldout_root, out_dir, workers: int = 2, ceiling_s
 
     # The shipped models (seed 0), then every run of the study folder.
     rows = {f"shipped {name}": stage for name, stage in TABLE1_STAGES.items()}
-    rows.update(trained_runs(out_dir))
+    if not shipped_only:
+        rows.update(trained_runs(out_dir))
     for name, source in rows.items():
         if not needed(name):
             continue
@@ -313,7 +319,7 @@ def evaluate_study(data_root, heldout_root, out_dir, workers: int = 2, ceiling_s
             timed(name, lambda: image_row(name, model, items if name.startswith("shipped") else run_items))
 
     lookups = ("ceiling D_P(z*)", "nearest training shape (oracle)", "category medoid", "retrieval by LM-L1's z_I")
-    if any(needed(name) for name in lookups):
+    if not shipped_only and any(needed(name) for name in lookups):
         # The decoder's ceiling, through the shipped D_P.
         ae = pretrained.load("ae")
         with torch.no_grad():
@@ -511,7 +517,16 @@ def ship_regimes(out_dir, data_root, target=PRETRAINED) -> dict:
 
 BIN_DEGREES = 30
 # (better, worse): each comparison's margin is worse - better, per image, > 0 where ``better`` is lower.
-COMPARISONS = (("LM-L1", "LM-Chamfer"), ("LM-L2", "LM-Chamfer"), ("LM-L1", "LM-L2"), ("LM-L1", "Baseline"))
+# Every Table 1 ordering the course teaches (``evaluation.TABLE1_ORDERINGS``), the first two also per azimuth bin and
+# per category.
+COMPARISONS = (
+    ("LM-L1", "LM-Chamfer"),
+    ("LM-L2", "LM-Chamfer"),
+    ("LM-L1", "LM-L2"),
+    ("LM-L1", "Baseline"),
+    ("LM-L2", "Baseline"),
+    ("AE", "LM-L1"),
+)
 SEED_COMPARISONS = (("LM-L1", "LM-Chamfer"), ("LM-L1", "Baseline"))
 # The other questions, as (label, better row, worse row) of the study; each is judged on the images both scored.
 STUDY_QUESTIONS = (
@@ -523,10 +538,22 @@ STUDY_QUESTIONS = (
 )
 
 
+def image_scores(study: dict, name: str) -> dict:
+    """A row's scores per image ({"chamfer", "emd", "items"}): an image row as it is; a shape row (an autoencoder,
+    which sees no image) repeated for every view of its shape, so that it pairs with the image rows."""
+    if name in study["image_rows"]:
+        return study["image_rows"][name]
+    shape = study["shape_rows"][name]
+    models = study["items"]["model"]
+    return {metric: [shape[metric][m] for m in models] for metric in TABLE_METRICS} | {
+        "items": list(range(len(models)))
+    }
+
+
 def paired_margin(study: dict, better: str, worse: str, metric: str, subset=None, seed: int = 0) -> dict:
     """worse - better per image on the images both rows scored (``subset``: those of them to keep), its mean and
     95 % bootstrap interval over held-out shapes (the views of one shape are not independent draws)."""
-    rows = study["image_rows"]
+    rows = {name: image_scores(study, name) for name in (better, worse)}
     shared = sorted(set(rows[better]["items"]) & set(rows[worse]["items"]))
     if subset is not None:
         shared = [i for i in shared if i in subset]
@@ -654,6 +681,50 @@ def ship_study(out_dir, data_root, target=PRETRAINED) -> dict:
     )
 
 
+COMPARISON_TOLERANCE = 0.01  # x100: how far a re-scored comparison may move from the shipped one (another CPU)
+
+
+def ship_comparisons(out_dir, target=PRETRAINED) -> dict:
+    """Add every ordering of ``COMPARISONS`` to the shipped ``converged_study.json`` from a finished
+    ``studies every-view`` (the five shipped models on every held-out view, ``OUT/study.json``).
+
+    The comparisons the file already holds must come out the same (each margin within ``COMPARISON_TOLERANCE``,
+    the same verdict): the shipped models are deterministic, so a difference means another held-out set or other
+    models, and nothing is written. Returns the updated summary.
+
+    Raises:
+        ValueError: OUT/study.json is missing, or a comparison the file holds moved (named, with both margins).
+    """
+    study_path, shipped_path = Path(out_dir) / STUDY, Path(target) / pretrained.CONVERGED_STUDY
+    if not study_path.is_file():
+        raise ValueError(f"--results: {study_path} not found; run python -m lmnet_lib.studies every-view first")
+    study = json.loads(study_path.read_text(encoding="utf-8"))
+    shipped = json.loads(shipped_path.read_text(encoding="utf-8"))
+    comparisons = {
+        f"{b} vs {w}": {m: paired_margin(study, f"shipped {b}", f"shipped {w}", m) for m in TABLE_METRICS}
+        for b, w in COMPARISONS
+    }
+    moved = 0.0
+    for key, entry in shipped["comparisons"].items():
+        for metric, old in entry.items():
+            new = comparisons[key][metric]
+            moved = max(moved, abs(new["margin"] - old["margin"]))
+            if abs(new["margin"] - old["margin"]) > COMPARISON_TOLERANCE or new["verdict"] != old["verdict"]:
+                raise ValueError(
+                    f"{study_path}: {key} ({metric}) re-scored to {new['margin']:.4f} ({new['verdict']}), the "
+                    f"shipped file says {old['margin']:.4f} ({old['verdict']}); expected the same shipped models and "
+                    "held-out set"
+                )
+    shipped["comparisons"] = comparisons
+    shipped["comparisons_source"] = {
+        "command": "python -m lmnet_lib.studies every-view",
+        "code_version": pretrained.code_version(),
+        "largest_change_of_a_shipped_margin": moved,
+    }
+    write_text_atomic(shipped_path, json.dumps(shipped, indent=1) + "\n")
+    return shipped
+
+
 def main(argv=None) -> int:
     parser = ArgumentParser(prog="python -m lmnet_lib.studies", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -672,6 +743,12 @@ def main(argv=None) -> int:
     scoring.add_argument("--out", required=True, help="the study folder: its runs are scored, study.json written")
     scoring.add_argument("--heldout", default=None, help="the held-out set (default: made in the course cache)")
     scoring.add_argument("--workers", type=positive_int, default=2)
+    every_view = sub.add_parser(
+        "every-view", help="score the five shipped models on every held-out view; add their comparisons to the package"
+    )
+    every_view.add_argument("--out", required=True, help="a folder for study.json")
+    every_view.add_argument("--heldout", default=None, help="the held-out set (default: made in the course cache)")
+    every_view.add_argument("--workers", type=positive_int, default=2)
     regimes = sub.add_parser("regimes", help="score the k = 512 and varied-shape chains beside the shipped ones")
     regimes.add_argument("--data", required=True, help="the shipped models' dataset (its training shapes)")
     regimes.add_argument("--varied-data", default=None, help="the varied preset's dataset, if its chain was trained")
@@ -683,6 +760,8 @@ def main(argv=None) -> int:
         return evaluate_command(args)
     if args.command == "regimes":
         return regimes_command(args)
+    if args.command == "every-view":
+        return every_view_command(args)
     try:
         check_output_folder(args.out, "--out")
         histories = train_converged_seed(
@@ -714,6 +793,23 @@ def evaluate_command(args) -> int:
         return report(error)
     for name, row in {**study["shape_rows"], **study["image_rows"]}.items():
         print(f"{name:40s} Chamfer {np.mean(row['chamfer']):6.2f}  EMD {np.mean(row['emd']):6.2f}")
+    return EXIT_OK
+
+
+def every_view_command(args) -> int:
+    """``every-view``: the held-out set, the five shipped models on every view, their comparisons shipped."""
+    from lmnet_lib.course import course_settings, ensure_heldout
+
+    try:
+        check_output_folder(args.out, "--out")
+        heldout = Path(args.heldout) if args.heldout else ensure_heldout(course_settings("quick"))
+        evaluate_study(None, heldout, args.out, workers=args.workers, shipped_only=True)
+        summary = ship_comparisons(args.out)
+    except (ValueError, OSError) as error:
+        return report(error)
+    for key, entry in summary["comparisons"].items():
+        cells = ", ".join(f"{m} {entry[m]['margin']:+.3f} ({entry[m]['verdict']})" for m in TABLE_METRICS)
+        print(f"{key:24s} {cells}")
     return EXIT_OK
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -105,6 +107,42 @@ def test_the_summary_pairs_the_same_images_and_judges_the_seeds():
     assert seeds["mean"] == pytest.approx(0.45) and seeds["verdict"] == "holds"
     assert seeds["per_seed"]["shipped"]["margin"] == pytest.approx(0.3), "the shipped seed on the runs' images"
     assert summary["ceiling"]["chamfer"]["ae"] - summary["ceiling"]["chamfer"]["ceiling"] == pytest.approx(0.5)
+
+
+def test_every_ordering_the_course_teaches_is_compared_and_the_autoencoder_pairs_per_image():
+    """The autoencoder scores each shape once; against an image stage it counts once per view of that shape."""
+    from lmnet_lib.evaluation import TABLE1_ORDERINGS
+
+    assert {(better, worse) for _, better, worse in TABLE1_ORDERINGS} == set(studies.COMPARISONS)
+    study = synthetic_study()
+    per_image = studies.image_scores(study, "shipped AE")
+    assert per_image["items"] == list(range(24)) and per_image["chamfer"] == [4.0] * 24
+    summary = studies.summarize_study(study)
+    expected = np.mean(study["image_rows"]["shipped LM-L1"]["chamfer"]) - 4.0
+    assert summary["comparisons"]["AE vs LM-L1"]["chamfer"]["margin"] == pytest.approx(expected)
+    assert summary["comparisons"]["LM-L2 vs Baseline"]["chamfer"]["margin"] == pytest.approx(0.9)
+
+
+def test_shipping_the_comparisons_keeps_the_ones_the_file_has_or_refuses(tmp_path):
+    study = synthetic_study()
+    out, target = tmp_path / "study", tmp_path / "package"
+    out.mkdir(), target.mkdir()
+    (out / studies.STUDY).write_text(json.dumps(study))
+    summary = studies.summarize_study(study)
+    shipped = {
+        "comparisons": {key: summary["comparisons"][key] for key in ("LM-L1 vs LM-Chamfer", "LM-L1 vs Baseline")}
+    }
+    (target / pretrained.CONVERGED_STUDY).write_text(json.dumps(shipped))
+    written = studies.ship_comparisons(out, target)
+    assert set(written["comparisons"]) == {f"{b} vs {w}" for b, w in studies.COMPARISONS}
+    assert written["comparisons_source"]["largest_change_of_a_shipped_margin"] == pytest.approx(0.0)
+    assert json.loads((target / pretrained.CONVERGED_STUDY).read_text()) == json.loads(json.dumps(written))
+    shipped["comparisons"]["LM-L1 vs LM-Chamfer"]["chamfer"]["margin"] += 0.05  # another held-out set, say
+    (target / pretrained.CONVERGED_STUDY).write_text(json.dumps(shipped))
+    with pytest.raises(ValueError, match=r"LM-L1 vs LM-Chamfer \(chamfer\) re-scored to 0\.3000"):
+        studies.ship_comparisons(out, target)
+    with pytest.raises(ValueError, match="run python -m lmnet_lib.studies every-view first"):
+        studies.ship_comparisons(tmp_path / "nowhere", target)
 
 
 def test_seeds_that_disagree_are_within_the_noise():
