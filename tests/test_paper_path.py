@@ -71,6 +71,7 @@ def test_reproduce_and_evaluate_at_paper_size(tmp_path, capsys):
     # The evaluation alone, on the same runs, every view: a second command, resumable chunk by chunk.
     again = tmp_path / "evaluated"
     argv = [str(out / "runs"), "--data", str(data), "--out", str(again), "--views", "all", "--chunk", "4"]
+    argv += ["--max-models", "1"]  # one val model per category: all of them here
     assert evaluate_main(argv + ["--pix3d", str(pix3d)]) == 0
     evaluated = json.loads((again / "results.json").read_text())
     assert evaluated["meta"]["eval_views"] == "all" and evaluated["meta"]["eval_items"] == 7 * 4
