@@ -30,15 +30,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from lmnet_lib.frames import FrameError, check_pix3d_frames, format_frame_report
+from lmnet_lib.frames import check_pix3d_frames, run_frame_check
 from lmnet_lib.pix3d_records import PAPER_CATEGORIES, check_layout, find_root
 from lmnet_lib.utils.cli import (
     EXIT_DATA,
     EXIT_OK,
     ArgumentParser,
-    DataError,
     check_output_folder,
-    one_line,
     print_problems,
     report,
     sha256_hex,
@@ -97,15 +95,7 @@ def main(argv=None) -> int:
     if args.skip_frame_check:
         print("frame check skipped (--skip-frame-check)")
         return EXIT_OK
-    try:
-        print(format_frame_report(check_pix3d_frames(root)))
-    except FrameError as error:
-        if error.report is not None:
-            print(format_frame_report(error.report))
-        return report(error)
-    except (ValueError, OSError) as error:  # a file only the check reads (an image, a mask) is damaged
-        return report(DataError(one_line(error)))
-    return EXIT_OK
+    return run_frame_check(check_pix3d_frames, root)
 
 
 if __name__ == "__main__":

@@ -37,14 +37,12 @@ import argparse
 import sys
 
 from lmnet_lib.data import check_layout
-from lmnet_lib.frames import FrameError, check_shapenet_frames, format_frame_report
+from lmnet_lib.frames import check_shapenet_frames, run_frame_check
 from lmnet_lib.utils.cli import (
     EXIT_DATA,
     EXIT_OK,
     ArgumentParser,
-    DataError,
     check_output_folder,
-    one_line,
     positive_int,
     print_problems,
     report,
@@ -126,15 +124,7 @@ def main(argv=None) -> int:
     if args.skip_frame_check:
         print("frame check skipped (--skip-frame-check)")
         return EXIT_OK
-    try:
-        print(format_frame_report(check_shapenet_frames(out)))
-    except FrameError as error:
-        if error.report is not None:
-            print(format_frame_report(error.report))
-        return report(error)
-    except (ValueError, OSError) as error:  # a file only the check reads (an image, a mask) is damaged
-        return report(DataError(one_line(error)))
-    return EXIT_OK
+    return run_frame_check(check_shapenet_frames, out)
 
 
 if __name__ == "__main__":

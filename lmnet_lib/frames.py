@@ -63,7 +63,8 @@ from lmnet_lib.pix3d_records import (
     project,
     read_json_list,
 )
-from lmnet_lib.utils.cli import DataError, DataFileNotFound
+from lmnet_lib.utils.cli import EXIT_OK, DataError, DataFileNotFound, one_line
+from lmnet_lib.utils.cli import report as report_error
 from lmnet_lib.utils.fileio import read_obj
 from lmnet_lib.utils.validation import check_positive_int, check_seed
 
@@ -708,3 +709,22 @@ def format_frame_report(report: dict) -> str:
             f"report: expected a report of check_shapenet_frames or check_pix3d_frames, got {report!r:.80}"
         )
     return "\n".join(lines)
+
+
+def run_frame_check(check, root) -> int:
+    """A frame check as a command line runs it (``data_scripts/prepare_*.py``): print its report, and return the exit
+    status, 0 or 1 (a data problem) after the one-line error.
+
+    Args:
+        check: ``check_shapenet_frames`` or ``check_pix3d_frames``.
+        root: the dataset folder.
+    """
+    try:
+        print(format_frame_report(check(root)))
+    except FrameError as error:
+        if error.report is not None:
+            print(format_frame_report(error.report))
+        return report_error(error)
+    except (ValueError, OSError) as error:  # a file only the check reads (an image, a mask) is damaged
+        return report_error(DataError(one_line(error)))
+    return EXIT_OK
