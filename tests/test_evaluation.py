@@ -488,6 +488,8 @@ def test_the_back_front_ratio_interval_and_its_finding_table():
     rows = spread_ratio_table(quick=1.5, shipped=(ratio, (low, high)), reproduction=(3.7, 0.4), quick_steps=90)
     assert [row["source"].split(" (")[0] for row in rows] == ["yours", "shipped, held-out", "reproduction, 3 seeds"]
     assert rows[0]["source"] == "yours (quick, 90 steps)"
+    full = spread_ratio_table(quick=1.5, quick_steps=900, mode="full")  # your run's row names its mode
+    assert full[0]["source"] == "yours (full, 900 steps)"
     assert [row["verdict"] for row in rows] == ["fails", "holds", "holds"]
     assert rows[1]["ratio"]["interval"] == pytest.approx((low - 3.0, high - 3.0))
 

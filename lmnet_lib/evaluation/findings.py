@@ -278,14 +278,15 @@ REPRODUCTION_LABEL = "reproduction, 3 seeds (the course schedule, 10 minutes: a 
 PAPER_LABEL = "paper (ShapeNet, 13 categories)"
 
 
-def _quick_label(quick_steps: int | None) -> str:
-    return "yours (quick)" if quick_steps is None else f"yours (quick, {quick_steps} steps)"
+def _quick_label(quick_steps: int | None, mode: str = "quick") -> str:
+    """Your run's row label: its mode (``course.MODES``) and its steps, "yours (quick, 84 steps)"."""
+    return f"yours ({mode})" if quick_steps is None else f"yours ({mode}, {quick_steps} steps)"
 
 
-def _finding_sources(quick, shipped_items, reproduction, paper, quick_steps) -> list:
+def _finding_sources(quick, shipped_items, reproduction, paper, quick_steps, mode: str = "quick") -> list:
     """(label, table, per-item scores) of each source given, in the order of a finding's table."""
     sources = [
-        (_quick_label(quick_steps), quick, None),
+        (_quick_label(quick_steps, mode), quick, None),
         (SHIPPED_LABEL, None, shipped_items),
         (REPRODUCTION_LABEL, reproduction, None),
         (PAPER_LABEL, paper, None),
@@ -308,6 +309,7 @@ def ordering_table(
     seed: int = 0,
     quick_steps: int | None = None,
     every_view: dict | None = None,
+    mode: str = "quick",
 ) -> list:
     """The rows of one Table 1 ordering ("``better`` has the lower Chamfer and EMD"), one per source.
 
@@ -318,7 +320,7 @@ def ordering_table(
             "scores": {stage: {"chamfer": [P], "emd": [P]}}} (the manifest's ``per_item``).
         reproduction: the three-seed Table 1 ({name: {"chamfer", "chamfer_sd", "emd", "emd_sd"}}).
         paper: the paper's Table 1.
-        quick_steps: the steps of your quick run, for its row's label "yours (quick, N steps)".
+        quick_steps, mode: the steps and the mode of your run, for its row's label "yours (quick, N steps)".
         every_view: the shipped models' margins on every view of the held-out shapes ({metric: {"margin",
             "interval", "verdict"}}, the converged study's ``comparisons`` entry, 95 % over shapes): a row after the
             one-view one, which stays as the quick check.
@@ -330,7 +332,7 @@ def ordering_table(
         when one fails, else "within the noise".
     """
     rows = []
-    for source, table, items in _finding_sources(quick, shipped_items, reproduction, paper, quick_steps):
+    for source, table, items in _finding_sources(quick, shipped_items, reproduction, paper, quick_steps, mode):
         row = {"source": source}
         for metric in TABLE_METRICS:
             if items is not None:
@@ -392,6 +394,7 @@ def latent_table(
     factor: float = FINDINGS["latent errors"].threshold,
     seed: int = 0,
     quick_steps: int | None = None,
+    mode: str = "quick",
 ) -> list:
     """The rows of Table 2's finding ("LM-L1's and LM-L2's latent errors are ``factor`` x below LM-Chamfer's").
 
@@ -399,7 +402,7 @@ def latent_table(
         quick, reproduction, paper: Table 2s ({name: {"l1", "l2"}}; the reproduction's with "l1_sd", "l2_sd").
         shipped_items: per-image latent errors of the shipped models, {name: {"l1": [P], "l2": [P]}} (the mean
             over the latent dimensions per image, x100, as ``latent_errors``).
-        factor, seed, quick_steps: the finding's factor, the bootstrap's seed, your quick run's steps.
+        factor, seed, quick_steps, mode: the finding's factor, the bootstrap's seed, your run's steps and mode.
 
     Returns:
         [{"source", "LM-L1 l1", "LM-L1 l2", "LM-L2 l1", "LM-L2 l2", "verdict", "ratios"}]: each entry as in
@@ -411,7 +414,7 @@ def latent_table(
     """
     reference, *variants = FINDINGS["latent errors"].compares
     rows = []
-    for source, table, items in _finding_sources(quick, shipped_items, reproduction, paper, quick_steps):
+    for source, table, items in _finding_sources(quick, shipped_items, reproduction, paper, quick_steps, mode):
         row = {"source": source, "ratios": {}}
         for name in variants:
             for error in ("l1", "l2"):
@@ -495,6 +498,7 @@ def spread_ratio_table(
     reproduction: tuple | None = None,
     threshold: float = FINDINGS["back / front spread"].threshold,
     quick_steps: int | None = None,
+    mode: str = "quick",
 ) -> list:
     """The rows of the finding "sampled reconstructions spread ``threshold`` x more for back views than for front".
 
@@ -503,13 +507,13 @@ def spread_ratio_table(
         shipped: (ratio, (low, high)) of the shipped Variant II on the held-out chairs
             (``back_front_ratio_interval``).
         reproduction: (mean, sd) over the three seeds.
-        threshold: the finding's factor. quick_steps: your plm run's steps, for its label.
+        threshold: the finding's factor. quick_steps, mode: your plm run's steps and mode, for its label.
 
     Returns:
         [{"source", "ratio": {"margin" (ratio - threshold), "interval", "sd", "verdict"}, "verdict"}].
     """
     rows = []
-    label = _quick_label(quick_steps)
+    label = _quick_label(quick_steps, mode)
     if quick is not None:
         rows.append((label, quick - threshold, None, None))
     if shipped is not None:
