@@ -607,9 +607,10 @@ EVAL_VIEWS = ("rotate", "all")
 
 
 def steps_per_epoch_of(config: TrainConfig, train_items: int) -> int:
-    """The optimisation steps of one epoch over ``train_items`` items (the last batch may be short)."""
+    """The optimisation steps of one epoch over ``train_items`` items: whole batches only (the training loop drops
+    an incomplete last batch, ``train.shuffled_index_batches``; a split smaller than a batch is one batch)."""
     check_positive_int(train_items, "train_items")
-    batches = math.ceil(train_items / config.batch_size)
+    batches = train_items // min(config.batch_size, train_items)
     return batches if config.steps_per_epoch is None else min(batches, config.steps_per_epoch)
 
 

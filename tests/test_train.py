@@ -418,3 +418,21 @@ def test_val_every_scores_every_kth_and_the_last_epoch(tiny_dataset, tmp_path):
         TrainConfig(val_every=0, select_checkpoint="last")
     with pytest.raises(ValueError, match="sigma_init: expected None or a positive"):
         TrainConfig(sigma_init=0.0)
+
+
+def test_the_step_count_and_the_step_cap_follow_the_training_loop():
+    """``config.steps_per_epoch_of`` counts the batches the loop runs (whole batches only), and ``cap_steps`` keeps
+    a run within --max-steps: whole epochs where one fits, else one shortened epoch."""
+    from lmnet_lib.config import TrainConfig, cap_steps, steps_per_epoch_of
+    from lmnet_lib.train import epoch_index_batches
+
+    for items, batch in ((56, 32), (10, 32), (840, 32), (841, 32), (64, 2)):
+        config = TrainConfig(batch_size=batch)
+        assert steps_per_epoch_of(config, items) == len(epoch_index_batches(items, config, 0))
+    long = TrainConfig(batch_size=2, epochs=50)
+    short = cap_steps(long, 20, 56)  # 28 steps an epoch: one epoch of 20
+    assert (short.epochs, short.steps_per_epoch) == (1, 20)
+    assert len(epoch_index_batches(56, short, 0)) == 20
+    many = cap_steps(TrainConfig(batch_size=32, epochs=500), 20, 56)  # one step an epoch: 20 epochs
+    assert (many.epochs, many.steps_per_epoch) == (20, None)
+    assert cap_steps(TrainConfig(batch_size=32, epochs=2), 20, 56) == TrainConfig(batch_size=32, epochs=2)
