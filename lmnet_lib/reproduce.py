@@ -1,11 +1,18 @@
-"""Reproduce the paper's experiments at course scale on the synthetic dataset.
+"""Reproduce the paper's experiments: at course scale on the synthetic dataset, or at paper size on the real one.
 
     python -m lmnet_lib.reproduce --data DATA --out RESULTS [--quick] [--seeds 0 1 2]
+    python -m lmnet_lib.reproduce --config paper --data SHAPENET --out RESULTS [--pix3d PIX3D] [--max-steps N]
+
+Model size (``--config``), schedule (``--schedule course|converged|paper``) and dataset are independent choices;
+before it trains it checks the dataset's frames (``lmnet_lib.frames``) and prints what it will cost (each stage's
+steps, a step time measured on this device, the hours, the disk, the evaluation's pairs). The steps below are
+those of the course-scale default.
 
 1. Data: if DATA is missing or empty, the synthetic dataset is generated
    there first (``lmnet_lib.synthetic.shapenet.make_dataset``, preset ``small``, or
    ``tiny`` with --quick); an existing folder is used as it is. Its images are
-   decoded once and held in memory (``data.InMemoryShapeNet``) for every stage.
+   decoded once and held in memory (``data.InMemoryShapeNet``) for every stage
+   when they fit (the real renderings are read from disk).
 2. Trains every stage (``lmnet_lib.trainer.train_stage``, course config,
    ``course_train_config``) into
    ``RESULTS/runs/``: ae, baseline, lm-chamfer, lm-l2, lm-l1, plm (chairs) and
@@ -14,7 +21,7 @@
    ``best.pt``): the best validation Chamfer, measured on a subset spread over
    every category and model of the val split, or, for the two plm runs, the
    last epoch (sigma keeps sharpening after the Chamfer of z = mu is flat).
-3. Evaluates on the val split with ``lmnet_lib.evaluation`` by the paper's
+3. Evaluates on the val split (``lmnet_lib.evaluate.evaluate_runs``, kept chunk by chunk) by the paper's
    protocol (``lmnet_lib.metrics.evaluate``: box normalisation, 1024 points, ICP,
    Chamfer and exact EMD, x100) and writes, next to the paper's numbers:
 

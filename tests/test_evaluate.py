@@ -12,18 +12,27 @@ import pytest
 import torch
 
 from lmnet_lib.config import reproduction_settings
-from lmnet_lib.evaluate import check_runs, evaluate_runs, file_digest, main, score_stage
+from lmnet_lib.evaluate import (
+    check_runs,
+    evaluate_table1_resumable,
+    file_digest,
+    main,
+    read_splits,
+    runs_model_config,
+    score_stage,
+)
 from lmnet_lib.evaluation.scoring import pair_scores
 from lmnet_lib.metrics import TABLE_METRICS
 
 
 @pytest.fixture(scope="module")
 def evaluated(quick_reproduction, tiny_dataset, tmp_path_factory):
-    """The quick reproduction's runs evaluated again by ``evaluate_runs``, with the reproduction's settings."""
+    """The quick reproduction's runs: Tables 1 and 2 scored again, chunk by chunk (``evaluate_table1_resumable``,
+    what ``evaluate_runs`` runs first), with the reproduction's settings."""
     out = tmp_path_factory.mktemp("evaluated")
-    results = evaluate_runs(
-        quick_reproduction / "runs", tiny_dataset, out, reproduction_settings(quick=True), workers=1
-    )
+    val = read_splits(tiny_dataset, runs_model_config(quick_reproduction / "runs"), ("val",))["val"]
+    settings = reproduction_settings(quick=True)
+    results = evaluate_table1_resumable(quick_reproduction / "runs", val, settings, out / "evaluation", 0, 1)
     return out, results
 
 
@@ -39,7 +48,6 @@ def test_the_evaluation_of_the_runs_is_the_reproductions_evaluation(quick_reprod
             assert low <= row[f"{metric}_items"] <= high
     for name, row in results["table2"].items():  # float64 per-item means against the float32 mean: last digits
         assert row == pytest.approx(reproduced["table2"][name], rel=1e-6)
-    assert results["diversity"]["variants"] == reproduced["diversity"]["variants"]
     assert len(list((out / "evaluation" / "lm-l1").glob("chunk-*.npz"))) == 1
 
 

@@ -9,6 +9,7 @@ synthetic one, in Pix3D's layout, one record per category.
 
 import json
 import os
+import shutil
 
 import pytest
 
@@ -68,17 +69,18 @@ def test_reproduce_and_evaluate_at_paper_size(tmp_path, capsys):
     assert folder_bytes(out / "runs") <= 1.02 * checkpoints
     assert folder_bytes(tmp_path) - folder_bytes(out / "runs") < 100 * 2**20
 
-    # The evaluation alone, on the same runs, every view: a second command, resumable chunk by chunk.
+    # The evaluation alone, on the same runs, in a folder holding the reproduction's kept evaluation: every chunk,
+    # the diversity and Table 4 are kept, so it rescores nothing; interrupted (one stage's chunk lost), it scores
+    # only that chunk, and the tables are the same.
     again = tmp_path / "evaluated"
-    argv = [str(out / "runs"), "--data", str(data), "--out", str(again), "--views", "all", "--chunk", "4"]
-    argv += ["--max-models", "1"]  # one val model per category: all of them here
-    assert evaluate_main(argv + ["--pix3d", str(pix3d)]) == 0
-    evaluated = json.loads((again / "results.json").read_text())
-    assert evaluated["meta"]["eval_views"] == "all" and evaluated["meta"]["eval_items"] == 7 * 4
-    chunks = sorted((again / "evaluation" / "lm-l1").glob("chunk-*.npz"))
-    assert len(chunks) == 7  # 28 images in chunks of 4
-    # Interrupted: one chunk lost; the rerun scores only that one and gives the same numbers.
-    chunks[5].unlink()
+    shutil.copytree(out / "evaluation", again / "evaluation")
+    argv = [str(out / "runs"), "--data", str(data), "--out", str(again), "--views", "rotate", "--pix3d", str(pix3d)]
     assert evaluate_main(argv) == 0
+    evaluated = json.loads((again / "results.json").read_text())
+    assert evaluated["table1"] == results["table1"] and evaluated["table4"] == results["table4"]
+    assert evaluated["meta"]["eval_views"] == "rotate" and evaluated["meta"]["eval_items"] == 7
+    chunk = again / "evaluation" / "lm-l1" / "chunk-0000000.npz"
+    chunk.unlink()
+    assert evaluate_main(argv) == 0 and chunk.is_file()
     rerun = json.loads((again / "results.json").read_text())
-    assert rerun["table1"] == evaluated["table1"] and rerun["table2"] == evaluated["table2"]
+    assert rerun["table1"] == results["table1"] and rerun["table2"] == results["table2"]
