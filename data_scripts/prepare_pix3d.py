@@ -14,7 +14,8 @@ well-formed, every referenced img, mask and model exists. Counts are printed;
 every problem names its record. When the layout is complete, a few records
 are checked (``lmnet_lib.frames.check_pix3d_frames``): the model projected with
 the record's camera lands on the mask, and after the frame change to ShapeNet
-(``PIX3D_TO_SHAPENET``) up is +Y and the camera faces the front (azimuth 0);
+(``PIX3D_TO_SHAPENET``) up is +Y and the cameras face the front (azimuth 0,
+their mean within 45 degrees of it);
 ``--skip-frame-check`` leaves that out.
 
 Exit status: 0 when the layout is complete, 1 when the check found problems

@@ -155,6 +155,19 @@ MIN_UP_Y = 0.3
 # fails only when more than half of the checked records' cameras are behind.
 FRONT_TOLERANCE = 90.0
 
+# Pix3D: the checked cameras' mean azimuth (the circular mean) must lie within
+# this many degrees of FRONT_AZIMUTH. A frame change turned 90 degrees about the
+# up axis keeps up +Y and can leave every camera within FRONT_TOLERANCE (a photo
+# at azimuth -40 becomes one at +50), so the per-record test alone cannot see it;
+# but the photos then centre on a side instead of on the front. 45 degrees is
+# half-way between the front and a side: the mean is nearer the front than any
+# 90-degree turn of it. Measured on the real sample (3 beds, cameras at -54 to
+# -4): -32.4; the model turned 90 degrees about up either way: 57.6 or -122.4.
+# Only about 13 degrees separate the right frame from the turned one there, so
+# the check reads 6 records by default. A dataset whose photos really are all
+# taken from one side passes with --skip-frame-check.
+FRONT_MEAN_TOLERANCE = 45.0
+
 # Pix3D: surface points sampled on model.obj for the projection (seeded).
 PIX3D_POINTS = 4096
 
@@ -574,7 +587,14 @@ def score_record(root, record: Pix3DRecord, rotation=PIX3D_TO_SHAPENET) -> dict:
     }
 
 
-def check_pix3d_frames(root, records=None, n_records: int = 3, rotation=PIX3D_TO_SHAPENET) -> dict:
+def mean_azimuth(azimuths) -> float:
+    """The circular mean of azimuths in degrees, in (-180, 180]: the direction of the mean unit vector (-179 and
+    179 average to 180, not to 0)."""
+    radians = np.radians(np.asarray(azimuths, dtype=np.float64))
+    return math.degrees(math.atan2(np.sin(radians).mean(), np.cos(radians).mean()))
+
+
+def check_pix3d_frames(root, records=None, n_records: int = 6, rotation=PIX3D_TO_SHAPENET) -> dict:
     """Check Pix3D's cameras and the frame change to ShapeNet on a few records.
 
     Args:
@@ -595,10 +615,12 @@ def check_pix3d_frames(root, records=None, n_records: int = 3, rotation=PIX3D_TO
         falls outside the photo (share inside < ``MIN_INSIDE``) or misses
         the mask (share on it < ``MIN_ON_MASK``: the camera fields or the
         model do not belong together), up is not +Y after the frame change
-        (``up_y < MIN_UP_Y``: the rotation tips the object over), or more than
+        (``up_y < MIN_UP_Y``: the rotation tips the object over), more than
         half of the checked cameras are behind the object (the rotation turns
-        the front away from azimuth ``FRONT_AZIMUTH``). ``.report`` holds the
-        report.
+        the front away from azimuth ``FRONT_AZIMUTH``), or the cameras' mean
+        azimuth is more than ``FRONT_MEAN_TOLERANCE`` from the front (the
+        rotation turns the front to a side). ``.report`` holds the report,
+        with "mean_azimuth".
     """
     root = _check_folder(root, "root")
     n_records = check_positive_int(n_records, "n_records")
@@ -622,7 +644,9 @@ def check_pix3d_frames(root, records=None, n_records: int = 3, rotation=PIX3D_TO
             "min_up_y": MIN_UP_Y,
             "front_azimuth": FRONT_AZIMUTH,
             "front_tolerance": FRONT_TOLERANCE,
+            "front_mean_tolerance": FRONT_MEAN_TOLERANCE,
         },
+        "mean_azimuth": mean_azimuth([score["azimuth"] for score in scores]),
     }
 
     report["passed"] = False  # until every check below has passed
@@ -655,6 +679,16 @@ def check_pix3d_frames(root, records=None, n_records: int = 3, rotation=PIX3D_TO
             f"(the ShapeNet front, within {FRONT_TOLERANCE:g} degrees) after the frame change, got azimuth "
             f"{first['azimuth']:.1f}; {len(behind)} of {len(scores)} checked cameras are behind the object: the "
             "rotation turns the front away",
+            report,
+        )
+    off_front = abs((report["mean_azimuth"] - FRONT_AZIMUTH + 180.0) % 360.0 - 180.0)
+    if off_front > FRONT_MEAN_TOLERANCE:
+        raise FrameError(
+            f"{root}: records {', '.join(str(s['index']) for s in scores)}: expected the cameras, which photograph "
+            f"the front, to centre on azimuth {FRONT_AZIMUTH:g} after the frame change (their mean within "
+            f"{FRONT_MEAN_TOLERANCE:g} degrees), got a mean azimuth of {report['mean_azimuth']:.1f}: the rotation "
+            "turns the front to a side (about 90 degrees about the up axis); if these photos really are all taken "
+            "from one side, skip the check (--skip-frame-check)",
             report,
         )
     report["passed"] = True
@@ -698,6 +732,8 @@ def format_frame_report(report: dict) -> str:
                 f"camera in the ShapeNet frame: azimuth {score['azimuth']:.1f}, elevation {score['elevation']:.1f}, "
                 f"image-up Y {score['up_y']:.2f}{'' if score['front'] else ' (behind the object)'}"
             )
+        if "mean_azimuth" in report:
+            lines.append(f"  the cameras' mean azimuth: {report['mean_azimuth']:.1f}")
         if report.get("passed"):
             lines.append(
                 f"frames OK: up is +Y and the cameras face the front (azimuth {FRONT_AZIMUTH:g}) in the ShapeNet frame"

@@ -155,8 +155,10 @@ def test_the_real_pix3d_sample_passes_and_the_cameras_face_the_front():
         assert score["inside"] > 0.95 and score["on_mask"] > 0.95
         assert score["up_y"] > 0.9 and 5 < score["elevation"] < 30
         assert abs(score["azimuth"] - frames.FRONT_AZIMUTH) < 60 and score["front"]
+    assert report["mean_azimuth"] == pytest.approx(-32.4, abs=0.05)  # within FRONT_MEAN_TOLERANCE of the front
     text = frames.format_frame_report(report)
     assert "frames OK" in text and "record 0 (img/bed/0001.png)" in text and "azimuth -38.6" in text
+    assert "the cameras' mean azimuth: -32.4" in text
 
 
 def test_records_none_reads_every_record_of_pix3d_json():
@@ -176,6 +178,25 @@ def test_a_frame_change_that_turns_the_front_away_fails():
     turned = rotation_matrix("y", 90.0)  # keeps +Y up but sends Pix3D's front (-Z) to -X, the back
     with pytest.raises(frames.FrameError, match=r"record \d \(img .*\): expected the camera, .* near azimuth 0"):
         frames.check_pix3d_frames(SAMPLE, records=sample_records(), rotation=turned)
+
+
+def test_a_frame_change_that_turns_the_front_to_a_side_fails():
+    # The model turned 90 degrees about its up axis before the frame change keeps up +Y and every camera within
+    # FRONT_TOLERANCE of the front (the sample's -54 to -4 become 36 to 86): only the cameras' mean azimuth shows it.
+    turned = frames.PIX3D_TO_SHAPENET @ rotation_matrix("y", 90.0).T
+    scores = [frames.score_record(SAMPLE, record, turned) for record in sample_records()]
+    assert all(score["front"] and score["up_y"] > 0.9 for score in scores)
+    with pytest.raises(frames.FrameError) as info:
+        frames.check_pix3d_frames(SAMPLE, records=sample_records(), rotation=turned)
+    message = str(info.value)
+    assert message.startswith(f"{SAMPLE}: records 0, 1, 2: expected the cameras, which photograph the front, to centre")
+    assert "mean azimuth of 57.6" in message and "--skip-frame-check" in message
+    assert "the cameras' mean azimuth: 57.6" in frames.format_frame_report(info.value.report)
+
+
+def test_the_mean_azimuth_is_circular():
+    assert frames.mean_azimuth([-179.0, 179.0]) == pytest.approx(180.0)
+    assert frames.mean_azimuth([-30.0, 10.0, 50.0]) == pytest.approx(10.0)
 
 
 # --------------------------------------------------------------------------- #
