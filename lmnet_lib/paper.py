@@ -46,8 +46,8 @@ PAPER_TABLE4 = {
 }
 
 # The released code's hyper-parameters (val-iisc/3d-lmnet: train_ae.py,
-# train_lm.py, train_plm.py); the paper gives lambda, eta, delta and phi_o
-# in Sec. 3.3 and 4.3. AE_EPOCHS is train_ae.py's default, which its shell
+# train_lm.py, train_plm.py); the paper gives only delta and phi_o (Sec. 4.3:
+# 20 and 180 degrees), not lambda or eta. AE_EPOCHS is train_ae.py's default, which its shell
 # script does not override; the paper does not say.
 RELEASED = {
     "ae_lr": 5e-4,

@@ -567,7 +567,7 @@ def check_project(project_points) -> None:
     Pix3D's camera: X_cam = rot_mat @ X + trans_mat, u = W/2 - f X_cam/Z_cam,
     v = H/2 - f Y_cam/Z_cam with f = focal_length * W / 32 and img_size = (W, H).
     Checked on three points worked out by hand, then on random points in
-    front of three cameras (turned about one, two or three axes or at random,
+    front of three cameras (turned about two or three axes or at random,
     shifted, 28 to 50 mm, tall, wide and odd-sized images) against
     ``pix3d_records.project_points``. A wrong answer that matches a usual
     mistake (a sign of u or v, f left in mm or scaled by H, img_size read as
