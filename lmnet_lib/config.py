@@ -17,7 +17,7 @@ E_I 20.96M + D_P 1.78M = 22.73M, the paper's "22.7M" (PSGN: 42.9M); E_P adds
 0.19M (22.92M with it), so the paper counted the network used at test time,
 E_I + D_P. The image encoder dominates: its convs hold 16.76M (the four 512-
 channel 3x3 convs 8.26M, the 5x5 stride-2 conv 6.55M) and its FC from
-4x4x512 = 8192 to 512 holds 4.19M; the decoder's 256 -> 2048*3 FC holds 1.57M.
+4x4x512 = 8192 to 512 holds 4.19M; the decoder's 256 -> 2048*3 FC holds 1.58M.
 The supplementary table of the image encoder skips its rows 12-15 (it jumps
 from row 11 to 16); the released code has them: a 3x3 stride-2 conv to 512
 channels and three more 3x3 512-channel convs. Without them a 128x128 input

@@ -274,7 +274,7 @@ def compute_findings(results: dict) -> list:
 # own, under-trained, never the noise of a converged verdict).
 SHIPPED_LABEL = "shipped, held-out (converged; one view per shape, 70 images)"
 EVERY_VIEW_LABEL = "every view, shipped (converged; 24 views x 70 shapes = 1680 images, 95 % over shapes)"
-REPRODUCTION_LABEL = "reproduction, 3 seeds (the course schedule, 10 minutes: a regime of its own)"
+REPRODUCTION_LABEL = "reproduction, 3 seeds (the course schedule, 10-20 minutes a seed: a regime of its own)"
 PAPER_LABEL = "paper (ShapeNet, 13 categories)"
 
 
