@@ -59,6 +59,7 @@ from lmnet_lib.evaluation import (
     decoder_ceiling,
     latent_errors,
     load_splits,
+    null_space_errors,
     predict_split,
     t_interval,
     verdict,
@@ -380,7 +381,8 @@ def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 
 
     Returns:
         The dict written, as ``evaluate_study``'s ("image_rows", "shape_rows", "items", "shapes", "meta") with
-        "nearest_training_chamfer": {set: [70]}. A re-run scores only the rows it does not have yet.
+        "nearest_training_chamfer": {set: [70]} and "latent_rows": {image row: ``null_space_errors`` of its z_I
+        against its autoencoder's z_P}. A re-run scores only the rows it does not have yet.
     """
     started = time.perf_counter()
     heldout = pretrained.heldout_split(heldout_root)
@@ -421,6 +423,17 @@ def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 
                 "items": run_items,
             }
         save(name, begin)
+    # Table 2 on the same images, with the L2 error split by D_P's null space (empty at k = 128, 256-d at k = 512):
+    # how far each latent-matching stage lands from z_P, and how much of that its decoder cannot see.
+    study.setdefault("latent_rows", {})
+    for name, source in rows.items():
+        if name in study["latent_rows"] or name not in study["image_rows"]:
+            continue
+        begin = time.perf_counter()
+        model = load_model(source) if isinstance(source, Path) else pretrained.load(TABLE1_STAGES[source])
+        out = predict_split(model, heldout, run_items)
+        study["latent_rows"][name] = null_space_errors(out.z_image, out.z_points, model.decoder.layers[0].weight)
+        save(f"{name} latents", begin)
     for set_name, root in training_sets.items():
         name = f"nearest training shape ({set_name} set)"
         if name in study["shape_rows"]:
@@ -452,6 +465,8 @@ def summarize_regimes(study: dict) -> dict:
         {"rows": {row: {"chamfer", "emd", "images"}}, "regimes": {label: {"folder", "training_set",
         "LM-L1 vs LM-Chamfer": {metric: ``paired_margin``} (> 0 where LM-L1 is better: the paper's order),
         "over_ae": {"LM-Chamfer", "LM-L1": the stage's mean Chamfer over its own autoencoder's},
+        "latent" (when the study has its latent rows): {"LM-Chamfer", "LM-L1": ``null_space_errors`` on the same
+        images},
         and, but for the shipped chain, "change": {metric: the per-image margin minus the shipped chain's on the same
         images, its mean and 95 % interval over shapes} (> 0: LM-L1's standing improved)}} of the chains the study
         has, "nearest": {set: {"chamfer", "emd"}: the mean distance of a held-out shape to its nearest training
@@ -482,6 +497,9 @@ def summarize_regimes(study: dict) -> dict:
                 for stage in ("LM-Chamfer", "LM-L1")
             },
         }
+        latents = study.get("latent_rows", {})
+        if all(name in latents for name in names[1:]):
+            entry["latent"] = {stage: latents[f"{folder} {stage}"] for stage in ("LM-Chamfer", "LM-L1")}
         if folder != "shipped":
             entry["change"] = {}
             for m in TABLE_METRICS:

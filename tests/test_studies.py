@@ -248,12 +248,19 @@ def test_evaluate_regimes_scores_a_trained_chain_beside_the_shipped_one(tiny_dat
         assert len(study["shape_rows"][name]["emd"]) == shapes
     assert len(study["nearest_training_chamfer"]["small"]) == shapes
     assert (tmp_path / studies.REGIMES).is_file()
+    # Table 2 on the same images, split by D_P's null space: none at k = 128, and the parts add up.
+    for name in ("shipped LM-L1", "shipped LM-Chamfer", "varied-seed0 LM-L1", "varied-seed0 LM-Chamfer"):
+        latent = study["latent_rows"][name]
+        assert latent["null_dim"] == 0 and latent["null_l2"] == 0.0 and latent["l1"] > 0
+        assert latent["row_l2"] + latent["null_l2"] == pytest.approx(latent["l2"], rel=1e-4)
     summary = studies.summarize_regimes(study)
     assert set(summary["regimes"]) == {"k = 128, small set (shipped)", "k = 128, varied set"}
+    for entry in summary["regimes"].values():
+        assert set(entry["latent"]) == {"LM-Chamfer", "LM-L1"}
     # A re-run finds every row done and scores nothing again.
     again = studies.evaluate_regimes({"small": tiny_dataset}, tiny_dataset, tmp_path, workers=1)
     timings = {label: value for label, value in study["meta"]["seconds"].items() if label != "total"}
-    assert again["image_rows"] == study["image_rows"]
+    assert again["image_rows"] == study["image_rows"] and again["latent_rows"] == study["latent_rows"]
     assert {label: value for label, value in again["meta"]["seconds"].items() if label != "total"} == timings
 
 
@@ -278,6 +285,9 @@ def test_the_shipped_regime_study_pairs_its_chains_with_the_shipped_one_and_foll
                 assert low <= value["margin"] <= high
                 assert value["verdict"] == ("holds" if low > 0 else "fails" if high < 0 else "within the noise")
         assert all(ratio > 1 for ratio in entry["over_ae"].values()), "no image stage beats its own autoencoder here"
+        for latent in entry["latent"].values():  # Table 2 on the same images, split by D_P's null space
+            assert latent["row_l2"] + latent["null_l2"] == pytest.approx(latent["l2"], rel=1e-4)
+            assert latent["null_dim"] == (256 if entry["folder"].startswith("latent512") else 0)
     assert "small" in study["nearest"] and (study["rows"]["shipped AE"]["images"] == 70)
     # The near-twin measure: the shipped set's nearest training shape is what the converged study found too.
     converged = pretrained.read_converged_study()
