@@ -537,6 +537,11 @@ def camera_angles(centre: np.ndarray) -> tuple:
     return azimuth, elevation
 
 
+def degrees_off_front(azimuth: float) -> float:
+    """How far an azimuth (degrees) lies from ``FRONT_AZIMUTH``, the wrapped difference, in [0, 180]."""
+    return abs((azimuth - FRONT_AZIMUTH + 180.0) % 360.0 - 180.0)
+
+
 def score_record(root, record: Pix3DRecord, rotation=PIX3D_TO_SHAPENET) -> dict:
     """The checks of one Pix3D record.
 
@@ -573,7 +578,6 @@ def score_record(root, record: Pix3DRecord, rotation=PIX3D_TO_SHAPENET) -> dict:
     centre = rotation @ (-record.rot_mat.T @ record.trans_mat)  # the camera centre, model -> ShapeNet frame
     up = rotation @ record.rot_mat[1]  # the camera's y axis (image up), model -> ShapeNet frame
     azimuth, elevation = camera_angles(centre)
-    off_front = abs((azimuth - FRONT_AZIMUTH + 180.0) % 360.0 - 180.0)
     return {
         "index": record.index,
         "img": record.img,
@@ -583,7 +587,7 @@ def score_record(root, record: Pix3DRecord, rotation=PIX3D_TO_SHAPENET) -> dict:
         "azimuth": azimuth,
         "elevation": elevation,
         "up_y": float(up[1]),
-        "front": bool(off_front <= FRONT_TOLERANCE),
+        "front": bool(degrees_off_front(azimuth) <= FRONT_TOLERANCE),
     }
 
 
@@ -681,8 +685,7 @@ def check_pix3d_frames(root, records=None, n_records: int = 6, rotation=PIX3D_TO
             "rotation turns the front away",
             report,
         )
-    off_front = abs((report["mean_azimuth"] - FRONT_AZIMUTH + 180.0) % 360.0 - 180.0)
-    if off_front > FRONT_MEAN_TOLERANCE:
+    if degrees_off_front(report["mean_azimuth"]) > FRONT_MEAN_TOLERANCE:
         raise FrameError(
             f"{root}: records {', '.join(str(s['index']) for s in scores)}: expected the cameras, which photograph "
             f"the front, to centre on azimuth {FRONT_AZIMUTH:g} after the frame change (their mean within "
