@@ -381,8 +381,9 @@ def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 
 
     Returns:
         The dict written, as ``evaluate_study``'s ("image_rows", "shape_rows", "items", "shapes", "meta") with
-        "nearest_training_chamfer": {set: [70]} and "latent_rows": {image row: ``null_space_errors`` of its z_I
-        against its autoencoder's z_P}. A re-run scores only the rows it does not have yet.
+        "nearest_training_chamfer": {set: [70]}, "training_sets": {set: its ``pretrained.dataset_record``} and
+        "latent_rows": {image row: ``null_space_errors`` of its z_I against its autoencoder's z_P}. A re-run scores
+        only the rows it does not have yet.
     """
     started = time.perf_counter()
     heldout = pretrained.heldout_split(heldout_root)
@@ -434,6 +435,8 @@ def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 
         out = predict_split(model, heldout, run_items)
         study["latent_rows"][name] = null_space_errors(out.z_image, out.z_points, model.decoder.layers[0].weight)
         save(f"{name} latents", begin)
+    # What each training set was (its generator's settings): a test ties the shipped file to the current generator.
+    study["training_sets"] = {set_name: pretrained.dataset_record(root) for set_name, root in training_sets.items()}
     for set_name, root in training_sets.items():
         name = f"nearest training shape ({set_name} set)"
         if name in study["shape_rows"]:
@@ -470,7 +473,7 @@ def summarize_regimes(study: dict) -> dict:
         and, but for the shipped chain, "change": {metric: the per-image margin minus the shipped chain's on the same
         images, its mean and 95 % interval over shapes} (> 0: LM-L1's standing improved)}} of the chains the study
         has, "nearest": {set: {"chamfer", "emd"}: the mean distance of a held-out shape to its nearest training
-        shape}, "views": the views of each shape scored}.
+        shape}, "views": the views of each shape scored, "training_sets": {set: ``pretrained.dataset_record``}}.
     """
     rows = row_means(study)
     images, shapes = study["image_rows"], study["shape_rows"]
@@ -515,7 +518,13 @@ def summarize_regimes(study: dict) -> dict:
         set_name: {m: rows[f"nearest training shape ({set_name} set)"][m] for m in TABLE_METRICS}
         for set_name in study["nearest_training_chamfer"]
     }
-    return {"rows": rows, "regimes": regimes, "nearest": nearest, "views": list(RUN_VIEWS)}
+    return {
+        "rows": rows,
+        "regimes": regimes,
+        "nearest": nearest,
+        "views": list(RUN_VIEWS),
+        "training_sets": study.get("training_sets", {}),
+    }
 
 
 def ship_regimes(out_dir, data_root, target=PRETRAINED) -> dict:

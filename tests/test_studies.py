@@ -11,6 +11,7 @@ import torch
 from lmnet_lib import pretrained, studies
 from lmnet_lib.evaluation import decoder_ceiling
 from lmnet_lib.losses import chamfer_loss
+from lmnet_lib.synthetic.shapenet import resolve_settings
 
 
 def test_t_interval_is_the_students_t_interval_over_seeds():
@@ -255,6 +256,10 @@ def test_evaluate_regimes_scores_a_trained_chain_beside_the_shipped_one(tiny_dat
         assert latent["row_l2"] + latent["null_l2"] == pytest.approx(latent["l2"], rel=1e-4)
     summary = studies.summarize_regimes(study)
     assert set(summary["regimes"]) == {"k = 128, small set (shipped)", "k = 128, varied set"}
+    # Each training set's record (its generator's settings) travels into the shipped summary.
+    record = pretrained.dataset_record(tiny_dataset)
+    assert study["training_sets"] == summary["training_sets"] == {"small": record}
+    assert record["settings"].get("variety", "standard") == "standard"
     for entry in summary["regimes"].values():
         assert set(entry["latent"]) == {"LM-Chamfer", "LM-L1"}
     # A re-run finds every row done and scores nothing again.
@@ -289,6 +294,13 @@ def test_the_shipped_regime_study_pairs_its_chains_with_the_shipped_one_and_foll
             assert latent["row_l2"] + latent["null_l2"] == pytest.approx(latent["l2"], rel=1e-4)
             assert latent["null_dim"] == (256 if entry["folder"].startswith("latent512") else 0)
     assert "small" in study["nearest"] and (study["rows"]["shipped AE"]["images"] == 70)
+    # Every training set the chains learned from is the current generator's (the varied chain's included), so a
+    # change to the synthetic shapes is caught here: run the regimes again (docs/shipped-models.md).
+    assert set(study["training_sets"]) == set(study["nearest"])
+    for set_name, record in study["training_sets"].items():
+        assert record["settings"] == resolve_settings(set_name, seed=0), f"the {set_name} set changed since"
+    for entry in study["regimes"].values():
+        assert entry["training_set"] in study["training_sets"]
     # The near-twin measure: the shipped set's nearest training shape is what the converged study found too.
     converged = pretrained.read_converged_study()
     assert study["nearest"]["small"]["chamfer"] == pytest.approx(
