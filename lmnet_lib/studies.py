@@ -367,10 +367,19 @@ REGIME_CHAINS = (
 )
 
 
+def regime_seed(folder: str) -> tuple | None:
+    """(the ``REGIME_CHAINS`` folder, the seed) of a study folder that is a regime chain of any seed
+    ("varied-seed1" -> ("varied-seed0", "1")), else None (the shipped chain is not one)."""
+    prefix, _, seed = folder.rpartition("-seed")
+    chains = {chain for _, chain, _ in REGIME_CHAINS}
+    return (f"{prefix}-seed0", seed) if seed.isdigit() and f"{prefix}-seed0" in chains else None
+
+
 def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 2) -> dict:
     """Score the chains trained in another regime beside the shipped ones and write ``OUT/regimes.json``.
 
-    The chains are ``REGIME_CHAINS``' folders of OUT (``--latent-dim 512``, ``--varied``) that have finished; each
+    The chains are ``REGIME_CHAINS``' folders of OUT (``--latent-dim 512``, ``--varied``; any ``--seed``, in
+    folders ``<chain>-seed<s>``) that have finished; each
     one's autoencoder on the 70 held-out shapes, its LM-Chamfer and LM-L1 on every third view (``RUN_VIEWS``, 560
     images), and the shipped models' on the same images, so that every comparison is paired. For each training set
     the shape nearest to each held-out shape (by the tables' Chamfer) is scored too: how near a twin the set has.
@@ -409,8 +418,7 @@ def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 
         write_text_atomic(path, json.dumps(study) + "\n")  # an interrupted study keeps its rows
 
     rows = {f"shipped {name}": name for name in ("AE", "LM-Chamfer", "LM-L1")}
-    folders = [folder for _, folder, _ in REGIME_CHAINS if folder != "shipped"]
-    rows.update({name: run for name, run in trained_runs(out_dir).items() if name.split()[0] in folders})
+    rows.update({name: run for name, run in trained_runs(out_dir).items() if regime_seed(name.split()[0])})
     for name, source in rows.items():
         if name in study["image_rows"] or name in study["shape_rows"]:
             continue
@@ -471,7 +479,10 @@ def summarize_regimes(study: dict) -> dict:
         "latent" (when the study has its latent rows): {"LM-Chamfer", "LM-L1": ``null_space_errors`` on the same
         images},
         and, but for the shipped chain, "change": {metric: the per-image margin minus the shipped chain's on the same
-        images, its mean and 95 % interval over shapes} (> 0: LM-L1's standing improved)}} of the chains the study
+        images, its mean and 95 % interval over shapes} (> 0: LM-L1's standing improved), and where the chain was
+        trained with two or more seeds, "seeds": {"LM-L1 vs LM-Chamfer": ``seed_rule``, "over_ae": {seed: {stage:
+        ratio}}, "change": {seed: {metric: as "change"}}}}} (the entry's other numbers are seed 0's) of the chains
+        the study
         has, "nearest": {set: {"chamfer", "emd"}: the mean distance of a held-out shape to its nearest training
         shape}, "views": the views of each shape scored, "training_sets": {set: ``pretrained.dataset_record``}}.
     """
@@ -483,8 +494,14 @@ def summarize_regimes(study: dict) -> dict:
         assert better["items"] == worse["items"] == images["shipped LM-L1"]["items"]
         return np.array(worse[metric]) - np.array(better[metric])
 
-    regimes = {}
     models = [study["items"]["model"][i] for i in images["shipped LM-L1"]["items"]]
+
+    def margin_change(folder, metric):
+        change = per_image_margin(folder, metric) - per_image_margin("shipped", metric)
+        interval = cluster_bootstrap_interval(change, models)
+        return {"margin": float(change.mean()), "interval": interval, "verdict": verdict(change.mean(), interval)}
+
+    regimes = {}
     for label, folder, training_set in REGIME_CHAINS:
         names = [f"{folder} {stage}" for stage in ("AE", "LM-Chamfer", "LM-L1")]
         if not (names[0] in shapes and all(name in images for name in names[1:])):
@@ -500,19 +517,36 @@ def summarize_regimes(study: dict) -> dict:
                 for stage in ("LM-Chamfer", "LM-L1")
             },
         }
+        # The chain's other seeds (``--seed``), beside its seed 0: the verdict over seeds, all of them counted.
+        seeds = {
+            regime_seed(seed_folder)[1]: seed_folder
+            for seed_folder in sorted({name.split()[0] for name in shapes})
+            if folder != "shipped"
+            and regime_seed(seed_folder) is not None
+            and regime_seed(seed_folder)[0] == folder
+            and all(f"{seed_folder} {stage}" in images for stage in ("LM-Chamfer", "LM-L1"))
+        }
+        if len(seeds) >= 2:
+            seeds = dict(sorted(seeds.items(), key=lambda item: int(item[0])))
+            entry["seeds"] = {
+                "LM-L1 vs LM-Chamfer": seed_rule(
+                    study, {s: (f"{f} LM-L1", f"{f} LM-Chamfer") for s, f in seeds.items()}
+                ),
+                "over_ae": {
+                    s: {
+                        stage: rows[f"{f} {stage}"]["chamfer"] / rows[f"{f} AE"]["chamfer"]
+                        for stage in ("LM-Chamfer", "LM-L1")
+                    }
+                    for s, f in seeds.items()
+                },
+            }
         latents = study.get("latent_rows", {})
         if all(name in latents for name in names[1:]):
             entry["latent"] = {stage: latents[f"{folder} {stage}"] for stage in ("LM-Chamfer", "LM-L1")}
         if folder != "shipped":
-            entry["change"] = {}
-            for m in TABLE_METRICS:
-                change = per_image_margin(folder, m) - per_image_margin("shipped", m)
-                interval = cluster_bootstrap_interval(change, models)
-                entry["change"][m] = {
-                    "margin": float(change.mean()),
-                    "interval": interval,
-                    "verdict": verdict(change.mean(), interval),
-                }
+            entry["change"] = {m: margin_change(folder, m) for m in TABLE_METRICS}
+        if "seeds" in entry:
+            entry["seeds"]["change"] = {s: {m: margin_change(f, m) for m in TABLE_METRICS} for s, f in seeds.items()}
         regimes[label] = entry
     nearest = {
         set_name: {m: rows[f"nearest training shape ({set_name} set)"][m] for m in TABLE_METRICS}
@@ -600,6 +634,36 @@ def azimuth_bin_items(study: dict) -> dict:
     return dict(sorted(bins.items()))
 
 
+def seed_rule(study: dict, pairs: dict) -> dict:
+    """The verdict over seeds of one comparison (issue: a verdict over seeds uses the per-seed paired differences).
+
+    Args:
+        pairs: {seed label: (better row, worse row)} of the study's image rows; a "shipped" entry is shown beside
+            the others but not counted (a retrained seed 0 shares its initialisation and batches).
+
+    Returns:
+        {metric: {"per_seed": {label: ``paired_margin``}, "images", "seeds" (how many counted), and with two or
+        more: "mean", "t_interval" (95 %, n - 1 degrees of freedom), "verdict" (every counted seed's verdict where
+        they agree, else "within the noise"); with one: "verdict" "one seed: no verdict over seeds"}}, each seed
+        scored on the images every row has.
+    """
+    rows = study["image_rows"]
+    common = set.intersection(*(set(rows[name]["items"]) for names in pairs.values() for name in names))
+    entry = {}
+    for metric in TABLE_METRICS:
+        per_seed = {label: paired_margin(study, *names, metric, subset=common) for label, names in pairs.items()}
+        counted = [value for label, value in per_seed.items() if label != "shipped"]
+        verdicts = {value["verdict"] for value in counted}
+        row = {"per_seed": per_seed, "images": len(common), "seeds": len(counted)}
+        if len(counted) >= 2:
+            row["mean"], row["t_interval"] = t_interval([value["margin"] for value in counted])
+            row["verdict"] = verdicts.pop() if len(verdicts) == 1 else "within the noise"
+        else:
+            row["verdict"] = "one seed: no verdict over seeds"
+        entry[metric] = row
+    return entry
+
+
 def summarize_study(study: dict) -> dict:
     """The numbers the course ships and teaches from a study (``evaluate_study``'s dict).
 
@@ -646,20 +710,7 @@ def summarize_study(study: dict) -> dict:
         pairs = {label: names for label, names in pairs.items() if all(name in rows for name in names)}
         if set(pairs) <= {"shipped"}:
             continue  # no converged seed of the study has both rows yet
-        common = set.intersection(*(set(rows[name]["items"]) for names in pairs.values() for name in names))
-        entry = {}
-        for metric in TABLE_METRICS:
-            per_seed = {label: paired_margin(study, *names, metric, subset=common) for label, names in pairs.items()}
-            counted = [value for label, value in per_seed.items() if label != "shipped"]
-            verdicts = {value["verdict"] for value in counted}
-            row = {"per_seed": per_seed, "images": len(common), "seeds": len(counted)}
-            if len(counted) >= 2:
-                row["mean"], row["t_interval"] = t_interval([value["margin"] for value in counted])
-                row["verdict"] = verdicts.pop() if len(verdicts) == 1 else "within the noise"
-            else:
-                row["verdict"] = "one seed: no verdict over seeds"
-            entry[metric] = row
-        seed_table[f"{better} vs {worse}"] = entry
+        seed_table[f"{better} vs {worse}"] = seed_rule(study, pairs)
 
     questions = {
         label: {m: paired_margin(study, better, worse, m) for m in TABLE_METRICS}

@@ -226,6 +226,42 @@ def test_the_regime_summary_pairs_each_chain_and_its_change_against_the_shipped_
     partial = synthetic_regimes()
     del partial["image_rows"]["varied-seed0 LM-L1"]
     assert list(studies.summarize_regimes(partial)["regimes"]) == [label for label, _, _ in studies.REGIME_CHAINS[:2]]
+    assert "seeds" not in varied, "one seed of a chain: no verdict over seeds"
+
+
+def test_a_regime_chain_of_a_second_seed_gets_the_verdict_over_seeds():
+    assert studies.regime_seed("varied-seed1") == ("varied-seed0", "1")
+    assert studies.regime_seed("latent512-seed0") == ("latent512-seed0", "0")
+    assert studies.regime_seed("shipped") is None and studies.regime_seed("seed1") is None
+    assert studies.regime_seed("latent256-seed1") is None and studies.regime_seed("nearest") is None
+
+    def with_seed_1(margin):
+        study = synthetic_regimes()
+        base = np.array(study["image_rows"]["shipped LM-L1"]["chamfer"])
+        items = study["image_rows"]["shipped LM-L1"]["items"]
+        for stage, values in (("LM-L1", base + 2), ("LM-Chamfer", base + 2 + margin)):
+            rows = {"chamfer": values.tolist(), "emd": (2 * values).tolist(), "items": items}
+            study["image_rows"][f"varied-seed1 {stage}"] = rows
+        study["shape_rows"]["varied-seed1 AE"] = {"chamfer": [6.0] * 4, "emd": [10.0] * 4}
+        return studies.summarize_regimes(study)["regimes"]
+
+    agree = with_seed_1(0.3)
+    seeds = agree["k = 128, varied set"]["seeds"]
+    chamfer = seeds["LM-L1 vs LM-Chamfer"]["chamfer"]
+    assert list(chamfer["per_seed"]) == ["0", "1"] and chamfer["seeds"] == 2
+    assert chamfer["mean"] == pytest.approx(0.25) and chamfer["verdict"] == "holds"
+    low, high = chamfer["t_interval"]
+    assert low < 0.25 < high, "two seeds, one degree of freedom: a wide interval"
+    base = np.mean(synthetic_regimes()["image_rows"]["shipped LM-L1"]["chamfer"])
+    assert seeds["over_ae"]["1"]["LM-L1"] == pytest.approx((base + 2) / 6.0)
+    assert seeds["change"]["0"] == agree["k = 128, varied set"]["change"]
+    assert seeds["change"]["1"]["chamfer"]["margin"] == pytest.approx(0.4), "0.3 against the shipped chain's -0.1"
+    assert agree["k = 128, varied set"]["LM-L1 vs LM-Chamfer"]["chamfer"]["margin"] == pytest.approx(0.2), "seed 0's"
+    assert "seeds" not in agree["k = 512, small set"] and "seeds" not in agree["k = 128, small set (shipped)"]
+    # Seeds on opposite sides: no verdict either way.
+    assert (
+        with_seed_1(-0.3)["k = 128, varied set"]["seeds"]["LM-L1 vs LM-Chamfer"]["emd"]["verdict"] == "within the noise"
+    )
 
 
 def test_evaluate_regimes_scores_a_trained_chain_beside_the_shipped_one(tiny_dataset, tmp_path):
@@ -290,6 +326,15 @@ def test_the_shipped_regime_study_pairs_its_chains_with_the_shipped_one_and_foll
                 assert low <= value["margin"] <= high
                 assert value["verdict"] == ("holds" if low > 0 else "fails" if high < 0 else "within the noise")
         assert all(ratio > 1 for ratio in entry["over_ae"].values()), "no image stage beats its own autoencoder here"
+        if "seeds" in entry:  # a chain of two or more seeds: the verdict over seeds, seed 0 the entry's own
+            for metric, row in entry["seeds"]["LM-L1 vs LM-Chamfer"].items():
+                assert row["seeds"] == len(row["per_seed"]) >= 2 and "shipped" not in row["per_seed"]
+                assert row["per_seed"]["0"] == entry["LM-L1 vs LM-Chamfer"][metric]
+                verdicts = {value["verdict"] for value in row["per_seed"].values()}
+                assert row["verdict"] == (verdicts.pop() if len(verdicts) == 1 else "within the noise")
+                assert row["t_interval"][0] <= row["mean"] <= row["t_interval"][1]
+            assert entry["seeds"]["change"]["0"] == entry["change"]
+            assert set(entry["seeds"]["change"]) == set(entry["seeds"]["over_ae"]) == set(row["per_seed"])
         for latent in entry["latent"].values():  # Table 2 on the same images, split by D_P's null space
             assert latent["row_l2"] + latent["null_l2"] == pytest.approx(latent["l2"], rel=1e-4)
             assert latent["null_dim"] == (256 if entry["folder"].startswith("latent512") else 0)

@@ -160,24 +160,28 @@ def converged_comparisons() -> str:
     return _table(["better vs worse (worse - better, x100)", "Chamfer", "EMD"], rows)
 
 
+def _seed_cells(row: dict) -> list:
+    """A ``studies.seed_rule`` row as [per seed, mean over seeds with its t-interval, verdict]."""
+    seeds = "; ".join(
+        f"{'shipped (seed 0)' if label == 'shipped' else 'seed ' + label}: {_interval(value)}"
+        for label, value in row["per_seed"].items()
+    )
+    mean = f"{row['mean']:+.2f} [{row['t_interval'][0]:+.2f}, {row['t_interval'][1]:+.2f}]" if "mean" in row else ""
+    return [seeds, mean, row["verdict"]]
+
+
+SEED_HEADER = ["per seed (worse - better, 95 % over shapes)", "mean over seeds (95 % t)", "verdict"]
+
+
 def converged_seeds() -> str:
     """Each converged seed's paired margin (intervals over shapes), their mean with a t-interval, the verdict."""
     study = read_converged_study()
-    rows = []
-    for name, entry in study["seeds"].items():
-        for metric, row in entry.items():
-            seeds = "; ".join(
-                f"{'shipped (seed 0)' if label == 'shipped' else 'seed ' + label}: {_interval(value)}"
-                for label, value in row["per_seed"].items()
-            )
-            mean = (
-                f"{row['mean']:+.2f} [{row['t_interval'][0]:+.2f}, {row['t_interval'][1]:+.2f}]"
-                if "mean" in row
-                else ""
-            )
-            rows.append([f"{name}, {metric}", seeds, mean, row["verdict"]])
-    header = ["comparison", "per seed (worse - better, 95 % over shapes)", "mean over seeds (95 % t)", "verdict"]
-    return _table(header, rows)
+    rows = [
+        [f"{name}, {metric}", *_seed_cells(row)]
+        for name, entry in study["seeds"].items()
+        for metric, row in entry.items()
+    ]
+    return _table(["comparison", *SEED_HEADER], rows)
 
 
 def regime_study() -> str:
@@ -216,7 +220,17 @@ def regime_study() -> str:
         "change of the Chamfer margin from the shipped chain",
     ]
     twins = ["held-out shape to its nearest training shape (by Chamfer)", "Chamfer x100", "EMD x100"]
-    return _table(header, rows) + "\n\n" + _table(twins, nearest)
+    tables = [_table(header, rows), _table(twins, nearest)]
+    # The chains trained with more than one seed: LM-Chamfer - LM-L1 per seed and the verdict over seeds.
+    seeds = [
+        [f"{label}, {metric}", *_seed_cells(row)]
+        for label, entry in study["regimes"].items()
+        if "seeds" in entry
+        for metric, row in entry["seeds"]["LM-L1 vs LM-Chamfer"].items()
+    ]
+    if seeds:
+        tables.append(_table(["regime: LM-Chamfer - LM-L1", *SEED_HEADER], seeds))
+    return "\n\n".join(tables)
 
 
 # ----------------------------------------------------------------- diversity (ambiguity_study.json, variant_study.json)
