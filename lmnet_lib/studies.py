@@ -482,9 +482,9 @@ def summarize_regimes(study: dict) -> dict:
         images, its mean and 95 % interval over shapes} (> 0: LM-L1's standing improved), and where the chain was
         trained with two or more seeds, "seeds": {"LM-L1 vs LM-Chamfer": ``seed_rule``, "over_ae": {seed: {stage:
         ratio}}, "change": {seed: {metric: as "change"}}}}} (the entry's other numbers are seed 0's) of the chains
-        the study
-        has, "nearest": {set: {"chamfer", "emd"}: the mean distance of a held-out shape to its nearest training
-        shape}, "views": the views of each shape scored, "training_sets": {set: ``pretrained.dataset_record``}}.
+        the study has, "nearest": {set: {"chamfer", "emd"}: the mean distance of a held-out shape to its nearest
+        training shape}, "views": the views of each shape scored, "training_sets": {set:
+        ``pretrained.dataset_record``}}.
     """
     rows = row_means(study)
     images, shapes = study["image_rows"], study["shape_rows"]
@@ -517,17 +517,19 @@ def summarize_regimes(study: dict) -> dict:
                 for stage in ("LM-Chamfer", "LM-L1")
             },
         }
+        latents = study.get("latent_rows", {})
+        if all(name in latents for name in names[1:]):
+            entry["latent"] = {stage: latents[f"{folder} {stage}"] for stage in ("LM-Chamfer", "LM-L1")}
+        if folder != "shipped":
+            entry["change"] = {m: margin_change(folder, m) for m in TABLE_METRICS}
         # The chain's other seeds (``--seed``), beside its seed 0: the verdict over seeds, all of them counted.
-        seeds = {
-            regime_seed(seed_folder)[1]: seed_folder
-            for seed_folder in sorted({name.split()[0] for name in shapes})
-            if folder != "shipped"
-            and regime_seed(seed_folder) is not None
-            and regime_seed(seed_folder)[0] == folder
-            and all(f"{seed_folder} {stage}" in images for stage in ("LM-Chamfer", "LM-L1"))
-        }
+        seeds = {}
+        for seed_folder in {name.split()[0] for name in shapes}:
+            chain = regime_seed(seed_folder)
+            if chain and chain[0] == folder and all(f"{seed_folder} {s}" in images for s in ("LM-Chamfer", "LM-L1")):
+                seeds[chain[1]] = seed_folder
+        seeds = dict(sorted(seeds.items(), key=lambda item: int(item[0])))
         if len(seeds) >= 2:
-            seeds = dict(sorted(seeds.items(), key=lambda item: int(item[0])))
             entry["seeds"] = {
                 "LM-L1 vs LM-Chamfer": seed_rule(
                     study, {s: (f"{f} LM-L1", f"{f} LM-Chamfer") for s, f in seeds.items()}
@@ -539,14 +541,8 @@ def summarize_regimes(study: dict) -> dict:
                     }
                     for s, f in seeds.items()
                 },
+                "change": {s: {m: margin_change(f, m) for m in TABLE_METRICS} for s, f in seeds.items()},
             }
-        latents = study.get("latent_rows", {})
-        if all(name in latents for name in names[1:]):
-            entry["latent"] = {stage: latents[f"{folder} {stage}"] for stage in ("LM-Chamfer", "LM-L1")}
-        if folder != "shipped":
-            entry["change"] = {m: margin_change(folder, m) for m in TABLE_METRICS}
-        if "seeds" in entry:
-            entry["seeds"]["change"] = {s: {m: margin_change(f, m) for m in TABLE_METRICS} for s, f in seeds.items()}
         regimes[label] = entry
     nearest = {
         set_name: {m: rows[f"nearest training shape ({set_name} set)"][m] for m in TABLE_METRICS}
@@ -635,7 +631,7 @@ def azimuth_bin_items(study: dict) -> dict:
 
 
 def seed_rule(study: dict, pairs: dict) -> dict:
-    """The verdict over seeds of one comparison (issue: a verdict over seeds uses the per-seed paired differences).
+    """The verdict over seeds of one comparison, from the per-seed paired differences (notebook 04, section 8).
 
     Args:
         pairs: {seed label: (better row, worse row)} of the study's image rows; a "shipped" entry is shown beside
