@@ -419,30 +419,24 @@ def evaluate_regimes(training_sets: dict, heldout_root, out_dir, workers: int = 
 
     rows = {f"shipped {name}": name for name in ("AE", "LM-Chamfer", "LM-L1")}
     rows.update({name: run for name, run in trained_runs(out_dir).items() if regime_seed(name.split()[0])})
+    # Each image stage's row comes with Table 2 on the same images, its L2 error split by D_P's null space (empty at
+    # k = 128, 256-d at k = 512): how far it lands from z_P, and how much of that its decoder cannot see. A study
+    # scored before the latent rows existed gets them on its next run.
+    study.setdefault("latent_rows", {})
     for name, source in rows.items():
-        if name in study["image_rows"] or name in study["shape_rows"]:
+        scored = name in study["image_rows"] or name in study["shape_rows"]
+        if scored and (name in study["latent_rows"] or name in study["shape_rows"]):
             continue
         begin = time.perf_counter()
         model = load_model(source) if isinstance(source, Path) else pretrained.load(TABLE1_STAGES[source])
         if model.stage == "ae":
             study["shape_rows"][name] = score(predict_split(model, heldout, first_views).pred, shapes, workers)
         else:
-            study["image_rows"][name] = {
-                **score(predict_split(model, heldout, run_items).pred, gt[run_items], workers),
-                "items": run_items,
-            }
+            out = predict_split(model, heldout, run_items)
+            if not scored:
+                study["image_rows"][name] = {**score(out.pred, gt[run_items], workers), "items": run_items}
+            study["latent_rows"][name] = null_space_errors(out.z_image, out.z_points, model.decoder.layers[0].weight)
         save(name, begin)
-    # Table 2 on the same images, with the L2 error split by D_P's null space (empty at k = 128, 256-d at k = 512):
-    # how far each latent-matching stage lands from z_P, and how much of that its decoder cannot see.
-    study.setdefault("latent_rows", {})
-    for name, source in rows.items():
-        if name in study["latent_rows"] or name not in study["image_rows"]:
-            continue
-        begin = time.perf_counter()
-        model = load_model(source) if isinstance(source, Path) else pretrained.load(TABLE1_STAGES[source])
-        out = predict_split(model, heldout, run_items)
-        study["latent_rows"][name] = null_space_errors(out.z_image, out.z_points, model.decoder.layers[0].weight)
-        save(f"{name} latents", begin)
     # What each training set was (its generator's settings): a test ties the shipped file to the current generator.
     study["training_sets"] = {set_name: pretrained.dataset_record(root) for set_name, root in training_sets.items()}
     for set_name, root in training_sets.items():
@@ -496,6 +490,12 @@ def summarize_regimes(study: dict) -> dict:
 
     models = [study["items"]["model"][i] for i in images["shipped LM-L1"]["items"]]
 
+    def over_ae(folder):
+        return {
+            stage: rows[f"{folder} {stage}"]["chamfer"] / rows[f"{folder} AE"]["chamfer"]
+            for stage in ("LM-Chamfer", "LM-L1")
+        }
+
     def margin_change(folder, metric):
         change = per_image_margin(folder, metric) - per_image_margin("shipped", metric)
         interval = cluster_bootstrap_interval(change, models)
@@ -512,10 +512,7 @@ def summarize_regimes(study: dict) -> dict:
             "LM-L1 vs LM-Chamfer": {
                 m: paired_margin(study, f"{folder} LM-L1", f"{folder} LM-Chamfer", m) for m in TABLE_METRICS
             },
-            "over_ae": {
-                stage: rows[f"{folder} {stage}"]["chamfer"] / rows[f"{folder} AE"]["chamfer"]
-                for stage in ("LM-Chamfer", "LM-L1")
-            },
+            "over_ae": over_ae(folder),
         }
         latents = study.get("latent_rows", {})
         if all(name in latents for name in names[1:]):
@@ -534,13 +531,7 @@ def summarize_regimes(study: dict) -> dict:
                 "LM-L1 vs LM-Chamfer": seed_rule(
                     study, {s: (f"{f} LM-L1", f"{f} LM-Chamfer") for s, f in seeds.items()}
                 ),
-                "over_ae": {
-                    s: {
-                        stage: rows[f"{f} {stage}"]["chamfer"] / rows[f"{f} AE"]["chamfer"]
-                        for stage in ("LM-Chamfer", "LM-L1")
-                    }
-                    for s, f in seeds.items()
-                },
+                "over_ae": {s: over_ae(f) for s, f in seeds.items()},
                 "change": {s: {m: margin_change(f, m) for m in TABLE_METRICS} for s, f in seeds.items()},
             }
         regimes[label] = entry
